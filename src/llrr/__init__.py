@@ -1,0 +1,41 @@
+"""llrr: sensorless human-robot interaction torque estimation for a 3-DOF
+lower-limb rehabilitation robot (Yepes et al., Appl. Sci. 2022, 12, 5529).
+
+SI units and radians everywhere inside; joint order hip, knee, ankle; arrays
+of samples are ``(N, 3)``.  See docs/conventions.md.
+"""
+
+from .parameters import Parameters, ParameterError, SubjectRangeError
+from .dynamics import (
+    base_parameters,
+    inertia_matrix,
+    coriolis,
+    coriolis_matrix,
+    gravity,
+    regressor,
+    friction,
+    forward_dynamics,
+    inverse_dynamics,
+    kinetic_energy,
+    potential_energy,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Parameters",
+    "ParameterError",
+    "SubjectRangeError",
+    "base_parameters",
+    "inertia_matrix",
+    "coriolis",
+    "coriolis_matrix",
+    "gravity",
+    "regressor",
+    "friction",
+    "forward_dynamics",
+    "inverse_dynamics",
+    "kinetic_energy",
+    "potential_energy",
+    "__version__",
+]

@@ -1,0 +1,143 @@
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import llrr
+from llrr import Parameters
+
+from symbolic_model import evaluate, derive
+
+
+def random_states(rng, n):
+    q = rng.uniform(-np.pi, np.pi, size=(n, 3))
+    dq = rng.uniform(-3, 3, size=(n, 3))
+    ddq = rng.uniform(-10, 10, size=(n, 3))
+    return q, dq, ddq
+
+
+SUBJECTS = [
+    Parameters.table2(),
+    Parameters.table2().with_bsip_uncertainty(0.2),
+    Parameters.from_subject(1.50, 48.0),
+    Parameters.from_subject(1.84, 84.0, segment_masses=(None, 1.0, 0.4)),
+]
+
+
+@pytest.mark.parametrize("p", SUBJECTS)
+def test_agrees_with_independent_symbolic_euler_lagrange(p, rng):
+    chi = llrr.base_parameters(p)
+    q, dq, _ = random_states(rng, 25)
+    for k in range(len(q)):
+        M_ref, C_ref, G_ref = evaluate(p, q[k], dq[k])
+        np.testing.assert_allclose(llrr.inertia_matrix(chi, q[k]), M_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(llrr.coriolis(chi, q[k], dq[k]), C_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(llrr.gravity(chi, q[k]), G_ref, rtol=0, atol=1e-10)
+
+
+def test_regressor_times_chi_is_the_dynamics(rng):
+    q, dq, ddq = random_states(rng, 2000)
+    for p in SUBJECTS:
+        chi = llrr.base_parameters(p)
+        lhs = llrr.regressor(q, dq, ddq) @ chi
+        rhs = (
+            np.einsum("nij,nj->ni", llrr.inertia_matrix(chi, q), ddq)
+            + llrr.coriolis(chi, q, dq)
+            + llrr.gravity(chi, q)
+        )
+        np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-10)
+
+
+def test_regressor_is_the_linear_map_of_the_model(rng):
+    # column j of W is the dynamics evaluated with chi = e_j (M, C, G linear in chi)
+    q, dq, ddq = random_states(rng, 50)
+    W = llrr.regressor(q, dq, ddq)
+    for j in range(9):
+        e = np.zeros(9)
+        e[j] = 1
+        col = np.einsum("nij,nj->ni", llrr.inertia_matrix(e, q), ddq) + llrr.coriolis(e, q, dq) + llrr.gravity(e, q)
+        np.testing.assert_allclose(W[:, :, j], col, atol=1e-12)
+    # block upper-triangular structure of eq. 16
+    assert np.all(W[:, 1, :2] == 0) and np.all(W[:, 2, :5] == 0)
+
+
+def test_single_state_and_stack_agree(rng):
+    chi = llrr.base_parameters(Parameters.table2())
+    q, dq, ddq = random_states(rng, 5)
+    Ms = llrr.inertia_matrix(chi, q)
+    for k in range(5):
+        np.testing.assert_array_equal(llrr.inertia_matrix(chi, q[k]), Ms[k])
+        np.testing.assert_array_equal(llrr.regressor(q[k], dq[k], ddq[k]), llrr.regressor(q, dq, ddq)[k])
+    assert llrr.coriolis(chi, q[0], dq[0]).shape == (3,)
+    assert llrr.gravity(chi, q).shape == (5, 3)
+
+
+def test_mass_matrix_symmetric_positive_definite(rng):
+    q, _, _ = random_states(rng, 5000)
+    for p in SUBJECTS:
+        M = llrr.inertia_matrix(llrr.base_parameters(p), q)
+        np.testing.assert_allclose(M, M.transpose(0, 2, 1), atol=0)
+        assert np.linalg.eigvalsh(M).min() > 0
+
+
+def test_mdot_minus_2c_is_skew_symmetric(rng):
+    chi = llrr.base_parameters(Parameters.table2())
+    q, dq, _ = random_states(rng, 200)
+    h = 1e-6
+    for k in range(len(q)):
+        Mdot = (llrr.inertia_matrix(chi, q[k] + h * dq[k]) - llrr.inertia_matrix(chi, q[k] - h * dq[k])) / (2 * h)
+        Cm = llrr.coriolis_matrix(chi, q[k], dq[k])
+        np.testing.assert_allclose(Cm @ dq[k], llrr.coriolis(chi, q[k], dq[k]), atol=1e-10)
+        S = Mdot - 2 * Cm
+        np.testing.assert_allclose(S, -S.T, atol=1e-6)
+
+
+def test_gravity_is_gradient_of_potential(rng):
+    chi = llrr.base_parameters(Parameters.from_subject(1.6, 55))
+    q, _, _ = random_states(rng, 100)
+    h = 1e-6
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        dU = (llrr.potential_energy(chi, q + e) - llrr.potential_energy(chi, q - e)) / (2 * h)
+        np.testing.assert_allclose(dU, llrr.gravity(chi, q)[:, j], atol=1e-7)
+
+
+def test_forward_dynamics_inverts_inverse_dynamics(rng):
+    p = Parameters.table2()
+    chi = llrr.base_parameters(p)
+    q, dq, ddq = random_states(rng, 500)
+    tau = llrr.inverse_dynamics(chi, p.viscous_friction, q, dq, ddq)
+    np.testing.assert_allclose(llrr.forward_dynamics(chi, p.viscous_friction, q, dq, tau), ddq, atol=1e-9)
+
+
+def test_unactuated_frictionless_chain_conserves_energy():
+    p = Parameters.table2()
+    chi = llrr.base_parameters(p)
+    zero = np.zeros(3)
+
+    def f(t, x):
+        return np.concatenate([x[3:], llrr.forward_dynamics(chi, zero, x[:3], x[3:], zero)])
+
+    x0 = np.array([0.3, -0.4, 1.2, 0.5, -1.0, 2.0])
+    sol = solve_ivp(f, (0, 5), x0, method="DOP853", rtol=1e-11, atol=1e-11, dense_output=False)
+    E = llrr.kinetic_energy(chi, sol.y[:3].T, sol.y[3:].T) + llrr.potential_energy(chi, sol.y[:3].T)
+    # the chain really moves (a swinging triple pendulum) ...
+    assert np.ptp(sol.y[0]) > 0.5
+    # ... and its energy is constant to integrator precision
+    assert np.abs(E - E[0]).max() < 1e-6 * (np.abs(E).max() + 1)
+
+
+def test_friction_is_dissipative():
+    p = Parameters.table2()
+    dq = np.array([1.0, -2.0, 0.5])
+    assert dq @ llrr.friction(p, dq) > 0
+
+
+def test_bad_shapes_raise_clear_errors():
+    chi = llrr.base_parameters(Parameters.table2())
+    with pytest.raises(ValueError, match=r"chi: expected shape \(9,\)"):
+        llrr.inertia_matrix(chi[:8], np.zeros(3))
+    with pytest.raises(ValueError, match=r"q: expected shape \(3,\) or \(N, 3\)"):
+        llrr.gravity(chi, np.zeros(4))
+    with pytest.raises(ValueError, match="does not match"):
+        llrr.coriolis(chi, np.zeros((4, 3)), np.zeros((5, 3)))
