@@ -219,18 +219,76 @@ def solve_spd3_into(M, b, x):
 
 
 @njit(cache=True, nogil=True)
+def dynamics_terms_into(chi, q, dq, M, cg):
+    """M(chi, q) into ``M`` and C(chi, q, dq) + G(chi, q) into ``cg``, sharing trigonometry.
+
+    Six trigonometric calls (sin/cos of q1, q2, q3) instead of nine; the sums
+    of angles come from the addition theorems.  Used by the hot loops.
+    """
+    s1 = np.sin(q[0])
+    c1 = np.cos(q[0])
+    s2 = np.sin(q[1])
+    c2 = np.cos(q[1])
+    s3 = np.sin(q[2])
+    c3 = np.cos(q[2])
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    c23 = c2 * c3 - s2 * s3
+    s23 = s2 * c3 + c2 * s3
+    c123 = c12 * c3 - s12 * s3
+    x4 = chi[3]
+    x7 = chi[6]
+    x8 = chi[7]
+    m11 = chi[0] + 2.0 * x4 * c2 + 2.0 * x7 * c3 + 2.0 * x8 * c23
+    m12 = chi[2] + x4 * c2 + 2.0 * x7 * c3 + x8 * c23
+    m13 = chi[5] + x7 * c3 + x8 * c23
+    m22 = chi[2] + 2.0 * x7 * c3
+    m23 = chi[5] + x7 * c3
+    M[0, 0] = m11
+    M[0, 1] = m12
+    M[0, 2] = m13
+    M[1, 0] = m12
+    M[1, 1] = m22
+    M[1, 2] = m23
+    M[2, 0] = m13
+    M[2, 1] = m23
+    M[2, 2] = chi[5]
+    a11 = -2.0 * x4 * s2 - 2.0 * x8 * s23
+    a12 = -x4 * s2 - x8 * s23
+    a13 = -x8 * s23
+    b11 = -2.0 * x7 * s3 - 2.0 * x8 * s23
+    b12 = -2.0 * x7 * s3 - x8 * s23
+    b13 = -x7 * s3 - x8 * s23
+    b22 = -2.0 * x7 * s3
+    b23 = -x7 * s3
+    w1 = dq[0]
+    w2 = dq[1]
+    w3 = dq[2]
+    n11 = a11 * w2 + b11 * w3
+    n12 = a12 * w2 + b12 * w3
+    n13 = a13 * w2 + b13 * w3
+    n22 = b22 * w3
+    n23 = b23 * w3
+    qd2q = a11 * w1 * w1 + 2.0 * a12 * w1 * w2 + 2.0 * a13 * w1 * w3
+    qd3q = b11 * w1 * w1 + b22 * w2 * w2 + 2.0 * b12 * w1 * w2 + 2.0 * b13 * w1 * w3 + 2.0 * b23 * w2 * w3
+    g3 = chi[8] * c123
+    g2 = chi[4] * c12 + g3
+    g1 = chi[1] * c1 + g2
+    cg[0] = n11 * w1 + n12 * w2 + n13 * w3 + g1
+    cg[1] = n12 * w1 + n22 * w2 + n23 * w3 - 0.5 * qd2q + g2
+    cg[2] = n13 * w1 + n23 * w2 - 0.5 * qd3q + g3
+
+
+@njit(cache=True, nogil=True)
 def forward_dynamics_into(chi, fv, q, dq, tau, M, h, ddq):
     r"""ddq = M^{-1} (tau - C - G - F_v dq); ``tau = tau_a + tau_int``.
 
     ``M`` (3, 3) and ``h`` (3,) are scratch buffers.
     """
-    mass_matrix_into(chi, q, M)
-    coriolis_into(chi, q, dq, h)
-    c0, c1, c2 = h[0], h[1], h[2]
-    gravity_into(chi, q, h)
-    h[0] = tau[0] - c0 - h[0] - fv[0] * dq[0]
-    h[1] = tau[1] - c1 - h[1] - fv[1] * dq[1]
-    h[2] = tau[2] - c2 - h[2] - fv[2] * dq[2]
+    dynamics_terms_into(chi, q, dq, M, h)
+    h[0] = tau[0] - h[0] - fv[0] * dq[0]
+    h[1] = tau[1] - h[1] - fv[1] * dq[1]
+    h[2] = tau[2] - h[2] - fv[2] * dq[2]
     solve_spd3_into(M, h, ddq)
 
 

@@ -1,0 +1,142 @@
+"""A recorded (or simulated) session: measured signals, and ground truth when known.
+
+Columns on disk (SI, radians; docs/recordings.md)::
+
+    time, q1..q3, dq1..dq3, tau_a1..tau_a3                       measured
+    q1_true..q3_true, dq1_true..dq3_true, tau_int1..tau_int3      ground truth (simulation)
+
+Writes are atomic: a temporary file in the target folder renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Recording", "MEASURED_COLUMNS", "TRUTH_COLUMNS", "atomic_write"]
+
+
+def _cols(prefix, suffix=""):
+    return [f"{prefix}{i}{suffix}" for i in (1, 2, 3)]
+
+
+MEASURED_COLUMNS = ["time", *_cols("q"), *_cols("dq"), *_cols("tau_a")]
+TRUTH_COLUMNS = [*_cols("q", "_true"), *_cols("dq", "_true"), *_cols("tau_int")]
+
+
+def atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp_path)`` then rename onto ``path``; nothing is left on failure."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """One session, one row per sample (all arrays (N, 3) except ``time``).
+
+    Attributes
+    ----------
+    time : (N,) [s]
+    q, dq, tau_a : measured joint angles [rad], velocities [rad/s], actuator torques [N m]
+    q_true, dq_true, tau_int : ground truth, ``None`` for a real robot log
+    tau_a_true : actuator torque actually applied (before torque-sensor noise)
+    q_d, dq_d, ddq_d : desired trajectory (simulation only)
+    ddq_true : true joint acceleration at each sample (simulation only)
+    metadata : dict (JSON-serialisable): scenario, seed, version, subject, ...
+    """
+
+    time: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray | None
+    tau_a: np.ndarray
+    q_true: np.ndarray | None = None
+    dq_true: np.ndarray | None = None
+    tau_int: np.ndarray | None = None
+    tau_a_true: np.ndarray | None = None
+    q_d: np.ndarray | None = None
+    dq_d: np.ndarray | None = None
+    ddq_d: np.ndarray | None = None
+    ddq_true: np.ndarray | None = None
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def sample_period(self) -> float:
+        """Median sample period [s]."""
+        return float(np.median(np.diff(self.time))) if self.n_samples > 1 else float("nan")
+
+    @property
+    def has_truth(self) -> bool:
+        return self.tau_int is not None
+
+    def slice(self, start: int, stop: int | None = None) -> "Recording":
+        """Samples ``start:stop`` (same metadata)."""
+        kw = {}
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            kw[name] = v[start:stop] if isinstance(v, np.ndarray) else v
+        return Recording(**kw)
+
+    def to_pandas(self, truth: bool = True):
+        """DataFrame with the documented columns (measured, then ground truth)."""
+        import pandas as pd
+
+        data = {"time": self.time}
+        for name in ("q", "dq", "tau_a"):
+            arr = getattr(self, name)
+            if arr is not None:
+                for i in range(3):
+                    data[f"{name}{i + 1}"] = arr[:, i]
+        if truth:
+            for name, col in (("q_true", "q{}_true"), ("dq_true", "dq{}_true"), ("tau_int", "tau_int{}")):
+                arr = getattr(self, name)
+                if arr is not None:
+                    for i in range(3):
+                        data[col.format(i + 1)] = arr[:, i]
+        return pd.DataFrame(data)
+
+    def save(self, path) -> Path:
+        """Write CSV or Parquet (by suffix) atomically, plus ``<path>.json`` metadata sidecar."""
+        path = Path(path)
+        df = self.to_pandas()
+        suffix = path.suffix.lower()
+        if suffix not in (".csv", ".parquet"):
+            raise ValueError(f"{path}: unsupported format {suffix!r}; use .csv or .parquet")
+
+        def write(tmp):
+            if suffix == ".csv":
+                df.to_csv(tmp, index=False, float_format="%.17g")
+            else:
+                df.to_parquet(tmp, index=False)
+
+        atomic_write(path, write)
+        meta_path = path.with_name(path.name + ".json")
+        atomic_write(meta_path, lambda tmp: tmp.write_text(json.dumps(self.metadata, indent=2, default=_json_default)))
+        return path
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, float) and not np.isfinite(o):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")

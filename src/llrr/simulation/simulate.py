@@ -1,0 +1,163 @@
+"""Run a scenario through the compiled closed loop and return a :class:`Recording`.
+
+Sensor noise follows MATLAB's ``awgn(x, snr, 'measured')``: per channel
+``sigma^2 = mean(x^2) / 10^(SNR/10)`` with ``mean(x^2)`` the power of the true
+signal.  Because q and dq noise acts inside the loop (the controller sees the
+measured signals), the power is measured on a noise-free pass of the same
+scenario first; the recorded run then uses those sigmas.  Torque-sensor noise
+(channel ``tau_a``) does not act on the loop and is added to the recorded
+actuator torque afterwards.  All noise comes from one
+``numpy.random.default_rng(scenario.seed)``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .. import __version__
+from ..dynamics import base_parameters
+from .closed_loop import CONTROL_CTC, CONTROL_NONE, STATE_SIZE, closed_loop_kernel
+from .recording import Recording
+from .scenario import BuiltScenario, Scenario
+
+__all__ = ["simulate", "noise_sigma", "measured_snr_db"]
+
+
+def noise_sigma(x: np.ndarray, snr_db: float) -> np.ndarray:
+    """Per-channel noise std for a signal ``x`` (N, 3) at ``snr_db``: sqrt(mean(x^2) / 10^(SNR/10))."""
+    return np.sqrt(np.mean(np.asarray(x) ** 2, axis=0) / 10.0 ** (snr_db / 10.0))
+
+
+def measured_snr_db(clean: np.ndarray, noisy: np.ndarray) -> np.ndarray:
+    """SNR per channel [dB] = 10 log10(mean(clean^2) / mean((noisy - clean)^2))."""
+    p_s = np.mean(clean**2, axis=0)
+    p_n = np.mean((noisy - clean) ** 2, axis=0)
+    with np.errstate(divide="ignore"):
+        return 10 * np.log10(p_s / p_n)
+
+
+class _Buffers:
+    def __init__(self, n):
+        self.q_true = np.empty((n, 3))
+        self.dq_true = np.empty((n, 3))
+        self.q_meas = np.empty((n, 3))
+        self.dq_meas = np.empty((n, 3))
+        self.tau_a = np.empty((n, 3))
+        self.tau_int = np.empty((n, 3))
+        self.qd = np.empty((n, 3))
+        self.dqd = np.empty((n, 3))
+        self.ddqd = np.empty((n, 3))
+        self.ddq_true = np.empty((n, 3))
+
+
+def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_000) -> _Buffers:
+    n = b.n_samples
+    out = _Buffers(n)
+    chi_p = base_parameters(b.true_params)
+    chi_c = base_parameters(b.nominal_params)
+    fv_p = np.ascontiguousarray(b.true_params.viscous_friction)
+    fv_c = np.ascontiguousarray(b.nominal_params.viscous_friction)
+    sat = np.ascontiguousarray(b.true_params.saturation)
+    ctrl = CONTROL_CTC if b.scenario.controller.kind == "computed_torque" else CONTROL_NONE
+    q0, dq0, _ = b.trajectory.evaluate([0.0])
+    state = np.zeros(STATE_SIZE)
+    state[:3] = q0[0]  # the robot starts at rest at q_d(0)
+    ones = np.ones(3)
+    quant = np.full(3, b.quantisation)
+    vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
+    tr = b.trajectory
+    for k0 in range(0, n, chunk):
+        k1 = min(n, k0 + chunk)
+        closed_loop_kernel(
+            k0, k1, b.dt, b.scenario.plant.substeps,
+            tr.offset, tr.amplitude, tr.omega, tr.phase, b.interaction.segments,
+            chi_p, fv_p, chi_c, fv_c, sat, b.kp * ones, b.kd * ones, b.ki * ones, ctrl,
+            noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
+            state,
+            out.q_true, out.dq_true, out.q_meas, out.dq_meas, out.tau_a, out.tau_int,
+            out.qd, out.dqd, out.ddqd, out.ddq_true,
+        )
+        if progress is not None:
+            progress(k1, n)
+    return out
+
+
+def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int], None] | None = None,
+             check_rom: bool | None = None) -> Recording:
+    """Simulate ``scenario``; the same seed gives the same numbers.
+
+    Parameters
+    ----------
+    scenario : Scenario or BuiltScenario
+    progress : callable(done, total), optional
+        Called after each chunk of samples (for progress bars).
+    check_rom : bool, optional
+        Reject a desired trajectory that leaves the scenario's ROM (default:
+        ``scenario.rom.enforce``).
+    """
+    b = scenario.build() if isinstance(scenario, Scenario) else scenario
+    sc = b.scenario
+    n = b.n_samples
+    t = np.arange(n) * b.dt
+    if check_rom is None:
+        check_rom = sc.rom.enforce
+    if check_rom:
+        qd, _, _ = b.trajectory.evaluate(t)
+        b.rom.check(qd, b.backrest, t)
+
+    rng = np.random.default_rng(sc.seed)
+    snr = sc.sensors.snr_db
+    channels = set(sc.sensors.noisy_channels) if snr is not None else set()
+    zeros3 = np.zeros(3)
+    noise_q = rng.standard_normal((n, 3)) if "q" in channels else np.zeros((1, 3))
+    noise_dq = rng.standard_normal((n, 3)) if "dq" in channels else np.zeros((1, 3))
+    noise_tau = rng.standard_normal((n, 3)) if "tau_a" in channels else None
+    sig_q = zeros3.copy()
+    sig_dq = zeros3.copy()
+    if "q" in channels or "dq" in channels:
+        # noise-free pass: the signal power that awgn(..., 'measured') would use
+        clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None)
+        if "q" in channels:
+            sig_q = noise_sigma(clean.q_true, snr)
+        if "dq" in channels:
+            sig_dq = noise_sigma(clean.dq_true, snr)
+    nq = noise_q if noise_q.shape[0] == n else np.zeros((n, 3))
+    ndq = noise_dq if noise_dq.shape[0] == n else np.zeros((n, 3))
+    out = _run(b, nq, ndq, sig_q, sig_dq, progress)
+    tau_meas = out.tau_a.copy()
+    sig_tau = zeros3.copy()
+    if noise_tau is not None:
+        sig_tau = noise_sigma(out.tau_a, snr)
+        tau_meas += sig_tau * noise_tau
+
+    meta = {
+        "llrr_version": __version__,
+        "source": "simulation",
+        "scenario": sc.model_dump(mode="json"),
+        "seed": sc.seed,
+        "sample_period_s": b.dt,
+        "backrest_rad": b.backrest,
+        "subject": {"height_m": sc.subject.height_m, "mass_kg": sc.subject.mass_kg, "model": sc.subject.model},
+        "true_parameters": b.true_params.to_dict(),
+        "nominal_parameters": b.nominal_params.to_dict(),
+        "chi_true": base_parameters(b.true_params).tolist(),
+        "chi_nominal": base_parameters(b.nominal_params).tolist(),
+        "noise_sigma": {"q": sig_q.tolist(), "dq": sig_dq.tolist(), "tau_a": sig_tau.tolist()},
+    }
+    return Recording(
+        time=t,
+        q=out.q_meas,
+        dq=out.dq_meas,
+        tau_a=tau_meas,
+        q_true=out.q_true,
+        dq_true=out.dq_true,
+        tau_int=out.tau_int,
+        tau_a_true=out.tau_a,
+        q_d=out.qd,
+        dq_d=out.dqd,
+        ddq_d=out.ddqd,
+        ddq_true=out.ddq_true,
+        metadata=meta,
+    )

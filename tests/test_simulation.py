@@ -1,0 +1,187 @@
+import numpy as np
+import pytest
+
+import llrr
+from llrr.simulation import (
+    Scenario, ScenarioError, TorqueProfile, TrajectoryError, load_scenario, measured_snr_db, simulate, squat,
+)
+from llrr.simulation.trajectories import RangeOfMotion, eq28
+
+
+@pytest.fixture(scope="module")
+def squat_run():
+    # 2 repetitions are enough for the checks and keep the test short
+    sc = load_scenario("squat").model_copy(update={"duration_s": 24.0})
+    return simulate(sc)
+
+
+@pytest.fixture(scope="module")
+def press_run():
+    return simulate(load_scenario("leg_press"))
+
+
+@pytest.mark.parametrize("fixture", ["squat_run", "press_run"])
+def test_tracking_within_a_few_degrees_and_within_saturation(fixture, request):
+    r = request.getfixturevalue(fixture)
+    err = np.degrees(np.abs(r.q_true - r.q_d))
+    assert err.max() < 5.0
+    sat = np.array(r.metadata["true_parameters"]["saturation"])
+    assert np.all(np.abs(r.tau_a_true) <= sat + 1e-9)
+
+
+@pytest.mark.parametrize("fixture", ["squat_run", "press_run"])
+def test_measured_snr_matches_request(fixture, request):
+    r = request.getfixturevalue(fixture)
+    np.testing.assert_allclose(measured_snr_db(r.q_true, r.q), 40.0, atol=0.5)
+    # velocity channels of the joints that are commanded to move (hip, knee); the
+    # ankle is held still, its velocity "signal" is closed-loop jitter that the
+    # noise itself excites, so its SNR is referenced to the noise-free pass (errata E12)
+    np.testing.assert_allclose(measured_snr_db(r.dq_true, r.dq)[:2], 40.0, atol=0.5)
+
+
+def test_torque_sensor_noise_channel():
+    sc = load_scenario("leg_press").model_copy(update={"sensors": load_scenario("leg_press").sensors.model_copy(update={"noisy_channels": ["tau_a"], "snr_db": 30.0})})
+    r = simulate(sc)
+    np.testing.assert_array_equal(r.q, r.q_true)
+    np.testing.assert_allclose(measured_snr_db(r.tau_a_true, r.tau_a), 30.0, atol=0.5)
+
+
+def test_plant_obeys_the_independent_model(press_run):
+    """Finite differences of the recorded true states satisfy tau_a + tau_int - Fv dq = M ddq + C + G."""
+    r = press_run
+    p = llrr.Parameters.table2()
+    chi = llrr.base_parameters(p)
+    dt = r.sample_period
+    ddq_fd = (r.dq_true[1:] - r.dq_true[:-1]) / dt  # mean acceleration over each step
+    qm = 0.5 * (r.q_true[1:] + r.q_true[:-1])
+    dqm = 0.5 * (r.dq_true[1:] + r.dq_true[:-1])
+    lhs = r.tau_a_true[:-1] + r.tau_int[:-1] - p.viscous_friction * dqm
+    rhs = np.einsum("nij,nj->ni", llrr.inertia_matrix(chi, qm), ddq_fd) + llrr.coriolis(chi, qm, dqm) + llrr.gravity(chi, qm)
+    # tau_a and tau_int are held over each sample, so the midpoint rule is O(dt^2)
+    resid = np.abs(lhs - rhs)
+    assert resid.max() < 0.05  # N m, against actuator torques of ~100-300 N m
+
+
+def test_integration_error_is_negligible():
+    base = load_scenario("leg_press").with_overrides(snr_db=None)
+    coarse = simulate(base)
+    fine = simulate(base.model_copy(update={"plant": base.plant.model_copy(update={"substeps": 20})}))
+    # RK4 at Ts = 1 ms: sub-micro-radian error, and 1e-3 N m in torque against
+    # estimation errors of ~1 N m (Tables 3, 4)
+    assert np.abs(coarse.q_true - fine.q_true).max() < 1e-6
+    assert np.abs(coarse.tau_a - fine.tau_a).max() < 1e-3
+
+
+def test_frictionless_unforced_run_conserves_energy():
+    sc = Scenario.from_dict({
+        "name": "pendulum", "trajectory": {"kind": "sum_of_sines", "offset_deg": [10, -20, 80], "amplitude_deg": [[0], [0], [0]], "frequency": [[0], [0], [0]]},
+        "duration_s": 3.0, "controller": {"kind": "none"}, "sensors": {"snr_db": None},
+        "plant": {"viscous_friction": [0, 0, 0], "substeps": 4}, "rom": {"enforce": False},
+    })
+    r = simulate(sc)
+    chi = llrr.base_parameters(llrr.Parameters.table2())
+    E = llrr.kinetic_energy(chi, r.q_true, r.dq_true) + llrr.potential_energy(chi, r.q_true)
+    assert np.ptp(r.q_true[:, 0]) > 0.5  # it falls and swings
+    assert np.abs(E - E[0]).max() < 1e-6 * np.abs(E).max()
+
+
+def test_same_seed_same_recording_other_seed_other_noise():
+    sc = load_scenario("leg_press")
+    a, b = simulate(sc), simulate(sc)
+    c = simulate(sc.with_overrides(seed=7))
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.tau_a, b.tau_a)
+    assert not np.array_equal(a.q, c.q)
+
+
+def test_squat_trajectory_shape():
+    tr = squat()
+    assert tr.duration == 240.0
+    t = np.linspace(0, 240, 24001)
+    q, dq, ddq = tr.evaluate(t)
+    np.testing.assert_allclose(np.degrees(q[0]), [-90, 0, 90], atol=1e-12)
+    np.testing.assert_allclose(dq[0], 0, atol=1e-12)
+    np.testing.assert_allclose(ddq[0], 0, atol=1e-12)  # starts at rest, no acceleration jump
+    np.testing.assert_allclose(np.degrees(q.max(axis=0)[0]), 0, atol=1e-6)
+    np.testing.assert_allclose(np.degrees(q.min(axis=0)[1]), -90, atol=1e-6)
+    # 20 repetitions: 20 maxima of the hip angle
+    peaks = np.sum((q[1:-1, 0] > q[:-2, 0]) & (q[1:-1, 0] >= q[2:, 0]))
+    assert peaks == 20
+
+
+def test_trajectory_derivatives_are_consistent():
+    tr = eq28()
+    t = np.linspace(0, 30, 30001)
+    q, dq, ddq = tr.evaluate(t)
+    np.testing.assert_allclose(np.gradient(q, t, axis=0)[1:-1], dq[1:-1], atol=1e-5)
+    np.testing.assert_allclose(np.gradient(dq, t, axis=0)[1:-1], ddq[1:-1], atol=1e-4)
+
+
+def test_trajectory_outside_rom_is_rejected():
+    sc = load_scenario("squat").model_copy(update={"duration_s": 12.0})
+    bad = sc.model_copy(update={"trajectory": sc.trajectory.model_copy(update={"knee_deg": 150.0})})
+    with pytest.raises(TrajectoryError, match=r"knee flexion reaches 150.0 deg at t = 6.000 s \(first outside at t = 5.1\d\d s\): it leaves the range of motion \[0.0, 135.0\] deg"):
+        simulate(bad)
+    # configurable: a wider knee limit accepts it
+    wide = bad.model_copy(update={"rom": bad.rom.model_copy(update={"knee_flexion_deg": (0.0, 155.0)})})
+    simulate(wide.with_overrides(snr_db=None))
+
+
+def test_eq28_in_hz_leaves_normal_rom():
+    t = np.arange(0, 30, 0.001)
+    q, _, _ = eq28("hz").evaluate(t)
+    with pytest.raises(TrajectoryError):
+        RangeOfMotion.normal().check(q, np.radians(90), t)
+
+
+def test_interaction_profiles():
+    p = TorqueProfile.from_segments([
+        {"joint": "hip", "kind": "constant", "t_start": 5, "value": 9.8},
+        {"joint": "knee", "kind": "ramp", "t_start": 0, "t_end": 10, "value": 0, "value_end": 10},
+        {"joint": "ankle", "kind": "sinusoid", "t_start": 1, "t_end": 3, "value": 2, "frequency_hz": 0.25},
+    ])
+    tau = p.evaluate([0.0, 4.999, 5.0, 2.0, 12.0])
+    np.testing.assert_allclose(tau[:, 0], [0, 0, 9.8, 0, 9.8])
+    np.testing.assert_allclose(tau[:, 1], [0, 4.999, 5.0, 2.0, 0])
+    np.testing.assert_allclose(tau[3, 2], 2 * np.sin(2 * np.pi * 0.25 * 1.0))
+
+
+@pytest.mark.parametrize("patch,match", [
+    ({"sensors": {"snr_db": 500}}, r"sensors.snr_db = 500: Input should be less than or equal to 200"),
+    ({"trajectory": {"kind": "squat", "repetitions": 30}}, r"trajectory.repetitions = 30: Input should be less than or equal to 25"),
+    ({"sample_period_s": -1}, r"sample_period_s = -1: Input should be greater than"),
+    ({"colour": "red"}, r"colour = 'red': Extra inputs are not permitted"),
+    ({"interaction": [{"joint": "elbow"}]}, r"interaction.0.joint = 'elbow'"),
+    ({"rom": {"knee_flexion_deg": [90, 10]}}, r"rom.knee_flexion_deg .*lower limit 90.0 must be below upper limit 10.0"),
+])
+def test_scenario_validation_errors_name_field_value_and_range(patch, match):
+    base = load_scenario("squat").model_dump(mode="json")
+    for k, v in patch.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            base[k] = {**base[k], **v}
+        else:
+            base[k] = v
+    with pytest.raises(ScenarioError, match=match):
+        Scenario.from_dict(base)
+
+
+def test_toml_roundtrip_and_bad_file(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('name = "x"\n[trajectory]\nkind = "squat"\nrepetitions = 0\n')
+    with pytest.raises(ScenarioError, match=r"s.toml: invalid configuration\n  trajectory.repetitions = 0"):
+        Scenario.from_toml(p)
+    p.write_text("not toml [")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        Scenario.from_toml(p)
+
+
+def test_recording_save_columns(tmp_path, press_run):
+    import pandas as pd
+
+    for suffix in (".csv", ".parquet"):
+        path = press_run.save(tmp_path / f"r{suffix}")
+        df = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+        assert list(df.columns[:10]) == ["time", "q1", "q2", "q3", "dq1", "dq2", "dq3", "tau_a1", "tau_a2", "tau_a3"]
+        assert {"q1_true", "dq3_true", "tau_int1", "tau_int3"} <= set(df.columns)
+        np.testing.assert_array_equal(df["q2"].to_numpy(), press_run.q[:, 1])
+        assert (tmp_path / f"r{suffix}.json").exists()
