@@ -1,0 +1,481 @@
+"""The four interaction-torque estimators and the online calibrator.
+
+Each estimator is an object with state; it is used either
+
+* streaming, ``est.step(q, dq, tau_a)`` once per sample (a 1 kHz loop), or
+* batch, ``est.run(recording)`` over a whole log (fresh state; the streaming
+  state is left untouched).
+
+Both paths call the same compiled step kernel, so they agree exactly.
+
+==========  ============================================================  =========
+method      estimate                                                      equations
+==========  ============================================================  =========
+ID          M(chi0) ddq + C + G + F_v dq - tau_a, ddq by differentiation  2
+NDO         disturbance observer with L = Y M^-1, p = Y dq, Y = X^-1      6-8
+IID         calibrate chi_hat (Riani), then ID with chi_hat              20-21
+INDO        calibrate chi_hat (Riani), then NDO with chi_hat             22-23
+==========  ============================================================  =========
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kernels import (
+    ACC_SIZE, CAL_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
+)
+from .results import CalibrationResult, EstimateResult
+
+__all__ = [
+    "InverseDynamicsEstimator",
+    "DisturbanceObserver",
+    "OnlineCalibrator",
+    "TwoPhaseEstimator",
+    "IID",
+    "INDO",
+    "PAPER_X",
+    "PAPER_ALPHA",
+    "PAPER_K0",
+    "make_estimator",
+]
+
+#: NDO design of Section 6.4 (errata E9): X = 0.0028 I, so Y = X^-1 ~ 357 I.
+PAPER_X = 0.0028
+#: calibration design of Section 6.3: alpha = 1, K0 = 0.0212 I9.
+PAPER_ALPHA = 1.0
+PAPER_K0 = 0.0212
+
+
+def _vec(name, v, n=3):
+    a = np.ascontiguousarray(v, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be finite, got {a}")
+    return a
+
+
+def butterworth2(cutoff_hz, dt, name="cutoff_hz") -> np.ndarray:
+    """Biquad coefficients [b0, b1, b2, a1, a2] of a 2nd-order Butterworth low-pass.
+
+    ``None`` gives the identity filter (raw signal).  Designed with
+    :func:`scipy.signal.butter` (bilinear transform with pre-warping).
+    """
+    if cutoff_hz is None:
+        return RAW.copy()
+    nyq = 0.5 / dt
+    if not 0 < cutoff_hz < nyq:
+        raise ValueError(f"{name} = {cutoff_hz}: must be in (0, {nyq:g}) Hz, or None for no filter")
+    from scipy.signal import butter
+
+    b, a = butter(2, cutoff_hz, fs=1.0 / dt)
+    return np.array([b[0], b[1], b[2], a[1], a[2]])
+
+
+def _signals(recording):
+    q = np.ascontiguousarray(recording.q, dtype=float)
+    dq = recording.dq
+    if dq is None:
+        raise ValueError("recording has no joint velocity dq; differentiate q when loading it (llrr.io.load_recording)")
+    return q, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(recording.tau_a, dtype=float)
+
+
+def _check_dt(recording, dt):
+    rec_dt = recording.sample_period
+    if np.isfinite(rec_dt) and abs(rec_dt - dt) > 1e-6 * dt:
+        raise ValueError(f"recording sample period {rec_dt} s differs from the estimator's {dt} s")
+
+
+class InverseDynamicsEstimator:
+    r"""Saadatzi's inverse-dynamics estimator (eq. 2, consistent form, errata E6).
+
+    .. math:: \hat\tau_{int} = \hat M(\chi, q)\ddot q + \hat C(\chi, q, \dot q) + \hat G(\chi, q) + F_v\dot q - \tau_a
+
+    with :math:`\ddot q` the backward difference of the measured :math:`\dot q`
+    (raw, as in the paper; ``accel_cutoff_hz`` adds a 2nd-order Butterworth low-pass).
+
+    Parameters
+    ----------
+    chi : (9,) base parameters of the model used (nominal for ID, calibrated for IID)
+    viscous_friction : (3,) [N m s/rad]
+    sample_period : float [s]
+    accel_cutoff_hz : float or None
+    """
+
+    method = "ID"
+
+    def __init__(self, chi, viscous_friction, sample_period: float = 1e-3, accel_cutoff_hz: float | None = None):
+        self.chi = _vec("chi", chi, 9)
+        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        if not sample_period > 0:
+            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
+        self.sample_period = float(sample_period)
+        self.accel_cutoff_hz = accel_cutoff_hz
+        self._lp = butterworth2(accel_cutoff_hz, self.sample_period, "accel_cutoff_hz")
+        self._M = np.empty((3, 3))
+        self._h = np.empty(3)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all samples seen."""
+        self.acc_state = np.zeros(ACC_SIZE)
+        self.ddq = np.zeros(3)  # last acceleration used [rad/s^2]
+        self.estimate = np.zeros(3)  # last tau_int_hat [N m]
+
+    def step(self, q, dq, tau_a) -> np.ndarray:
+        """One sample; returns ``self.estimate`` (overwritten at the next step)."""
+        id_step(self.chi, self.viscous_friction, q, dq, tau_a, self.acc_state, self.sample_period, self._lp,
+                self._M, self._h, self.ddq, self.estimate)
+        return self.estimate
+
+    def run(self, recording) -> EstimateResult:
+        q, dq, tau = _signals(recording)
+        _check_dt(recording, self.sample_period)
+        n = q.shape[0]
+        out = np.empty((n, 3))
+        ddq = np.empty((n, 3))
+        id_batch(self.chi, self.viscous_friction, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
+        return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
+                              {"ddq": ddq})
+
+
+class DisturbanceObserver:
+    r"""Saadatzi's / Mohammadi's nonlinear disturbance observer (eqs. 6-8).
+
+    Observer gain :math:`L = Y\hat M^{-1}(q)` and :math:`p = Y\dot q` with
+    :math:`Y = X^{-1}` symmetric positive definite (from the LMI of eq. 25), so that
+    :math:`\dot{\hat\tau}_{int} = L(\tau_{int} - \hat\tau_{int})`: for a constant
+    disturbance and inertia the error decays with the rates of :math:`Y\hat M^{-1}`.
+    Discretised by backward Euler, stable at any gain (errata E10).
+
+    Parameters
+    ----------
+    chi : (9,) base parameters of the model used
+    viscous_friction : (3,) [N m s/rad]
+    Y : (3, 3) or float, default ``1 / 0.0028`` (paper's X = 0.0028 I)
+    sample_period : float [s]
+    """
+
+    method = "NDO"
+
+    def __init__(self, chi, viscous_friction, Y=1.0 / PAPER_X, sample_period: float = 1e-3):
+        self.chi = _vec("chi", chi, 9)
+        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        Y = np.asarray(Y, dtype=float)
+        Y = Y * np.eye(3) if Y.ndim == 0 else Y
+        if Y.shape != (3, 3) or not np.allclose(Y, Y.T) or np.linalg.eigvalsh(Y).min() <= 0:
+            raise ValueError("Y must be a positive scalar or a symmetric positive definite 3x3 matrix")
+        self.Y = np.ascontiguousarray(Y)
+        if not sample_period > 0:
+            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
+        self.sample_period = float(sample_period)
+        self._M = np.empty((3, 3))
+        self._h = np.empty(3)
+        self._r = np.empty(3)
+        self._w = np.empty(3)
+        self.reset()
+
+    def reset(self, z0=None) -> None:
+        """Observer state z = tau_int_hat - Y dq; ``z0`` defaults to 0."""
+        self.z = np.zeros(3) if z0 is None else _vec("z0", z0).copy()
+        self.estimate = np.zeros(3)
+
+    def step(self, q, dq, tau_a) -> np.ndarray:
+        ndo_step(self.chi, self.viscous_friction, self.Y, q, dq, tau_a, self.z, self.sample_period,
+                 self._M, self._h, self._r, self._w, self.estimate)
+        return self.estimate
+
+    def run(self, recording) -> EstimateResult:
+        q, dq, tau = _signals(recording)
+        _check_dt(recording, self.sample_period)
+        n = q.shape[0]
+        out = np.empty((n, 3))
+        ndo_batch(self.chi, self.viscous_friction, self.Y, q, dq, tau, np.zeros(3), self.sample_period, out)
+        return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
+                              {"Y": self.Y.copy()})
+
+
+class OnlineCalibrator:
+    r"""Riani's online parameter estimator (eq. 17, corrected), the calibration phase.
+
+    .. math::
+        \dot{\hat\Gamma} = W\hat\chi + \tfrac\alpha2(\Gamma - \hat\Gamma),\quad
+        \dot{\hat\chi} = KW^T(\Gamma - \hat\Gamma) + KW^T(\tau - W\hat\chi),\quad
+        \dot K = -2KW^TWK + \alpha K
+
+    with :math:`\Gamma = \int\tau\,dt`, :math:`\tau = \tau_a - F_v\dot q` (subject relaxed).
+    K is propagated in information form :math:`P = K^{-1}` (errata E8) with a floor
+    ``P >= 1/k_max`` so that K stays symmetric positive definite and bounded.
+
+    Parameters
+    ----------
+    chi0 : (9,) initial (nominal) base parameters, e.g. eq. 30
+    viscous_friction : (3,) [N m s/rad]
+    sample_period : float [s]
+    alpha : float, default 1 (Section 6.3)
+    K0 : float or (9, 9), default 0.0212 I (Section 6.3)
+    k_max : float, default 1e3; ``inf`` gives the paper's unbounded K
+    filter_hz : float or None, default 2
+        Cut-off of the 2nd-order Butterworth low-pass applied in parallel to W and
+        tau (errata E12b); ``None`` uses the raw differentiated acceleration.
+    pairing : {"midpoint", "backward"}
+        How a regression row is formed from the samples (errata E12c): the held
+        torque of sample k with the forward difference of dq over [t_k, t_k+1] at
+        the midpoint state (default, one sample of delay), or the paper-literal
+        backward difference at sample k.
+    history_every : int, samples between stored chi_hat (Fig. 4)
+    """
+
+    def __init__(self, chi0, viscous_friction, sample_period: float = 1e-3, alpha: float = PAPER_ALPHA,
+                 K0=PAPER_K0, k_max: float = 1e3, filter_hz: float | None = 2.0, pairing: str = "midpoint",
+                 history_every: int = 10):
+        self.chi0 = _vec("chi0", chi0, 9)
+        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        if not alpha > 0:
+            raise ValueError(f"alpha = {alpha}: must be > 0")
+        if not sample_period > 0:
+            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
+        if not k_max > 0:
+            raise ValueError(f"k_max = {k_max}: must be > 0 (inf for no bound)")
+        K0 = np.asarray(K0, dtype=float)
+        K0 = K0 * np.eye(9) if K0.ndim == 0 else K0
+        if K0.shape != (9, 9) or not np.allclose(K0, K0.T) or np.linalg.eigvalsh(K0).min() <= 0:
+            raise ValueError("K0 must be a positive scalar or a symmetric positive definite 9x9 matrix")
+        self.K0 = K0
+        self.alpha = float(alpha)
+        self.k_max = float(k_max)
+        self.sample_period = float(sample_period)
+        self.filter_hz = filter_hz
+        if pairing not in ("midpoint", "backward"):
+            raise ValueError(f"pairing = {pairing!r}: allowed 'midpoint' or 'backward'")
+        self.pairing = pairing
+        self._midpoint = pairing == "midpoint"
+        self.history_every = int(history_every)
+        self._lp = butterworth2(filter_hz, self.sample_period, "filter_hz")
+        self._decay = float(np.exp(-self.alpha * self.sample_period))
+        self._p_min = 0.0 if not np.isfinite(self.k_max) else 1.0 / self.k_max
+        self._W = np.empty((3, 9))
+        self._ddq = np.empty(3)
+        self._r = np.empty(12)
+        self._g = np.empty(3)
+        self._L = np.zeros((9, 9))
+        self._x = np.empty(9)
+        self.reset()
+
+    def settings(self) -> dict:
+        return {"alpha": self.alpha, "K0": self.K0.tolist(), "k_max": self.k_max, "sample_period_s": self.sample_period,
+                "filter_hz": self.filter_hz, "pairing": self.pairing}
+
+    def _initial_state(self) -> np.ndarray:
+        s = np.zeros(CAL_SIZE)
+        s[3:12] = self.chi0
+        s[12:] = np.linalg.inv(self.K0).ravel()
+        return s
+
+    def reset(self) -> None:
+        self.state = self._initial_state()
+        self.pair_state = np.zeros(PAIR_SIZE)
+        self.filter_state = np.zeros(60)
+        self.gram = np.zeros((9, 9))
+        self.n_samples = 0
+
+    def mark_discontinuity(self) -> None:
+        """The next sample does not follow the previous one (a gap, a new log).
+
+        Restarts the sample pairing and the regression filters; chi_hat, K and
+        Gamma~ are kept.
+        """
+        self.pair_state[:] = 0.0
+        self.filter_state[:] = 0.0
+
+    @property
+    def chi_hat(self) -> np.ndarray:
+        """Current estimate (a view into the state)."""
+        return self.state[3:12]
+
+    @property
+    def K(self) -> np.ndarray:
+        """Current gain K = P^-1 (computed on request)."""
+        return np.linalg.inv(self.state[12:].reshape(9, 9))
+
+    @property
+    def gamma_tilde(self) -> np.ndarray:
+        return self.state[:3]
+
+    def step(self, q, dq, tau_a) -> np.ndarray:
+        cal_step(self.state, self.viscous_friction, q, dq, tau_a, self.pair_state, self.sample_period, self._lp,
+                 self.filter_state, self.alpha, self._decay, self._p_min, self._midpoint, self._W, self._ddq, self._r, self._g, self._L, self._x,
+                 self.gram)
+        self.n_samples += 1
+        return self.chi_hat
+
+    def run(self, recording, chi_true=None, tolerance: float = 0.02) -> CalibrationResult:
+        """Calibrate on a whole recording (subject relaxed) and summarise."""
+        q, dq, tau = _signals(recording)
+        _check_dt(recording, self.sample_period)
+        n = q.shape[0]
+        state = self._initial_state()
+        gram = np.zeros((9, 9))
+        every = max(1, self.history_every)
+        hist = np.empty(((n + every - 1) // every, 9))
+        cal_batch(state, self.viscous_friction, q, dq, tau, np.zeros(PAIR_SIZE), self.sample_period, self._lp,
+                  np.zeros(60), self.alpha, self._decay, self._p_min, self._midpoint, gram, hist, every)
+        if chi_true is None and recording.metadata.get("chi_true") is not None:
+            chi_true = recording.metadata["chi_true"]
+        t_hist = np.asarray(recording.time)[::every][: hist.shape[0]]
+        return summarise_calibration(self, state[3:12].copy(), t_hist, hist, gram, chi_true, tolerance,
+                                     recording.metadata)
+
+
+def condition_number_from_gram(gram) -> float:
+    """kappa_2 of a stacked matrix A from its Gram matrix A^T A: sqrt(l_max / l_min)."""
+    ev = np.linalg.eigvalsh(np.asarray(gram))
+    if ev[0] <= 0:
+        return float("inf")
+    return float(np.sqrt(ev[-1] / ev[0]))
+
+
+def convergence_times(t, history, reference, tolerance):
+    """Per column: first time after which |h - ref| <= tol |ref| holds until the end (NaN if never)."""
+    out = np.full(history.shape[1], np.nan)
+    for i in range(history.shape[1]):
+        ok = np.abs(history[:, i] - reference[i]) <= tolerance * abs(reference[i])
+        if ok[-1]:
+            bad = np.flatnonzero(~ok)
+            out[i] = t[0] if bad.size == 0 else t[min(bad[-1] + 1, len(t) - 1)]
+    return out
+
+
+def summarise_calibration(cal: OnlineCalibrator, chi_hat, t_hist, hist, gram, chi_true, tolerance, metadata):
+    chi_true = None if chi_true is None else np.asarray(chi_true, dtype=float)
+    ref = chi_true if chi_true is not None else chi_hat
+    meta = {k: metadata[k] for k in ("subject", "true_parameters", "nominal_parameters", "seed", "llrr_version",
+                                     "robot", "source") if k in metadata}
+    return CalibrationResult(
+        chi_initial=cal.chi0.copy(),
+        chi_hat=chi_hat,
+        chi_true=chi_true,
+        time_history=t_hist,
+        chi_history=hist,
+        convergence_time_s=convergence_times(t_hist, hist, ref, tolerance),
+        condition_number=condition_number_from_gram(gram),
+        tolerance=tolerance,
+        settings=cal.settings(),
+        metadata=meta,
+    )
+
+
+class TwoPhaseEstimator:
+    """IID / INDO: calibrate chi_hat first (subject relaxed), then estimate with it.
+
+    Streaming: the first ``calibration_samples`` calls of :meth:`step` feed the
+    calibrator (the estimate is NaN and :attr:`valid` False); the estimator is
+    then built from chi_hat and every further call returns its estimate.
+
+    Batch: :meth:`run` with ``calibration`` a calibration recording (calibrated
+    here), a :class:`CalibrationResult` (one calibration per user, requirement
+    13) or ``None`` (the first ``calibration_samples`` of ``recording`` are the
+    calibration phase).
+    """
+
+    method = "two-phase"
+    estimator_class: type = InverseDynamicsEstimator
+
+    def __init__(self, chi0, viscous_friction, sample_period: float = 1e-3, calibration_duration: float = 30.0,
+                 calibrator_options: dict | None = None, estimator_options: dict | None = None):
+        self.chi0 = _vec("chi0", chi0, 9)
+        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        self.sample_period = float(sample_period)
+        self.calibration_samples = int(round(calibration_duration / sample_period))
+        self.calibrator_options = dict(calibrator_options or {})
+        self.estimator_options = dict(estimator_options or {})
+        self.calibrator = OnlineCalibrator(self.chi0, self.viscous_friction, self.sample_period, **self.calibrator_options)
+        self.reset()
+
+    def reset(self) -> None:
+        self.calibrator.reset()
+        self.estimator = None
+        self.n_samples = 0
+        self.valid = False
+        self.estimate = np.full(3, np.nan)
+
+    def _estimator_for(self, chi):
+        return self.estimator_class(chi, self.viscous_friction, sample_period=self.sample_period, **self.estimator_options)
+
+    @property
+    def phase(self) -> str:
+        return "calibration" if self.estimator is None else "estimation"
+
+    def step(self, q, dq, tau_a) -> np.ndarray:
+        if self.estimator is None:
+            self.calibrator.step(q, dq, tau_a)
+            self.n_samples += 1
+            if self.n_samples >= self.calibration_samples:
+                self.estimator = self._estimator_for(self.calibrator.chi_hat.copy())
+            return self.estimate
+        self.n_samples += 1
+        self.valid = True
+        self.estimate = self.estimator.step(q, dq, tau_a)
+        return self.estimate
+
+    def run(self, recording, calibration=None) -> EstimateResult:
+        from ..simulation.recording import Recording
+
+        if isinstance(calibration, CalibrationResult):
+            cal = calibration
+            rec = recording
+            offset = 0
+        elif isinstance(calibration, Recording):
+            cal = self.calibrator.run(calibration)
+            rec = recording
+            offset = 0
+        elif calibration is None:
+            offset = self.calibration_samples
+            if recording.n_samples <= offset:
+                raise ValueError(f"recording has {recording.n_samples} samples, fewer than the "
+                                 f"{offset} of the calibration phase")
+            cal = self.calibrator.run(recording.slice(0, offset))
+            rec = recording.slice(offset)
+        else:
+            raise TypeError("calibration must be a Recording, a CalibrationResult or None")
+        est = self._estimator_for(cal.chi_hat).run(rec)
+        if offset:
+            n = recording.n_samples
+            tau = np.full((n, 3), np.nan)
+            tau[offset:] = est.tau_int_hat
+            valid = np.zeros(n, bool)
+            valid[offset:] = True
+            return EstimateResult(self.method, np.asarray(recording.time), tau, valid, est.chi, est.internals, cal)
+        return EstimateResult(self.method, est.time, est.tau_int_hat, est.valid, est.chi, est.internals, cal)
+
+
+class IID(TwoPhaseEstimator):
+    """Identified inverse dynamics: calibration (eq. 20) then ID with chi_hat (eq. 21)."""
+
+    method = "IID"
+    estimator_class = InverseDynamicsEstimator
+
+
+class INDO(TwoPhaseEstimator):
+    """Identified NDO: calibration (eq. 22) then the NDO with chi_hat (eq. 23)."""
+
+    method = "INDO"
+    estimator_class = DisturbanceObserver
+
+
+def make_estimator(method: str, chi0, viscous_friction, sample_period=1e-3, *, Y=1.0 / PAPER_X,
+                   accel_cutoff_hz=None, calibrator_options=None, calibration_duration=30.0, chi=None):
+    """Build one of ID, NDO, IID, INDO by name (``chi`` overrides the model of ID/NDO)."""
+    m = method.upper()
+    model = chi0 if chi is None else chi
+    if m == "ID":
+        return InverseDynamicsEstimator(model, viscous_friction, sample_period, accel_cutoff_hz)
+    if m == "NDO":
+        return DisturbanceObserver(model, viscous_friction, Y, sample_period)
+    if m == "IID":
+        return IID(chi0, viscous_friction, sample_period, calibration_duration, calibrator_options,
+                   {"accel_cutoff_hz": accel_cutoff_hz})
+    if m == "INDO":
+        return INDO(chi0, viscous_friction, sample_period, calibration_duration, calibrator_options, {"Y": Y})
+    raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")
