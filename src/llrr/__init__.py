@@ -39,3 +39,7 @@ __all__ = [
     "potential_energy",
     "__version__",
 ]
+
+from .online import OnlineEstimator  # noqa: E402
+
+__all__.append("OnlineEstimator")

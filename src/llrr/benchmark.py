@@ -1,0 +1,89 @@
+"""Throughput measurements (``llrr benchmark``, ``benchmarks/run.py``).
+
+All figures are measured after compilation (a warm-up call first), best of
+``repeat`` runs, one thread.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import numpy as np
+
+from . import __version__
+from .dynamics import base_parameters
+from .estimators import OnlineCalibrator, make_estimator
+from .simulation import load_scenario, simulate
+
+__all__ = ["run_benchmark"]
+
+
+def _best(fn, repeat):
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return min(ts)
+
+
+def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
+    # closed loop: a 50 s squat-like session, noise-free (a single pass of the loop)
+    sc = load_scenario("squat").with_overrides(snr_db=None, duration=50.0)
+    n_cl = sc.build().n_samples
+    t_cl = _best(lambda: simulate(sc, check_rom=False), repeat)
+    noisy = load_scenario("squat").with_overrides(duration=50.0)
+    t_noisy = _best(lambda: simulate(noisy, check_rom=False), max(1, repeat // 2))
+
+    cal_rec = simulate(load_scenario("calibration"))
+    rec = simulate(load_scenario("squat"))
+    b = load_scenario("squat").build()
+    chi0 = base_parameters(b.nominal_params)
+    fv = b.true_params.viscous_friction
+    cal = OnlineCalibrator(chi0, fv).run(cal_rec)
+    est = {}
+    for m in ("ID", "NDO", "IID", "INDO"):
+        e = make_estimator(m, chi0, fv)
+        if m in ("IID", "INDO"):
+            # batch path including the calibration phase
+            t = _best(lambda: e.run(rec, calibration=cal_rec), repeat)
+            n = rec.n_samples + cal_rec.n_samples
+        else:
+            t = _best(lambda: e.run(rec), repeat)
+            n = rec.n_samples
+        # streaming step() from Python, in the estimation phase
+        s = make_estimator(m, chi0, fv, calibration_duration=1e-3) if m in ("IID", "INDO") else make_estimator(m, chi0, fv)
+        q, dq, tau = rec.q, rec.dq, rec.tau_a
+        s.step(q[0], dq[0], tau[0])
+        s.step(q[1], dq[1], tau[1])
+        k = min(step_samples, rec.n_samples)
+        t0 = time.perf_counter()
+        for i in range(k):
+            s.step(q[i], dq[i], tau[i])
+        step_us = (time.perf_counter() - t0) / k * 1e6
+        est[m] = {"batch_samples_per_s": n / t, "step_us": step_us}
+    # the online (validated, allocation-free) estimator of llrr.online
+    from .online import OnlineEstimator
+
+    online = {}
+    for m in ("ID", "NDO"):
+        o = OnlineEstimator.from_model(chi0, fv, method=m)
+        t = rec.time
+        o.step(t[0], q[0], tau[0], dq[0])
+        k = min(step_samples, rec.n_samples)
+        t0 = time.perf_counter()
+        for i in range(k):
+            o.step(t[i], q[i], tau[i], dq[i])
+        online[m] = {"step_us": (time.perf_counter() - t0) / k * 1e6}
+    return {
+        "llrr_version": __version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "closed_loop_samples_per_s": n_cl / t_cl,
+        "closed_loop_50s_session_ms": 1e3 * t_cl,
+        "simulate_40dB_50s_session_ms": 1e3 * t_noisy,
+        "estimators": est,
+        "online_estimator": online,
+    }

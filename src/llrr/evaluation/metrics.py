@@ -1,0 +1,160 @@
+r"""Accuracy metrics of an interaction-torque estimate (docs/metrics.md).
+
+Per joint, with the error :math:`e = \hat\tau_{int} - \tau_{int}` over the N
+evaluated samples and the normaliser :math:`\bar\tau = \frac1N\sum|\tau_{int}|`:
+
+* MAE  = mean |e|                                  [N m]
+* RMSE = sqrt(mean e^2)                            [N m]
+* MAPE = 100 MAE / tau_bar                         [%]   (None where tau_bar = 0)
+* RMSPE = 100 RMSE / tau_bar                       [%]   (None where tau_bar = 0)
+* R2 = squared Pearson correlation of estimate and truth (None where either is constant)
+
+Percentages are normalised by the mean absolute torque of the run, not sample by
+sample: the subject is relaxed (tau_int = 0) for part of every exercise and at the
+ankle throughout, where a per-sample ratio is undefined.  This is the
+normalisation that reproduces the ratios of Tables 3 and 4 (errata E15).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["JointMetrics", "compute_metrics", "METRIC_NAMES", "step_response"]
+
+METRIC_NAMES = ("MAE", "MAPE", "RMSE", "RMSPE", "R2")
+
+
+def _none_if_nan(v):
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
+@dataclass(frozen=True)
+class JointMetrics:
+    """The five metrics per joint (hip, knee, ankle); ``None`` where undefined."""
+
+    MAE: tuple
+    MAPE: tuple
+    RMSE: tuple
+    RMSPE: tuple
+    R2: tuple
+    n_samples: int
+
+    def to_dict(self) -> dict:
+        return {k: list(getattr(self, k)) for k in METRIC_NAMES}
+
+    def to_pandas(self):
+        import pandas as pd
+
+        return pd.DataFrame({k: list(getattr(self, k)) for k in METRIC_NAMES}, index=["hip", "knee", "ankle"])
+
+
+def compute_metrics(tau_hat, tau, valid=None, zero_tol: float = 1e-12) -> JointMetrics:
+    """Metrics of ``tau_hat`` against ``tau`` (both (N, 3) [N m]) over the ``valid`` samples."""
+    tau_hat = np.asarray(tau_hat, dtype=float)
+    tau = np.asarray(tau, dtype=float)
+    if tau_hat.shape != tau.shape or tau.ndim != 2 or tau.shape[1] != 3:
+        raise ValueError(f"tau_hat {tau_hat.shape} and tau {tau.shape} must both be (N, 3)")
+    if valid is not None:
+        valid = np.asarray(valid, dtype=bool)
+        tau_hat, tau = tau_hat[valid], tau[valid]
+    if tau.shape[0] == 0:
+        raise ValueError("no valid samples to evaluate")
+    if not np.all(np.isfinite(tau_hat)):
+        raise ValueError("tau_hat has NaN or infinite values in the evaluated samples")
+    e = tau_hat - tau
+    mae = np.abs(e).mean(axis=0)
+    rmse = np.sqrt((e**2).mean(axis=0))
+    norm = np.abs(tau).mean(axis=0)
+    out = {"MAE": [], "MAPE": [], "RMSE": [], "RMSPE": [], "R2": []}
+    for j in range(3):
+        out["MAE"].append(float(mae[j]))
+        out["RMSE"].append(float(rmse[j]))
+        if norm[j] > zero_tol:
+            out["MAPE"].append(float(100 * mae[j] / norm[j]))
+            out["RMSPE"].append(float(100 * rmse[j] / norm[j]))
+        else:
+            out["MAPE"].append(None)
+            out["RMSPE"].append(None)
+        if np.std(tau[:, j]) > zero_tol and np.std(tau_hat[:, j]) > zero_tol:
+            r = np.corrcoef(tau_hat[:, j], tau[:, j])[0, 1]
+            out["R2"].append(_none_if_nan(r * r))
+        else:
+            out["R2"].append(None)
+    return JointMetrics(**{k: tuple(v) for k, v in out.items()}, n_samples=int(tau.shape[0]))
+
+
+@dataclass(frozen=True)
+class StepResponse:
+    """Dynamic response of an estimate to a step of the true torque (requirements 2, 7, 8)."""
+
+    delay_s: float  # lag that best aligns the estimate with the true torque
+    settling_time_s: float  # from the step until the estimate stays within the band (inf if never)
+    overshoot_pct: float  # 100 (peak - final) / step, >= 0
+
+    def to_dict(self) -> dict:
+        return {"delay_s": self.delay_s, "settling_time_s": self.settling_time_s, "overshoot_pct": self.overshoot_pct}
+
+
+def _smooth(y, w):
+    if w <= 0:
+        return y
+    kernel = np.ones(2 * w + 1) / (2 * w + 1)
+    return np.convolve(np.pad(y, w, mode="edge"), kernel, mode="valid")
+
+
+def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_lag_s: float = 0.5,
+                  band: float = 0.05, smooth_s: float = 0.05) -> StepResponse:
+    r"""Lag, settling time and overshoot of ``estimate`` around a true step at ``t_step``.
+
+    These quantify the *dynamics* of the estimate; its bias is judged by the
+    accuracy requirements.
+
+    * delay: the shift :math:`\ell \in [0, \text{max\_lag}]` maximising the correlation of
+      ``estimate(t + l)`` with ``truth(t)`` over ``[t_step - 1 s, t_step + window]``
+      (offset and gain free).
+    * settling time and overshoot use the estimate smoothed by a centred (zero
+      phase, so no added delay) moving average of ``2 smooth_s`` width, and its
+      own levels: ``y0`` = mean over the 1 s before the step, ``y1`` = mean over the
+      last 0.5 s of the window.  Settling: from the step until it stays within
+      ``y1 +- band |y1 - y0|`` to the end of the window (``inf`` if it is outside
+      at the end).  Overshoot: ``100 max(0, peak beyond y1) / |y1 - y0|``.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(estimate, dtype=float)
+    x = np.asarray(truth, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    i0 = int(np.searchsorted(t, t_step - 1.0))
+    i_s = int(np.searchsorted(t, t_step))
+    i1 = int(np.searchsorted(t, t_step + window_s))
+    if i_s - i0 < 10 or i1 - i_s < 10:
+        raise ValueError("step_response needs at least 1 s before and some samples after the step")
+    max_lag = int(round(max_lag_s / dt))
+    xs = x[i0:i1] - x[i0:i1].mean()
+    best, lag = -np.inf, 0
+    for L in range(0, max_lag + 1):
+        if i1 + L > len(y):
+            break
+        ys = y[i0 + L:i1 + L]
+        ys = ys - ys.mean()
+        den = np.sqrt((ys * ys).sum() * (xs * xs).sum())
+        c = (ys * xs).sum() / den if den > 0 else -np.inf
+        if c > best:
+            best, lag = c, L
+    ys = _smooth(y, max(0, int(round(smooth_s / dt))))
+    y0 = float(ys[i0:i_s].mean())
+    y1 = float(ys[max(i_s, i1 - int(round(0.5 / dt))):i1].mean())
+    delta = y1 - y0
+    if delta == 0:
+        return StepResponse(lag * dt, float("inf"), float("inf"))
+    win = ys[i_s:i1]
+    outside = np.flatnonzero(np.abs(win - y1) > band * abs(delta))
+    if outside.size == 0:
+        settling = 0.0
+    elif outside[-1] == win.size - 1:
+        settling = float("inf")
+    else:
+        settling = float((outside[-1] + 1) * dt)
+    peak = float(np.max(np.sign(delta) * (win - y1)))
+    return StepResponse(lag * dt, settling, float(100 * max(0.0, peak) / abs(delta)))

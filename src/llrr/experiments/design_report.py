@@ -1,0 +1,51 @@
+"""What ``llrr design`` prints: LMI gains with certificates and the GA excitation trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..design import (
+    ExcitationProblem, InfeasibleLMIError, calibration_lmi, inertia_norm_bound, mdot_norm_bound, observer_lmi,
+    optimise_excitation,
+)
+from ..dynamics import base_parameters
+from ..estimators import PAPER_ALPHA, PAPER_K0, PAPER_X
+from ..parameters import Parameters
+from ..simulation import load_scenario
+from ..simulation.trajectories import RangeOfMotion
+
+__all__ = ["run_design"]
+
+
+def run_design(seed: int = 0, n_gen: int = 30, pop_size: int = 60, uncertainty: float = 0.2,
+               dq_max=(2.0, 2.0, 2.0)) -> dict:
+    """LMI designs (eqs. 19/26 and 25/33) and the excitation trajectory (eq. 27)."""
+    chi0 = base_parameters(Parameters.table2().with_bsip_uncertainty(uncertainty))
+    rom = RangeOfMotion.normal().limits()
+    zeta = mdot_norm_bound(chi0, rom, dq_max)
+    paper_cal = calibration_lmi(PAPER_ALPHA, PAPER_K0, gamma=15.691)
+    best_cal = calibration_lmi(PAPER_ALPHA, PAPER_K0)
+    ndo = observer_lmi(zeta, Y=1.0 / PAPER_X)
+    try:
+        observer_lmi(30.0, Y=PAPER_X)
+        printed = "feasible"
+    except InfeasibleLMIError as exc:
+        printed = f"infeasible: {exc}"
+    paper_gamma = observer_lmi(zeta, Y=1.0 / PAPER_X, Gamma=0.9542e-3)
+    normal = optimise_excitation(ExcitationProblem(), seed=seed, n_gen=n_gen, pop_size=pop_size)
+    env = ExcitationProblem(rom=load_scenario("calibration").range_of_motion(), max_frequency_hz=0.2316)
+    envelope = optimise_excitation(env, seed=seed, n_gen=n_gen, pop_size=pop_size)
+    return {
+        "model": "Table 2 with +%.0f %% BSIPs (eq. 30)" % (100 * uncertainty),
+        "zeta": {"value": zeta, "definition": "max ||dM/dt||_2 over the normal ROM and |dq_i| <= dq_max",
+                 "dq_max_rad_s": list(dq_max), "eq32_norm_M_max": inertia_norm_bound(chi0, rom)},
+        "calibration_lmi": {"paper": paper_cal.to_dict(), "max_margin": best_cal.to_dict(),
+                            "gamma_range": [0.0, 2 * PAPER_ALPHA / PAPER_K0]},
+        "observer_lmi": {"paper_X": ndo.to_dict(), "paper_Gamma_check": paper_gamma.to_dict(),
+                         "printed_Y_0.0028": printed},
+        "excitation": {
+            "normal_rom_0.2Hz": normal.to_dict(),
+            "eq28_envelope": envelope.to_dict(),
+            "note": "kappa_eq28 'hz' violates the 0.2 Hz cap and the normal ROM; 'rad_s' meets the cap",
+        },
+    }

@@ -1,0 +1,170 @@
+"""``llrr reproduce`` outputs: results.json, tables, figures and a self-contained HTML report."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..evaluation.requirements import REQUIREMENTS
+from ..simulation.recording import _json_default, atomic_write
+from .figures import save_all_figures
+from .study import METHODS, StudyResult
+from .tables import table3, table4, table5, to_markdown
+
+__all__ = ["write_outputs", "render_html"]
+
+
+def _write_text(path: Path, text: str):
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def write_outputs(result: StudyResult, out_dir) -> dict:
+    """Write everything ``llrr reproduce`` promises into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    (out / "tables").mkdir(parents=True, exist_ok=True)
+    paths = {}
+    d = result.to_dict()
+    paths["results"] = out / "results.json"
+    _write_text(paths["results"], json.dumps(d, indent=1, default=_json_default))
+    tables = {"table3": table3(result), "table4": table4(result), "table5": table5(result)}
+    for name, df in tables.items():
+        _write_text(out / "tables" / f"{name}.csv", df.to_csv(index=False))
+        header = f"<!-- llrr {__version__}, seed {result.config.seed} -->\n"
+        _write_text(out / "tables" / f"{name}.md", header + to_markdown(df))
+        paths[name] = out / "tables" / f"{name}.csv"
+    paths.update(save_all_figures(result, out / "figures"))
+    paths["report"] = out / "report.html"
+    _write_text(paths["report"], render_html(result, tables, paths))
+    return paths
+
+
+def _img(path: Path) -> str:
+    data = base64.b64encode(Path(path).read_bytes()).decode()
+    return f'<img src="data:image/png;base64,{data}" alt="{html.escape(Path(path).stem)}">'
+
+
+def _df_html(df) -> str:
+    def fmt(v):
+        if v is None or (isinstance(v, float) and np.isnan(v)):
+            return "~"
+        if isinstance(v, (float, np.floating)):
+            return f"{v:.4g}"
+        return html.escape(str(v))
+
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
+    rows = []
+    for _, r in df.iterrows():
+        cells = []
+        for c in df.columns:
+            v = r[c]
+            cls = ""
+            if isinstance(v, str) and v in ("pass", "fail"):
+                cls = f' class="{v}"'
+            cells.append(f"<td{cls}>{fmt(v)}</td>")
+        rows.append("<tr>" + "".join(cells) + "</tr>")
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+
+
+def _compact_metric_table(df, metric_order=("MAE", "RMSE", "R2")):
+    """Wide table: method x metric, 'ours (paper)' per joint."""
+    import pandas as pd
+
+    rows = []
+    for m in METHODS:
+        row = {"method": m}
+        for metric in metric_order:
+            sub = df[(df.method == m) & (df.metric == metric)]
+            parts = []
+            for _, r in sub.iterrows():
+                o = "~" if r.ours is None or (isinstance(r.ours, float) and np.isnan(r.ours)) else f"{r.ours:.3g}"
+                p = "~" if r.paper is None or (isinstance(r.paper, float) and np.isnan(r.paper)) else f"{r.paper:.3g}"
+                parts.append(f"{o} ({p})")
+            row[f"{metric} hip / knee / ankle"] = " / ".join(parts)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def render_html(result: StudyResult, tables: dict, paths: dict) -> str:
+    cfg = result.config
+    sq = result.metrics["squat"]["INDO"]
+    lp = result.metrics["leg_press"]["INDO"]
+    passed = {m: sum(result.requirements[m][r.id].passed for r in REQUIREMENTS) for m in METHODS} \
+        if result.requirements else {}
+    cal = result.calibration
+    cal_err = "" if cal.relative_error is None else ", ".join(f"{100 * e:+.2f} %" for e in cal.relative_error)
+    conv = "never (within the phase)" if not np.all(np.isfinite(cal.convergence_time_s)) \
+        else f"{np.max(cal.convergence_time_s):.1f} s"
+    load = 9.8
+    summary = (
+        f"<p class='lead'>For the physiotherapist: with the robot's sensors only (no torque sensor), the "
+        f"<b>INDO</b> method estimated the patient's torque with an average error of "
+        f"<b>{sq.MAE[0]:.2f} N m at the hip and {sq.MAE[1]:.2f} N m at the knee</b> during the squat, i.e. "
+        f"{100 * sq.MAE[0] / load:.0f} % and {100 * sq.MAE[1] / load:.0f} % of the 9.8 N m (1 kg) load; "
+        f"{lp.MAE[0]:.2f} and {lp.MAE[1]:.2f} N m in the leg press. The methods without calibration (ID, NDO) "
+        f"are off by tens of N m when the body-segment parameters are 20 % wrong.</p>"
+    )
+    if passed:
+        summary += "<p>Requirements met (of 18): " + ", ".join(f"{m} {n}" for m, n in passed.items()) + \
+            ". Table 5 below gives each measured value next to its threshold and the paper's verdict.</p>"
+    diffs = _differences(result)
+    body = f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>llrr reproduction report</title>
+<style>
+body {{ font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em; color: #222; }}
+table {{ border-collapse: collapse; margin: 1em 0; font-size: 0.85em; }}
+th, td {{ border: 1px solid #ccc; padding: 3px 6px; text-align: left; }}
+th {{ background: #f0f0f0; }}
+td.pass {{ background: #d9f2d9; }} td.fail {{ background: #f9dcdc; }}
+img {{ max-width: 100%; border: 1px solid #ddd; margin: 0.5em 0; }}
+.lead {{ font-size: 1.1em; background: #eef5ff; padding: 0.8em; border-radius: 6px; }}
+.meta {{ color: #666; font-size: 0.85em; }}
+</style></head><body>
+<h1>Human-robot interaction torque estimation: reproduction of Yepes et al. (2022)</h1>
+<p class="meta">llrr {__version__} &middot; seed {cfg.seed} &middot; SNR {cfg.snr_db} dB on q and dq &middot;
+BSIP uncertainty {100 * cfg.uncertainty:.0f} % &middot; true plant: Table 2 &middot;
+configuration: {html.escape(json.dumps(cfg.model_dump(mode='json')))}</p>
+{summary}
+<h2>Calibration phase (Section 6.3)</h2>
+<p>Online parameter estimation (alpha = {cfg.alpha}, K0 = {cfg.K0} I) on the eq. 28 trajectory, subject relaxed,
+starting from the +{100 * cfg.uncertainty:.0f} % model. Per-parameter error after the phase: {cal_err}.
+All nine within 2 % and staying there after: {conv}. Condition number of the data used: {cal.condition_number:.3g}.</p>
+{_img(paths["figure4"])}
+<h2>Squat (Table 3, Figs. 6 and 7)</h2>
+<p>Each cell: ours (paper). MAE and RMSE in N m.</p>
+{_df_html(_compact_metric_table(tables["table3"]))}
+{_img(paths["figure6"])}{_img(paths["figure7"])}
+<h2>Leg press (Table 4, Figs. 9 and 10)</h2>
+{_df_html(_compact_metric_table(tables["table4"]))}
+{_img(paths["figure9"])}{_img(paths["figure10"])}
+<h2>Requirements (Table 5)</h2>
+<p>Each requirement is an executed check (docs/requirements.md): measured value, threshold, our verdict and the
+paper's.</p>
+{_df_html(tables["table5"]) if result.requirements else "<p>(requirements not run)</p>"}
+<h2>Where we differ from the paper, and why</h2>
+<ul>{''.join(f'<li>{d}</li>' for d in diffs)}</ul>
+<p class="meta">Full tables with every metric: tables/table3.csv, tables/table4.csv, tables/table5.csv. Deviations from
+the paper's formulas are listed in docs/paper-errata.md.</p>
+</body></html>"""
+    return body
+
+
+def _differences(result: StudyResult) -> list[str]:
+    out = [
+        "Formulas: the consistent plant tau_a + tau_int = M ddq + C + G + F_v dq and the estimate "
+        "tau_int = M ddq + C + G + F_v dq - tau_a are used (the paper subtracts tau_a twice; errata E1, E6).",
+        "The squat lasts 4 minutes (20 repetitions) as the survey specifies; the paper's percentages imply a "
+        "~13 s run. With tau_int constant for 98 % of a long run its variance is small, so R2 (requirement 9) is "
+        "lower than the paper's for the same absolute error (errata E14, E15).",
+        "The calibration filters the regression (2 Hz, 2nd-order Butterworth on W and tau) and pairs each held "
+        "torque with the forward difference of dq: raw differentiation at 40 dB drives chi towards 0 "
+        "(errata E12b, E12c).",
+        "The NDO uses X = 0.0028 I (Y = 357 I); the printed Y = 0.0028 I cannot satisfy its own LMI (errata E9).",
+        "Requirements 6, 7, 9, 11 and 12 are measured; where the paper ticks a requirement our measurement does "
+        "not support (e.g. 11, never simulated there; 12, the theory gives exponential, not finite-time, "
+        "convergence), Table 5 shows our verdict next to the paper's.",
+    ]
+    return out

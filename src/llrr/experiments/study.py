@@ -1,0 +1,270 @@
+"""The paper's study in one function: calibration, squat and leg press for ID, NDO,
+IID and INDO, plus the experiments behind the 18 requirements.
+
+``run_study(StudyConfig())`` is what ``llrr reproduce`` runs.  Every random
+number comes from the scenario seeds derived from ``config.seed``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .. import __version__
+from ..dynamics import base_parameters
+from ..estimators import EstimateResult, OnlineCalibrator, make_estimator
+from ..estimators.results import CalibrationResult
+from ..evaluation.metrics import JointMetrics, compute_metrics, step_response
+from ..evaluation.requirements import evaluate_requirements
+from ..simulation import KG_TO_NM, Recording, Scenario, load_scenario, simulate
+
+__all__ = ["StudyConfig", "StudyResult", "run_study", "METHODS"]
+
+METHODS = ("ID", "IID", "NDO", "INDO")
+
+
+class StudyConfig(BaseModel):
+    """Settings of ``llrr reproduce`` (paper conditions by default)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    seed: int = Field(0, ge=0)
+    snr_db: float | None = Field(40.0, ge=0.0, le=200.0)
+    uncertainty: float = Field(0.2, gt=-0.9, lt=2.0)
+    height_m: float | None = Field(None, gt=0.5, lt=2.5)
+    mass_kg: float | None = Field(None, gt=10.0, lt=250.0)
+    calibration: str = "calibration"
+    squat: str = "squat"
+    leg_press: str = "leg_press"
+    ndo_x: float = Field(0.0028, gt=0.0, le=1.0)  # X = Y^-1 of Section 6.4
+    alpha: float = Field(1.0, gt=0.0, le=100.0)
+    K0: float = Field(0.0212, gt=0.0, le=1e3)
+    calibration_filter_hz: float | None = Field(2.0, gt=0.0, le=100.0)
+    requirements: bool = True
+
+    def scenario(self, name: str, seed_offset: int = 0, over: dict | None = None) -> Scenario:
+        sc = load_scenario(name)
+        sc = sc.with_overrides(seed=self.seed + seed_offset, snr_db=self.snr_db, uncertainty=self.uncertainty,
+                               height=self.height_m, mass=self.mass_kg)
+        if over:
+            d = sc.model_dump()
+            for k, v in over.items():
+                if isinstance(v, dict):
+                    d[k] = {**d[k], **v}
+                else:
+                    d[k] = v
+            sc = Scenario.from_dict(d, source=f"scenario {name!r}")
+        return sc
+
+
+@dataclass
+class StudyResult:
+    config: StudyConfig
+    calibration: CalibrationResult
+    calibration_recording: Recording
+    recordings: dict  # exercise -> Recording
+    estimates: dict  # exercise -> method -> EstimateResult
+    metrics: dict  # exercise -> method -> JointMetrics
+    evidence: dict = field(default_factory=dict)  # method -> evidence dict
+    requirements: dict = field(default_factory=dict)  # method -> id -> RequirementResult
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        cal = self.calibration
+        d = {
+            "llrr_version": __version__,
+            "config": self.config.model_dump(mode="json"),
+            "calibration": {
+                "chi_true": None if cal.chi_true is None else cal.chi_true.tolist(),
+                "chi_initial": cal.chi_initial.tolist(),
+                "chi_estimated": cal.chi_hat.tolist(),
+                "relative_error": None if cal.relative_error is None else cal.relative_error.tolist(),
+                "convergence_time_s": float(np.nanmax(cal.convergence_time_s))
+                if np.all(np.isfinite(cal.convergence_time_s)) else None,
+                "convergence_time_per_parameter_s": [None if not np.isfinite(v) else float(v)
+                                                     for v in cal.convergence_time_s],
+                "condition_number": cal.condition_number,
+            },
+            "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()} for ex, ms in self.metrics.items()},
+            "requirements": {m: {str(i): r.to_dict() for i, r in rs.items()} for m, rs in self.requirements.items()},
+        }
+        d.update(self.extra)
+        return d
+
+
+def _estimators(chi0, fv, cfg: StudyConfig):
+    cal_opts = {"alpha": cfg.alpha, "K0": cfg.K0, "filter_hz": cfg.calibration_filter_hz}
+    return {m: make_estimator(m, chi0, fv, Y=1.0 / cfg.ndo_x, calibrator_options=cal_opts) for m in METHODS}
+
+
+class _Runner:
+    """Caches calibrations per (nominal model, noise, seed)."""
+
+    def __init__(self, cfg: StudyConfig, progress):
+        self.cfg = cfg
+        self.progress = progress or (lambda msg: None)
+        self._cal = {}
+
+    def calibrate(self, uncertainty=None, snr_db=..., seed_offset=0) -> tuple[CalibrationResult, Recording]:
+        u = self.cfg.uncertainty if uncertainty is None else uncertainty
+        snr = self.cfg.snr_db if snr_db is ... else snr_db
+        key = (u, snr, seed_offset)
+        if key not in self._cal:
+            sc = self.cfg.scenario(self.cfg.calibration, seed_offset).with_overrides(snr_db=snr, uncertainty=u)
+            rec = simulate(sc)
+            b = sc.build()
+            cal = OnlineCalibrator(base_parameters(b.nominal_params), b.true_params.viscous_friction,
+                                   b.dt, alpha=self.cfg.alpha, K0=self.cfg.K0,
+                                   filter_hz=self.cfg.calibration_filter_hz).run(rec)
+            self._cal[key] = (cal, rec)
+        return self._cal[key]
+
+    def estimate(self, sc: Scenario, cal: CalibrationResult, rec: Recording | None = None):
+        rec = simulate(sc) if rec is None else rec
+        b = sc.build()
+        est = _estimators(base_parameters(b.nominal_params), b.true_params.viscous_friction, self.cfg)
+        out = {}
+        for m, e in est.items():
+            out[m] = e.run(rec, calibration=cal) if m in ("IID", "INDO") else e.run(rec)
+        return rec, out
+
+
+def _hk(values):
+    return [values[0], values[1]]
+
+
+def _mape_hk(res: EstimateResult, rec: Recording, joints=(0, 1)):
+    jm = compute_metrics(res.tau_int_hat, rec.tau_int, res.valid)
+    return max(jm.MAPE[j] if jm.MAPE[j] is not None else float("inf") for j in joints)
+
+
+def _steady_band(res: EstimateResult, rec: Recording, settle=1.0) -> float:
+    """95th percentile of |e| where tau_int has been constant for >= settle s (worst of hip, knee)."""
+    t = rec.time
+    worst = 0.0
+    for j in (0, 1):
+        tau = rec.tau_int[:, j]
+        change = np.flatnonzero(np.diff(tau) != 0) + 1
+        last_change = np.zeros_like(t)
+        idx = np.searchsorted(change, np.arange(len(t)), side="right") - 1
+        ok = idx >= 0
+        last_change[ok] = t[change[idx[ok]]]
+        steady = (t - last_change >= settle) & res.valid
+        e = np.abs(res.tau_int_hat[steady, j] - tau[steady])
+        worst = max(worst, float(np.percentile(e, 95)) if e.size else float("inf"))
+    return worst
+
+
+def _step_metrics(res: EstimateResult, rec: Recording, t_step: float):
+    return [step_response(rec.time, res.tau_int_hat[:, j], rec.tau_int[:, j], t_step) for j in (0, 1)]
+
+
+def run_study(cfg: StudyConfig | None = None, progress: Callable[[str], None] | None = None) -> StudyResult:
+    """Run the whole study (see module docstring)."""
+    cfg = cfg or StudyConfig()
+    R = _Runner(cfg, progress)
+    R.progress("calibration (eq. 28, subject relaxed)")
+    cal, cal_rec = R.calibrate()
+    recordings, estimates, metrics = {}, {}, {}
+    for ex, name in (("squat", cfg.squat), ("leg_press", cfg.leg_press)):
+        R.progress(f"{ex}: simulate and estimate")
+        rec, est = R.estimate(cfg.scenario(name), cal)
+        recordings[ex], estimates[ex] = rec, est
+        metrics[ex] = {m: compute_metrics(r.tau_int_hat, rec.tau_int, r.valid) for m, r in est.items()}
+    result = StudyResult(cfg, cal, cal_rec, recordings, estimates, metrics)
+    if cfg.requirements:
+        result.evidence = _requirement_evidence(cfg, R, result)
+        result.requirements = evaluate_requirements(result.evidence)
+    return result
+
+
+def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
+    ev = {m: {"inputs": "q, dq, tau_a", "needs_calibration": m in ("IID", "INDO")} for m in METHODS}
+    cal = S.calibration
+    sq, sq_est = S.recordings["squat"], S.estimates["squat"]
+    t_step = 5.0
+    for m in METHODS:
+        jm = S.metrics["squat"][m]
+        st = _step_metrics(sq_est[m], sq, t_step)
+        ev[m].update({
+            "delay_s": [s.delay_s for s in st],
+            "settling_time_s": [s.settling_time_s for s in st],
+            "overshoot_pct": [s.overshoot_pct for s in st],
+            "error_band_nm": _steady_band(sq_est[m], sq),
+            "r2_hip_knee": _hk(jm.R2),
+            "rmspe_hip_knee": _hk(jm.RMSPE),
+            "squat_mape": _hk(jm.MAPE),
+        })
+
+    # 3: noise sensitivity (leg press, 20 %): RMSE(40 dB) - RMSE(no noise)
+    R.progress("requirements 3-4: noise and BSIP sensitivity")
+    lp = cfg.leg_press
+    rmse = lambda res, rec: compute_metrics(res.tau_int_hat, rec.tau_int, res.valid).RMSE
+    cal_clean, _ = R.calibrate(snr_db=None)
+    rec_n, est_n = S.recordings["leg_press"], S.estimates["leg_press"]
+    rec_c, est_c = R.estimate(cfg.scenario(lp).with_overrides(snr_db=None), cal_clean)
+    # 4: BSIP sensitivity (no noise): RMSE(20 %) - RMSE(true parameters)
+    cal_true, _ = R.calibrate(uncertainty=0.0, snr_db=None)
+    rec_t, est_t = R.estimate(cfg.scenario(lp).with_overrides(snr_db=None, uncertainty=0.0), cal_true)
+    for m in METHODS:
+        a, b, c = rmse(est_n[m], rec_n), rmse(est_c[m], rec_c), rmse(est_t[m], rec_t)
+        ev[m]["noise_sensitivity_nm"] = float(np.mean([a[0] - b[0], a[1] - b[1]]))
+        ev[m]["bsip_sensitivity_nm"] = float(np.mean([b[0] - c[0], b[1] - c[1]]))
+
+    # 5: accurate model parameters (squat, 40 dB)
+    R.progress("requirement 5: accurate model parameters")
+    cal_acc, _ = R.calibrate(uncertainty=0.0)
+    rec5, est5 = R.estimate(cfg.scenario(cfg.squat).with_overrides(uncertainty=0.0), cal_acc)
+    for m in METHODS:
+        ev[m]["accurate_model_mape"] = _mape_hk(est5[m], rec5)
+
+    # 11: distal joint only (ankle +-15 deg at 0.1 Hz, 9.8 N m ankle step)
+    R.progress("requirement 11: distal joint only")
+    distal = cfg.scenario(cfg.squat, over={
+        "name": "distal-only", "duration_s": 30.0,
+        "trajectory": {"kind": "sum_of_sines", "offset_deg": (-90.0, 0.0, 90.0),
+                       "amplitude_deg": [[0.0], [0.0], [15.0]], "frequency": [[0.1], [0.1], [0.1]],
+                       "frequency_unit": "hz"},
+        "interaction": [{"joint": "ankle", "t_start": 5.0, "value": 9.8}],
+    })
+    rec11, est11 = R.estimate(distal, cal)
+    for m in METHODS:
+        ev[m]["distal_mape"] = _mape_hk(est11[m], rec11, joints=(2,))
+
+    # 13: second session, new noise seed, first session's calibration
+    R.progress("requirement 13: second session with the stored calibration")
+    rec13, est13 = R.estimate(cfg.scenario(cfg.squat, seed_offset=1000), cal)
+    for m in METHODS:
+        ev[m]["second_session_mape"] = _hk(compute_metrics(est13[m].tau_int_hat, rec13.tau_int, est13[m].valid).MAPE)
+
+    # 14: ROM limits (hip flexion 0-115, knee flexion 0-130)
+    R.progress("requirements 14-16: ROM limits, repetitions, force ranges")
+    rom_sc = cfg.scenario(cfg.squat, over={"name": "rom-limits", "trajectory": {"hip_deg": 115.0, "knee_deg": 130.0,
+                                                                                "repetitions": 2}})
+    rec14, est14 = R.estimate(rom_sc, cal)
+    for m in METHODS:
+        ev[m]["rom_limits_mape"] = _mape_hk(est14[m], rec14)
+    # 15: 1 and 25 repetitions
+    worst15 = {m: 0.0 for m in METHODS}
+    for reps in (1, 25):
+        rec15, est15 = R.estimate(cfg.scenario(cfg.squat, over={"trajectory": {"repetitions": reps}}), cal)
+        for m in METHODS:
+            worst15[m] = max(worst15[m], _mape_hk(est15[m], rec15))
+    for m in METHODS:
+        ev[m]["repetitions_mape"] = worst15[m]
+    # 16: force ranges, leg press
+    worst16 = {m: 0.0 for m in METHODS}
+    full = np.array([15.0, 15.0, 10.0]) * KG_TO_NM
+    for frac in (1 / 3, 2 / 3, 1.0):
+        v = full * frac
+        segs = [{"joint": j, "t_start": 5.0, "t_end": 20.0, "value": float(v[i])}
+                for i, j in enumerate(("hip", "knee", "ankle"))]
+        rec16, est16 = R.estimate(cfg.scenario(lp, over={"interaction": segs}), cal)
+        for m in METHODS:
+            worst16[m] = max(worst16[m], _mape_hk(est16[m], rec16, joints=(0, 1, 2)))
+    for m in METHODS:
+        ev[m]["force_range_mape"] = worst16[m]
+    return ev

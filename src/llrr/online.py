@@ -1,0 +1,148 @@
+"""Streaming estimator for a live 1 kHz control loop (robot side).
+
+``OnlineEstimator.step(t, q, tau_a[, dq]) -> (estimate, valid)``:
+
+* a sample with a NaN/inf value, or whose timestamp is not newer than the last
+  accepted one (stale, repeated), is rejected: the estimate is flagged invalid
+  and the observer state is left untouched;
+* a timestamp gap larger than ``gap_factor`` sample periods restarts the
+  differentiators (the observer state is kept) and the estimate stays invalid
+  for ``warmup_s`` while it re-converges; likewise at start;
+* the whole step, checks included, is one compiled call writing into buffers
+  owned by the object: no array is allocated per sample.
+
+With clean, uniformly sampled data it returns exactly what the batch
+estimators return (same kernels, nominal sample period).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .estimators.estimators import PAPER_X, _vec
+from .estimators.kernels import ACC_SIZE, RAW, id_step, ndo_step
+from .estimators.results import CalibrationResult
+
+__all__ = ["OnlineEstimator"]
+
+# state: [t_last, have_last, q_last(3), valid_from_t]
+_ST = 6
+
+
+@njit(cache=True, nogil=True)
+def _online_step(kind, chi, fv, Y, dt, gap, warmup, st, t, q, tau_a, dq, has_dq, acc, z, M, h, r, w, ddq, dqb, out):
+    """One validated sample; returns 0 (rejected), 1 (accepted, warming up) or 2 (valid estimate)."""
+    ok = np.isfinite(t)
+    for j in range(3):
+        ok = ok and np.isfinite(q[j]) and np.isfinite(tau_a[j])
+        if has_dq:
+            ok = ok and np.isfinite(dq[j])
+    if not ok:
+        return 0
+    have = st[1] != 0.0
+    if have and t <= st[0]:
+        return 0  # stale or repeated sample
+    restart = (not have) or (t - st[0] > gap * dt)
+    if restart:
+        for i in range(acc.shape[0]):
+            acc[i] = 0.0
+        st[5] = t + warmup
+    if has_dq:
+        for j in range(3):
+            dqb[j] = dq[j]
+    else:
+        if restart:
+            for j in range(3):
+                dqb[j] = 0.0
+        else:
+            for j in range(3):
+                dqb[j] = (q[j] - st[2 + j]) / (t - st[0])
+    st[0] = t
+    st[1] = 1.0
+    for j in range(3):
+        st[2 + j] = q[j]
+    if restart and not has_dq:
+        return 1  # no velocity yet
+    if kind == 0:
+        id_step(chi, fv, q, dqb, tau_a, acc, dt, RAW, M, h, ddq, out)
+    else:
+        ndo_step(chi, fv, Y, q, dqb, tau_a, z, dt, M, h, r, w, out)
+    return 2 if t >= st[5] else 1
+
+
+class OnlineEstimator:
+    """Validated streaming interaction-torque estimator (ID or NDO kernel).
+
+    Build it from a calibration (IID/INDO: the calibrated chi_hat) with
+    :meth:`from_calibration`, or from a model with :meth:`from_model`.
+
+    Attributes
+    ----------
+    estimate : (3,) ndarray
+        Last estimate [N m] (overwritten by every step; NaN until the first valid one).
+    valid : bool
+        Whether :attr:`estimate` is currently trustworthy.
+    n_rejected : int
+        Samples rejected so far (NaN, stale).
+    """
+
+    def __init__(self, chi, viscous_friction, method: str = "NDO", sample_period: float = 1e-3,
+                 Y=1.0 / PAPER_X, gap_factor: float = 3.0, warmup_s: float = 0.05):
+        self.chi = _vec("chi", chi, 9)
+        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        m = method.upper()
+        if m not in ("ID", "NDO", "IID", "INDO"):
+            raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")
+        self.method = m
+        self._kind = 0 if m in ("ID", "IID") else 1
+        Y = np.asarray(Y, dtype=float)
+        self.Y = np.ascontiguousarray(Y * np.eye(3) if Y.ndim == 0 else Y)
+        if not sample_period > 0:
+            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
+        self.sample_period = float(sample_period)
+        self.gap_factor = float(gap_factor)
+        self.warmup_s = float(warmup_s)
+        self._M = np.empty((3, 3))
+        self._h = np.empty(3)
+        self._r = np.empty(3)
+        self._w = np.empty(3)
+        self._ddq = np.empty(3)
+        self._dqb = np.empty(3)
+        self._nodq = np.zeros(3)
+        self.reset()
+
+    @classmethod
+    def from_model(cls, chi, viscous_friction, method="NDO", **kw) -> "OnlineEstimator":
+        return cls(chi, viscous_friction, method, **kw)
+
+    @classmethod
+    def from_calibration(cls, calibration, method="INDO", viscous_friction=None, **kw) -> "OnlineEstimator":
+        """From a :class:`CalibrationResult` or its JSON file (one calibration per user)."""
+        cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
+        if viscous_friction is None:
+            nominal = cal.metadata.get("nominal_parameters") or {}
+            viscous_friction = nominal.get("viscous_friction")
+            if viscous_friction is None:
+                raise ValueError("the calibration has no nominal parameters; pass viscous_friction")
+        kw.setdefault("sample_period", cal.settings.get("sample_period_s", 1e-3))
+        return cls(cal.chi_hat, viscous_friction, method, **kw)
+
+    def reset(self) -> None:
+        self._st = np.zeros(_ST)
+        self._acc = np.zeros(ACC_SIZE)
+        self.z = np.zeros(3)
+        self.estimate = np.full(3, np.nan)
+        self.valid = False
+        self.n_rejected = 0
+
+    def step(self, t: float, q, tau_a, dq=None):
+        """Process one sample; returns ``(estimate, valid)`` (the array is reused)."""
+        has = dq is not None
+        code = _online_step(self._kind, self.chi, self.viscous_friction, self.Y, self.sample_period, self.gap_factor,
+                          self.warmup_s, self._st, float(t), q, tau_a, dq if has else self._nodq, has, self._acc,
+                          self.z, self._M, self._h, self._r, self._w, self._ddq, self._dqb, self.estimate)
+        if code == 0:
+            self.n_rejected += 1
+        self.valid = code == 2
+        return self.estimate, self.valid
