@@ -82,10 +82,12 @@ class StudyResult:
                 "chi_initial": cal.chi_initial.tolist(),
                 "chi_estimated": cal.chi_hat.tolist(),
                 "relative_error": None if cal.relative_error is None else cal.relative_error.tolist(),
-                "convergence_time_s": float(np.nanmax(cal.convergence_time_s))
-                if np.all(np.isfinite(cal.convergence_time_s)) else None,
+                "convergence_time_s": _norm_converged(cal, CONVERGENCE_TOLERANCE),
+                "convergence_definition": "first time after which ||chi_hat - chi|| / ||chi|| stays <= "
+                                          f"{CONVERGENCE_TOLERANCE:g} (chi: truth, else the final estimate)",
                 "convergence_time_per_parameter_s": [None if not np.isfinite(v) else float(v)
                                                      for v in cal.convergence_time_s],
+                "convergence_time_per_parameter_tolerance": cal.tolerance,
                 "condition_number": cal.condition_number,
             },
             "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()} for ex, ms in self.metrics.items()},
@@ -93,6 +95,22 @@ class StudyResult:
         }
         d.update(self.extra)
         return d
+
+
+#: tolerance of the summary convergence time in results.json (relative norm error); the
+#: per-parameter times use the calibrator's 2 % and are null where a parameter does not stay
+#: within it (under 40 dB the ankle parameters wander by a few % with alpha = 1)
+CONVERGENCE_TOLERANCE = 0.02
+
+
+def _norm_converged(cal: CalibrationResult, tol: float):
+    ref = cal.chi_true if cal.chi_true is not None else cal.chi_hat
+    err = np.linalg.norm(cal.chi_history - ref, axis=1) / np.linalg.norm(ref)
+    ok = err <= tol
+    if not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(cal.time_history[0] if bad.size == 0 else cal.time_history[bad[-1] + 1])
 
 
 def _estimators(chi0, fv, cfg: StudyConfig):

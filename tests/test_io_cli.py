@@ -1,0 +1,257 @@
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import llrr
+from llrr.cli import app
+from llrr.estimators import CalibrationResult, OnlineCalibrator, make_estimator
+from llrr.io import RecordingError, load_recording
+from llrr.online import OnlineEstimator
+from llrr.simulation import load_scenario, simulate
+from llrr.workflows import calibrate_recording, estimate_recording
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def sim_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    cal = simulate(load_scenario("calibration"))
+    sq = simulate(load_scenario("squat").model_copy(update={"duration_s": 24.0}))
+    paths = {}
+    for suffix in (".csv", ".parquet"):
+        paths[f"cal{suffix}"] = cal.save(d / f"cal{suffix}")
+        paths[f"squat{suffix}"] = sq.save(d / f"squat{suffix}")
+    return d, cal, sq, paths
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_cli_calibrate_and_estimate_equal_in_process(sim_files, suffix, tmp_path):
+    d, cal_rec, sq, paths = sim_files
+    cal_json = tmp_path / "cal.json"
+    r = runner.invoke(app, ["calibrate", str(paths[f"cal{suffix}"]), "--out", str(cal_json)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / f"est{suffix}"
+    r = runner.invoke(app, ["estimate", str(paths[f"squat{suffix}"]), "--calibration", str(cal_json), "--method",
+                            "INDO", "--out", str(out), "--plot", str(tmp_path / "p.png")])
+    assert r.exit_code == 0, r.output
+    df = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
+    assert list(df.columns) == ["time", "tau_int_hat1", "tau_int_hat2", "tau_int_hat3", "valid"]
+    # in-process reference
+    chi0 = np.array(sq.metadata["chi_nominal"])
+    fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
+    cal = OnlineCalibrator(chi0, fv).run(cal_rec)
+    ref = make_estimator("INDO", chi0, fv).run(sq, calibration=cal)
+    np.testing.assert_allclose(df[["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]].to_numpy(), ref.tau_int_hat,
+                               atol=1e-9, rtol=0)
+    assert (tmp_path / "p.png").stat().st_size > 1000
+
+
+def test_estimate_without_calibration_warns(sim_files, tmp_path):
+    _, _, _, paths = sim_files
+    r = runner.invoke(app, ["estimate", str(paths["squat.csv"]), "--method", "IID", "--out", str(tmp_path / "e.csv")])
+    assert r.exit_code == 0 and "warning" in r.output and "nominal model" in r.output
+
+
+def _write(tmp_path, df, name="r.csv", meta=None):
+    p = tmp_path / name
+    df.to_csv(p, index=False)
+    if meta is not None:
+        (tmp_path / (name + ".json")).write_text(json.dumps(meta))
+    return p
+
+
+@pytest.fixture
+def clean_df(sim_files):
+    _, _, sq, paths = sim_files
+    return pd.read_csv(paths["squat.csv"]).iloc[:3000].copy(), json.loads(
+        (paths["squat.csv"].parent / "squat.csv.json").read_text())
+
+
+BAD_CASES = {
+    "missing": (lambda df: df.drop(columns=["tau_a2"]), r"missing column\(s\) 'tau_a2'"),
+    "misspelled": (lambda df: df.rename(columns={"q3": "q_3"}), r"'q3' \(found 'q_3': misspelled\?\)"),
+    "nan": (lambda df: df.assign(q2=df.q2.where(df.index != 100)), r"column 'q2' has a NaN value at row 102 \(time 0.1\)"),
+    "inf": (lambda df: df.assign(tau_a1=df.tau_a1.where(df.index != 7, np.inf)), r"column 'tau_a1' has a infinite value at row 9"),
+    "duplicate": (lambda df: df.assign(time=df.time.where(df.index != 50, df.time[49])), r"duplicated timestamp at row 52"),
+    "nonmonotonic": (lambda df: df.assign(time=df.time.where(df.index != 50, 0.0)), r"non-monotonic timestamp at row 52"),
+    "gap": (lambda df: df.drop(index=range(200, 220)), r"gap in the sample period at row 202 \(time 0.22\)"),
+    "degrees": (lambda df: df.assign(q1=np.degrees(df.q1)), r"column 'q1' = -(89|90)\.\d+ at row 2 .* looks like degrees"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_recordings_fail_clearly_and_write_nothing(case, clean_df, tmp_path):
+    df, meta = clean_df
+    mutate, msg = BAD_CASES[case]
+    p = _write(tmp_path, mutate(df), meta=meta)
+    out = tmp_path / "out.csv"
+    r = runner.invoke(app, ["estimate", str(p), "--method", "NDO", "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert "error:" in r.output
+    assert len(__import__("re").findall(msg, " ".join(r.output.split()))) == 1, r.output
+    assert not out.exists()
+    assert not list(tmp_path.glob(".out.csv*"))  # no temporary left behind
+
+
+def test_degrees_file_loads_with_angles_deg(clean_df, tmp_path):
+    df, meta = clean_df
+    deg = df.copy()
+    for c in ("q1", "q2", "q3", "dq1", "dq2", "dq3"):
+        deg[c] = np.degrees(df[c])
+    rec = load_recording(_write(tmp_path, deg, meta=meta), angles="deg")
+    np.testing.assert_allclose(rec.q, df[["q1", "q2", "q3"]].to_numpy(), atol=1e-12)
+
+
+def test_resample_on_request(clean_df, tmp_path):
+    df, meta = clean_df
+    p = _write(tmp_path, df.drop(index=range(200, 203)), meta=meta)
+    with pytest.raises(RecordingError, match="gap"):
+        load_recording(p)
+    rec = load_recording(p, resample=True)
+    assert rec.n_samples == 3000 and rec.metadata["resampled"]
+
+
+def test_missing_velocity_is_differentiated(clean_df, tmp_path):
+    df, meta = clean_df
+    rec = load_recording(_write(tmp_path, df.drop(columns=["dq1", "dq2", "dq3"]), meta=meta))
+    assert rec.metadata["dq_derived_from_q"] and rec.dq.shape == (3000, 3)
+
+
+def test_calibration_log_too_short_or_not_exciting(sim_files, tmp_path):
+    _, cal_rec, sq, _ = sim_files
+    with pytest.raises(RecordingError, match=r"too short: 5.00 s < 10.0 s"):
+        calibrate_recording(cal_rec.slice(0, 5000))
+    # the robot held still excites only the gravity parameters
+    still = simulate(llrr.simulation.Scenario.from_dict({
+        "name": "still", "duration_s": 15.0, "trajectory": {"kind": "sum_of_sines", "offset_deg": [0, -90, 90],
+        "amplitude_deg": [[0], [0], [0]], "frequency": [[0.1], [0.1], [0.1]]}, "rom": {"enforce": False}}))
+    with pytest.raises(RecordingError, match="not exciting enough: condition number"):
+        calibrate_recording(still)
+
+
+def test_calibration_for_another_subject_is_refused(sim_files, tmp_path):
+    _, cal_rec, sq, paths = sim_files
+    cal = calibrate_recording(cal_rec)
+    cal.save(tmp_path / "c.json")
+    r = runner.invoke(app, ["estimate", str(paths["squat.csv"]), "--calibration", str(tmp_path / "c.json"),
+                            "--height", "1.60", "--mass", "60", "--out", str(tmp_path / "e.csv")])
+    assert r.exit_code == 2 and "calibration is for another subject: height_m = 1.75" in " ".join(r.output.split())
+    d = json.loads((tmp_path / "c.json").read_text())
+    d["metadata"]["robot"] = "OtherBot"
+    (tmp_path / "c2.json").write_text(json.dumps(d))
+    r = runner.invoke(app, ["estimate", str(paths["squat.csv"]), "--calibration", str(tmp_path / "c2.json"),
+                            "--out", str(tmp_path / "e.csv")])
+    assert r.exit_code == 2 and "robot 'OtherBot'" in r.output
+
+
+def test_fuzz_corrupted_recordings(clean_df, tmp_path):
+    """Random corruption: every run succeeds with finite output or fails with a RecordingError."""
+    df, meta = clean_df
+    df = df.iloc[:600]
+    rng = np.random.default_rng(123)
+    outcomes = {"ok": 0, "error": 0}
+    for i in range(40):
+        bad = df.copy()
+        for _ in range(rng.integers(1, 4)):
+            kind = rng.integers(0, 6)
+            col = rng.choice(list(bad.columns))
+            row = int(rng.integers(0, len(bad)))
+            if kind == 0:
+                bad.loc[bad.index[row], col] = np.nan
+            elif kind == 1:
+                bad.loc[bad.index[row], col] = rng.choice([np.inf, -np.inf, 1e12])
+            elif kind == 2:
+                bad = bad.drop(columns=[col])
+            elif kind == 3:
+                bad = bad.drop(index=bad.index[row:row + int(rng.integers(1, 30))])
+            elif kind == 4:
+                bad = bad.sample(frac=1.0, random_state=int(rng.integers(1e6))) if rng.random() < 0.3 else bad
+            else:
+                bad[col] = bad[col] * rng.choice([57.3, -1.0, 0.0])
+        p = _write(tmp_path, bad, name=f"f{i}.csv", meta=meta)
+        try:
+            res, rec, _ = estimate_recording(p, method=rng.choice(["ID", "NDO"]))
+        except RecordingError:
+            outcomes["error"] += 1
+            continue
+        assert np.all(np.isfinite(res.tau_int_hat)), f"case {i}: silent NaN"
+        outcomes["ok"] += 1
+    assert outcomes["error"] > 5 and outcomes["ok"] > 0
+
+
+def test_online_estimator_equals_batch_on_clean_data(sim_files):
+    _, cal_rec, sq, _ = sim_files
+    chi0 = np.array(sq.metadata["chi_nominal"])
+    fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
+    for m in ("ID", "NDO"):
+        o = OnlineEstimator.from_model(chi0, fv, method=m, warmup_s=0.0)
+        batch = make_estimator(m, chi0, fv).run(sq)
+        out = np.empty((sq.n_samples, 3))
+        for k in range(sq.n_samples):
+            est, valid = o.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
+            assert valid
+            out[k] = est
+        np.testing.assert_array_equal(out, batch.tau_int_hat)
+
+
+def test_online_estimator_rejects_bad_samples_and_recovers(sim_files, tmp_path):
+    _, cal_rec, sq, _ = sim_files
+    cal = calibrate_recording(cal_rec)
+    cal.save(tmp_path / "c.json")
+    o = OnlineEstimator.from_calibration(tmp_path / "c.json", method="INDO")
+    ref = OnlineEstimator.from_calibration(cal, method="INDO")
+    n = 8000
+    bad_rows = set(range(3000, 3005))
+    for k in range(n):
+        q = sq.q[k].copy()
+        if k in bad_rows:
+            q[1] = np.nan
+        est, valid = o.step(sq.time[k], q, sq.tau_a[k], sq.dq[k])
+        if k in bad_rows:
+            assert not valid
+        if k == 4000:  # a stale, repeated sample
+            est, valid = o.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
+            assert not valid
+    assert o.n_rejected == 6
+    assert np.all(np.isfinite(o.z))  # observer state not corrupted
+    for k in range(n):
+        ref.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
+    # after the gap the estimate re-converges to the undisturbed one
+    np.testing.assert_allclose(o.estimate, ref.estimate, atol=1e-6)
+    assert o.valid
+
+
+def test_online_estimator_without_velocity(sim_files):
+    _, _, sq, _ = sim_files
+    chi0 = np.array(sq.metadata["chi_nominal"])
+    fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
+    o = OnlineEstimator.from_model(chi0, fv, method="NDO")
+    e0, v0 = o.step(sq.time[0], sq.q[0], sq.tau_a[0])
+    assert not v0
+    for k in range(1, 2000):
+        est, valid = o.step(sq.time[k], sq.q_true[k], sq.tau_a[k])
+    assert valid and np.all(np.isfinite(est))
+
+
+def test_cli_simulate_and_validation_errors(tmp_path):
+    out = tmp_path / "s.parquet"
+    r = runner.invoke(app, ["simulate", "--exercise", "leg-press", "--out", str(out), "--seed", "3", "--snr-db", "30"])
+    assert r.exit_code == 0, r.output
+    rec = load_recording(out)
+    assert rec.metadata["seed"] == 3 and rec.metadata["scenario"]["sensors"]["snr_db"] == 30
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[trajectory]\nkind = "squat"\nrepetitions = 99\n')
+    r = runner.invoke(app, ["simulate", "--exercise", "squat", "--config", str(bad), "--out", str(tmp_path / "x.csv")])
+    assert r.exit_code == 2 and "trajectory.repetitions = 99" in r.output and "Traceback" not in r.output
+    r = runner.invoke(app, ["simulate", "--exercise", "squat", "--height", "2.1", "--out", str(tmp_path / "x.csv")])
+    assert r.exit_code == 2 and "height = 2.1 m" in r.output
+
+
+def test_cli_calibrate_without_recording_simulates():
+    r = runner.invoke(app, ["calibrate"])
+    assert r.exit_code == 0, r.output
+    assert "chi9" in r.output and "condition number" in r.output

@@ -1,0 +1,96 @@
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from llrr.cli import app
+from llrr.experiments.tables import PAPER_TABLE3, PAPER_TABLE4
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    r = runner.invoke(app, ["reproduce", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_reproduce_writes_everything(reproduced):
+    out, d = reproduced
+    for f in ["results.json", "report.html", "tables/table3.csv", "tables/table3.md", "tables/table4.csv",
+              "tables/table4.md", "tables/table5.csv", "tables/table5.md", "figures/figure4_calibration.png",
+              "figures/figure6_squat_dynamics.png", "figures/figure7_squat_estimates.png",
+              "figures/figure9_leg_press_dynamics.png", "figures/figure10_leg_press_estimates.png"]:
+        assert (out / f).exists() and (out / f).stat().st_size > 200, f
+    assert set(d) >= {"config", "calibration", "exercises", "requirements", "llrr_version"}
+    cal = d["calibration"]
+    assert len(cal["chi_true"]) == len(cal["chi_initial"]) == len(cal["chi_estimated"]) == 9
+    assert isinstance(cal["convergence_time_s"], float) and cal["condition_number"] > 1
+    for ex in ("squat", "leg_press"):
+        for m in ("ID", "NDO", "IID", "INDO"):
+            for metric in ("MAE", "MAPE", "RMSE", "RMSPE", "R2"):
+                assert len(d["exercises"][ex][m][metric]) == 3
+            assert d["exercises"][ex][m]["MAPE"][2] is None  # undefined at the ankle (tau_int = 0)
+    for m in ("ID", "NDO", "IID", "INDO"):
+        assert set(d["requirements"][m]) == {str(i) for i in range(1, 19)}
+        assert all(set(v) >= {"value", "threshold", "passed"} for v in d["requirements"][m].values())
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64" in html and "Table 5" in html and f"seed {d['config']['seed']}" in html
+
+
+@pytest.mark.parametrize("ex", ["squat", "leg_press"])
+def test_paper_ordering_holds(reproduced, ex):
+    _, d = reproduced
+    m = d["exercises"][ex]
+    for j in (0, 1):  # hip, knee
+        assert m["INDO"]["MAE"][j] == min(m[k]["MAE"][j] for k in m)
+        assert m["INDO"]["RMSE"][j] == min(m[k]["RMSE"][j] for k in m)
+        assert m["INDO"]["R2"][j] == max(m[k]["R2"][j] for k in m)
+        # ID and NDO show the large errors under uncertainty (> 5x INDO)
+        assert m["ID"]["MAE"][j] > 5 * m["INDO"]["MAE"][j]
+        assert m["NDO"]["MAE"][j] > 5 * m["INDO"]["MAE"][j]
+
+
+@pytest.mark.parametrize("ex,paper", [("squat", PAPER_TABLE3), ("leg_press", PAPER_TABLE4)])
+def test_indo_mae_within_1p5x_of_the_paper(reproduced, ex, paper):
+    _, d = reproduced
+    ours = np.array(d["exercises"][ex]["INDO"]["MAE"])
+    assert np.all(ours <= 1.5 * np.array(paper["INDO"]["MAE"]))
+
+
+def test_table5_is_computed_from_the_checks(reproduced):
+    import pandas as pd
+
+    out, d = reproduced
+    t5 = pd.read_csv(out / "tables" / "table5.csv")
+    for m in ("ID", "NDO", "IID", "INDO"):
+        col = t5[f"{m} ours"].iloc[:18].tolist()
+        assert col == ["pass" if d["requirements"][m][str(i)]["passed"] else "fail" for i in range(1, 19)]
+
+
+def test_reproduce_bad_override_is_clear(tmp_path):
+    r = runner.invoke(app, ["reproduce", "--out", str(tmp_path), "--uncertainty", "5"])
+    assert r.exit_code == 2 and "uncertainty = 5.0" in r.output
+
+
+def test_design_command(tmp_path):
+    out = tmp_path / "design.json"
+    r = runner.invoke(app, ["design", "--out", str(out), "--n-gen", "8", "--pop-size", "30"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(out.read_text())
+    assert d["observer_lmi"]["paper_X"]["certificate"]["feasible"]
+    assert d["observer_lmi"]["printed_Y_0.0028"].startswith("infeasible")
+    assert d["calibration_lmi"]["paper"]["certificate"]["feasible"]
+    assert d["excitation"]["normal_rom_0.2Hz"]["rom_violation_deg"] <= 0
+
+
+def test_benchmark_json_shape():
+    r = runner.invoke(app, ["benchmark", "--json", "--repeat", "1"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["closed_loop_samples_per_s"] > 0
+    assert set(d["estimators"]) == {"ID", "NDO", "IID", "INDO"}
+    assert all({"batch_samples_per_s", "step_us"} <= set(v) for v in d["estimators"].values())
