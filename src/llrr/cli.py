@@ -210,6 +210,7 @@ def calibrate(
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
     angles: Angles = typer.Option(Angles.rad, help="Unit of the angle columns of the log."),
     max_condition: float = typer.Option(1e3, help="Refuse data whose regressor condition number exceeds this."),
+    resample: bool = typer.Option(False, help="Interpolate a log with gaps or jitter onto a uniform grid."),
     seed: Optional[int] = typer.Option(None, help="Noise seed (simulated calibration only)."),
 ):
     """Identify chi_hat (online parameter estimation) and print per-parameter results."""
@@ -220,7 +221,7 @@ def calibrate(
             res = calibrate_simulated(seed=seed, height=height, mass=mass)
         else:
             res = calibrate_recording(recording, height=height, mass=mass, angles=angles.value,
-                                      max_condition=max_condition)
+                                      max_condition=max_condition, resample=resample)
         if out:
             res.save(out)
     except _user_errors() as exc:
@@ -246,13 +247,15 @@ def estimate(
     height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
     angles: Angles = typer.Option(Angles.rad, help="Unit of the angle columns of the log."),
+    resample: bool = typer.Option(False, help="Interpolate a log with gaps or jitter onto a uniform grid."),
 ):
     """Estimate the interaction torque tau_int of a recording."""
     from .workflows import estimate_recording
 
     try:
         res, rec, warnings = estimate_recording(recording, method=method.value, calibration=calibration,
-                                                height=height, mass=mass, angles=angles.value, out=out, plot=plot)
+                                                height=height, mass=mass, angles=angles.value, out=out, plot=plot,
+                                                resample=resample)
     except _user_errors() as exc:
         _fail(exc)
     for w in warnings:

@@ -43,10 +43,10 @@ def nominal_parameters(recording: Recording, height=None, mass=None) -> tuple[Pa
 
 
 def calibrate_recording(path_or_recording, *, height=None, mass=None, angles="rad", max_condition=1e3,
-                        min_duration=MIN_CALIBRATION_S, **calibrator_options) -> CalibrationResult:
+                        min_duration=MIN_CALIBRATION_S, resample=False, **calibrator_options) -> CalibrationResult:
     """Identify chi_hat from a calibration-phase log (subject relaxed, exciting trajectory)."""
-    rec = path_or_recording if isinstance(path_or_recording, Recording) else load_recording(path_or_recording,
-                                                                                             angles=angles)
+    rec = path_or_recording if isinstance(path_or_recording, Recording) else load_recording(
+        path_or_recording, angles=angles, resample=resample)
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:
         raise RecordingError(f"calibration log too short: {duration:.2f} s < {min_duration} s needed to excite "
@@ -91,14 +91,14 @@ def check_calibration_matches(cal: CalibrationResult, subject: dict, robot: str,
 
 
 def estimate_recording(path_or_recording, *, method="INDO", calibration=None, height=None, mass=None,
-                       angles="rad", out=None, plot=None):
+                       angles="rad", out=None, plot=None, resample=False):
     """Estimate tau_int for a log; returns ``(EstimateResult, Recording, warnings)``.
 
     ``out`` (CSV/Parquet) receives ``time, tau_int_hat1..3, valid``, written
     atomically; ``plot`` a PNG against the truth when the log has it.
     """
-    rec = path_or_recording if isinstance(path_or_recording, Recording) else load_recording(path_or_recording,
-                                                                                             angles=angles)
+    rec = path_or_recording if isinstance(path_or_recording, Recording) else load_recording(
+        path_or_recording, angles=angles, resample=resample)
     if out is not None and Path(out).suffix.lower() not in (".csv", ".parquet"):
         raise RecordingError(f"{out}: unsupported output format; use .csv or .parquet")
     p, subject = nominal_parameters(rec, height, mass)
