@@ -185,3 +185,17 @@ def test_recording_save_columns(tmp_path, press_run):
         assert {"q1_true", "dq3_true", "tau_int1", "tau_int3"} <= set(df.columns)
         np.testing.assert_array_equal(df["q2"].to_numpy(), press_run.q[:, 1])
         assert (tmp_path / f"r{suffix}.json").exists()
+
+
+def test_encoder_quantisation_and_differentiated_velocity():
+    base = load_scenario("leg_press").with_overrides(snr_db=None)
+    sens = base.sensors.model_copy(update={"encoder_counts_per_rev": 4096, "velocity": "differentiated"})
+    r = simulate(base.model_copy(update={"sensors": sens}))
+    step = 2 * np.pi / 4096
+    # measured angles sit on the encoder grid, within half a count of the truth
+    np.testing.assert_allclose(np.round(r.q / step) * step, r.q, atol=1e-12)
+    assert np.abs(r.q - r.q_true).max() <= step / 2 + 1e-12
+    # velocity is the backward difference of the measured angle
+    np.testing.assert_allclose(r.dq[1:], np.diff(r.q, axis=0) / r.sample_period, atol=1e-9)
+    # and the loop still tracks
+    assert np.degrees(np.abs(r.q_true - r.q_d)).max() < 5.0

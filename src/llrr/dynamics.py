@@ -76,17 +76,30 @@ def base_parameters(p: Parameters) -> np.ndarray:
 # compiled scalar kernels
 # ----------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
-def mass_matrix_into(chi, q, M):
-    """M(chi, q) of A18-A24 into the (3, 3) buffer ``M``."""
+def _trig(q):
+    """(c1, c12, c123, c2, s2, c3, s3, c23, s23) from six sin/cos calls and the addition theorems."""
+    s1 = np.sin(q[0])
+    c1 = np.cos(q[0])
+    s2 = np.sin(q[1])
     c2 = np.cos(q[1])
+    s3 = np.sin(q[2])
     c3 = np.cos(q[2])
-    c23 = np.cos(q[1] + q[2])
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    c23 = c2 * c3 - s2 * s3
+    s23 = s2 * c3 + c2 * s3
+    c123 = c12 * c3 - s12 * s3
+    return c1, c12, c123, c2, s2, c3, s3, c23, s23
+
+
+@njit(cache=True, nogil=True)
+def _mass_from_trig(chi, c2, c3, c23, M):
+    """M(chi, q) of A18-A24."""
     m11 = chi[0] + 2.0 * chi[3] * c2 + 2.0 * chi[6] * c3 + 2.0 * chi[7] * c23
     m12 = chi[2] + chi[3] * c2 + 2.0 * chi[6] * c3 + chi[7] * c23
     m13 = chi[5] + chi[6] * c3 + chi[7] * c23
     m22 = chi[2] + 2.0 * chi[6] * c3
     m23 = chi[5] + chi[6] * c3
-    m33 = chi[5]
     M[0, 0] = m11
     M[0, 1] = m12
     M[0, 2] = m13
@@ -95,19 +108,12 @@ def mass_matrix_into(chi, q, M):
     M[1, 2] = m23
     M[2, 0] = m13
     M[2, 1] = m23
-    M[2, 2] = m33
+    M[2, 2] = chi[5]
 
 
 @njit(cache=True, nogil=True)
-def coriolis_into(chi, q, dq, out):
-    r"""Coriolis/centripetal vector C(chi, q, dq) (A30-A33) into ``out``.
-
-    Computed as :math:`C = \dot M \dot q - \tfrac12 \partial_q(\dot q^T M \dot q)`,
-    which equals the Christoffel-symbol form A27-A29.
-    """
-    s2 = np.sin(q[1])
-    s3 = np.sin(q[2])
-    s23 = np.sin(q[1] + q[2])
+def _coriolis_from_trig(chi, s2, s3, s23, dq, out):
+    r"""C = Mdot dq - 1/2 d/dq (dq^T M dq), equal to the Christoffel form A27-A29 (A30-A33)."""
     x4 = chi[3]
     x7 = chi[6]
     x8 = chi[7]
@@ -138,28 +144,58 @@ def coriolis_into(chi, q, dq, out):
 
 
 @njit(cache=True, nogil=True)
-def gravity_into(chi, q, out):
-    """Gravity vector G(chi, q) of A35-A37 into ``out``."""
-    c1 = np.cos(q[0])
-    c12 = np.cos(q[0] + q[1])
-    c123 = np.cos(q[0] + q[1] + q[2])
+def _gravity_from_trig(chi, c1, c12, c123, out):
+    """G(chi, q) of A35-A37."""
     out[2] = chi[8] * c123
     out[1] = chi[4] * c12 + out[2]
     out[0] = chi[1] * c1 + out[1]
 
 
 @njit(cache=True, nogil=True)
+def mass_matrix_into(chi, q, M):
+    """M(chi, q) of A18-A24 into the (3, 3) buffer ``M``."""
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    _mass_from_trig(chi, c2, c3, c23, M)
+
+
+@njit(cache=True, nogil=True)
+def coriolis_into(chi, q, dq, out):
+    r"""Coriolis/centripetal vector C(chi, q, dq) (A30-A33) into ``out``.
+
+    Computed as :math:`C = \dot M \dot q - \tfrac12 \partial_q(\dot q^T M \dot q)`,
+    which equals the Christoffel-symbol form A27-A29.
+    """
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    _coriolis_from_trig(chi, s2, s3, s23, dq, out)
+
+
+@njit(cache=True, nogil=True)
+def gravity_into(chi, q, out):
+    """Gravity vector G(chi, q) of A35-A37 into ``out``."""
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    _gravity_from_trig(chi, c1, c12, c123, out)
+
+
+@njit(cache=True, nogil=True)
+def dynamics_terms_into(chi, q, dq, M, cg):
+    """M(chi, q) into ``M`` and C(chi, q, dq) + G(chi, q) into ``cg``, sharing the trigonometry.
+
+    Used by the hot loops (plant, controller, estimators).
+    """
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    _mass_from_trig(chi, c2, c3, c23, M)
+    _coriolis_from_trig(chi, s2, s3, s23, dq, cg)
+    g3 = chi[8] * c123
+    g2 = chi[4] * c12 + g3
+    cg[0] += chi[1] * c1 + g2
+    cg[1] += g2
+    cg[2] += g3
+
+
+@njit(cache=True, nogil=True)
 def regressor_into(q, dq, ddq, W):
     """Regressor W(q, dq, ddq) of A40-A41 into the (3, 9) buffer ``W``."""
-    c1 = np.cos(q[0])
-    c2 = np.cos(q[1])
-    s2 = np.sin(q[1])
-    c3 = np.cos(q[2])
-    s3 = np.sin(q[2])
-    c12 = np.cos(q[0] + q[1])
-    c23 = np.cos(q[1] + q[2])
-    s23 = np.sin(q[1] + q[2])
-    c123 = np.cos(q[0] + q[1] + q[2])
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
     w1, w2, w3 = dq[0], dq[1], dq[2]
     a1, a2, a3 = ddq[0], ddq[1], ddq[2]
     W[0, 0] = a1
@@ -216,67 +252,6 @@ def solve_spd3_into(M, b, x):
     x[2] = y3 / l33
     x[1] = (y2 - l32 * x[2]) / l22
     x[0] = (y1 - l21 * x[1] - l31 * x[2]) / l11
-
-
-@njit(cache=True, nogil=True)
-def dynamics_terms_into(chi, q, dq, M, cg):
-    """M(chi, q) into ``M`` and C(chi, q, dq) + G(chi, q) into ``cg``, sharing trigonometry.
-
-    Six trigonometric calls (sin/cos of q1, q2, q3) instead of nine; the sums
-    of angles come from the addition theorems.  Used by the hot loops.
-    """
-    s1 = np.sin(q[0])
-    c1 = np.cos(q[0])
-    s2 = np.sin(q[1])
-    c2 = np.cos(q[1])
-    s3 = np.sin(q[2])
-    c3 = np.cos(q[2])
-    c12 = c1 * c2 - s1 * s2
-    s12 = s1 * c2 + c1 * s2
-    c23 = c2 * c3 - s2 * s3
-    s23 = s2 * c3 + c2 * s3
-    c123 = c12 * c3 - s12 * s3
-    x4 = chi[3]
-    x7 = chi[6]
-    x8 = chi[7]
-    m11 = chi[0] + 2.0 * x4 * c2 + 2.0 * x7 * c3 + 2.0 * x8 * c23
-    m12 = chi[2] + x4 * c2 + 2.0 * x7 * c3 + x8 * c23
-    m13 = chi[5] + x7 * c3 + x8 * c23
-    m22 = chi[2] + 2.0 * x7 * c3
-    m23 = chi[5] + x7 * c3
-    M[0, 0] = m11
-    M[0, 1] = m12
-    M[0, 2] = m13
-    M[1, 0] = m12
-    M[1, 1] = m22
-    M[1, 2] = m23
-    M[2, 0] = m13
-    M[2, 1] = m23
-    M[2, 2] = chi[5]
-    a11 = -2.0 * x4 * s2 - 2.0 * x8 * s23
-    a12 = -x4 * s2 - x8 * s23
-    a13 = -x8 * s23
-    b11 = -2.0 * x7 * s3 - 2.0 * x8 * s23
-    b12 = -2.0 * x7 * s3 - x8 * s23
-    b13 = -x7 * s3 - x8 * s23
-    b22 = -2.0 * x7 * s3
-    b23 = -x7 * s3
-    w1 = dq[0]
-    w2 = dq[1]
-    w3 = dq[2]
-    n11 = a11 * w2 + b11 * w3
-    n12 = a12 * w2 + b12 * w3
-    n13 = a13 * w2 + b13 * w3
-    n22 = b22 * w3
-    n23 = b23 * w3
-    qd2q = a11 * w1 * w1 + 2.0 * a12 * w1 * w2 + 2.0 * a13 * w1 * w3
-    qd3q = b11 * w1 * w1 + b22 * w2 * w2 + 2.0 * b12 * w1 * w2 + 2.0 * b13 * w1 * w3 + 2.0 * b23 * w2 * w3
-    g3 = chi[8] * c123
-    g2 = chi[4] * c12 + g3
-    g1 = chi[1] * c1 + g2
-    cg[0] = n11 * w1 + n12 * w2 + n13 * w3 + g1
-    cg[1] = n12 * w1 + n22 * w2 + n23 * w3 - 0.5 * qd2q + g2
-    cg[2] = n13 * w1 + n23 * w2 - 0.5 * qd3q + g3
 
 
 @njit(cache=True, nogil=True)

@@ -56,6 +56,12 @@ def _vec(name, v, n=3):
     return a
 
 
+def _period(v) -> float:
+    if not v > 0:
+        raise ValueError(f"sample_period = {v}: must be > 0 s")
+    return float(v)
+
+
 def butterworth2(cutoff_hz, dt, name="cutoff_hz") -> np.ndarray:
     """Biquad coefficients [b0, b1, b2, a1, a2] of a 2nd-order Butterworth low-pass.
 
@@ -108,9 +114,7 @@ class InverseDynamicsEstimator:
     def __init__(self, chi, viscous_friction, sample_period: float = 1e-3, accel_cutoff_hz: float | None = None):
         self.chi = _vec("chi", chi, 9)
         self.viscous_friction = _vec("viscous_friction", viscous_friction)
-        if not sample_period > 0:
-            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
-        self.sample_period = float(sample_period)
+        self.sample_period = _period(sample_period)
         self.accel_cutoff_hz = accel_cutoff_hz
         self._lp = butterworth2(accel_cutoff_hz, self.sample_period, "accel_cutoff_hz")
         self._M = np.empty((3, 3))
@@ -167,9 +171,7 @@ class DisturbanceObserver:
         if Y.shape != (3, 3) or not np.allclose(Y, Y.T) or np.linalg.eigvalsh(Y).min() <= 0:
             raise ValueError("Y must be a positive scalar or a symmetric positive definite 3x3 matrix")
         self.Y = np.ascontiguousarray(Y)
-        if not sample_period > 0:
-            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
-        self.sample_period = float(sample_period)
+        self.sample_period = _period(sample_period)
         self._M = np.empty((3, 3))
         self._h = np.empty(3)
         self._r = np.empty(3)
@@ -234,8 +236,7 @@ class OnlineCalibrator:
         self.viscous_friction = _vec("viscous_friction", viscous_friction)
         if not alpha > 0:
             raise ValueError(f"alpha = {alpha}: must be > 0")
-        if not sample_period > 0:
-            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
+        _period(sample_period)
         if not k_max > 0:
             raise ValueError(f"k_max = {k_max}: must be > 0 (inf for no bound)")
         K0 = np.asarray(K0, dtype=float)

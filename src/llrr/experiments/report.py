@@ -33,7 +33,8 @@ def write_outputs(result: StudyResult, out_dir) -> dict:
     _write_text(paths["results"], json.dumps(d, indent=1, default=_json_default))
     tables = {"table3": table3(result), "table4": table4(result), "table5": table5(result)}
     for name, df in tables.items():
-        _write_text(out / "tables" / f"{name}.csv", df.to_csv(index=False))
+        stamped = df.assign(llrr_version=__version__, seed=result.config.seed)
+        _write_text(out / "tables" / f"{name}.csv", stamped.to_csv(index=False))
         header = f"<!-- llrr {__version__}, seed {result.config.seed} -->\n"
         _write_text(out / "tables" / f"{name}.md", header + to_markdown(df))
         paths[name] = out / "tables" / f"{name}.csv"
