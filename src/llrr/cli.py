@@ -145,14 +145,11 @@ def _study_config(path, **overrides):
     from .experiments.study import StudyConfig
     from .simulation.scenario import ScenarioError, _format_errors
 
+    from ._files import read_structured
+
     data = {}
     if path is not None:
-        try:
-            data = tomllib.loads(Path(path).read_text()).get("study", {})
-        except FileNotFoundError:
-            raise ScenarioError(f"{path}: no such study file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+        data = read_structured(path, tomllib.loads, tomllib.TOMLDecodeError, ScenarioError, "study", "TOML").get("study", {})
     for k, v in overrides.items():
         if v is not None and v is not ...:
             data[k] = v

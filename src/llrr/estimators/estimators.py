@@ -93,6 +93,13 @@ def _check_dt(recording, dt):
         raise ValueError(f"recording sample period {rec_dt} s differs from the estimator's {dt} s")
 
 
+def _prepare(recording, dt):
+    """Validated signals of a recording and an output buffer: q, dq, tau_a, out (N, 3)."""
+    q, dq, tau = _signals(recording)
+    _check_dt(recording, dt)
+    return q, dq, tau, np.empty((q.shape[0], 3))
+
+
 class InverseDynamicsEstimator:
     r"""Saadatzi's inverse-dynamics estimator (eq. 2, consistent form, errata E6).
 
@@ -134,10 +141,8 @@ class InverseDynamicsEstimator:
         return self.estimate
 
     def run(self, recording) -> EstimateResult:
-        q, dq, tau = _signals(recording)
-        _check_dt(recording, self.sample_period)
+        q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
-        out = np.empty((n, 3))
         ddq = np.empty((n, 3))
         id_batch(self.chi, self.viscous_friction, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
         return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
@@ -189,10 +194,8 @@ class DisturbanceObserver:
         return self.estimate
 
     def run(self, recording) -> EstimateResult:
-        q, dq, tau = _signals(recording)
-        _check_dt(recording, self.sample_period)
+        q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
-        out = np.empty((n, 3))
         ndo_batch(self.chi, self.viscous_friction, self.Y, q, dq, tau, np.zeros(3), self.sample_period, out)
         return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
                               {"Y": self.Y.copy()})

@@ -173,11 +173,7 @@ class CalibrationResult:
 
     @classmethod
     def load(cls, path) -> "CalibrationResult":
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise CalibrationFileError(f"{path}: no such calibration file") from None
-        except json.JSONDecodeError as exc:
-            raise CalibrationFileError(f"{path}: not valid JSON ({exc})") from None
-        return cls.from_dict(d)
+        from .._files import read_structured
+
+        return cls.from_dict(read_structured(path, json.loads, json.JSONDecodeError, CalibrationFileError,
+                                             "calibration", "JSON"))

@@ -98,8 +98,12 @@ def render_html(result: StudyResult, tables: dict, paths: dict) -> str:
         if result.requirements else {}
     cal = result.calibration
     cal_err = "" if cal.relative_error is None else ", ".join(f"{100 * e:+.2f} %" for e in cal.relative_error)
-    conv = "never (within the phase)" if not np.all(np.isfinite(cal.convergence_time_s)) \
-        else f"{np.max(cal.convergence_time_s):.1f} s"
+    cd = result.to_dict()["calibration"]
+    norm_t = cd["convergence_time_s"]
+    per = ", ".join(f"chi{i + 1} {'never' if not np.isfinite(v) else f'{v:.1f} s'}"
+                    for i, v in enumerate(cal.convergence_time_s))
+    conv = (f"the relative error norm stays within 2 % after "
+            f"{'never' if norm_t is None else f'{norm_t:.1f} s'}; per parameter, within 2 % for good after: {per}")
     load = 9.8
     summary = (
         f"<p class='lead'>For the physiotherapist: with the robot's sensors only (no torque sensor), the "
@@ -132,7 +136,7 @@ configuration: {html.escape(json.dumps(cfg.model_dump(mode='json')))}</p>
 <h2>Calibration phase (Section 6.3)</h2>
 <p>Online parameter estimation (alpha = {cfg.alpha}, K0 = {cfg.K0} I) on the eq. 28 trajectory, subject relaxed,
 starting from the +{100 * cfg.uncertainty:.0f} % model. Per-parameter error after the phase: {cal_err}.
-All nine within 2 % and staying there after: {conv}. Condition number of the data used: {cal.condition_number:.3g}.</p>
+Convergence: {conv}. Condition number of the data used: {cal.condition_number:.3g}.</p>
 {_img(paths["figure4"])}
 <h2>Squat (Table 3, Figs. 6 and 7)</h2>
 <p>Each cell: ours (paper). MAE and RMSE in N m.</p>

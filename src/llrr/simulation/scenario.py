@@ -144,13 +144,9 @@ class Scenario(_Model):
 
     @classmethod
     def from_toml(cls, path) -> "Scenario":
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ScenarioError(f"{path}: no such scenario file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+        from .._files import read_structured
+
+        data = read_structured(path, tomllib.loads, tomllib.TOMLDecodeError, ScenarioError, "scenario", "TOML")
         return cls.from_dict(data, source=str(path))
 
     def with_overrides(self, *, seed=None, snr_db=..., uncertainty=None, height=None, mass=None, duration=None) -> "Scenario":

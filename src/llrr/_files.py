@@ -1,0 +1,18 @@
+"""Reading small text files (TOML, JSON) with one clear error type per caller."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def read_structured(path, parse, decode_error: type[Exception], error: type[Exception], kind: str, fmt: str):
+    """``parse(text)`` of ``path``; a missing or malformed file raises ``error`` with a plain message."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise error(f"{path}: no such {kind} file") from None
+    try:
+        return parse(text)
+    except decode_error as exc:
+        raise error(f"{path}: not valid {fmt} ({exc})") from None
