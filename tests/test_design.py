@@ -7,7 +7,7 @@ from llrr.design import (
     optimise_excitation, stacked_condition_number,
 )
 from llrr.simulation import load_scenario
-from llrr.simulation.trajectories import RangeOfMotion, SumOfSines, anatomical_angles, eq28
+from llrr.simulation.trajectories import RangeOfMotion
 
 pytest.importorskip("cvxpy")
 pytest.importorskip("pymoo")

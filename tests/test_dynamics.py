@@ -5,7 +5,7 @@ from scipy.integrate import solve_ivp
 import llrr
 from llrr import Parameters
 
-from symbolic_model import evaluate, derive
+from symbolic_model import evaluate
 
 
 def random_states(rng, n):

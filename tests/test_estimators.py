@@ -3,7 +3,7 @@ import pytest
 
 import llrr
 from llrr.estimators import (
-    IID, INDO, CalibrationFileError, CalibrationResult, DisturbanceObserver, InverseDynamicsEstimator,
+    CalibrationFileError, CalibrationResult, DisturbanceObserver, InverseDynamicsEstimator,
     OnlineCalibrator, make_estimator,
 )
 from llrr.simulation import Scenario, load_scenario, simulate

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 import llrr
 from llrr.cli import app
-from llrr.estimators import CalibrationResult, OnlineCalibrator, make_estimator
+from llrr.estimators import OnlineCalibrator, make_estimator
 from llrr.io import RecordingError, load_recording
 from llrr.online import OnlineEstimator
 from llrr.simulation import load_scenario, simulate

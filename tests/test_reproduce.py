@@ -87,6 +87,23 @@ def test_design_command(tmp_path):
     assert d["excitation"]["normal_rom_0.2Hz"]["rom_violation_deg"] <= 0
 
 
+def test_design_scenario_calibrates_inside_normal_rom(tmp_path):
+    import llrr
+    from llrr.estimators import OnlineCalibrator
+    from llrr.simulation import Scenario, simulate
+
+    toml = tmp_path / "cal_ga.toml"
+    r = runner.invoke(app, ["design", "--scenario-out", str(toml)])
+    assert r.exit_code == 0, r.output
+    sc = Scenario.from_toml(toml).with_overrides(snr_db=None)
+    assert sc.rom.enforce and sc.rom.knee_flexion_deg == (0.0, 135.0)
+    rec = simulate(sc)  # raises if the GA trajectory left the normal ROM
+    p = llrr.Parameters.table2()
+    res = OnlineCalibrator(llrr.base_parameters(p.with_bsip_uncertainty(0.2)), p.viscous_friction).run(rec)
+    assert np.abs(res.relative_error).max() < 0.02
+    assert np.all(res.convergence_time_s < 25.0)
+
+
 def test_benchmark_json_shape():
     r = runner.invoke(app, ["benchmark", "--json", "--repeat", "1"])
     assert r.exit_code == 0, r.output

@@ -37,9 +37,8 @@ __all__ = [
     "inverse_dynamics",
     "kinetic_energy",
     "potential_energy",
+    "OnlineEstimator",
     "__version__",
 ]
 
-from .online import OnlineEstimator  # noqa: E402
-
-__all__.append("OnlineEstimator")
+from .online import OnlineEstimator  # noqa: E402  (needs __version__ defined above)

@@ -9,11 +9,10 @@ from __future__ import annotations
 import platform
 import time
 
-import numpy as np
 
 from . import __version__
 from .dynamics import base_parameters
-from .estimators import OnlineCalibrator, make_estimator
+from .estimators import make_estimator
 from .simulation import load_scenario, simulate
 
 __all__ = ["run_benchmark"]
@@ -42,7 +41,6 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
     b = load_scenario("squat").build()
     chi0 = base_parameters(b.nominal_params)
     fv = b.true_params.viscous_friction
-    cal = OnlineCalibrator(chi0, fv).run(cal_rec)
     est = {}
     for m in ("ID", "NDO", "IID", "INDO"):
         e = make_estimator(m, chi0, fv)

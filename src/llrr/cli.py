@@ -7,7 +7,6 @@ printed as one clear message with exit code 2, never a traceback.
 from __future__ import annotations
 
 import json
-import sys
 from enum import Enum
 from pathlib import Path
 from typing import Optional
@@ -116,7 +115,7 @@ def reproduce(
 ):
     """Run the paper's whole study and write results.json, tables, figures and report.html."""
     from .experiments.report import write_outputs
-    from .experiments.study import StudyConfig, run_study
+    from .experiments.study import run_study
 
     try:
         cfg = _study_config(config, seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height_m=height,
@@ -182,9 +181,11 @@ def design(
     seed: int = typer.Option(0, help="GA seed."),
     n_gen: int = typer.Option(30, help="GA generations."),
     pop_size: int = typer.Option(60, help="GA population."),
+    scenario_out: Optional[Path] = typer.Option(None, help="Also write a calibration scenario TOML that follows "
+                                                           "the GA trajectory (normal ROM) for `llrr simulate`."),
 ):
     """LMI gains with certificates and the GA-optimised excitation trajectory."""
-    from .experiments.design_report import run_design
+    from .experiments.design_report import excitation_scenario, run_design, scenario_toml
 
     try:
         d = run_design(seed=seed, n_gen=n_gen, pop_size=pop_size)
@@ -196,6 +197,12 @@ def design(
 
         atomic_write(Path(out), lambda tmp: tmp.write_text(json.dumps(d, indent=1)))
         console.print(f"wrote {out}")
+    if scenario_out:
+        from .simulation.recording import atomic_write
+
+        text = scenario_toml(excitation_scenario(d["excitation"]["normal_rom_0.2Hz"]))
+        atomic_write(Path(scenario_out), lambda tmp: tmp.write_text(text))
+        console.print(f"wrote {scenario_out} (use: llrr simulate --exercise calibration --config {scenario_out})")
 
 
 @app.command()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 from ..design import (
     ExcitationProblem, InfeasibleLMIError, calibration_lmi, inertia_norm_bound, mdot_norm_bound, observer_lmi,
@@ -14,7 +13,55 @@ from ..parameters import Parameters
 from ..simulation import load_scenario
 from ..simulation.trajectories import RangeOfMotion
 
-__all__ = ["run_design"]
+__all__ = ["run_design", "excitation_scenario"]
+
+
+def excitation_scenario(excitation: dict, name: str = "calibration-ga") -> dict:
+    """A calibration scenario (dict for :class:`~llrr.simulation.Scenario`) following a GA trajectory.
+
+    ``excitation`` is an ``ExcitationResult.to_dict()``; the normal ROM is enforced.
+    """
+    base = load_scenario("calibration").model_dump(mode="json")
+    base.update({"name": name, "rom": {"enforce": True}})
+    base["trajectory"] = {"kind": "sum_of_sines", "offset_deg": [0.0, -90.0, 90.0],
+                          "amplitude_deg": excitation["amplitude_deg"], "frequency": excitation["frequency_hz"],
+                          "frequency_unit": "hz", "max_frequency_hz": 0.2}
+    return base
+
+
+def scenario_toml(d: dict) -> str:
+    """Minimal TOML writer for a scenario dict (tables of scalars and lists)."""
+
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, float) and v == float("inf"):
+            return "inf"
+        return repr(v)
+
+    lines = ["# calibration scenario written by `llrr design --scenario-out` (GA trajectory, normal ROM)"]
+    tables, arrays = [], []
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            tables.append((k, v))
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            arrays.append((k, v))
+        else:
+            lines.append(f"{k} = {val(v)}")
+    for k, t in tables:
+        lines.append(f"\n[{k}]")
+        lines += [f"{kk} = {val(vv)}" for kk, vv in t.items() if vv is not None]
+    for k, items in arrays:
+        for it in items:
+            lines.append(f"\n[[{k}]]")
+            lines += [f"{kk} = {val(vv)}" for kk, vv in it.items() if vv is not None]
+    return "\n".join(lines) + "\n"
 
 
 def run_design(seed: int = 0, n_gen: int = 30, pop_size: int = 60, uncertainty: float = 0.2,

@@ -17,7 +17,7 @@ from .. import __version__
 from ..dynamics import base_parameters
 from ..estimators import EstimateResult, OnlineCalibrator, make_estimator
 from ..estimators.results import CalibrationResult
-from ..evaluation.metrics import JointMetrics, compute_metrics, step_response
+from ..evaluation.metrics import compute_metrics, step_response
 from ..evaluation.requirements import evaluate_requirements
 from ..simulation import KG_TO_NM, Recording, Scenario, load_scenario, simulate
 

@@ -111,21 +111,22 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     snr = sc.sensors.snr_db
     channels = set(sc.sensors.noisy_channels) if snr is not None else set()
     zeros3 = np.zeros(3)
-    noise_q = rng.standard_normal((n, 3)) if "q" in channels else np.zeros((1, 3))
-    noise_dq = rng.standard_normal((n, 3)) if "dq" in channels else np.zeros((1, 3))
-    noise_tau = rng.standard_normal((n, 3)) if "tau_a" in channels else None
+
+    def draw(channel):  # fixed order q, dq, tau_a: same seed, same numbers
+        return rng.standard_normal((n, 3)) if channel in channels else None
+
+    noise_q, noise_dq, noise_tau = draw("q"), draw("dq"), draw("tau_a")
     sig_q = zeros3.copy()
     sig_dq = zeros3.copy()
-    if "q" in channels or "dq" in channels:
+    if noise_q is not None or noise_dq is not None:
         # noise-free pass: the signal power that awgn(..., 'measured') would use
         clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None)
-        if "q" in channels:
+        if noise_q is not None:
             sig_q = noise_sigma(clean.q_true, snr)
-        if "dq" in channels:
+        if noise_dq is not None:
             sig_dq = noise_sigma(clean.dq_true, snr)
-    nq = noise_q if noise_q.shape[0] == n else np.zeros((n, 3))
-    ndq = noise_dq if noise_dq.shape[0] == n else np.zeros((n, 3))
-    out = _run(b, nq, ndq, sig_q, sig_dq, progress)
+    out = _run(b, np.zeros((n, 3)) if noise_q is None else noise_q,
+               np.zeros((n, 3)) if noise_dq is None else noise_dq, sig_q, sig_dq, progress)
     tau_meas = out.tau_a.copy()
     sig_tau = zeros3.copy()
     if noise_tau is not None:
