@@ -5,6 +5,7 @@ SI units and radians everywhere inside; joint order hip, knee, ankle; arrays
 of samples are ``(N, 3)``.  See docs/conventions.md.
 """
 
+from ._version import __version__
 from .parameters import Parameters, ParameterError, SubjectRangeError
 from .dynamics import (
     base_parameters,
@@ -19,8 +20,8 @@ from .dynamics import (
     kinetic_energy,
     potential_energy,
 )
+from .online import OnlineEstimator
 
-__version__ = "0.1.0"
 
 __all__ = [
     "Parameters",
@@ -40,5 +41,3 @@ __all__ = [
     "OnlineEstimator",
     "__version__",
 ]
-
-from .online import OnlineEstimator  # noqa: E402  (needs __version__ defined above)

@@ -10,7 +10,7 @@ import platform
 import time
 
 
-from . import __version__
+from ._version import __version__
 from .dynamics import base_parameters
 from .estimators import make_estimator
 from .simulation import load_scenario, simulate

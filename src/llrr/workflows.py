@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .dynamics import base_parameters
 from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrator, make_estimator
 from .io import RecordingError, load_recording

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..evaluation.requirements import REQUIREMENTS
 from ..simulation.recording import _json_default, atomic_write
 from .figures import save_all_figures

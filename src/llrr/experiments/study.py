@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from .. import __version__
+from .._version import __version__
 from ..dynamics import base_parameters
 from ..estimators import EstimateResult, OnlineCalibrator, make_estimator
 from ..estimators.results import CalibrationResult

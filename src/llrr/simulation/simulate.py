@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..dynamics import base_parameters
 from .closed_loop import CONTROL_CTC, CONTROL_NONE, STATE_SIZE, closed_loop_kernel
 from .recording import Recording
