@@ -76,6 +76,20 @@ def test_reproduce_bad_override_is_clear(tmp_path):
     assert r.exit_code == 2 and "uncertainty = 5.0" in r.output
 
 
+def test_reproduce_with_a_study_file(tmp_path):
+    cfg = tmp_path / "study.toml"
+    cfg.write_text("[study]\nseed = 4\nrequirements = false\nsnr_db = 35.0\n")
+    out = tmp_path / "r"
+    r = runner.invoke(app, ["reproduce", "--out", str(out), "--config", str(cfg), "--mass", "70"])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "results.json").read_text())
+    assert d["config"]["seed"] == 4 and d["config"]["snr_db"] == 35.0 and d["config"]["mass_kg"] == 70.0
+    assert d["requirements"] == {}
+    cfg.write_text("[study]\nseeds = 4\n")
+    r = runner.invoke(app, ["reproduce", "--out", str(out), "--config", str(cfg)])
+    assert r.exit_code == 2 and "seeds = 4: Extra inputs are not permitted" in r.output
+
+
 def test_design_command(tmp_path):
     out = tmp_path / "design.json"
     r = runner.invoke(app, ["design", "--out", str(out), "--n-gen", "8", "--pop-size", "30"])

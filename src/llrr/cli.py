@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Sensorless human-robot interaction torque estimation for a 3-DOF lower-limb "
                        "rehabilitation robot (Yepes et al., Appl. Sci. 2022).")
 console = Console(stderr=True)
@@ -111,7 +111,8 @@ def reproduce(
     uncertainty: Optional[float] = typer.Option(None),
     height: Optional[float] = typer.Option(None, help="Subject height [m] (default: Table 2)."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] (default: Table 2)."),
-    requirements: bool = typer.Option(True, help="Run the experiments behind Table 5."),
+    requirements: Optional[bool] = typer.Option(None, "--requirements/--no-requirements",
+                                                help="Run the experiments behind Table 5 (default: yes)."),
 ):
     """Run the paper's whole study and write results.json, tables, figures and report.html."""
     from .experiments.report import write_outputs

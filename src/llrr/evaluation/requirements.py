@@ -152,8 +152,8 @@ REQUIREMENTS: tuple[Requirement, ...] = (
                 "worst of hip and knee; methods that need no calibration pass by construction.",
                 WORKS_MAPE_PCT, "<= 22 %", _one_calibration),
     Requirement(14, "Works in all ROM, limits configurable",
-                "MAPE on an exercise reaching the configured ROM limits (hip flexion 0-115 deg, knee flexion "
-                "0-130 deg; 40 dB, 20 %), worst of hip and knee.",
+                "MAPE on a squat whose hip and knee flexion reach to within 5 deg of the configured ROM limits "
+                "(default limits 120 and 135 deg; 40 dB, 20 %), worst of hip and knee.",
                 WORKS_MAPE_PCT, "<= 22 %", _le("rom_limits_mape")),
     Requirement(15, "Works with slow exercises of 1-25 repetitions per set",
                 "MAPE in squats of 1 and of 25 repetitions (40 dB, 20 %), worst of hip, knee and both runs.",

@@ -31,7 +31,9 @@ def write_outputs(result: StudyResult, out_dir) -> dict:
     d = result.to_dict()
     paths["results"] = out / "results.json"
     _write_text(paths["results"], json.dumps(d, indent=1, default=_json_default))
-    tables = {"table3": table3(result), "table4": table4(result), "table5": table5(result)}
+    tables = {"table3": table3(result), "table4": table4(result)}
+    if result.requirements:  # Table 5 only when its experiments ran
+        tables["table5"] = table5(result)
     for name, df in tables.items():
         stamped = df.assign(llrr_version=__version__, seed=result.config.seed)
         _write_text(out / "tables" / f"{name}.csv", stamped.to_csv(index=False))

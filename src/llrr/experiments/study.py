@@ -101,6 +101,8 @@ class StudyResult:
 #: per-parameter times use the calibrator's 2 % and are null where a parameter does not stay
 #: within it (under 40 dB the ankle parameters wander by a few % with alpha = 1)
 CONVERGENCE_TOLERANCE = 0.02
+#: requirement 14 moves the hip and knee to this close to the configured ROM limits [deg]
+ROM_MARGIN_DEG = 5.0
 
 
 def _norm_converged(cal: CalibrationResult, tol: float):
@@ -260,8 +262,13 @@ def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
 
     # 14: ROM limits (hip flexion 0-115, knee flexion 0-130)
     R.progress("requirements 14-16: ROM limits, repetitions, force ranges")
-    rom_sc = cfg.scenario(cfg.squat, over={"name": "rom-limits", "trajectory": {"hip_deg": 115.0, "knee_deg": 130.0,
-                                                                                "repetitions": 2}})
+    sq_sc = cfg.scenario(cfg.squat)
+    hip_max = sq_sc.rom.hip_flexion_deg[1] - ROM_MARGIN_DEG - (sq_sc.trajectory.start_deg or (-90.0,))[0] - \
+        sq_sc.backrest_deg
+    knee_max = sq_sc.rom.knee_flexion_deg[1] - ROM_MARGIN_DEG
+    rom_sc = cfg.scenario(cfg.squat, over={"name": "rom-limits", "trajectory": {
+        "hip_deg": float(np.clip(hip_max, 1.0, 180.0)), "knee_deg": float(np.clip(knee_max, 1.0, 180.0)),
+        "repetitions": 2}})
     rec14, est14 = R.estimate(rom_sc, cal)
     for m in METHODS:
         ev[m]["rom_limits_mape"] = _mape_hk(est14[m], rec14)
