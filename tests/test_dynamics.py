@@ -141,3 +141,30 @@ def test_bad_shapes_raise_clear_errors():
         llrr.gravity(chi, np.zeros(4))
     with pytest.raises(ValueError, match="does not match"):
         llrr.coriolis(chi, np.zeros((4, 3)), np.zeros((5, 3)))
+
+
+from hypothesis import given, settings, strategies as st
+
+angles = st.floats(-2 * np.pi, 2 * np.pi, allow_nan=False)
+rates = st.floats(-5.0, 5.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    height=st.floats(1.44, 1.85), mass=st.floats(30.0, 85.0),
+    q=st.tuples(angles, angles, angles), dq=st.tuples(rates, rates, rates), ddq=st.tuples(rates, rates, rates),
+)
+def test_properties_for_any_subject_in_range(height, mass, q, dq, ddq):
+    """For every subject the robot fits and every state: W chi = M ddq + C + G, M SPD, Mdot - 2C skew."""
+    p = Parameters.from_subject(height, mass)
+    chi = llrr.base_parameters(p)
+    q, dq, ddq = np.array(q), np.array(dq), np.array(ddq)
+    M = llrr.inertia_matrix(chi, q)
+    lhs = llrr.regressor(q, dq, ddq) @ chi
+    rhs = M @ ddq + llrr.coriolis(chi, q, dq) + llrr.gravity(chi, q)
+    np.testing.assert_allclose(lhs, rhs, atol=1e-10)
+    assert np.linalg.eigvalsh(M).min() > 0
+    h = 1e-6
+    Mdot = (llrr.inertia_matrix(chi, q + h * dq) - llrr.inertia_matrix(chi, q - h * dq)) / (2 * h)
+    S = Mdot - 2 * llrr.coriolis_matrix(chi, q, dq)
+    np.testing.assert_allclose(S, -S.T, atol=1e-5)

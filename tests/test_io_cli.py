@@ -174,7 +174,7 @@ def test_fuzz_corrupted_recordings(clean_df, tmp_path):
                 bad[col] = bad[col] * rng.choice([57.3, -1.0, 0.0])
         p = _write(tmp_path, bad, name=f"f{i}.csv", meta=meta)
         try:
-            res, rec, _ = estimate_recording(p, method=rng.choice(["ID", "NDO"]))
+            res = estimate_recording(p, method=rng.choice(["ID", "NDO"])).result
         except RecordingError:
             outcomes["error"] += 1
             continue

@@ -53,7 +53,7 @@ def _user_errors():
 
 
 def _fail(exc) -> None:
-    console.print(f"[bold red]error:[/] {exc}", highlight=False, markup=True, soft_wrap=True)
+    console.print(f"error: {exc}", highlight=False, markup=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 
@@ -258,14 +258,15 @@ def estimate(
     from .workflows import estimate_recording
 
     try:
-        res, rec, warnings = estimate_recording(recording, method=method.value, calibration=calibration,
+        run = estimate_recording(recording, method=method.value, calibration=calibration,
                                                 height=height, mass=mass, angles=angles.value, out=out, plot=plot,
                                                 resample=resample)
     except _user_errors() as exc:
         _fail(exc)
-    for w in warnings:
-        console.print(f"[yellow]warning:[/] {w}")
-    console.print(f"wrote {out} ({rec.n_samples} samples, method {method.value})" + (f" and {plot}" if plot else ""))
+    for w in run.warnings:
+        console.print(f"warning: {w}")
+    console.print(f"wrote {out} ({run.recording.n_samples} samples, method {method.value})"
+                  + (f" and {plot}" if plot else ""))
 
 
 @app.command()

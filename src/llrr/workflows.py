@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ from .parameters import Parameters
 from .simulation.recording import Recording, atomic_write
 
 __all__ = ["nominal_parameters", "calibrate_recording", "calibrate_simulated", "estimate_recording",
-           "check_calibration_matches", "MIN_CALIBRATION_S", "ROBOT_NAME"]
+           "check_calibration_matches", "EstimationRun", "MIN_CALIBRATION_S", "ROBOT_NAME"]
 
 #: a calibration log shorter than this cannot excite all nine parameters (eq. 28 needs ~20 s)
 MIN_CALIBRATION_S = 10.0
@@ -90,9 +91,21 @@ def check_calibration_matches(cal: CalibrationResult, subject: dict, robot: str,
                                    f"{sample_period} s")
 
 
+@dataclass(frozen=True)
+class EstimationRun:
+    """What :func:`estimate_recording` produced: the estimates, the validated recording, warnings."""
+
+    result: "object"  # EstimateResult
+    recording: Recording
+    warnings: list = field(default_factory=list)
+
+    def to_pandas(self):
+        return self.result.to_pandas()
+
+
 def estimate_recording(path_or_recording, *, method="INDO", calibration=None, height=None, mass=None,
                        angles="rad", out=None, plot=None, resample=False):
-    """Estimate tau_int for a log; returns ``(EstimateResult, Recording, warnings)``.
+    """Estimate tau_int for a log; returns an :class:`EstimationRun`.
 
     ``out`` (CSV/Parquet) receives ``time, tau_int_hat1..3, valid``, written
     atomically; ``plot`` a PNG against the truth when the log has it.
@@ -134,4 +147,4 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
         from .experiments.figures import plot_estimate
 
         plot_estimate(res, plot, truth=rec.tau_int, title=f"{m} estimate of {Path(str(rec.metadata.get('source_file', '')))}")
-    return res, rec, warnings
+    return EstimationRun(res, rec, warnings)

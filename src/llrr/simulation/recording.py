@@ -112,6 +112,10 @@ class Recording:
                         data[col.format(i + 1)] = arr[:, i]
         return pd.DataFrame(data)
 
+    def to_dict(self) -> dict:
+        """Columns as lists (the same as :meth:`to_pandas`) plus the metadata."""
+        return {"columns": self.to_pandas().to_dict(orient="list"), "metadata": self.metadata}
+
     def save(self, path) -> Path:
         """Write CSV or Parquet (by suffix) atomically, plus ``<path>.json`` metadata sidecar."""
         path = Path(path)
