@@ -2,7 +2,6 @@
 -> experiments -> CLI (README, brief)."""
 
 import ast
-import runpy
 import subprocess
 import sys
 from pathlib import Path
