@@ -30,38 +30,18 @@ def excitation_scenario(excitation: dict, name: str = "calibration-ga") -> dict:
 
 
 def scenario_toml(d: dict) -> str:
-    """Minimal TOML writer for a scenario dict (tables of scalars and lists)."""
+    """TOML text of a scenario dict (``None`` entries dropped; written with tomli-w)."""
+    import tomli_w
 
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return '"' + v.replace('"', '\\"') + '"'
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        if isinstance(v, float) and v == float("inf"):
-            return "inf"
-        return repr(v)
+    def drop_none(x):
+        if isinstance(x, dict):
+            return {k: drop_none(v) for k, v in x.items() if v is not None}
+        if isinstance(x, list):
+            return [drop_none(v) for v in x]
+        return x
 
-    lines = ["# calibration scenario written by `llrr design --scenario-out` (GA trajectory, normal ROM)"]
-    tables, arrays = [], []
-    for k, v in d.items():
-        if v is None:
-            continue
-        if isinstance(v, dict):
-            tables.append((k, v))
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            arrays.append((k, v))
-        else:
-            lines.append(f"{k} = {val(v)}")
-    for k, t in tables:
-        lines.append(f"\n[{k}]")
-        lines += [f"{kk} = {val(vv)}" for kk, vv in t.items() if vv is not None]
-    for k, items in arrays:
-        for it in items:
-            lines.append(f"\n[[{k}]]")
-            lines += [f"{kk} = {val(vv)}" for kk, vv in it.items() if vv is not None]
-    return "\n".join(lines) + "\n"
+    header = "# calibration scenario written by `llrr design --scenario-out` (GA trajectory, normal ROM)\n"
+    return header + tomli_w.dumps(drop_none(d))
 
 
 def run_design(seed: int = 0, n_gen: int = 30, pop_size: int = 60, uncertainty: float = 0.2,
