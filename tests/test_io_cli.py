@@ -255,3 +255,12 @@ def test_cli_calibrate_without_recording_simulates():
     r = runner.invoke(app, ["calibrate"])
     assert r.exit_code == 0, r.output
     assert "chi9" in r.output and "condition number" in r.output
+
+
+def test_online_estimator_validates_its_gain(sim_files):
+    _, _, sq, _ = sim_files
+    chi0 = np.array(sq.metadata["chi_nominal"])
+    with pytest.raises(ValueError, match="Y must be"):
+        OnlineEstimator.from_model(chi0, np.ones(3), method="NDO", Y=-5.0)
+    with pytest.raises(ValueError, match="sample_period"):
+        OnlineEstimator.from_model(chi0, np.ones(3), sample_period=0.0)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .estimators.estimators import PAPER_X, _vec
+from .estimators.estimators import PAPER_X, _period, _vec, observer_gain
 from .estimators.kernels import ACC_SIZE, RAW, id_step, ndo_step
 from .estimators.results import CalibrationResult
 
@@ -96,11 +96,8 @@ class OnlineEstimator:
             raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")
         self.method = m
         self._kind = 0 if m in ("ID", "IID") else 1
-        Y = np.asarray(Y, dtype=float)
-        self.Y = np.ascontiguousarray(Y * np.eye(3) if Y.ndim == 0 else Y)
-        if not sample_period > 0:
-            raise ValueError(f"sample_period = {sample_period}: must be > 0 s")
-        self.sample_period = float(sample_period)
+        self.Y = observer_gain(Y)
+        self.sample_period = _period(sample_period)
         self.gap_factor = float(gap_factor)
         self.warmup_s = float(warmup_s)
         self._M = np.empty((3, 3))

@@ -118,20 +118,17 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
     chi0 = base_parameters(p)
     warnings = []
     m = method.upper()
-    est = make_estimator(m, chi0, p.viscous_friction, rec.sample_period)
-    if m in ("IID", "INDO"):
-        if calibration is None:
-            warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {m[1:]})")
-            cal = CalibrationResult(chi0, chi0, None, np.zeros(0), np.zeros((0, 9)), np.full(9, np.nan), np.nan,
-                                    0.02, {}, {})
-        else:
-            cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
-            check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
-        res = est.run(rec, calibration=cal)
+    if m in ("IID", "INDO") and calibration is None:
+        warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {m[1:]})")
+        res = make_estimator(m[1:], chi0, p.viscous_friction, rec.sample_period).run(rec)
+    elif m in ("IID", "INDO"):
+        cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
+        check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
+        res = make_estimator(m, chi0, p.viscous_friction, rec.sample_period).run(rec, calibration=cal)
     else:
         if calibration is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")
-        res = est.run(rec)
+        res = make_estimator(m, chi0, p.viscous_friction, rec.sample_period).run(rec)
     if out is not None:
         df = res.to_pandas()
         out = Path(out)

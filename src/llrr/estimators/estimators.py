@@ -56,6 +56,16 @@ def _vec(name, v, n=3):
     return a
 
 
+def observer_gain(Y) -> np.ndarray:
+    """The NDO gain Y = X^-1 as a contiguous SPD 3x3 matrix (a positive scalar means Y I)."""
+    Y = np.asarray(Y, dtype=float)
+    Y = Y * np.eye(3) if Y.ndim == 0 else Y
+    if Y.shape != (3, 3) or not np.all(np.isfinite(Y)) or not np.allclose(Y, Y.T) \
+            or np.linalg.eigvalsh(Y).min() <= 0:
+        raise ValueError("Y must be a positive scalar or a symmetric positive definite 3x3 matrix")
+    return np.ascontiguousarray(Y)
+
+
 def _period(v) -> float:
     if not v > 0:
         raise ValueError(f"sample_period = {v}: must be > 0 s")
@@ -171,11 +181,7 @@ class DisturbanceObserver:
     def __init__(self, chi, viscous_friction, Y=1.0 / PAPER_X, sample_period: float = 1e-3):
         self.chi = _vec("chi", chi, 9)
         self.viscous_friction = _vec("viscous_friction", viscous_friction)
-        Y = np.asarray(Y, dtype=float)
-        Y = Y * np.eye(3) if Y.ndim == 0 else Y
-        if Y.shape != (3, 3) or not np.allclose(Y, Y.T) or np.linalg.eigvalsh(Y).min() <= 0:
-            raise ValueError("Y must be a positive scalar or a symmetric positive definite 3x3 matrix")
-        self.Y = np.ascontiguousarray(Y)
+        self.Y = observer_gain(Y)
         self.sample_period = _period(sample_period)
         self._M = np.empty((3, 3))
         self._h = np.empty(3)

@@ -14,7 +14,7 @@ from ..evaluation.requirements import REQUIREMENTS
 from ..simulation.recording import _json_default, atomic_write
 from .figures import save_all_figures
 from .study import METHODS, StudyResult
-from .tables import table3, table4, table5, to_markdown
+from .tables import format_cell, table3, table4, table5, to_markdown
 
 __all__ = ["write_outputs", "render_html"]
 
@@ -53,11 +53,7 @@ def _img(path: Path) -> str:
 
 def _df_html(df) -> str:
     def fmt(v):
-        if v is None or (isinstance(v, float) and np.isnan(v)):
-            return "~"
-        if isinstance(v, (float, np.floating)):
-            return f"{v:.4g}"
-        return html.escape(str(v))
+        return html.escape(format_cell(v))
 
     head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
     rows = []

@@ -8,7 +8,7 @@ from ..evaluation.metrics import METRIC_NAMES
 from ..evaluation.requirements import PAPER_TABLE5, REQUIREMENTS
 from .study import METHODS, StudyResult
 
-__all__ = ["PAPER_TABLE3", "PAPER_TABLE4", "table3", "table4", "table5", "to_markdown"]
+__all__ = ["PAPER_TABLE3", "PAPER_TABLE4", "table3", "table4", "table5", "to_markdown", "format_cell"]
 
 N = None  # "~" in the paper: undefined at the ankle
 #: Table 3 (squat) as published: method -> metric -> (hip, knee, ankle)
@@ -97,16 +97,18 @@ def _fmt_value(v):
     return "" if v is None else str(v)
 
 
+def format_cell(v) -> str:
+    """A table cell: '~' for undefined (as the paper), 4 significant digits for floats."""
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "~"
+    if isinstance(v, (float, np.floating)):
+        return f"{v:.4g}"
+    return str(v)
+
+
 def to_markdown(df) -> str:
     """Plain GitHub-flavoured markdown (no optional 'tabulate' dependency)."""
-
-    def cell(v):
-        if v is None or (isinstance(v, float) and np.isnan(v)):
-            return "~"
-        if isinstance(v, (float, np.floating)):
-            return f"{v:.4g}"
-        return str(v)
-
+    cell = format_cell
     cols = list(df.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for _, r in df.iterrows():
