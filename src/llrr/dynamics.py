@@ -34,6 +34,7 @@ __all__ = [
     "inverse_dynamics",
     "kinetic_energy",
     "potential_energy",
+    "momentum_regressor",
     "N_BASE",
 ]
 
@@ -267,6 +268,48 @@ def forward_dynamics_into(chi, fv, q, dq, tau, M, h, ddq):
     solve_spd3_into(M, h, ddq)
 
 
+@njit(cache=True, nogil=True)
+def _momentum_columns(c2, c3, c23, k, w1, w2, w3, P):
+    """Columns of p = M dq = Wp chi, with ``k`` multiplying the q-independent entries."""
+    for i in range(3):
+        for j in range(9):
+            P[i, j] = 0.0
+    P[0, 0] = k * w1
+    P[0, 2] = k * w2
+    P[1, 2] = k * (w1 + w2)
+    P[0, 3] = (2.0 * w1 + w2) * c2
+    P[1, 3] = w1 * c2
+    P[0, 5] = k * w3
+    P[1, 5] = k * w3
+    P[2, 5] = k * (w1 + w2 + w3)
+    a = (2.0 * w1 + 2.0 * w2 + w3) * c3
+    P[0, 6] = a
+    P[1, 6] = a
+    P[2, 6] = (w1 + w2) * c3
+    P[0, 7] = (2.0 * w1 + w2 + w3) * c23
+    P[1, 7] = w1 * c23
+    P[2, 7] = w1 * c23
+
+
+@njit(cache=True, nogil=True)
+def momentum_regressor_into(q, dq, Wp, Wb, T, zero3):
+    r"""Momentum form of the regressor, free of joint accelerations.
+
+    ``Wp chi = p = M(q) dq`` and ``d/dt(Wp) chi + Wb chi = W(q, dq, ddq) chi``, i.e.
+    ``Wb = W(q, dq, 0) - (dWp/dq) dq`` (the gravity and the
+    :math:`-\tfrac12\partial_q(\dot q^TM\dot q)` terms).  ``zero3`` is a zero (3,) buffer.
+    """
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    w1, w2, w3 = dq[0], dq[1], dq[2]
+    _momentum_columns(c2, c3, c23, 1.0, w1, w2, w3, Wp)
+    regressor_into(q, dq, zero3, Wb)
+    # subtract d/dt Wp at ddq = 0 (only the trigonometric factors change)
+    _momentum_columns(-s2 * w2, -s3 * w3, -s23 * (w2 + w3), 0.0, w1, w2, w3, T)
+    for i in range(3):
+        for j in range(9):
+            Wb[i, j] -= T[i, j]
+
+
 # ----------------------------------------------------------------------------
 # batch kernels (loops in compiled code)
 # ----------------------------------------------------------------------------
@@ -292,6 +335,14 @@ def _gravity_batch(chi, q, out):
 def _regressor_batch(q, dq, ddq, out):
     for k in range(q.shape[0]):
         regressor_into(q[k], dq[k], ddq[k], out[k])
+
+
+@njit(cache=True)
+def _momentum_batch(q, dq, Wp, Wb):
+    T = np.empty((3, 9))
+    z = np.zeros(3)
+    for k in range(q.shape[0]):
+        momentum_regressor_into(q[k], dq[k], Wp[k], Wb[k], T, z)
 
 
 @njit(cache=True)
@@ -360,6 +411,19 @@ def regressor(q, dq, ddq) -> np.ndarray:
     out = np.empty((q.shape[0], 3, N_BASE))
     _regressor_batch(q, dq, ddq, out)
     return out[0] if single else out
+
+
+def momentum_regressor(q, dq) -> tuple[np.ndarray, np.ndarray]:
+    r"""``(Wp, Wb)``, each (3, 9) or (N, 3, 9): ``Wp chi = M dq`` and ``d/dt(Wp) + Wb = W``.
+
+    The acceleration-free form of the model used by filtered (batch) identification:
+    :math:`\tau = \tfrac{d}{dt}(W_p\chi) + W_b\chi` needs no differentiated velocity.
+    """
+    (q, dq), single = _states(q, dq, names=("q", "dq"))
+    Wp = np.empty((q.shape[0], 3, N_BASE))
+    Wb = np.empty((q.shape[0], 3, N_BASE))
+    _momentum_batch(q, dq, Wp, Wb)
+    return (Wp[0], Wb[0]) if single else (Wp, Wb)
 
 
 def friction(p: Parameters, dq) -> np.ndarray:

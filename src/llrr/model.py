@@ -1,0 +1,307 @@
+r"""One model object for the robot + subject: rigid body, rotor inertia and joint friction.
+
+The model of every controller, plant, calibrator and estimator in llrr::
+
+    tau_a + tau_int = M(chi, q) ddq + C(chi, q, dq) + G(chi, q)      rigid body (eq. 10)
+                    + diag(armature) ddq                              rotor inertia
+                    + F_v dq + F_c s(dq) + offset                     joint friction
+
+with ``s(dq) = tanh(dq / coulomb_velocity)``, a smooth sign: a model, not a
+stiction law (the plants have real stick-slip; docs/conventions.md).  The
+model is linear in its identifiable parameters
+
+    theta = [chi (9), armature (3), F_v (3), F_c (3), offset (3)]    (21,)
+
+with the regressor ``Y(q, dq, ddq) = [W | diag(ddq) | diag(dq) | diag(s(dq)) | I]``.
+The hip's rotor inertia enters only ``M_11``, exactly like chi_1: its column
+equals chi_1's, so it is not separately identifiable and a fit folds it into
+chi_1 (:data:`IDENTIFIABLE_GROUPS` leaves it out).
+
+:class:`RobotModel` is frozen; compiled kernels take the two flat arrays of
+:meth:`RobotModel.kernel_arrays` (``chi`` (9,) and ``joint`` (JOINT_SIZE,)),
+built once.  A new joint term is added here and in :func:`joint_torque` /
+:func:`model_terms_into`: nothing else reads the friction layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .dynamics import N_BASE, _chi, _states, base_parameters, dynamics_terms_into, regressor
+from .parameters import Parameters, ParameterError
+
+__all__ = [
+    "RobotModel",
+    "JOINT_SIZE",
+    "THETA_NAMES",
+    "THETA_GROUPS",
+    "IDENTIFIABLE_GROUPS",
+    "model_terms_into",
+    "joint_torque",
+    "ModelError",
+]
+
+JOINTS = ("hip", "knee", "ankle")
+#: layout of the flat joint array of the kernels
+J_FV, J_FC, J_OFF, J_ARM, J_VS = 0, 3, 6, 9, 12
+JOINT_SIZE = 13
+
+THETA_GROUPS = {
+    "chi": slice(0, 9),
+    "armature": slice(9, 12),
+    "viscous": slice(12, 15),
+    "coulomb": slice(15, 18),
+    "offset": slice(18, 21),
+}
+N_THETA = 21
+THETA_NAMES = (
+    [f"chi{i + 1}" for i in range(9)]
+    + [f"armature_{j}" for j in JOINTS]
+    + [f"viscous_{j}" for j in JOINTS]
+    + [f"coulomb_{j}" for j in JOINTS]
+    + [f"offset_{j}" for j in JOINTS]
+)
+THETA_UNITS = (["(eq. 11)"] * 9 + ["kg m^2"] * 3 + ["N m s/rad"] * 3 + ["N m"] * 3 + ["N m"] * 3)
+#: the identifiable columns of Y: everything but the hip's armature (folded into chi_1)
+IDENTIFIABLE_GROUPS = ("chi", "armature", "viscous", "coulomb", "offset")
+UNIDENTIFIABLE = ("armature_hip",)
+
+#: default width of the smooth sign of the Coulomb term [rad/s]
+COULOMB_VELOCITY = 0.01
+
+
+class ModelError(ParameterError):
+    """A model is malformed or physically impossible."""
+
+
+def _vec3(name, v, *, nonneg=True):
+    a = np.array(v, dtype=float).reshape(-1) if np.ndim(v) else np.full(3, float(v))
+    if a.shape != (3,):
+        raise ModelError(f"{name}: expected 3 numbers (hip, knee, ankle), got {v!r}")
+    for i, x in enumerate(a):
+        if not np.isfinite(x):
+            raise ModelError(f"{name}[{i}] ({JOINTS[i]}) = {x}: must be finite")
+        if nonneg and x < 0:
+            raise ModelError(f"{name}[{i}] ({JOINTS[i]}) = {x}: must be >= 0")
+    a.setflags(write=False)
+    return a
+
+
+# ----------------------------------------------------------------------------
+# compiled joint terms: the only place that reads the joint array's layout
+# ----------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def joint_torque(jp, j, dqj):
+    """Friction + offset torque of joint ``j`` at velocity ``dqj`` [N m] (no armature)."""
+    return jp[J_FV + j] * dqj + jp[J_FC + j] * np.tanh(dqj / jp[J_VS]) + jp[J_OFF + j]
+
+
+@njit(cache=True, nogil=True)
+def model_terms_into(chi, jp, q, dq, M, h):
+    """Whole-model ``M`` (rigid body + armature) into ``M`` and ``C + G + friction + offset`` into ``h``."""
+    dynamics_terms_into(chi, q, dq, M, h)
+    for j in range(3):
+        M[j, j] += jp[J_ARM + j]
+        h[j] += joint_torque(jp, j, dq[j])
+
+
+@njit(cache=True)
+def _joint_regressor_batch(jp, dq, ddq, out):
+    """Columns 9..20 of Y (armature, viscous, Coulomb, offset) for each sample."""
+    vs = jp[J_VS]
+    for k in range(dq.shape[0]):
+        for j in range(3):
+            out[k, j, 9 + j] = ddq[k, j]
+            out[k, j, 12 + j] = dq[k, j]
+            out[k, j, 15 + j] = np.tanh(dq[k, j] / vs)
+            out[k, j, 18 + j] = 1.0
+
+
+@njit(cache=True)
+def _model_torque_batch(chi, jp, q, dq, ddq, out):
+    M = np.empty((3, 3))
+    h = np.empty(3)
+    for k in range(q.shape[0]):
+        model_terms_into(chi, jp, q[k], dq[k], M, h)
+        for j in range(3):
+            out[k, j] = M[j, 0] * ddq[k, 0] + M[j, 1] * ddq[k, 1] + M[j, 2] * ddq[k, 2] + h[j]
+
+
+@njit(cache=True)
+def _model_mass_batch(chi, jp, q, out):
+    h = np.empty(3)
+    z = np.zeros(3)
+    for k in range(q.shape[0]):
+        model_terms_into(chi, jp, q[k], z, out[k], h)
+
+
+@dataclass(frozen=True, eq=False)
+class RobotModel:
+    """Frozen robot + subject model: base parameters, rotor inertia, joint friction.
+
+    Attributes
+    ----------
+    chi : (9,) base inertial parameters (eq. 11)
+    viscous : (3,) F_v [N m s/rad]
+    coulomb : (3,) F_c [N m] (kinetic Coulomb level)
+    offset : (3,) constant joint torque offset [N m] (e.g. a torque-sensor or current offset)
+    armature : (3,) rotor inertia reflected to each joint [kg m^2]
+    coulomb_velocity : width of the smooth sign [rad/s]
+    saturation : (3,) actuator limits [N m]
+    gravity : g0 [m/s^2] (chi_2, chi_5, chi_9 contain it)
+    """
+
+    chi: np.ndarray
+    viscous: np.ndarray
+    coulomb: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    offset: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    armature: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    coulomb_velocity: float = COULOMB_VELOCITY
+    saturation: np.ndarray = dataclasses.field(default_factory=lambda: np.array([768.458, 371.377, 102.689]))
+    gravity: float = 9.8
+
+    def __post_init__(self):
+        s = object.__setattr__
+        chi = np.array(self.chi, dtype=float)
+        if chi.shape != (N_BASE,) or not np.all(np.isfinite(chi)):
+            raise ModelError(f"chi: expected 9 finite numbers (base parameters of eq. 11), got {self.chi!r}")
+        chi.setflags(write=False)
+        s(self, "chi", chi)
+        s(self, "viscous", _vec3("viscous", self.viscous))
+        s(self, "coulomb", _vec3("coulomb", self.coulomb))
+        s(self, "offset", _vec3("offset", self.offset, nonneg=False))
+        s(self, "armature", _vec3("armature", self.armature))
+        s(self, "saturation", _vec3("saturation", self.saturation))
+        vs = self.coulomb_velocity
+        if not (isinstance(vs, (int, float, np.floating)) and np.isfinite(vs) and vs > 0):
+            raise ModelError(f"coulomb_velocity = {vs!r}: must be a number > 0 [rad/s]")
+        s(self, "coulomb_velocity", float(vs))
+        s(self, "gravity", float(self.gravity))
+        jp = np.empty(JOINT_SIZE)
+        jp[J_FV:J_FV + 3] = self.viscous
+        jp[J_FC:J_FC + 3] = self.coulomb
+        jp[J_OFF:J_OFF + 3] = self.offset
+        jp[J_ARM:J_ARM + 3] = self.armature
+        jp[J_VS] = self.coulomb_velocity
+        jp.setflags(write=False)
+        s(self, "_joint", jp)
+
+    # ------------------------------------------------------------------ builders
+    @classmethod
+    def from_parameters(cls, p: Parameters, *, coulomb=0.0, offset=0.0, armature=0.0,
+                        coulomb_velocity: float = COULOMB_VELOCITY) -> "RobotModel":
+        """The model of a :class:`~llrr.parameters.Parameters` set (paper: Coulomb, offset, armature 0)."""
+        return cls(chi=base_parameters(p), viscous=p.viscous_friction, coulomb=coulomb, offset=offset,
+                   armature=armature, coulomb_velocity=coulomb_velocity, saturation=p.saturation,
+                   gravity=p.gravity)
+
+    def replace(self, **changes) -> "RobotModel":
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------------ theta
+    @property
+    def theta(self) -> np.ndarray:
+        """[chi (9), armature (3), viscous (3), coulomb (3), offset (3)], shape (21,)."""
+        return np.concatenate([self.chi, self.armature, self.viscous, self.coulomb, self.offset])
+
+    def with_theta(self, theta) -> "RobotModel":
+        th = np.asarray(theta, dtype=float)
+        if th.shape != (N_THETA,):
+            raise ModelError(f"theta: expected shape ({N_THETA},), got {th.shape}")
+        g = THETA_GROUPS
+        return self.replace(chi=th[g["chi"]], armature=th[g["armature"]], viscous=th[g["viscous"]],
+                            coulomb=th[g["coulomb"]], offset=th[g["offset"]])
+
+    # ------------------------------------------------------------------ kernels
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(chi, joint)``: the flat float64 arrays every compiled kernel takes (read-only)."""
+        return self.chi, self._joint
+
+    # ------------------------------------------------------------------ evaluation
+    def regressor(self, q, dq, ddq) -> np.ndarray:
+        """Y(q, dq, ddq) with ``Y theta`` = the model torque; (3, 21) or (N, 3, 21)."""
+        (q, dq, ddq), single = _states(q, dq, ddq, names=("q", "dq", "ddq"))
+        out = np.zeros((q.shape[0], 3, N_THETA))
+        out[:, :, :N_BASE] = regressor(q, dq, ddq)
+        _joint_regressor_batch(self._joint, dq, ddq, out)
+        return out[0] if single else out
+
+    def torque(self, q, dq, ddq) -> np.ndarray:
+        """Total joint torque ``tau_a + tau_int`` the model needs for the motion; (3,) or (N, 3)."""
+        (q, dq, ddq), single = _states(q, dq, ddq, names=("q", "dq", "ddq"))
+        out = np.empty_like(q)
+        _model_torque_batch(self.chi, self._joint, q, dq, ddq, out)
+        return out[0] if single else out
+
+    def friction(self, dq) -> np.ndarray:
+        """Friction + offset torque at ``dq``; (3,) or (N, 3)."""
+        (dq,), single = _states(dq, names=("dq",))
+        out = dq * self.viscous + self.coulomb * np.tanh(dq / self.coulomb_velocity) + self.offset
+        return out[0] if single else out
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """M(chi, q) + diag(armature); (3, 3) or (N, 3, 3)."""
+        (q,), single = _states(q, names=("q",))
+        out = np.empty((q.shape[0], 3, 3))
+        _model_mass_batch(self.chi, self._joint, q, out)
+        return out[0] if single else out
+
+    def min_mass_eigenvalue(self, q) -> tuple[float, np.ndarray]:
+        """Smallest eigenvalue of M over the configurations ``q`` (N, 3) and where it occurs."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        ev = np.linalg.eigvalsh(self.mass_matrix(q))[:, 0]
+        k = int(np.argmin(ev))
+        return float(ev[k]), q[k]
+
+    # ------------------------------------------------------------------ io
+    def to_dict(self) -> dict:
+        return {
+            "chi": self.chi.tolist(),
+            "viscous": self.viscous.tolist(),
+            "coulomb": self.coulomb.tolist(),
+            "offset": self.offset.tolist(),
+            "armature": self.armature.tolist(),
+            "coulomb_velocity": self.coulomb_velocity,
+            "saturation": self.saturation.tolist(),
+            "gravity": self.gravity,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RobotModel":
+        if not isinstance(d, dict):
+            raise ModelError(f"model: expected an object with fields chi, viscous, ...; got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        extra = set(d) - known
+        if extra:
+            raise ModelError(f"model: unknown field(s) {sorted(extra)}; known: {sorted(known)}")
+        if "chi" not in d or "viscous" not in d:
+            raise ModelError("model: fields 'chi' and 'viscous' are required")
+        try:
+            return cls(**d)
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ModelError):
+                raise
+            raise ModelError(f"model: {exc}") from None
+
+    def __eq__(self, other):
+        if not isinstance(other, RobotModel):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __repr__(self):
+        return "RobotModel(" + ", ".join(f"{k}={v}" for k, v in self.to_dict().items()) + ")"
+
+
+def as_model(model_or_chi, viscous=None) -> RobotModel:
+    """Accept a :class:`RobotModel`, or (deprecated form) ``chi`` plus a viscous friction vector."""
+    if isinstance(model_or_chi, RobotModel):
+        if viscous is not None:
+            raise TypeError("pass either a RobotModel or chi with viscous friction, not both")
+        return model_or_chi
+    if viscous is None:
+        raise TypeError("expected a RobotModel (llrr.RobotModel.from_parameters(p)); got chi without friction")
+    return RobotModel(chi=_chi(model_or_chi), viscous=viscous)
