@@ -24,7 +24,7 @@ print("E4     eq. 30 base-parameter errors: %.0f %% to %.0f %%" % (100 * (CHI_30
 
 # E6: the literal eqs. 2 / 21 subtract tau_a twice
 rec = simulate(load_scenario("leg_press").with_overrides(snr_db=None, uncertainty=0.0))
-ok = make_estimator("ID", chi, fv, chi=chi).run(rec)
+ok = make_estimator("ID", llrr.RobotModel.from_parameters(p)).run(rec)
 literal = ok.tau_int_hat - rec.tau_a - 2 * fv * rec.dq  # tau_d - tau_a - tau_fri with tau_d = M ddq + C + G - tau_a
 print("E6     true model, no noise, leg press: MAE consistent form %.3f N m, literal eq. 2 %.1f N m (hip)"
       % (np.abs(ok.tau_int_hat - rec.tau_int).mean(axis=0)[0], np.abs(literal - rec.tau_int).mean(axis=0)[0]))
@@ -36,7 +36,7 @@ for name, rec_, kw in [("no noise, backward difference, raw", clean, dict(filter
                        ("no noise, midpoint pairing (default)", clean, dict(filter_hz=None)),
                        ("40 dB, raw backward difference (literal)", noisy, dict(filter_hz=None, pairing="backward")),
                        ("40 dB, default (2 Hz filter, midpoint)", noisy, dict())]:
-    r = OnlineCalibrator(chi0, fv, **kw).run(rec_)
+    r = OnlineCalibrator(llrr.RobotModel.from_parameters(p.with_bsip_uncertainty(0.2)), **kw).run(rec_)
     print("E12    calibration %-42s errors %% %s ; all within 2 %% after %s s"
           % (name, np.round(100 * r.relative_error, 2),
              np.round(np.max(r.convergence_time_s), 1) if np.all(np.isfinite(r.convergence_time_s)) else "never"))

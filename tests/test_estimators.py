@@ -12,6 +12,8 @@ P = llrr.Parameters.table2()
 CHI = llrr.base_parameters(P)
 CHI0 = llrr.base_parameters(P.with_bsip_uncertainty(0.2))
 FV = P.viscous_friction
+MODEL = llrr.RobotModel.from_parameters(P)
+MODEL0 = llrr.RobotModel.from_parameters(P.with_bsip_uncertainty(0.2))
 CHI_31 = np.array([10.0395, 148.2095, 3.8878, 3.177, 74.6555, 0.5428, 0.7223, 0.7091, 16.2991])
 CHI_29 = np.array([10.0418, 148.1905, 3.8831, 3.2052, 74.6331, 0.5343, 0.7208, 0.6976, 16.2432])
 
@@ -37,7 +39,7 @@ def press_clean():
 
 
 def test_calibration_paper_settings_noise_free_within_2pct_in_25s(cal_clean):
-    res = OnlineCalibrator(CHI0, FV, alpha=1.0, K0=0.0212).run(cal_clean)
+    res = OnlineCalibrator(MODEL0, alpha=1.0, K0=0.0212).run(cal_clean)
     # every one of the nine parameters within 2 % of the true chi, and it stays there, before 25 s
     assert np.all(np.isfinite(res.convergence_time_s))
     assert res.convergence_time_s.max() < 25.0
@@ -49,7 +51,7 @@ def test_calibration_paper_settings_noise_free_within_2pct_in_25s(cal_clean):
 
 
 def test_calibration_under_40db_reports_per_parameter_errors_like_eq31(cal_noisy):
-    res = OnlineCalibrator(CHI0, FV).run(cal_noisy)
+    res = OnlineCalibrator(MODEL0).run(cal_noisy)
     err = res.relative_error
     assert err.shape == (9,)
     paper_err = CHI_31 / CHI_29 - 1  # eq. 31 vs eq. 29: at most 1.7 %
@@ -63,7 +65,7 @@ def test_calibration_under_40db_reports_per_parameter_errors_like_eq31(cal_noisy
 
 def test_raw_differentiation_under_noise_collapses(cal_noisy):
     # errata E12b: without the regression filter the differentiated noise biases chi towards 0
-    res = OnlineCalibrator(CHI0, FV, filter_hz=None, pairing="backward").run(cal_noisy)
+    res = OnlineCalibrator(MODEL0, filter_hz=None, pairing="backward").run(cal_noisy)
     assert res.relative_error[0] < -0.5
 
 
@@ -74,7 +76,7 @@ def test_calibration_stays_bounded_when_the_robot_stands_still(cal_clean):
         "sensors": {"snr_db": 40.0},
     })
     rec = simulate(still)
-    cal = OnlineCalibrator(CHI0, FV, k_max=1e3)
+    cal = OnlineCalibrator(MODEL0, k_max=1e3)
     for k in range(cal_clean.n_samples):
         cal.step(cal_clean.q[k], cal_clean.dq[k], cal_clean.tau_a[k])
     chi_after_excitation = cal.chi_hat.copy()
@@ -96,7 +98,7 @@ def test_calibration_stays_bounded_when_the_robot_stands_still(cal_clean):
 
 @pytest.mark.parametrize("method", ["ID", "NDO"])
 def test_true_model_no_noise_zero_steady_state_error(method, press_clean):
-    est = make_estimator(method, CHI, FV, chi=CHI)
+    est = make_estimator(method, MODEL)
     res = est.run(press_clean)
     t = press_clean.time
     # steady part of the step (5-20 s), after the transient
@@ -109,7 +111,7 @@ def test_true_model_no_noise_zero_steady_state_error(method, press_clean):
 
 @pytest.mark.parametrize("method", ["IID", "INDO"])
 def test_two_phase_no_noise_zero_steady_state_error(method, cal_clean, press_clean):
-    res = make_estimator(method, CHI0, FV).run(press_clean, calibration=cal_clean)
+    res = make_estimator(method, MODEL0).run(press_clean, calibration=cal_clean)
     t = press_clean.time
     win = (t > 6.0) & (t < 19.9)
     err = res.tau_int_hat[win] - press_clean.tau_int[win]
@@ -119,7 +121,7 @@ def test_two_phase_no_noise_zero_steady_state_error(method, cal_clean, press_cle
 def _held_still(y, d, q, n):
     """NDO on a robot held still at q while the subject pushes with d (tau_a = G - d)."""
     G = llrr.gravity(CHI, q)
-    obs = DisturbanceObserver(CHI, FV, Y=y, sample_period=1e-3)
+    obs = DisturbanceObserver(MODEL, Y=y, sample_period=1e-3)
     return np.array([obs.step(q, np.zeros(3), G - d).copy() for _ in range(n)])
 
 
@@ -161,7 +163,7 @@ def test_uncertainty_bias_of_id_ndo_removed_by_iid_indo(cal_noisy, press_noisy):
     r = press_noisy
     mae = {}
     for m in ("ID", "NDO", "IID", "INDO"):
-        est = make_estimator(m, CHI0, FV)
+        est = make_estimator(m, MODEL0)
         res = est.run(r, calibration=cal_noisy) if m in ("IID", "INDO") else est.run(r)
         mae[m] = np.abs(res.tau_int_hat - r.tau_int).mean(axis=0)
     # ID and NDO show the large bias of the paper (tens of N m at the hip), INDO removes it
@@ -173,10 +175,10 @@ def test_uncertainty_bias_of_id_ndo_removed_by_iid_indo(cal_noisy, press_noisy):
 
 def test_bias_removal_without_noise(cal_clean, press_clean):
     r = press_clean
-    nd = make_estimator("NDO", CHI0, FV).run(r)
-    ind = make_estimator("INDO", CHI0, FV).run(r, calibration=cal_clean)
-    idd = make_estimator("ID", CHI0, FV).run(r)
-    iid = make_estimator("IID", CHI0, FV).run(r, calibration=cal_clean)
+    nd = make_estimator("NDO", MODEL0).run(r)
+    ind = make_estimator("INDO", MODEL0).run(r, calibration=cal_clean)
+    idd = make_estimator("ID", MODEL0).run(r)
+    iid = make_estimator("IID", MODEL0).run(r, calibration=cal_clean)
     e = lambda res: np.abs(res.tau_int_hat - r.tau_int).mean(axis=0)
     assert np.all(e(ind) < 0.05 * e(nd))
     assert np.all(e(iid)[:2] < 0.05 * e(idd)[:2])
@@ -185,7 +187,7 @@ def test_bias_removal_without_noise(cal_clean, press_clean):
 @pytest.mark.parametrize("method", ["ID", "NDO"])
 def test_streaming_equals_batch(method, press_noisy):
     r = press_noisy.slice(0, 6000)
-    est = make_estimator(method, CHI0, FV, accel_cutoff_hz=20.0 if method == "ID" else None)
+    est = make_estimator(method, MODEL0, accel_cutoff_hz=20.0 if method == "ID" else None)
     batch = est.run(r)
     stream = np.array([est.step(r.q[k], r.dq[k], r.tau_a[k]).copy() for k in range(r.n_samples)])
     np.testing.assert_array_equal(stream, batch.tau_int_hat)
@@ -195,7 +197,7 @@ def test_streaming_equals_batch(method, press_noisy):
 def test_streaming_equals_batch_two_phase(method, cal_noisy, press_noisy):
     cal_rec = cal_noisy
     r = press_noisy.slice(0, 4000)
-    est = make_estimator(method, CHI0, FV, calibration_duration=cal_rec.n_samples * 1e-3)
+    est = make_estimator(method, MODEL0, calibration_duration=cal_rec.n_samples * 1e-3)
     batch = est.run(r, calibration=cal_rec)
     for k in range(cal_rec.n_samples):
         out = est.step(cal_rec.q[k], cal_rec.dq[k], cal_rec.tau_a[k])
@@ -209,7 +211,7 @@ def test_streaming_equals_batch_two_phase(method, cal_noisy, press_noisy):
 
 def test_calibrator_streaming_equals_batch(cal_noisy):
     r = cal_noisy.slice(0, 5000)
-    cal = OnlineCalibrator(CHI0, FV)
+    cal = OnlineCalibrator(MODEL0)
     res = cal.run(r)
     for k in range(r.n_samples):
         cal.step(r.q[k], r.dq[k], r.tau_a[k])
@@ -217,13 +219,13 @@ def test_calibrator_streaming_equals_batch(cal_noisy):
 
 
 def test_calibration_json_roundtrip_serves_a_later_session(tmp_path, cal_noisy, press_noisy):
-    res = OnlineCalibrator(CHI0, FV).run(cal_noisy)
+    res = OnlineCalibrator(MODEL0).run(cal_noisy)
     path = res.save(tmp_path / "cal.json")
     back = CalibrationResult.load(path)
     np.testing.assert_array_equal(back.chi_hat, res.chi_hat)
     np.testing.assert_array_equal(back.convergence_time_s, res.convergence_time_s)
-    a = make_estimator("INDO", CHI0, FV).run(press_noisy, calibration=res)
-    b = make_estimator("INDO", CHI0, FV).run(press_noisy, calibration=back)
+    a = make_estimator("INDO", MODEL0).run(press_noisy, calibration=res)
+    b = make_estimator("INDO", MODEL0).run(press_noisy, calibration=back)
     np.testing.assert_array_equal(a.tau_int_hat, b.tau_int_hat)
     (tmp_path / "bad.json").write_text('{"x": 1}')
     with pytest.raises(CalibrationFileError, match="not an llrr calibration file"):
@@ -232,7 +234,7 @@ def test_calibration_json_roundtrip_serves_a_later_session(tmp_path, cal_noisy, 
 
 def test_single_recording_two_phase(cal_noisy):
     # calibration=None: the first calibration_duration seconds are the calibration phase
-    est = make_estimator("INDO", CHI0, FV, calibration_duration=20.0)
+    est = make_estimator("INDO", MODEL0, calibration_duration=20.0)
     res = est.run(cal_noisy)
     assert not res.valid[:20000].any() and res.valid[20000:].all()
     assert np.isnan(res.tau_int_hat[:20000]).all()
@@ -241,10 +243,12 @@ def test_single_recording_two_phase(cal_noisy):
 
 def test_bad_estimator_arguments():
     with pytest.raises(ValueError, match="method = 'XYZ'"):
-        make_estimator("XYZ", CHI0, FV)
-    with pytest.raises(ValueError, match=r"chi: expected shape \(9,\)"):
-        InverseDynamicsEstimator(CHI0[:3], FV)
+        make_estimator("XYZ", MODEL0)
+    with pytest.raises(TypeError, match="expected a llrr.RobotModel"):
+        InverseDynamicsEstimator(CHI0)
+    with pytest.raises(ValueError, match="chi: expected 9 finite numbers"):
+        llrr.RobotModel(chi=CHI0[:3], viscous=FV)
     with pytest.raises(ValueError, match="Y must be"):
-        DisturbanceObserver(CHI0, FV, Y=-1.0)
+        DisturbanceObserver(MODEL0, Y=-1.0)
     with pytest.raises(ValueError, match="filter_hz = 900"):
-        OnlineCalibrator(CHI0, FV, filter_hz=900)
+        OnlineCalibrator(MODEL0, filter_hz=900)

@@ -43,8 +43,9 @@ def test_cli_calibrate_and_estimate_equal_in_process(sim_files, suffix, tmp_path
     # in-process reference
     chi0 = np.array(sq.metadata["chi_nominal"])
     fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
-    cal = OnlineCalibrator(chi0, fv).run(cal_rec)
-    ref = make_estimator("INDO", chi0, fv).run(sq, calibration=cal)
+    model = llrr.RobotModel(chi=chi0, viscous=fv)
+    cal = OnlineCalibrator(model).run(cal_rec)
+    ref = make_estimator("INDO", model).run(sq, calibration=cal)
     np.testing.assert_allclose(df[["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]].to_numpy(), ref.tau_int_hat,
                                atol=1e-9, rtol=0)
     assert (tmp_path / "p.png").stat().st_size > 1000
@@ -188,8 +189,9 @@ def test_online_estimator_equals_batch_on_clean_data(sim_files):
     chi0 = np.array(sq.metadata["chi_nominal"])
     fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
     for m in ("ID", "NDO"):
-        o = OnlineEstimator.from_model(chi0, fv, method=m, warmup_s=0.0)
-        batch = make_estimator(m, chi0, fv).run(sq)
+        model = llrr.RobotModel(chi=chi0, viscous=fv)
+        o = OnlineEstimator.from_model(model, method=m, warmup_s=0.0)
+        batch = make_estimator(m, model).run(sq)
         out = np.empty((sq.n_samples, 3))
         for k in range(sq.n_samples):
             est, valid = o.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
@@ -229,7 +231,7 @@ def test_online_estimator_without_velocity(sim_files):
     _, _, sq, _ = sim_files
     chi0 = np.array(sq.metadata["chi_nominal"])
     fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
-    o = OnlineEstimator.from_model(chi0, fv, method="NDO")
+    o = OnlineEstimator.from_model(llrr.RobotModel(chi=chi0, viscous=fv), method="NDO")
     e0, v0 = o.step(sq.time[0], sq.q[0], sq.tau_a[0])
     assert not v0
     for k in range(1, 2000):
@@ -261,6 +263,6 @@ def test_online_estimator_validates_its_gain(sim_files):
     _, _, sq, _ = sim_files
     chi0 = np.array(sq.metadata["chi_nominal"])
     with pytest.raises(ValueError, match="Y must be"):
-        OnlineEstimator.from_model(chi0, np.ones(3), method="NDO", Y=-5.0)
+        OnlineEstimator.from_model(llrr.RobotModel(chi=chi0, viscous=np.ones(3)), method="NDO", Y=-5.0)
     with pytest.raises(ValueError, match="sample_period"):
-        OnlineEstimator.from_model(chi0, np.ones(3), sample_period=0.0)
+        OnlineEstimator.from_model(llrr.RobotModel(chi=chi0, viscous=np.ones(3)), sample_period=0.0)

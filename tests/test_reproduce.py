@@ -113,7 +113,7 @@ def test_design_scenario_calibrates_inside_normal_rom(tmp_path):
     assert sc.rom.enforce and sc.rom.knee_flexion_deg == (0.0, 135.0)
     rec = simulate(sc)  # raises if the GA trajectory left the normal ROM
     p = llrr.Parameters.table2()
-    res = OnlineCalibrator(llrr.base_parameters(p.with_bsip_uncertainty(0.2)), p.viscous_friction).run(rec)
+    res = OnlineCalibrator(llrr.RobotModel.from_parameters(p.with_bsip_uncertainty(0.2))).run(rec)
     assert np.abs(res.relative_error).max() < 0.02
     assert np.all(res.convergence_time_s < 25.0)
 

@@ -20,11 +20,13 @@ from .dynamics import (
     kinetic_energy,
     potential_energy,
 )
+from .model import RobotModel
 from .online import OnlineEstimator
 
 
 __all__ = [
     "Parameters",
+    "RobotModel",
     "ParameterError",
     "SubjectRangeError",
     "base_parameters",

@@ -11,7 +11,6 @@ import time
 
 
 from ._version import __version__
-from .dynamics import base_parameters
 from .estimators import make_estimator
 from .simulation import load_scenario, simulate
 
@@ -39,11 +38,10 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
     cal_rec = simulate(load_scenario("calibration"))
     rec = simulate(load_scenario("squat"))
     b = load_scenario("squat").build()
-    chi0 = base_parameters(b.nominal_params)
-    fv = b.true_params.viscous_friction
+    model = b.nominal_model
     est = {}
     for m in ("ID", "NDO", "IID", "INDO"):
-        e = make_estimator(m, chi0, fv)
+        e = make_estimator(m, model)
         if m in ("IID", "INDO"):
             # batch path including the calibration phase
             t = _best(lambda: e.run(rec, calibration=cal_rec), repeat)
@@ -52,7 +50,7 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
             t = _best(lambda: e.run(rec), repeat)
             n = rec.n_samples
         # streaming step() from Python, in the estimation phase
-        s = make_estimator(m, chi0, fv, calibration_duration=1e-3) if m in ("IID", "INDO") else make_estimator(m, chi0, fv)
+        s = make_estimator(m, model, calibration_duration=1e-3) if m in ("IID", "INDO") else make_estimator(m, model)
         q, dq, tau = rec.q, rec.dq, rec.tau_a
         s.step(q[0], dq[0], tau[0])
         s.step(q[1], dq[1], tau[1])
@@ -67,7 +65,7 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
 
     online = {}
     for m in ("ID", "NDO"):
-        o = OnlineEstimator.from_model(chi0, fv, method=m)
+        o = OnlineEstimator.from_model(model, method=m)
         t = rec.time
         o.step(t[0], q[0], tau[0], dq[0])
         k = min(step_samples, rec.n_samples)

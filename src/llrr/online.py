@@ -20,18 +20,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .estimators.estimators import PAPER_X, _period, _vec, observer_gain
+from .estimators.estimators import PAPER_X, _model, _period, calibrated_model, observer_gain
 from .estimators.kernels import ACC_SIZE, RAW, id_step, ndo_step
 from .estimators.results import CalibrationResult
 
 __all__ = ["OnlineEstimator"]
+
 
 # state: [t_last, have_last, q_last(3), valid_from_t]
 _ST = 6
 
 
 @njit(cache=True, nogil=True)
-def _online_step(kind, chi, fv, Y, dt, gap, warmup, st, t, q, tau_a, dq, has_dq, acc, z, M, h, r, w, ddq, dqb, out):
+def _online_step(kind, chi, jp, Y, dt, gap, warmup, st, t, q, tau_a, dq, has_dq, acc, z, M, h, r, w, ddq, dqb, out):
     """One validated sample; returns 0 (rejected), 1 (accepted, warming up) or 2 (valid estimate)."""
     ok = np.isfinite(t)
     for j in range(3):
@@ -65,10 +66,15 @@ def _online_step(kind, chi, fv, Y, dt, gap, warmup, st, t, q, tau_a, dq, has_dq,
     if restart and not has_dq:
         return 1  # no velocity yet
     if kind == 0:
-        id_step(chi, fv, q, dqb, tau_a, acc, dt, RAW, M, h, ddq, out)
+        id_step(chi, jp, q, dqb, tau_a, acc, dt, RAW, M, h, ddq, out)
     else:
-        ndo_step(chi, fv, Y, q, dqb, tau_a, z, dt, M, h, r, w, out)
-    return 2 if t >= st[5] else 1
+        ndo_step(chi, jp, Y, q, dqb, tau_a, z, dt, M, h, r, w, out)
+    if t < st[5]:
+        return 1
+    for j in range(3):
+        if not np.isfinite(out[j]):
+            return 1  # a non-finite estimate is never valid
+    return 2
 
 
 class OnlineEstimator:
@@ -87,10 +93,10 @@ class OnlineEstimator:
         Samples rejected so far (NaN, stale).
     """
 
-    def __init__(self, chi, viscous_friction, method: str = "NDO", sample_period: float = 1e-3,
+    def __init__(self, model, method: str = "NDO", sample_period: float = 1e-3,
                  Y=1.0 / PAPER_X, gap_factor: float = 3.0, warmup_s: float = 0.05):
-        self.chi = _vec("chi", chi, 9)
-        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        self.model = _model(model)
+        self.chi, self._jp = self.model.kernel_arrays()
         m = method.upper()
         if m not in ("ID", "NDO", "IID", "INDO"):
             raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")
@@ -110,20 +116,15 @@ class OnlineEstimator:
         self.reset()
 
     @classmethod
-    def from_model(cls, chi, viscous_friction, method="NDO", **kw) -> "OnlineEstimator":
-        return cls(chi, viscous_friction, method, **kw)
+    def from_model(cls, model, method="NDO", **kw) -> "OnlineEstimator":
+        return cls(model, method, **kw)
 
     @classmethod
-    def from_calibration(cls, calibration, method="INDO", viscous_friction=None, **kw) -> "OnlineEstimator":
-        """From a :class:`CalibrationResult` or its JSON file (one calibration per user)."""
+    def from_calibration(cls, calibration, method="INDO", **kw) -> "OnlineEstimator":
+        """From a :class:`CalibrationResult` or its JSON file (one calibration per user, validated on load)."""
         cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
-        if viscous_friction is None:
-            nominal = cal.metadata.get("nominal_parameters") or {}
-            viscous_friction = nominal.get("viscous_friction")
-            if viscous_friction is None:
-                raise ValueError("the calibration has no nominal parameters; pass viscous_friction")
         kw.setdefault("sample_period", cal.settings.get("sample_period_s", 1e-3))
-        return cls(cal.chi_hat, viscous_friction, method, **kw)
+        return cls(calibrated_model(cal), method, **kw)
 
     def reset(self) -> None:
         self._st = np.zeros(_ST)
@@ -136,7 +137,7 @@ class OnlineEstimator:
     def step(self, t: float, q, tau_a, dq=None):
         """Process one sample; returns ``(estimate, valid)`` (the array is reused)."""
         has = dq is not None
-        code = _online_step(self._kind, self.chi, self.viscous_friction, self.Y, self.sample_period, self.gap_factor,
+        code = _online_step(self._kind, self.chi, self._jp, self.Y, self.sample_period, self.gap_factor,
                           self.warmup_s, self._st, float(t), q, tau_a, dq if has else self._nodq, has, self._acc,
                           self.z, self._M, self._h, self._r, self._w, self._ddq, self._dqb, self.estimate)
         if code == 0:

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from ._version import __version__
-from .dynamics import base_parameters
 from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrator, make_estimator
 from .io import RecordingError, load_recording
+from .model import RobotModel
 from .parameters import Parameters
 from .simulation.recording import Recording, atomic_write
 
@@ -53,7 +53,7 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, angles="ra
         raise RecordingError(f"calibration log too short: {duration:.2f} s < {min_duration} s needed to excite "
                              "all nine parameters")
     p, subject = nominal_parameters(rec, height, mass)
-    cal = OnlineCalibrator(base_parameters(p), p.viscous_friction, rec.sample_period, **calibrator_options)
+    cal = OnlineCalibrator(RobotModel.from_parameters(p), rec.sample_period, **calibrator_options)
     res = cal.run(rec)
     if not np.isfinite(res.condition_number) or res.condition_number > max_condition:
         raise RecordingError(
@@ -115,20 +115,20 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
     if out is not None and Path(out).suffix.lower() not in (".csv", ".parquet"):
         raise RecordingError(f"{out}: unsupported output format; use .csv or .parquet")
     p, subject = nominal_parameters(rec, height, mass)
-    chi0 = base_parameters(p)
+    model = RobotModel.from_parameters(p)
     warnings = []
     m = method.upper()
     if m in ("IID", "INDO") and calibration is None:
         warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {m[1:]})")
-        res = make_estimator(m[1:], chi0, p.viscous_friction, rec.sample_period).run(rec)
+        res = make_estimator(m[1:], model, rec.sample_period).run(rec)
     elif m in ("IID", "INDO"):
         cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
         check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
-        res = make_estimator(m, chi0, p.viscous_friction, rec.sample_period).run(rec, calibration=cal)
+        res = make_estimator(m, model, rec.sample_period).run(rec, calibration=cal)
     else:
         if calibration is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")
-        res = make_estimator(m, chi0, p.viscous_friction, rec.sample_period).run(rec)
+        res = make_estimator(m, model, rec.sample_period).run(rec)
     if out is not None:
         df = res.to_pandas()
         out = Path(out)

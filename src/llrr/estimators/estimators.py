@@ -6,12 +6,14 @@ Each estimator is an object with state; it is used either
 * batch, ``est.run(recording)`` over a whole log (fresh state; the streaming
   state is left untouched).
 
-Both paths call the same compiled step kernel, so they agree exactly.
+Both paths call the same compiled step kernel, so they agree exactly.  Every
+estimator takes one :class:`~llrr.model.RobotModel` (rigid body, armature,
+friction); the kernels get its flat arrays, built once.
 
 ==========  ============================================================  =========
 method      estimate                                                      equations
 ==========  ============================================================  =========
-ID          M(chi0) ddq + C + G + F_v dq - tau_a, ddq by differentiation  2
+ID          M(chi0) ddq + C + G + F(dq) - tau_a, ddq by differentiation   2
 NDO         disturbance observer with L = Y M^-1, p = Y dq, Y = X^-1      6-8
 IID         calibrate chi_hat (Riani), then ID with chi_hat              20-21
 INDO        calibrate chi_hat (Riani), then NDO with chi_hat             22-23
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model import RobotModel
 from .kernels import (
     ACC_SIZE, CAL_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
 )
@@ -38,6 +41,7 @@ __all__ = [
     "PAPER_ALPHA",
     "PAPER_K0",
     "make_estimator",
+    "calibrated_model",
 ]
 
 #: NDO design of Section 6.4 (errata E9): X = 0.0028 I, so Y = X^-1 ~ 357 I.
@@ -45,6 +49,13 @@ PAPER_X = 0.0028
 #: calibration design of Section 6.3: alpha = 1, K0 = 0.0212 I9.
 PAPER_ALPHA = 1.0
 PAPER_K0 = 0.0212
+
+
+def _model(model) -> RobotModel:
+    if not isinstance(model, RobotModel):
+        raise TypeError(f"model: expected a llrr.RobotModel (e.g. RobotModel.from_parameters(p)), got "
+                        f"{type(model).__name__}")
+    return model
 
 
 def _vec(name, v, n=3):
@@ -120,17 +131,16 @@ class InverseDynamicsEstimator:
 
     Parameters
     ----------
-    chi : (9,) base parameters of the model used (nominal for ID, calibrated for IID)
-    viscous_friction : (3,) [N m s/rad]
+    model : RobotModel used (nominal for ID, calibrated for IID)
     sample_period : float [s]
     accel_cutoff_hz : float or None
     """
 
     method = "ID"
 
-    def __init__(self, chi, viscous_friction, sample_period: float = 1e-3, accel_cutoff_hz: float | None = None):
-        self.chi = _vec("chi", chi, 9)
-        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+    def __init__(self, model: RobotModel, sample_period: float = 1e-3, accel_cutoff_hz: float | None = None):
+        self.model = _model(model)
+        self.chi, self._jp = self.model.kernel_arrays()
         self.sample_period = _period(sample_period)
         self.accel_cutoff_hz = accel_cutoff_hz
         self._lp = butterworth2(accel_cutoff_hz, self.sample_period, "accel_cutoff_hz")
@@ -146,7 +156,7 @@ class InverseDynamicsEstimator:
 
     def step(self, q, dq, tau_a) -> np.ndarray:
         """One sample; returns ``self.estimate`` (overwritten at the next step)."""
-        id_step(self.chi, self.viscous_friction, q, dq, tau_a, self.acc_state, self.sample_period, self._lp,
+        id_step(self.chi, self._jp, q, dq, tau_a, self.acc_state, self.sample_period, self._lp,
                 self._M, self._h, self.ddq, self.estimate)
         return self.estimate
 
@@ -154,7 +164,7 @@ class InverseDynamicsEstimator:
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
         ddq = np.empty((n, 3))
-        id_batch(self.chi, self.viscous_friction, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
+        id_batch(self.chi, self._jp, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
         return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
                               {"ddq": ddq})
 
@@ -170,17 +180,16 @@ class DisturbanceObserver:
 
     Parameters
     ----------
-    chi : (9,) base parameters of the model used
-    viscous_friction : (3,) [N m s/rad]
+    model : RobotModel used
     Y : (3, 3) or float, default ``1 / 0.0028`` (paper's X = 0.0028 I)
     sample_period : float [s]
     """
 
     method = "NDO"
 
-    def __init__(self, chi, viscous_friction, Y=1.0 / PAPER_X, sample_period: float = 1e-3):
-        self.chi = _vec("chi", chi, 9)
-        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+    def __init__(self, model: RobotModel, Y=1.0 / PAPER_X, sample_period: float = 1e-3):
+        self.model = _model(model)
+        self.chi, self._jp = self.model.kernel_arrays()
         self.Y = observer_gain(Y)
         self.sample_period = _period(sample_period)
         self._M = np.empty((3, 3))
@@ -195,14 +204,14 @@ class DisturbanceObserver:
         self.estimate = np.zeros(3)
 
     def step(self, q, dq, tau_a) -> np.ndarray:
-        ndo_step(self.chi, self.viscous_friction, self.Y, q, dq, tau_a, self.z, self.sample_period,
+        ndo_step(self.chi, self._jp, self.Y, q, dq, tau_a, self.z, self.sample_period,
                  self._M, self._h, self._r, self._w, self.estimate)
         return self.estimate
 
     def run(self, recording) -> EstimateResult:
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
-        ndo_batch(self.chi, self.viscous_friction, self.Y, q, dq, tau, np.zeros(3), self.sample_period, out)
+        ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(3), self.sample_period, out)
         return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
                               {"Y": self.Y.copy()})
 
@@ -221,8 +230,8 @@ class OnlineCalibrator:
 
     Parameters
     ----------
-    chi0 : (9,) initial (nominal) base parameters, e.g. eq. 30
-    viscous_friction : (3,) [N m s/rad]
+    model : RobotModel, the nominal model: its chi is the initial estimate (e.g. eq. 30),
+        its friction is known and subtracted
     sample_period : float [s]
     alpha : float, default 1 (Section 6.3)
     K0 : float or (9, 9), default 0.0212 I (Section 6.3)
@@ -238,11 +247,12 @@ class OnlineCalibrator:
     history_every : int, samples between stored chi_hat (Fig. 4)
     """
 
-    def __init__(self, chi0, viscous_friction, sample_period: float = 1e-3, alpha: float = PAPER_ALPHA,
+    def __init__(self, model: RobotModel, sample_period: float = 1e-3, alpha: float = PAPER_ALPHA,
                  K0=PAPER_K0, k_max: float = 1e3, filter_hz: float | None = 2.0, pairing: str = "midpoint",
                  history_every: int = 10):
-        self.chi0 = _vec("chi0", chi0, 9)
-        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        self.model = _model(model)
+        self.chi0 = np.array(self.model.chi)
+        self._jp = self.model.kernel_arrays()[1]
         if not alpha > 0:
             raise ValueError(f"alpha = {alpha}: must be > 0")
         _period(sample_period)
@@ -274,7 +284,7 @@ class OnlineCalibrator:
         self.reset()
 
     def settings(self) -> dict:
-        return {"alpha": self.alpha, "K0": self.K0.tolist(), "k_max": self.k_max, "sample_period_s": self.sample_period,
+        return {"method": "online", "alpha": self.alpha, "K0": self.K0.tolist(), "k_max": self.k_max, "sample_period_s": self.sample_period,
                 "filter_hz": self.filter_hz, "pairing": self.pairing}
 
     def _initial_state(self) -> np.ndarray:
@@ -314,7 +324,7 @@ class OnlineCalibrator:
         return self.state[:3]
 
     def step(self, q, dq, tau_a) -> np.ndarray:
-        cal_step(self.state, self.viscous_friction, q, dq, tau_a, self.pair_state, self.sample_period, self._lp,
+        cal_step(self.state, self._jp, q, dq, tau_a, self.pair_state, self.sample_period, self._lp,
                  self.filter_state, self.alpha, self._decay, self._p_min, self._midpoint, self._W, self._ddq, self._r, self._g, self._L, self._x,
                  self.gram)
         self.n_samples += 1
@@ -329,13 +339,32 @@ class OnlineCalibrator:
         gram = np.zeros((9, 9))
         every = max(1, self.history_every)
         hist = np.empty(((n + every - 1) // every, 9))
-        cal_batch(state, self.viscous_friction, q, dq, tau, np.zeros(PAIR_SIZE), self.sample_period, self._lp,
+        cal_batch(state, self._jp, q, dq, tau, np.zeros(PAIR_SIZE), self.sample_period, self._lp,
                   np.zeros(60), self.alpha, self._decay, self._p_min, self._midpoint, gram, hist, every)
         if chi_true is None and recording.metadata.get("chi_true") is not None:
             chi_true = recording.metadata["chi_true"]
         t_hist = np.asarray(recording.time)[::every][: hist.shape[0]]
         return summarise_calibration(self, state[3:12].copy(), t_hist, hist, gram, chi_true, tolerance,
                                      recording.metadata)
+
+
+def calibrated_model(cal: CalibrationResult, nominal: RobotModel | None = None) -> RobotModel:
+    """The model a calibration gives: its identified model (batch calibration), or chi_hat with the
+    nominal model's friction (online calibration; ``nominal`` defaults to the calibration's own record)."""
+    m = getattr(cal, "model", None)
+    if isinstance(m, dict):
+        m = RobotModel.from_dict(m)
+    if isinstance(m, RobotModel):
+        return m
+    if nominal is None:
+        from ..parameters import Parameters
+        from .results import CalibrationFileError
+
+        p = cal.metadata.get("nominal_parameters")
+        if not p:
+            raise CalibrationFileError("the calibration has neither a model nor its nominal parameters")
+        nominal = RobotModel.from_parameters(Parameters.from_dict(p))
+    return nominal.replace(chi=np.asarray(cal.chi_hat, dtype=float))
 
 
 def condition_number_from_gram(gram) -> float:
@@ -392,15 +421,15 @@ class TwoPhaseEstimator:
     method = "two-phase"
     estimator_class: type = InverseDynamicsEstimator
 
-    def __init__(self, chi0, viscous_friction, sample_period: float = 1e-3, calibration_duration: float = 30.0,
+    def __init__(self, model: RobotModel, sample_period: float = 1e-3, calibration_duration: float = 30.0,
                  calibrator_options: dict | None = None, estimator_options: dict | None = None):
-        self.chi0 = _vec("chi0", chi0, 9)
-        self.viscous_friction = _vec("viscous_friction", viscous_friction)
+        self.model = _model(model)
+        self.chi0 = np.array(self.model.chi)
         self.sample_period = float(sample_period)
         self.calibration_samples = int(round(calibration_duration / sample_period))
         self.calibrator_options = dict(calibrator_options or {})
         self.estimator_options = dict(estimator_options or {})
-        self.calibrator = OnlineCalibrator(self.chi0, self.viscous_friction, self.sample_period, **self.calibrator_options)
+        self.calibrator = OnlineCalibrator(self.model, self.sample_period, **self.calibrator_options)
         self.reset()
 
     def reset(self) -> None:
@@ -410,8 +439,11 @@ class TwoPhaseEstimator:
         self.valid = False
         self.estimate = np.full(3, np.nan)
 
-    def _estimator_for(self, chi):
-        return self.estimator_class(chi, self.viscous_friction, sample_period=self.sample_period, **self.estimator_options)
+    def _estimator_for(self, model: RobotModel):
+        return self.estimator_class(model, sample_period=self.sample_period, **self.estimator_options)
+
+    def calibrated_model(self, cal: CalibrationResult) -> RobotModel:
+        return calibrated_model(cal, self.model)
 
     @property
     def phase(self) -> str:
@@ -422,7 +454,7 @@ class TwoPhaseEstimator:
             self.calibrator.step(q, dq, tau_a)
             self.n_samples += 1
             if self.n_samples >= self.calibration_samples:
-                self.estimator = self._estimator_for(self.calibrator.chi_hat.copy())
+                self.estimator = self._estimator_for(self.model.replace(chi=self.calibrator.chi_hat.copy()))
             return self.estimate
         self.n_samples += 1
         self.valid = True
@@ -449,7 +481,7 @@ class TwoPhaseEstimator:
             rec = recording.slice(offset)
         else:
             raise TypeError("calibration must be a Recording, a CalibrationResult or None")
-        est = self._estimator_for(cal.chi_hat).run(rec)
+        est = self._estimator_for(self.calibrated_model(cal)).run(rec)
         if offset:
             n = recording.n_samples
             tau = np.full((n, 3), np.nan)
@@ -474,18 +506,17 @@ class INDO(TwoPhaseEstimator):
     estimator_class = DisturbanceObserver
 
 
-def make_estimator(method: str, chi0, viscous_friction, sample_period=1e-3, *, Y=1.0 / PAPER_X,
-                   accel_cutoff_hz=None, calibrator_options=None, calibration_duration=30.0, chi=None):
-    """Build one of ID, NDO, IID, INDO by name (``chi`` overrides the model of ID/NDO)."""
+def make_estimator(method: str, model: RobotModel, sample_period=1e-3, *, Y=1.0 / PAPER_X,
+                   accel_cutoff_hz=None, calibrator_options=None, calibration_duration=30.0):
+    """Build one of ID, NDO, IID, INDO by name on ``model`` (the nominal model; IID/INDO calibrate it)."""
     m = method.upper()
-    model = chi0 if chi is None else chi
     if m == "ID":
-        return InverseDynamicsEstimator(model, viscous_friction, sample_period, accel_cutoff_hz)
+        return InverseDynamicsEstimator(model, sample_period, accel_cutoff_hz)
     if m == "NDO":
-        return DisturbanceObserver(model, viscous_friction, Y, sample_period)
+        return DisturbanceObserver(model, Y, sample_period)
     if m == "IID":
-        return IID(chi0, viscous_friction, sample_period, calibration_duration, calibrator_options,
+        return IID(model, sample_period, calibration_duration, calibrator_options,
                    {"accel_cutoff_hz": accel_cutoff_hz})
     if m == "INDO":
-        return INDO(chi0, viscous_friction, sample_period, calibration_duration, calibrator_options, {"Y": Y})
+        return INDO(model, sample_period, calibration_duration, calibrator_options, {"Y": Y})
     raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")

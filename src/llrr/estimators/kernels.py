@@ -3,6 +3,9 @@ r"""Compiled per-sample steps of the estimators, and batch loops over them.
 The batch loops call exactly the same step functions as the streaming objects,
 so ``run(recording)`` and repeated ``step()`` give bit-identical numbers.
 
+Every kernel takes the model as the two flat arrays of
+:meth:`llrr.model.RobotModel.kernel_arrays`: ``chi`` (9,) and ``jp`` (joint terms).
+
 State vectors (flat float64 arrays, owned by the estimator objects):
 
 * acceleration differentiator ``acc``: ``[dq_prev(3), biquad states(6), n_seen]``
@@ -16,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..dynamics import dynamics_terms_into, regressor_into, solve_spd3_into
+from ..dynamics import regressor_into, solve_spd3_into
+from ..model import joint_torque, model_terms_into
 
 ACC_SIZE = 10
 RAW = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
@@ -68,35 +72,37 @@ def accel_step(acc, dq, dt, coef, ddq):
 
 
 @njit(cache=True, nogil=True)
-def id_step(chi, fv, q, dq, tau_a, acc, dt, coef, M, h, ddq, out):
+def id_step(chi, jp, q, dq, tau_a, acc, dt, coef, M, h, ddq, out):
     r"""Inverse dynamics (eq. 2/21, consistent form, errata E6).
 
-    .. math:: \hat\tau_{int} = \hat M(\hat\chi, q)\ddot q + \hat C + \hat G + F_v \dot q - \tau_a
+    .. math:: \hat\tau_{int} = \hat M(\hat\chi, q)\ddot q + \hat C + \hat G + F(\dot q) - \tau_a
+
+    (``M`` includes the model's armature, ``F`` its friction and offset).
     """
     accel_step(acc, dq, dt, coef, ddq)
-    dynamics_terms_into(chi, q, dq, M, h)
+    model_terms_into(chi, jp, q, dq, M, h)
     for j in range(3):
-        out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j] + fv[j] * dq[j] - tau_a[j]
+        out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j] - tau_a[j]
 
 
 @njit(cache=True, nogil=True)
-def ndo_step(chi, fv, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
+def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     r"""Nonlinear disturbance observer (eqs. 6-8 / 23, consistent form), implicit Euler.
 
     Continuous time, with :math:`L = Y \hat M^{-1}`, :math:`p = Y \dot q`, :math:`Y = X^{-1}`:
 
     .. math::
-        \dot z = -L z + L(\hat C + \hat G + F_v\dot q - \tau_a - p),\qquad \hat\tau_{int} = z + p
+        \dot z = -L z + L(\hat C + \hat G + F(\dot q) - \tau_a - p),\qquad \hat\tau_{int} = z + p
 
     so that :math:`\dot{\hat\tau}_{int} = L(\tau_{int} - \hat\tau_{int})`.  Backward Euler over one
     sample, ``z+ = z + Ts Y (M + Ts Y)^{-1} (u - z)``, is stable for every SPD
     ``Y`` (errata E10).  ``z`` is updated in place; ``out`` gets ``z+ + p``.
     """
-    dynamics_terms_into(chi, q, dq, M, h)
+    model_terms_into(chi, jp, q, dq, M, h)
     for j in range(3):
         p = Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2]
         out[j] = p
-        r[j] = h[j] + fv[j] * dq[j] - tau_a[j] - p - z[j]  # u - z
+        r[j] = h[j] - tau_a[j] - p - z[j]  # u - z
     for i in range(3):
         for j in range(3):
             M[i, j] += dt * Y[i, j]
@@ -132,10 +138,10 @@ def _chol9_solve(P, b, L, x):
 
 
 @njit(cache=True, nogil=True)
-def cal_step(cal, fv, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L, x, gram):
+def cal_step(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L, x, gram):
     r"""Online parameter estimation (Riani, eq. 17 corrected, errata E7/E8), information form.
 
-    Continuous time, :math:`\tau = \tau_a - F_v\dot q` (friction known, subject relaxed):
+    Continuous time, :math:`\tau = \tau_a - F(\dot q)` (the model's friction known, subject relaxed):
 
     .. math::
         \dot{\tilde\Gamma} = \tau - W\hat\chi - \tfrac{\alpha}{2}\tilde\Gamma,\quad
@@ -173,11 +179,11 @@ def cal_step(cal, fv, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, mi
         if midpoint:
             x[j] = 0.5 * (q[j] + pair[j])
             x[3 + j] = 0.5 * (dq[j] + pair[3 + j])
-            g[j] = pair[6 + j] - fv[j] * x[3 + j]
+            g[j] = pair[6 + j] - joint_torque(jp, j, x[3 + j])
         else:
             x[j] = q[j]
             x[3 + j] = dq[j]
-            g[j] = tau_a[j] - fv[j] * dq[j]
+            g[j] = tau_a[j] - joint_torque(jp, j, dq[j])
         pair[j] = q[j]
         pair[3 + j] = dq[j]
         pair[6 + j] = tau_a[j]
@@ -226,25 +232,25 @@ def cal_step(cal, fv, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, mi
 # batch loops
 # ----------------------------------------------------------------------------
 @njit(cache=True)
-def id_batch(chi, fv, q, dq, tau_a, acc, dt, coef, out, ddq_out):
+def id_batch(chi, jp, q, dq, tau_a, acc, dt, coef, out, ddq_out):
     M = np.empty((3, 3))
     h = np.empty(3)
     for k in range(q.shape[0]):
-        id_step(chi, fv, q[k], dq[k], tau_a[k], acc, dt, coef, M, h, ddq_out[k], out[k])
+        id_step(chi, jp, q[k], dq[k], tau_a[k], acc, dt, coef, M, h, ddq_out[k], out[k])
 
 
 @njit(cache=True)
-def ndo_batch(chi, fv, Y, q, dq, tau_a, z, dt, out):
+def ndo_batch(chi, jp, Y, q, dq, tau_a, z, dt, out):
     M = np.empty((3, 3))
     h = np.empty(3)
     r = np.empty(3)
     w = np.empty(3)
     for k in range(q.shape[0]):
-        ndo_step(chi, fv, Y, q[k], dq[k], tau_a[k], z, dt, M, h, r, w, out[k])
+        ndo_step(chi, jp, Y, q[k], dq[k], tau_a[k], z, dt, M, h, r, w, out[k])
 
 
 @njit(cache=True)
-def cal_batch(cal, fv, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, gram, chi_hist, every):
+def cal_batch(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, gram, chi_hist, every):
     W = np.empty((3, 9))
     ddq = np.empty(3)
     r = np.empty(12)
@@ -252,7 +258,7 @@ def cal_batch(cal, fv, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, m
     L = np.zeros((9, 9))
     x = np.empty(9)
     for k in range(q.shape[0]):
-        cal_step(cal, fv, q[k], dq[k], tau_a[k], pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L,
+        cal_step(cal, jp, q[k], dq[k], tau_a[k], pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L,
                  x, gram)
         if every > 0 and k % every == 0:
             for a in range(9):

@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from .._version import __version__
-from ..dynamics import base_parameters
+from ..model import RobotModel
 from ..estimators import EstimateResult, OnlineCalibrator, make_estimator
 from ..estimators.results import CalibrationResult
 from ..evaluation.metrics import compute_metrics, step_response
@@ -115,9 +115,9 @@ def _norm_converged(cal: CalibrationResult, tol: float):
     return float(cal.time_history[0] if bad.size == 0 else cal.time_history[bad[-1] + 1])
 
 
-def _estimators(chi0, fv, cfg: StudyConfig):
+def _estimators(model, cfg: StudyConfig):
     cal_opts = {"alpha": cfg.alpha, "K0": cfg.K0, "filter_hz": cfg.calibration_filter_hz}
-    return {m: make_estimator(m, chi0, fv, Y=1.0 / cfg.ndo_x, calibrator_options=cal_opts) for m in METHODS}
+    return {m: make_estimator(m, model, Y=1.0 / cfg.ndo_x, calibrator_options=cal_opts) for m in METHODS}
 
 
 class _Runner:
@@ -136,8 +136,7 @@ class _Runner:
             sc = self.cfg.scenario(self.cfg.calibration, seed_offset).with_overrides(snr_db=snr, uncertainty=u)
             rec = simulate(sc)
             b = sc.build()
-            cal = OnlineCalibrator(base_parameters(b.nominal_params), b.true_params.viscous_friction,
-                                   b.dt, alpha=self.cfg.alpha, K0=self.cfg.K0,
+            cal = OnlineCalibrator(_estimator_model(b), b.dt, alpha=self.cfg.alpha, K0=self.cfg.K0,
                                    filter_hz=self.cfg.calibration_filter_hz).run(rec)
             self._cal[key] = (cal, rec)
         return self._cal[key]
@@ -145,11 +144,16 @@ class _Runner:
     def estimate(self, sc: Scenario, cal: CalibrationResult, rec: Recording | None = None):
         rec = simulate(sc) if rec is None else rec
         b = sc.build()
-        est = _estimators(base_parameters(b.nominal_params), b.true_params.viscous_friction, self.cfg)
+        est = _estimators(_estimator_model(b), self.cfg)
         out = {}
         for m, e in est.items():
             out[m] = e.run(rec, calibration=cal) if m in ("IID", "INDO") else e.run(rec)
         return rec, out
+
+
+def _estimator_model(b) -> RobotModel:
+    """The estimators' nominal model: nominal BSIPs with the plant's (known) viscous friction (paper)."""
+    return RobotModel.from_parameters(b.nominal_params).replace(viscous=b.true_params.viscous_friction)
 
 
 def _hk(values):

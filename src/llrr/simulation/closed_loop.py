@@ -7,10 +7,18 @@ Per sample k (t_k = k Ts)::
     e, de          = q_d - q_m, dq_d - dq_m
     u              = M_c(q_m) (ddq_d + Kp e + Kp Td de + Ki int e) + C_c + G_c + F_v,c dq_m
     tau_a          = clip(u, -sat, sat)                             (Table 2)
-    [t_k, t_k+Ts]  : M ddq + C + G + F_v dq = tau_a + tau_int(t_k)   true plant, RK4
+    tau_app        = lag(tau_a)                                     first-order actuator lag (optional)
+    [t_k, t_k+Ts]  : M ddq + C + G + F(dq) = tau_app + tau_int(t_k) true plant, RK4
 
-The controller uses the *nominal, uncertain* base parameters ``chi_c``; the
-plant the true ones.  Both tau_a and tau_int are held over the sample period
+The plant's joint terms are its :class:`~llrr.model.RobotModel` (armature, viscous
+friction, offset) plus Coulomb friction with stiction (Karnopp): a joint at rest
+stays at rest while the torque needed to hold it is within its breakaway level
+``F_s``; a sliding joint feels ``F_c sign(dq)``; a joint whose velocity changes
+sign within a sample stops at the end of it, and the next sample decides whether
+it sticks (docs/conventions.md).
+
+The controller uses the *nominal, uncertain* model ``(chi_c, jp_c)``; the
+plant the true one ``(chi_p, jp_p)`` (flat arrays of ``RobotModel.kernel_arrays``).  Both tau_a and tau_int are held over the sample period
 (zero-order hold), so the recorded ``tau_int[k]`` is exactly the torque that
 acted on the plant during sample k.  The whole loop runs inside numba.
 """
@@ -20,120 +28,232 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..dynamics import dynamics_terms_into, forward_dynamics_into
+from ..dynamics import solve_spd3_into
+from ..model import model_terms_into
 from .interaction import profile_eval_into
 from .trajectories import sos_eval_into
 
-__all__ = ["closed_loop_kernel", "STATE_SIZE", "CONTROL_CTC", "CONTROL_NONE"]
+__all__ = ["closed_loop_kernel", "sense_control_step", "actuator_step", "STATE_SIZE", "CONTROL_CTC",
+           "CONTROL_NONE"]
 
-#: carried state: q (3), dq (3), previous measured q (3), integral of e (3)
-STATE_SIZE = 12
+#: carried state: q (3), dq (3), previous measured q (3), integral of e (3), applied torque (3), lag started
+STATE_SIZE = 16
 CONTROL_CTC = 0
 CONTROL_NONE = 1
 
 
+
+@njit(cache=True, nogil=True)
+def sense_control_step(
+    k, dt, tr_off, tr_amp, tr_om, tr_ph, seg,
+    chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
+    noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
+    state, q, dq,
+    q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd,
+    M, cc, v,
+):
+    """Sensors and computed-torque control of sample k from the true state (q, dq); writes row k.
+
+    ``tau_a[k]`` receives the saturated command, ``tau_int[k]`` the interaction torque.
+    ``M``, ``cc``, ``v`` are scratch buffers.
+    """
+    t = k * dt
+    sos_eval_into(tr_off, tr_amp, tr_om, tr_ph, t, qd[k], dqd[k], ddqd[k])
+    profile_eval_into(seg, t, tau_int[k])
+    for j in range(3):
+        q_true[k, j] = q[j]
+        dq_true[k, j] = dq[j]
+        x = q[j] + sig_q[j] * noise_q[k, j]
+        if quant[j] > 0.0:
+            x = np.round(x / quant[j]) * quant[j]
+        q_meas[k, j] = x
+    for j in range(3):
+        if vel_mode == 0:
+            dq_meas[k, j] = dq[j] + sig_dq[j] * noise_dq[k, j]
+        else:
+            dq_meas[k, j] = 0.0 if k == 0 else (q_meas[k, j] - state[6 + j]) / dt
+        state[6 + j] = q_meas[k, j]
+    qm = q_meas[k]
+    dqm = dq_meas[k]
+    if ctrl_mode == 0:
+        for j in range(3):
+            e = qd[k, j] - qm[j]
+            de = dqd[k, j] - dqm[j]
+            state[9 + j] += e * dt
+            v[j] = ddqd[k, j] + kp[j] * e + kd[j] * de + ki[j] * state[9 + j]
+        model_terms_into(chi_c, jp_c, qm, dqm, M, cc)
+        for j in range(3):
+            uj = M[j, 0] * v[0] + M[j, 1] * v[1] + M[j, 2] * v[2] + cc[j]
+            if uj > sat[j]:
+                uj = sat[j]
+            elif uj < -sat[j]:
+                uj = -sat[j]
+            tau_a[k, j] = uj
+    else:
+        for j in range(3):
+            tau_a[k, j] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def actuator_step(lag, state, u, tau_int, out):
+    """Torque acting on the plant over the sample: first-order lag of the command plus tau_int.
+
+    ``lag[j] = exp(-Ts / T_j)`` (0: no lag).  The lag starts from the first command
+    (the robot is holding its posture when the log starts).
+    """
+    if state[15] == 0.0:
+        for j in range(3):
+            state[12 + j] = u[j]
+        state[15] = 1.0
+    for j in range(3):
+        state[12 + j] = lag[j] * state[12 + j] + (1.0 - lag[j]) * u[j]
+        out[j] = state[12 + j] + tau_int[j]
+
+
+@njit(cache=True, nogil=True)
+def _solve3(A, b, x):
+    """Solve a general 3x3 system by Cramer's rule."""
+    d = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+         + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+    x[0] = (b[0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (b[1] * A[2, 2] - A[1, 2] * b[2])
+            + A[0, 2] * (b[1] * A[2, 1] - A[1, 1] * b[2])) / d
+    x[1] = (A[0, 0] * (b[1] * A[2, 2] - A[1, 2] * b[2]) - b[0] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * b[2] - b[1] * A[2, 0])) / d
+    x[2] = (A[0, 0] * (A[1, 1] * b[2] - b[1] * A[2, 1]) - A[0, 1] * (A[1, 0] * b[2] - b[1] * A[2, 0])
+            + b[0] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])) / d
+
+
+@njit(cache=True, nogil=True)
+def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
+    """Plant acceleration with the joints in ``stuck`` held (ddq = 0) and Coulomb ``fc_dir`` on the others.
+
+    ``fc_dir[j]`` is the signed Coulomb torque of a sliding joint (fixed over the sample).
+    """
+    model_terms_into(chi, jp, q, dq, M, h)
+    nst = 0
+    for j in range(3):
+        h[j] = tau[j] - h[j] - fc_dir[j]
+        if stuck[j]:
+            nst += 1
+    if nst == 0:
+        solve_spd3_into(M, h, ddq)
+        return
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = M[i, j]
+    for j in range(3):
+        if stuck[j]:
+            for c in range(3):
+                A[j, c] = 0.0
+            A[j, j] = 1.0
+            h[j] = 0.0
+    _solve3(A, h, ddq)
+
+
+@njit(cache=True, nogil=True)
+def stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tau, stuck, fc_dir, M, h, A, ddq):
+    """Decide per joint for this sample: stuck (held by static friction) or sliding, and the Coulomb sign."""
+    for j in range(3):
+        stuck[j] = fs[j] > 0.0 and abs(dq[j]) < v_stick
+        fc_dir[j] = fc[j] * np.sign(dq[j]) if not stuck[j] else 0.0
+    for _ in range(3):
+        if not (stuck[0] or stuck[1] or stuck[2]):
+            return
+        plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq)
+        # torque static friction must supply on each stuck joint: tau - (C + G + F) - (M ddq)
+        model_terms_into(chi, jp, q, dq, M, h)
+        worst = -1
+        excess = 0.0
+        fsign = 0.0
+        for j in range(3):
+            if stuck[j]:
+                f = tau[j] - h[j] - (M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2])
+                if abs(f) - fs[j] > excess:
+                    excess = abs(f) - fs[j]
+                    worst = j
+                    fsign = np.sign(f)
+        if worst < 0:
+            return
+        stuck[worst] = False  # breaks away, sliding in the direction of the net torque
+        fc_dir[worst] = fc[worst] * fsign
+
+
+@njit(cache=True, nogil=True)
+def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first,
+               M, h, A, stuck, fc_dir, qs, dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0):
+    """Advance the true plant over one sample (RK4 with ``substeps``) under the held torque ``tmp``."""
+    hs = dt / substeps
+    coulomb = fc[0] > 0.0 or fc[1] > 0.0 or fc[2] > 0.0 or fs[0] > 0.0 or fs[1] > 0.0 or fs[2] > 0.0
+    for s in range(substeps):
+        if coulomb:
+            stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tmp, stuck, fc_dir, M, h, A, k1v)
+            for j in range(3):
+                dq0[j] = dq[j]
+                if stuck[j]:
+                    dq[j] = 0.0
+        plant_accel(chi, jp, fc_dir, stuck, q, dq, tmp, M, h, A, k1v)
+        if s == 0:
+            for j in range(3):
+                ddq_first[j] = k1v[j]
+        for j in range(3):
+            k1q[j] = dq[j]
+            qs[j] = q[j] + 0.5 * hs * k1q[j]
+            dqs[j] = dq[j] + 0.5 * hs * k1v[j]
+        plant_accel(chi, jp, fc_dir, stuck, qs, dqs, tmp, M, h, A, k2v)
+        for j in range(3):
+            k2q[j] = dqs[j]
+            qs[j] = q[j] + 0.5 * hs * k2q[j]
+            dqs[j] = dq[j] + 0.5 * hs * k2v[j]
+        plant_accel(chi, jp, fc_dir, stuck, qs, dqs, tmp, M, h, A, k3v)
+        for j in range(3):
+            k3q[j] = dqs[j]
+            qs[j] = q[j] + hs * k3q[j]
+            dqs[j] = dq[j] + hs * k3v[j]
+        plant_accel(chi, jp, fc_dir, stuck, qs, dqs, tmp, M, h, A, k4v)
+        for j in range(3):
+            k4q[j] = dqs[j]
+            q[j] += hs / 6.0 * (k1q[j] + 2.0 * k2q[j] + 2.0 * k3q[j] + k4q[j])
+            dq[j] += hs / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j])
+        if coulomb:
+            for j in range(3):
+                # a sliding joint whose velocity reversed stopped within the step; the next one decides
+                if fc_dir[j] != 0.0 and dq[j] * fc_dir[j] < 0.0:
+                    dq[j] = 0.0
 
 
 @njit(cache=True, nogil=True)
 def closed_loop_kernel(
     k0, k1, dt, substeps,
     tr_off, tr_amp, tr_om, tr_ph, seg,
-    chi_p, fv_p, chi_c, fv_c, sat, kp, kd, ki, ctrl_mode,
+    chi_p, jp_p, fc_p, fs_p, v_stick, lag, chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
     noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
     state,
-    q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd, ddq_true,
+    q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd, ddq_true, tau_applied,
 ):
     """Advance the loop over samples ``k0 <= k < k1`` writing row k of each output."""
     M = np.empty((3, 3))
+    A = np.empty((3, 3))
     h = np.empty(3)
     tmp = np.empty(3)
-    qm = np.empty(3)
-    dqm = np.empty(3)
     v = np.empty(3)
-    u = np.empty(3)
     cc = np.empty(3)
     q = np.empty(3)
     dq = np.empty(3)
-    qs = np.empty(3)
-    dqs = np.empty(3)
-    k1q = np.empty(3)
-    k1v = np.empty(3)
-    k2q = np.empty(3)
-    k2v = np.empty(3)
-    k3q = np.empty(3)
-    k3v = np.empty(3)
-    k4q = np.empty(3)
-    k4v = np.empty(3)
+    stuck = np.zeros(3, dtype=np.bool_)
+    fc_dir = np.zeros(3)
+    b = np.empty((11, 3))
     for j in range(3):
         q[j] = state[j]
         dq[j] = state[3 + j]
-    hs = dt / substeps
     for k in range(k0, k1):
-        t = k * dt
-        sos_eval_into(tr_off, tr_amp, tr_om, tr_ph, t, qd[k], dqd[k], ddqd[k])
-        profile_eval_into(seg, t, tau_int[k])
+        sense_control_step(k, dt, tr_off, tr_amp, tr_om, tr_ph, seg, chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
+                           noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode, state, q, dq,
+                           q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd, M, cc, v)
+        actuator_step(lag, state, tau_a[k], tau_int[k], tmp)
         for j in range(3):
-            q_true[k, j] = q[j]
-            dq_true[k, j] = dq[j]
-            x = q[j] + sig_q[j] * noise_q[k, j]
-            if quant[j] > 0.0:
-                x = np.round(x / quant[j]) * quant[j]
-            qm[j] = x
-        for j in range(3):
-            if vel_mode == 0:
-                dqm[j] = dq[j] + sig_dq[j] * noise_dq[k, j]
-            else:
-                dqm[j] = 0.0 if k == 0 else (qm[j] - state[6 + j]) / dt
-            state[6 + j] = qm[j]
-            q_meas[k, j] = qm[j]
-            dq_meas[k, j] = dqm[j]
-        # ---- computed-torque control with the nominal model ----
-        if ctrl_mode == 0:
-            for j in range(3):
-                e = qd[k, j] - qm[j]
-                de = dqd[k, j] - dqm[j]
-                state[9 + j] += e * dt
-                v[j] = ddqd[k, j] + kp[j] * e + kd[j] * de + ki[j] * state[9 + j]
-            dynamics_terms_into(chi_c, qm, dqm, M, cc)
-            for j in range(3):
-                uj = M[j, 0] * v[0] + M[j, 1] * v[1] + M[j, 2] * v[2] + cc[j] + fv_c[j] * dqm[j]
-                if uj > sat[j]:
-                    uj = sat[j]
-                elif uj < -sat[j]:
-                    uj = -sat[j]
-                u[j] = uj
-        else:
-            u[0] = 0.0
-            u[1] = 0.0
-            u[2] = 0.0
-        for j in range(3):
-            tau_a[k, j] = u[j]
-            tmp[j] = u[j] + tau_int[k, j]
-        # ---- plant: RK4 with zero-order-hold actuator torque ----
-        for s in range(substeps):
-            forward_dynamics_into(chi_p, fv_p, q, dq, tmp, M, h, k1v)
-            if s == 0:
-                for j in range(3):
-                    ddq_true[k, j] = k1v[j]
-            for j in range(3):
-                k1q[j] = dq[j]
-                qs[j] = q[j] + 0.5 * hs * k1q[j]
-                dqs[j] = dq[j] + 0.5 * hs * k1v[j]
-            forward_dynamics_into(chi_p, fv_p, qs, dqs, tmp, M, h, k2v)
-            for j in range(3):
-                k2q[j] = dqs[j]
-                qs[j] = q[j] + 0.5 * hs * k2q[j]
-                dqs[j] = dq[j] + 0.5 * hs * k2v[j]
-            forward_dynamics_into(chi_p, fv_p, qs, dqs, tmp, M, h, k3v)
-            for j in range(3):
-                k3q[j] = dqs[j]
-                qs[j] = q[j] + hs * k3q[j]
-                dqs[j] = dq[j] + hs * k3v[j]
-            forward_dynamics_into(chi_p, fv_p, qs, dqs, tmp, M, h, k4v)
-            for j in range(3):
-                k4q[j] = dqs[j]
-                q[j] += hs / 6.0 * (k1q[j] + 2.0 * k2q[j] + 2.0 * k3q[j] + k4q[j])
-                dq[j] += hs / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j])
+            tau_applied[k, j] = tmp[j] - tau_int[k, j]
+        plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, ddq_true[k],
+                   M, h, A, stuck, fc_dir, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], b[9], b[10])
     for j in range(3):
         state[j] = q[j]
         state[3 + j] = dq[j]

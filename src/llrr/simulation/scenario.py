@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from ..model import RobotModel
 from ..parameters import Parameters
 from .interaction import TorqueProfile
 from .trajectories import RangeOfMotion, SumOfSines, eq28, exercise, sum_of_sines_deg
@@ -112,8 +113,37 @@ class SensorConfig(_Model):
 
 
 class PlantConfig(_Model):
+    """The true plant: integrator, and what a real robot has beyond the paper's model (docs/conventions.md)."""
+
+    engine: Literal["compiled", "mujoco"] = "compiled"
     substeps: int = Field(1, ge=1, le=100)
     viscous_friction: tuple[float, float, float] | None = None  # override Table 2 [N m s/rad]
+    coulomb_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # kinetic Coulomb friction F_c [N m]
+    static_nm: tuple[float, float, float] | None = None  # breakaway (static) friction F_s >= F_c [N m]; None: F_c
+    stick_velocity: float = Field(1e-4, gt=0.0, le=0.1)  # below this |dq| a joint may stick [rad/s]
+    armature: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rotor inertia at the joint [kg m^2]
+    actuator_lag_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # first-order actuator time constant [s]
+
+    @field_validator("coulomb_nm", "armature", "actuator_lag_s")
+    @classmethod
+    def _nonneg(cls, v):
+        for i, x in enumerate(v):
+            if not (x >= 0.0 and x < 1e4):
+                raise ValueError(f"entry {i} ({('hip', 'knee', 'ankle')[i]}) = {x}: allowed range is [0, 1e4)")
+        return v
+
+    @model_validator(mode="after")
+    def _static_above_kinetic(self):
+        if self.static_nm is not None:
+            for i, (fs, fc) in enumerate(zip(self.static_nm, self.coulomb_nm)):
+                if not fs >= fc:
+                    raise ValueError(f"plant.static_nm[{i}] = {fs} must be >= plant.coulomb_nm[{i}] = {fc} "
+                                     "(breakaway friction is at least the kinetic level)")
+        return self
+
+    @property
+    def breakaway_nm(self) -> tuple[float, float, float]:
+        return self.coulomb_nm if self.static_nm is None else self.static_nm
 
 
 class Scenario(_Model):
@@ -183,6 +213,15 @@ class Scenario(_Model):
         """The model the controller and the estimators start from (eq. 30 for u = 0.2)."""
         return self.true_parameters().with_bsip_uncertainty(self.uncertainty)
 
+    def true_model(self) -> RobotModel:
+        """The plant's :class:`RobotModel` (its Coulomb level is the kinetic one; the plant adds stiction)."""
+        pl = self.plant
+        return RobotModel.from_parameters(self.true_parameters(), coulomb=pl.coulomb_nm, armature=pl.armature)
+
+    def nominal_model(self) -> RobotModel:
+        """The controller's model: nominal BSIPs, the known viscous friction, no Coulomb or armature (paper)."""
+        return RobotModel.from_parameters(self.nominal_parameters())
+
     def trajectory_object(self) -> SumOfSines:
         tr = self.trajectory
         if tr.kind == "eq28":
@@ -225,6 +264,8 @@ class Scenario(_Model):
             scenario=self,
             true_params=self.true_parameters(),
             nominal_params=self.nominal_parameters(),
+            true_model=self.true_model(),
+            nominal_model=self.nominal_model(),
             trajectory=traj,
             interaction=self.interaction_profile(),
             rom=self.range_of_motion(),
@@ -245,6 +286,8 @@ class BuiltScenario:
     scenario: Scenario
     true_params: Parameters
     nominal_params: Parameters
+    true_model: RobotModel
+    nominal_model: RobotModel
     trajectory: SumOfSines
     interaction: TorqueProfile
     rom: RangeOfMotion

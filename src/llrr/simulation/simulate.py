@@ -50,15 +50,25 @@ class _Buffers:
         self.dqd = np.empty((n, 3))
         self.ddqd = np.empty((n, 3))
         self.ddq_true = np.empty((n, 3))
+        self.tau_applied = np.empty((n, 3))
+
+
+def plant_arrays(b: BuiltScenario):
+    """Flat arrays of the compiled plant: chi, joint array (no Coulomb), F_c, F_s, lag factors."""
+    pl = b.scenario.plant
+    chi_p, jp = b.true_model.replace(coulomb=(0.0, 0.0, 0.0)).kernel_arrays()
+    fc = np.array(pl.coulomb_nm, dtype=float)
+    fs = np.array(pl.breakaway_nm, dtype=float)
+    lag_s = np.array(pl.actuator_lag_s, dtype=float)
+    lag = np.where(lag_s > 0, np.exp(-b.dt / np.where(lag_s > 0, lag_s, 1.0)), 0.0)
+    return chi_p, jp, fc, fs, lag
 
 
 def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_000) -> _Buffers:
     n = b.n_samples
     out = _Buffers(n)
-    chi_p = base_parameters(b.true_params)
-    chi_c = base_parameters(b.nominal_params)
-    fv_p = np.ascontiguousarray(b.true_params.viscous_friction)
-    fv_c = np.ascontiguousarray(b.nominal_params.viscous_friction)
+    chi_p, jp_p, fc_p, fs_p, lag = plant_arrays(b)
+    chi_c, jp_c = b.nominal_model.kernel_arrays()
     sat = np.ascontiguousarray(b.true_params.saturation)
     ctrl = CONTROL_CTC if b.scenario.controller.kind == "computed_torque" else CONTROL_NONE
     q0, dq0, _ = b.trajectory.evaluate([0.0])
@@ -73,11 +83,11 @@ def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_
         closed_loop_kernel(
             k0, k1, b.dt, b.scenario.plant.substeps,
             tr.offset, tr.amplitude, tr.omega, tr.phase, b.interaction.segments,
-            chi_p, fv_p, chi_c, fv_c, sat, b.kp * ones, b.kd * ones, b.ki * ones, ctrl,
+            chi_p, jp_p, fc_p, fs_p, b.scenario.plant.stick_velocity, lag, chi_c, jp_c, sat, b.kp * ones, b.kd * ones, b.ki * ones, ctrl,
             noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
             state,
             out.q_true, out.dq_true, out.q_meas, out.dq_meas, out.tau_a, out.tau_int,
-            out.qd, out.dqd, out.ddqd, out.ddq_true,
+            out.qd, out.dqd, out.ddqd, out.ddq_true, out.tau_applied,
         )
         if progress is not None:
             progress(k1, n)
@@ -144,6 +154,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         "true_parameters": b.true_params.to_dict(),
         "nominal_parameters": b.nominal_params.to_dict(),
         "chi_true": base_parameters(b.true_params).tolist(),
+        "true_model": b.true_model.to_dict(),
         "chi_nominal": base_parameters(b.nominal_params).tolist(),
         "noise_sigma": {"q": sig_q.tolist(), "dq": sig_dq.tolist(), "tau_a": sig_tau.tolist()},
     }
@@ -155,7 +166,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         q_true=out.q_true,
         dq_true=out.dq_true,
         tau_int=out.tau_int,
-        tau_a_true=out.tau_a,
+        tau_a_true=out.tau_applied,
         q_d=out.qd,
         dq_d=out.dqd,
         ddq_d=out.ddqd,
