@@ -36,6 +36,16 @@ class Method(str, Enum):
     INDO = "INDO"
 
 
+class Plant(str, Enum):
+    compiled = "compiled"
+    mujoco = "mujoco"
+
+
+class CalibrationMethod(str, Enum):
+    batch = "batch"
+    online = "online"
+
+
 class Angles(str, Enum):
     rad = "rad"
     deg = "deg"
@@ -83,6 +93,8 @@ def simulate(
     uncertainty: Optional[float] = typer.Option(None, help="BSIP uncertainty of the nominal model (0.2 = +20 %)."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] (anthropometric model)."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] (anthropometric model)."),
+    plant: Optional[Plant] = typer.Option(None, help="True plant: llrr's compiled one or MuJoCo (needs llrr[mujoco]); "
+                                                     "default: the scenario's [plant] engine."),
 ):
     """Simulate one closed-loop session and save the recording."""
     from .simulation import Scenario, load_scenario
@@ -90,7 +102,8 @@ def simulate(
 
     try:
         sc = Scenario.from_toml(config) if config else load_scenario(exercise.value)
-        sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass)
+        sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass,
+                               plant=None if plant is None else {"engine": plant.value})
         with _progress() as prog:
             task = prog.add_task(f"simulating {sc.name}", total=1.0)
             rec = run(sc, progress=lambda done, total: prog.update(task, completed=done / total))

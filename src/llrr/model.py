@@ -42,13 +42,14 @@ __all__ = [
     "IDENTIFIABLE_GROUPS",
     "model_terms_into",
     "joint_torque",
+    "stiction_hold",
     "ModelError",
 ]
 
 JOINTS = ("hip", "knee", "ankle")
 #: layout of the flat joint array of the kernels
-J_FV, J_FC, J_OFF, J_ARM, J_VS = 0, 3, 6, 9, 12
-JOINT_SIZE = 13
+J_FV, J_FC, J_OFF, J_ARM, J_VS, J_VH = 0, 3, 6, 9, 12, 13
+JOINT_SIZE = 14
 
 THETA_GROUPS = {
     "chi": slice(0, 9),
@@ -71,7 +72,15 @@ IDENTIFIABLE_GROUPS = ("chi", "armature", "viscous", "coulomb", "offset")
 UNIDENTIFIABLE = ("armature_hip",)
 
 #: default width of the smooth sign of the Coulomb term [rad/s]
-COULOMB_VELOCITY = 0.01
+COULOMB_VELOCITY = 1e-3
+#: default speed below which a joint with Coulomb friction is taken as stuck by the observers [rad/s]
+STICTION_VELOCITY = 0.01
+#: a held joint is released after this many consecutive samples above the stiction velocity
+#: (one noisy sample must not release it)
+STICK_RELEASE_SAMPLES = 5.0
+#: while moving, the value a stick will hold follows the estimate with this factor per sample
+#: (an exponential mean over ~20 samples, so that one noisy sample is not frozen for a whole stick)
+HOLD_SMOOTHING = 0.05
 
 
 class ModelError(ParameterError):
@@ -107,6 +116,53 @@ def model_terms_into(chi, jp, q, dq, M, h):
     for j in range(3):
         M[j, j] += jp[J_ARM + j]
         h[j] += joint_torque(jp, j, dq[j])
+
+
+@njit(cache=True, nogil=True)
+def stiction_hold(jp, dq, st, out):
+    """Observer output stage for joints that may be stuck (only joints whose model has Coulomb friction).
+
+    While ``|dq_j|`` is below the stiction velocity, joint j's friction torque is only known
+    to lie within ``+-F_c``: the true interaction torque is within ``out_j +- F_c`` of the
+    raw estimate, and the estimate is held at its last moving value, clipped to that
+    interval.  ``st`` = [held (3), stuck (3)].  Returns, per joint, the correction added to
+    ``out`` on leaving a stuck phase (0 otherwise); a held joint is released after
+    :data:`STICK_RELEASE_SAMPLES` consecutive samples above the stiction velocity so that the caller can restart its state
+    from the held value.
+    """
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    for j in range(3):
+        fc = jp[J_FC + j]
+        corr = 0.0
+        if fc > 0.0:
+            slow = abs(dq[j]) < jp[J_VH]
+            if slow:
+                st[3 + j] = 1.0
+            elif st[3 + j] != 0.0:
+                st[3 + j] += 1.0  # consecutive fast samples while held
+                if st[3 + j] > STICK_RELEASE_SAMPLES:
+                    corr = st[j] - out[j]
+                    out[j] = st[j]
+                    st[3 + j] = 0.0
+            if st[3 + j] != 0.0:
+                held = st[j]
+                if held < out[j] - fc:
+                    held = out[j] - fc
+                elif held > out[j] + fc:
+                    held = out[j] + fc
+                st[j] = held
+                out[j] = held
+            elif corr == 0.0:
+                st[j] += HOLD_SMOOTHING * (out[j] - st[j])  # what a stick will hold: the recent mean
+        if j == 0:
+            c0 = corr
+        elif j == 1:
+            c1 = corr
+        else:
+            c2 = corr
+    return c0, c1, c2
 
 
 @njit(cache=True)
@@ -151,6 +207,8 @@ class RobotModel:
     offset : (3,) constant joint torque offset [N m] (e.g. a torque-sensor or current offset)
     armature : (3,) rotor inertia reflected to each joint [kg m^2]
     coulomb_velocity : width of the smooth sign [rad/s]
+    stiction_velocity : below this measured speed a joint with Coulomb friction may be stuck, and its
+        friction torque is then only known to lie within +-F_c (the observers hold their estimate) [rad/s]
     saturation : (3,) actuator limits [N m]
     gravity : g0 [m/s^2] (chi_2, chi_5, chi_9 contain it)
     """
@@ -161,6 +219,7 @@ class RobotModel:
     offset: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     armature: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     coulomb_velocity: float = COULOMB_VELOCITY
+    stiction_velocity: float = STICTION_VELOCITY
     saturation: np.ndarray = dataclasses.field(default_factory=lambda: np.array([768.458, 371.377, 102.689]))
     gravity: float = 9.8
 
@@ -180,6 +239,10 @@ class RobotModel:
         if not (isinstance(vs, (int, float, np.floating)) and np.isfinite(vs) and vs > 0):
             raise ModelError(f"coulomb_velocity = {vs!r}: must be a number > 0 [rad/s]")
         s(self, "coulomb_velocity", float(vs))
+        vh = self.stiction_velocity
+        if not (isinstance(vh, (int, float, np.floating)) and np.isfinite(vh) and vh >= 0):
+            raise ModelError(f"stiction_velocity = {vh!r}: must be a number >= 0 [rad/s]")
+        s(self, "stiction_velocity", float(vh))
         s(self, "gravity", float(self.gravity))
         jp = np.empty(JOINT_SIZE)
         jp[J_FV:J_FV + 3] = self.viscous
@@ -187,6 +250,7 @@ class RobotModel:
         jp[J_OFF:J_OFF + 3] = self.offset
         jp[J_ARM:J_ARM + 3] = self.armature
         jp[J_VS] = self.coulomb_velocity
+        jp[J_VH] = self.stiction_velocity
         jp.setflags(write=False)
         s(self, "_joint", jp)
 
@@ -266,6 +330,7 @@ class RobotModel:
             "offset": self.offset.tolist(),
             "armature": self.armature.tolist(),
             "coulomb_velocity": self.coulomb_velocity,
+            "stiction_velocity": self.stiction_velocity,
             "saturation": self.saturation.tolist(),
             "gravity": self.gravity,
         }

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from .estimators.estimators import PAPER_X, _model, _period, calibrated_model, observer_gain
-from .estimators.kernels import ACC_SIZE, RAW, id_step, ndo_step
+from .estimators.kernels import ACC_SIZE, NDO_SIZE, RAW, id_step, ndo_step
 from .estimators.results import CalibrationResult
 
 __all__ = ["OnlineEstimator"]
@@ -129,7 +129,7 @@ class OnlineEstimator:
     def reset(self) -> None:
         self._st = np.zeros(_ST)
         self._acc = np.zeros(ACC_SIZE)
-        self.z = np.zeros(3)
+        self.z = np.zeros(NDO_SIZE)
         self.estimate = np.full(3, np.nan)
         self.valid = False
         self.n_rejected = 0

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model import RobotModel
 from .kernels import (
-    ACC_SIZE, CAL_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
+    ACC_SIZE, CAL_SIZE, NDO_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
 )
 from .results import CalibrationResult, EstimateResult
 
@@ -200,7 +200,9 @@ class DisturbanceObserver:
 
     def reset(self, z0=None) -> None:
         """Observer state z = tau_int_hat - Y dq; ``z0`` defaults to 0."""
-        self.z = np.zeros(3) if z0 is None else _vec("z0", z0).copy()
+        self.z = np.zeros(NDO_SIZE)
+        if z0 is not None:
+            self.z[:3] = _vec("z0", z0)
         self.estimate = np.zeros(3)
 
     def step(self, q, dq, tau_a) -> np.ndarray:
@@ -211,7 +213,7 @@ class DisturbanceObserver:
     def run(self, recording) -> EstimateResult:
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
-        ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(3), self.sample_period, out)
+        ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(NDO_SIZE), self.sample_period, out)
         return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
                               {"Y": self.Y.copy()})
 

@@ -10,7 +10,7 @@ State vectors (flat float64 arrays, owned by the estimator objects):
 
 * acceleration differentiator ``acc``: ``[dq_prev(3), biquad states(6), n_seen]``
 * calibration regression filter ``fst``: 2 biquad states x (3 torque + 27 regressor channels)
-* NDO ``z``: the observer state (3)
+* NDO ``z``: the observer state (3), then the stiction output stage [held (3), stuck (3)]
 * calibration ``cal``: ``[Gamma_tilde(3), chi_hat(9), P(81)]`` with ``P = K^{-1}``
 """
 
@@ -20,12 +20,13 @@ import numpy as np
 from numba import njit
 
 from ..dynamics import regressor_into, solve_spd3_into
-from ..model import joint_torque, model_terms_into
+from ..model import joint_torque, model_terms_into, stiction_hold
 
 ACC_SIZE = 10
 RAW = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
 CAL_SIZE = 3 + 9 + 81
 PAIR_SIZE = 10
+NDO_SIZE = 9
 
 
 @njit(cache=True, nogil=True)
@@ -96,7 +97,8 @@ def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
 
     so that :math:`\dot{\hat\tau}_{int} = L(\tau_{int} - \hat\tau_{int})`.  Backward Euler over one
     sample, ``z+ = z + Ts Y (M + Ts Y)^{-1} (u - z)``, is stable for every SPD
-    ``Y`` (errata E10).  ``z`` is updated in place; ``out`` gets ``z+ + p``.
+    ``Y`` (errata E10).  ``z`` is updated in place; ``out`` gets ``z+ + p``, then the
+    stiction output stage (:func:`llrr.model.stiction_hold`; inactive without Coulomb friction).
     """
     model_terms_into(chi, jp, q, dq, M, h)
     for j in range(3):
@@ -110,6 +112,10 @@ def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     for j in range(3):
         z[j] += dt * (Y[j, 0] * w[0] + Y[j, 1] * w[1] + Y[j, 2] * w[2])
         out[j] += z[j]
+    c0, c1, c2 = stiction_hold(jp, dq, z[3:9], out)
+    z[0] += c0
+    z[1] += c1
+    z[2] += c2
 
 
 @njit(cache=True, nogil=True)

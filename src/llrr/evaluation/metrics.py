@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["JointMetrics", "compute_metrics", "METRIC_NAMES", "step_response"]
+__all__ = ["JointMetrics", "compute_metrics", "METRIC_NAMES", "step_response", "model_torque_bias"]
 
 METRIC_NAMES = ("MAE", "MAPE", "RMSE", "RMSPE", "R2")
 
@@ -158,3 +158,17 @@ def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_
         settling = float((outside[-1] + 1) * dt)
     peak = float(np.max(np.sign(delta) * (win - y1)))
     return StepResponse(lag * dt, settling, float(100 * max(0.0, peak) / abs(delta)))
+
+
+def model_torque_bias(model_hat, model_true, q, dq, ddq, friction: bool = False) -> np.ndarray:
+    r"""RMS per joint of the torque error of a calibrated model along a motion [N m].
+
+    Rigid body and rotor inertia: :math:`Y_{rb}(\hat\theta - \theta)`, i.e.
+    ``W (chi_hat - chi) + diag(ddq) (armature_hat - armature)``, evaluated at the true
+    states ``q, dq, ddq`` (N, 3); with ``friction`` the friction models' difference
+    is included too (the plant's stiction is not: it has no model torque).
+    """
+    a = model_hat.torque(q, dq, ddq) - model_true.torque(q, dq, ddq)
+    if not friction:
+        a = a - (model_hat.friction(dq) - model_true.friction(dq))
+    return np.sqrt(np.mean(a**2, axis=0))

@@ -179,9 +179,12 @@ class Scenario(_Model):
         data = read_structured(path, tomllib.loads, tomllib.TOMLDecodeError, ScenarioError, "scenario", "TOML")
         return cls.from_dict(data, source=str(path))
 
-    def with_overrides(self, *, seed=None, snr_db=..., uncertainty=None, height=None, mass=None, duration=None) -> "Scenario":
-        """Copy with command-line overrides applied (validated again)."""
+    def with_overrides(self, *, seed=None, snr_db=..., uncertainty=None, height=None, mass=None, duration=None,
+                       plant=None) -> "Scenario":
+        """Copy with command-line overrides applied (validated again); ``plant`` is a dict of [plant] fields."""
         d = self.model_dump()
+        if plant:
+            d["plant"] = {**d["plant"], **plant}
         if seed is not None:
             d["seed"] = seed
         if snr_db is not ...:
