@@ -40,11 +40,12 @@ def test_cli_calibrate_and_estimate_equal_in_process(sim_files, suffix, tmp_path
     assert r.exit_code == 0, r.output
     df = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     assert list(df.columns) == ["time", "tau_int_hat1", "tau_int_hat2", "tau_int_hat3", "valid"]
-    # in-process reference
+    # in-process reference: the batch calibration (llrr calibrate's default) of the in-memory recording
     chi0 = np.array(sq.metadata["chi_nominal"])
     fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
     model = llrr.RobotModel(chi=chi0, viscous=fv)
-    cal = OnlineCalibrator(model).run(cal_rec)
+    cal = calibrate_recording(cal_rec)
+    assert cal.settings["method"] == "batch"
     ref = make_estimator("INDO", model).run(sq, calibration=cal)
     np.testing.assert_allclose(df[["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]].to_numpy(), ref.tau_int_hat,
                                atol=1e-9, rtol=0)
@@ -131,6 +132,10 @@ def test_calibration_log_too_short_or_not_exciting(sim_files, tmp_path):
         "name": "still", "duration_s": 15.0, "trajectory": {"kind": "sum_of_sines", "offset_deg": [0, -90, 90],
         "amplitude_deg": [[0], [0], [0]], "frequency": [[0.1], [0.1], [0.1]]}, "rom": {"enforce": False}}))
     with pytest.raises(RecordingError, match="not exciting enough: condition number"):
+        calibrate_recording(still, method="online")
+    from llrr.estimators.batch_calibration import CalibrationError
+
+    with pytest.raises(CalibrationError, match="joint hip: only .* regression rows outside stiction.*hardly moves"):
         calibrate_recording(still)
 
 

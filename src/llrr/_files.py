@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
+
+
+def new_file_mode(path) -> int:
+    """The mode a file written at ``path`` gets: that of the file it replaces, else 0666 less the umask."""
+    try:
+        return stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return 0o666 & ~mask
 
 
 def read_structured(path, parse, decode_error: type[Exception], error: type[Exception], kind: str, fmt: str):

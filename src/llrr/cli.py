@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 from enum import Enum
+
+import numpy as np
 from pathlib import Path
 from typing import Optional
 
@@ -59,7 +61,13 @@ def _user_errors():
     from .simulation import ScenarioError, TrajectoryError
 
     return (ScenarioError, TrajectoryError, ParameterError, CalibrationFileError, RecordingError, InfeasibleLMIError,
-            FileNotFoundError, ValueError)
+            FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, ValueError)
+
+
+def check_output(*a, **kw):
+    from ._outputs import check_output as check
+
+    return check(*a, **kw)
 
 
 def _fail(exc) -> None:
@@ -101,6 +109,7 @@ def simulate(
     from .simulation import simulate as run
 
     try:
+        check_output(out, inputs=[config], suffixes=(".csv", ".parquet"), kind="recording")
         sc = Scenario.from_toml(config) if config else load_scenario(exercise.value)
         sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass,
                                plant=None if plant is None else {"engine": plant.value})
@@ -126,12 +135,16 @@ def reproduce(
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] (default: Table 2)."),
     requirements: Optional[bool] = typer.Option(None, "--requirements/--no-requirements",
                                                 help="Run the experiments behind Table 5 (default: yes)."),
+    force: bool = typer.Option(False, help="Replace an existing output folder that is not an llrr output."),
 ):
     """Run the paper's whole study and write results.json, tables, figures and report.html."""
     from .experiments.report import write_outputs
     from .experiments.study import run_study
 
+    from ._outputs import check_output_folder, output_folder
+
     try:
+        check_output_folder(out, force=force)
         cfg = _study_config(config, seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height_m=height,
                             mass_kg=mass, requirements=requirements)
         stages = 9 if cfg.requirements else 3
@@ -143,7 +156,9 @@ def reproduce(
 
             result = run_study(cfg, progress=step)
             prog.update(task, description="writing tables, figures and report")
-            paths = write_outputs(result, out)
+            with output_folder(out, force=force) as tmp:  # the folder holds one whole run, or the old one
+                write_outputs(result, tmp)
+            paths = {"results": out / "results.json", "report": out / "report.html"}
     except _user_errors() as exc:
         _fail(exc)
     _print_summary(result)
@@ -202,6 +217,10 @@ def design(
     from .experiments.design_report import excitation_scenario, run_design, scenario_toml
 
     try:
+        if out:
+            check_output(out, suffixes=(".json",), kind="design file")
+        if scenario_out:
+            check_output(scenario_out, suffixes=(".toml",), kind="scenario")
         d = run_design(seed=seed, n_gen=n_gen, pop_size=pop_size)
     except _user_errors() as exc:
         _fail(exc)
@@ -219,32 +238,76 @@ def design(
         console.print(f"wrote {scenario_out} (use: llrr simulate --exercise calibration --config {scenario_out})")
 
 
+class TimeUnit(str, Enum):
+    s = "s"
+    ms = "ms"
+    us = "us"
+
+
+def _load_options(angles, time_unit, resample, max_gap, torque_tolerance) -> dict:
+    return {"angles": angles.value, "time_unit": None if time_unit is None else time_unit.value,
+            "resample": resample, "max_gap_s": max_gap, "torque_tolerance": torque_tolerance}
+
+
+_ANGLES = typer.Option(Angles.rad, help="Unit of the angle columns of the log.")
+_TIME_UNIT = typer.Option(None, help="Unit of the time column (default: the sidecar's, else s; a log that "
+                                     "looks like ms is refused).")
+_RESAMPLE = typer.Option(False, help="Interpolate a log with short gaps or jitter onto a uniform grid "
+                                     "(interpolated samples are never valid estimates).")
+_MAX_GAP = typer.Option(0.05, help="Longest gap --resample may interpolate over [s].")
+_TORQUE_TOL = typer.Option(0.05, help="Refuse actuator torques beyond the robot's limits by more than this "
+                                      "fraction.")
+
+
 @app.command()
 def calibrate(
     recording: Optional[Path] = typer.Argument(None, help="Calibration-phase log (subject relaxed). "
                                                           "Without it the default calibration scenario is simulated."),
     out: Optional[Path] = typer.Option(None, help="Save the calibration as JSON."),
+    method: CalibrationMethod = typer.Option(CalibrationMethod.batch, help="batch: least squares of the whole log "
+                                             "with friction, physical consistency and standard errors (default); "
+                                             "online: the paper's Riani estimator (chi only)."),
+    friction: bool = typer.Option(True, "--friction/--no-friction", help="Identify viscous and Coulomb friction "
+                                  "(batch); --no-friction keeps the nominal viscous friction."),
+    max_relative_se: float = typer.Option(0.2, help="Refuse a fit whose parameter has a larger relative standard "
+                                                    "error (batch)."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
-    angles: Angles = typer.Option(Angles.rad, help="Unit of the angle columns of the log."),
+    angles: Angles = _ANGLES,
+    time_unit: Optional[TimeUnit] = _TIME_UNIT,
     max_condition: float = typer.Option(1e3, help="Refuse data whose regressor condition number exceeds this."),
-    resample: bool = typer.Option(False, help="Interpolate a log with gaps or jitter onto a uniform grid."),
+    resample: bool = _RESAMPLE,
+    max_gap: float = _MAX_GAP,
+    torque_tolerance: float = _TORQUE_TOL,
     seed: Optional[int] = typer.Option(None, help="Noise seed (simulated calibration only)."),
 ):
-    """Identify chi_hat (online parameter estimation) and print per-parameter results."""
-    from .workflows import calibrate_recording, calibrate_simulated
+    """Identify the robot + subject model from a calibration log and print each parameter with its error."""
+    from .workflows import NO_FRICTION, calibrate_recording, calibrate_simulated
 
     try:
+        if not np.isfinite(max_condition) or not np.isfinite(max_relative_se):
+            raise ValueError("--max-condition and --max-relative-se must be finite numbers")
         if recording is None:
             res = calibrate_simulated(seed=seed, height=height, mass=mass)
         else:
-            res = calibrate_recording(recording, height=height, mass=mass, angles=angles.value,
-                                      max_condition=max_condition, resample=resample)
+            if out:
+                check_output(out, inputs=[recording], suffixes=(".json",), kind="calibration file")
+            extra = {}
+            if method == CalibrationMethod.batch:
+                extra = {"max_relative_se": max_relative_se, "identify": None if friction else NO_FRICTION}
+            res = calibrate_recording(recording, height=height, mass=mass, method=method.value,
+                                      max_condition=max_condition,
+                                      load_options=_load_options(angles, time_unit, resample, max_gap,
+                                                                 torque_tolerance), **extra)
         if out:
             res.save(out)
     except _user_errors() as exc:
         _fail(exc)
-    t = Table(title=f"calibration (condition number {res.condition_number:.3g})")
+    title = f"calibration ({res.settings.get('method', 'online')}; condition number {res.condition_number:.3g}"
+    rr = getattr(res, "residual_rms", None)
+    if rr is not None:
+        title += "; residual RMS " + "/".join(f"{v:.3g}" for v in rr) + " N m"
+    t = Table(title=title + ")")
     df = res.to_pandas()
     for c in df.columns:
         t.add_column(c)
@@ -264,16 +327,19 @@ def estimate(
     plot: Optional[Path] = typer.Option(None, help="Also draw the estimates (PNG)."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
-    angles: Angles = typer.Option(Angles.rad, help="Unit of the angle columns of the log."),
-    resample: bool = typer.Option(False, help="Interpolate a log with gaps or jitter onto a uniform grid."),
+    angles: Angles = _ANGLES,
+    time_unit: Optional[TimeUnit] = _TIME_UNIT,
+    resample: bool = _RESAMPLE,
+    max_gap: float = _MAX_GAP,
+    torque_tolerance: float = _TORQUE_TOL,
 ):
     """Estimate the interaction torque tau_int of a recording."""
     from .workflows import estimate_recording
 
     try:
-        run = estimate_recording(recording, method=method.value, calibration=calibration,
-                                                height=height, mass=mass, angles=angles.value, out=out, plot=plot,
-                                                resample=resample)
+        run = estimate_recording(recording, method=method.value, calibration=calibration, height=height, mass=mass,
+                                 out=out, plot=plot,
+                                 load_options=_load_options(angles, time_unit, resample, max_gap, torque_tolerance))
     except _user_errors() as exc:
         _fail(exc)
     for w in run.warnings:
@@ -295,7 +361,14 @@ def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON o
         out_console.print_json(json.dumps(r))
 
 
+def _terminate(signum, frame):
+    raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary files are removed, nothing half-written
+
+
 def main():  # entry point
+    import signal
+
+    signal.signal(signal.SIGTERM, _terminate)
     app()
 
 

@@ -15,10 +15,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .simulation.recording import Recording
 
-__all__ = ["RecordingError", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS"]
+__all__ = ["RecordingError", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "TIME_UNITS",
+           "MECHANICAL_RANGE_RAD", "ROBOT_SATURATION"]
 
 REQUIRED_COLUMNS = ["time", "q1", "q2", "q3", "tau_a1", "tau_a2", "tau_a3"]
 OPTIONAL_COLUMNS = ["dq1", "dq2", "dq3"]
@@ -28,6 +30,27 @@ KNOWN = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS + sum(TRUTH.values(), []))
 
 #: |q| above this [rad] in a radians file looks like degrees (no joint turns more than a full circle)
 DEGREES_SUSPECT_RAD = 2 * np.pi
+#: what the robot's joints can reach at all [rad] (q1 from the horizontal, q2 = -knee flexion, q3 relative to the
+#: shank; docs/conventions.md): wider than any exercise, narrower than a wrong unit or a wrapped encoder
+MECHANICAL_RANGE_RAD = np.radians([[-180.0, 180.0], [-195.0, 15.0], [-15.0, 195.0]])
+#: actuator limits of the robot (Table 2) [N m]
+ROBOT_SATURATION = (768.458, 371.377, 102.689)
+#: seconds per unit of the time column
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+#: a median sample interval above this [s] looks like a time column in ms (robots log at >= 10 Hz)
+SLOW_LOG_S = 0.1
+_JOINT = ("hip", "knee", "ankle")
+
+
+class _Sidecar(BaseModel):
+    """The fields of a sidecar llrr reads (others are kept as they are)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    subject: dict | None = None
+    robot: str | None = None
+    sample_period_s: float | None = Field(None, gt=0.0, le=1.0)
+    time_unit: str | None = None
 
 
 class RecordingError(ValueError):
@@ -58,6 +81,22 @@ def _metadata(path: Path) -> dict:
             meta = json.loads(side.read_text())
         except json.JSONDecodeError as exc:
             raise RecordingError(f"{side}: metadata sidecar is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise RecordingError(f"{side}: metadata sidecar must be a JSON object "
+                                 f"({{\"subject\": ..., \"sample_period_s\": ...}}), got a {type(meta).__name__}")
+        try:
+            _Sidecar.model_validate(meta)
+        except ValidationError as exc:
+            e = exc.errors()[0]
+            loc = ".".join(str(x) for x in e["loc"])
+            raise RecordingError(f"{side}: metadata field '{loc}' = {e.get('input')!r}: {e['msg']}") from None
+        subj = meta.get("subject")
+        if subj is not None:
+            for k in ("height_m", "mass_kg"):
+                v = subj.get(k)
+                if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                          and np.isfinite(v) and v > 0):
+                    raise RecordingError(f"{side}: metadata field 'subject.{k}' = {v!r}: must be a number > 0")
     if path.suffix.lower() == ".parquet":
         try:
             import pyarrow.parquet as pq
@@ -70,8 +109,10 @@ def _metadata(path: Path) -> dict:
     return meta
 
 
-def load_recording(path, *, angles: str = "rad", resample: bool = False, jitter_tolerance: float = 0.1,
-                   sample_period: float | None = None) -> Recording:
+def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, resample: bool = False,
+                   jitter_tolerance: float = 0.1, sample_period: float | None = None, max_gap_s: float = 0.05,
+                   max_resample_growth: float = 1.5, saturation=ROBOT_SATURATION, torque_tolerance: float = 0.05,
+                   mechanical_range=MECHANICAL_RANGE_RAD) -> Recording:
     """Load and validate a robot log.
 
     Parameters
@@ -79,18 +120,36 @@ def load_recording(path, *, angles: str = "rad", resample: bool = False, jitter_
     path : str or Path
     angles : {"rad", "deg"}
         Unit of the angle (and angular velocity) columns; degrees are converted once, here.
+    time_unit : {"s", "ms", "us"}, optional
+        Unit of the time column (default: the sidecar's ``time_unit``, else seconds, and a log whose
+        median interval exceeds 0.1 s is refused as probably milliseconds).
     resample : bool
         Put a log with gaps or jitter on a uniform grid (linear interpolation)
-        instead of rejecting it.
+        instead of rejecting it; interpolated samples are marked (``Recording.interpolated``)
+        and every estimate made from them is invalid.
     jitter_tolerance : float
         Largest accepted deviation of a sample interval from the nominal one, as
         a fraction of it.
     sample_period : float, optional
         Nominal period [s]; default: metadata, else the median interval.
+    max_gap_s : float
+        ``resample`` refuses a gap longer than this [s]: nothing is invented over it.
+    max_resample_growth : float
+        ``resample`` refuses to grow the number of rows by more than this factor.
+    saturation : (3,) [N m] or None
+        The robot's actuator limits; a torque beyond ``(1 + torque_tolerance)`` of them is refused.
+    mechanical_range : (3, 2) [rad] or None
+        What the joints can reach; an angle outside is refused.
     """
     path = Path(path)
     if angles not in ("rad", "deg"):
         raise RecordingError(f"angles = {angles!r}: allowed 'rad' or 'deg'")
+    if time_unit is not None and time_unit not in TIME_UNITS:
+        raise RecordingError(f"time_unit = {time_unit!r}: allowed {', '.join(TIME_UNITS)}")
+    for name, v, lo in (("max_gap_s", max_gap_s, 0.0), ("max_resample_growth", max_resample_growth, 1.0),
+                        ("torque_tolerance", torque_tolerance, 0.0), ("jitter_tolerance", jitter_tolerance, 0.0)):
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > lo):
+            raise RecordingError(f"{name} = {v!r}: must be a number > {lo:g}")
     df = _read_table(path)
     cols = list(df.columns)
     missing = [c for c in REQUIRED_COLUMNS if c not in cols]
@@ -99,7 +158,12 @@ def load_recording(path, *, angles: str = "rad", resample: bool = False, jitter_
         for c in missing:
             close = difflib.get_close_matches(c, [x for x in cols if x not in KNOWN], n=1, cutoff=0.6)
             hints.append(f"'{c}'" + (f" (found '{close[0]}': misspelled?)" if close else ""))
-        raise RecordingError(f"{path}: missing column(s) {', '.join(hints)}; required: {', '.join(REQUIRED_COLUMNS)}")
+        sep = ""
+        if len(cols) == 1 and (";" in cols[0] or "\t" in cols[0]):
+            sep = f"; the header is one column {cols[0][:60]!r}: is the file separated by " \
+                  f"{'semicolons' if ';' in cols[0] else 'tabs'}? llrr reads comma-separated CSV"
+        raise RecordingError(f"{path}: missing column(s) {', '.join(hints)}; required: {', '.join(REQUIRED_COLUMNS)}"
+                             + sep)
     has_dq = [c in cols for c in OPTIONAL_COLUMNS]
     if any(has_dq) and not all(has_dq):
         absent = [c for c, h in zip(OPTIONAL_COLUMNS, has_dq) if not h]
@@ -112,31 +176,51 @@ def load_recording(path, *, angles: str = "rad", resample: bool = False, jitter_
         try:
             v = df[c].to_numpy(dtype=float)
         except (TypeError, ValueError):
-            raise RecordingError(f"{path}: column '{c}' is not numeric") from None
+            import pandas as pd
+
+            num = pd.to_numeric(df[c], errors="coerce")
+            i = int(np.flatnonzero(num.isna() & df[c].notna())[0]) if (num.isna() & df[c].notna()).any() else 0
+            raise RecordingError(f"{path}: column '{c}' is not numeric: {df[c].iloc[i]!r} at row {i + 2}") from None
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
             i = int(bad[0])
             t = df["time"].iloc[i] if c != "time" else "?"
+            last = " (the last line: is the file truncated?)" if i == len(df) - 1 else ""
             raise RecordingError(f"{path}: column '{c}' has a {'NaN' if np.isnan(v[i]) else 'infinite'} value at row "
-                                 f"{i + 2} (time {t}); {bad.size} bad value(s) in all")
+                                 f"{i + 2} (time {t}){last}; {bad.size} bad value(s) in all")
     meta = _metadata(path)
-    t = df["time"].to_numpy(dtype=float)
+    unit = time_unit or meta.get("time_unit") or "s"
+    if unit not in TIME_UNITS:
+        raise RecordingError(f"{path}.json: metadata field 'time_unit' = {unit!r}: allowed {', '.join(TIME_UNITS)}")
+    t = df["time"].to_numpy(dtype=float) * TIME_UNITS[unit]
     d = np.diff(t)
     nonpos = np.flatnonzero(d <= 0)
     if nonpos.size:
         i = int(nonpos[0]) + 1
         kind = "duplicated" if d[i - 1] == 0 else "non-monotonic"
         raise RecordingError(f"{path}: {kind} timestamp at row {i + 2}: time {t[i]} after {t[i - 1]}")
-    dt = sample_period or meta.get("sample_period_s") or float(np.median(d))
+    median = float(np.median(d))
+    dt = sample_period or meta.get("sample_period_s") or median
+    if time_unit is None and "time_unit" not in meta:
+        if abs(median / dt - 1e3) < 0.5e3 or (median > SLOW_LOG_S and sample_period is None
+                                               and "sample_period_s" not in meta):
+            raise RecordingError(
+                f"{path}: column 'time' looks like milliseconds: median interval {median:.6g} "
+                + (f"where the sidecar says a period of {dt:.6g} s" if median != dt else "(a robot logs at >= 10 Hz)")
+                + "; pass --time-unit ms (library: time_unit='ms'), or --time-unit s if it really is seconds")
+        if abs(median / dt - 1e-3) < 0.5e-3:
+            raise RecordingError(f"{path}: column 'time' has a median interval of {median:.6g} s against the "
+                                 f"sidecar's period {dt:.6g} s: microseconds? pass --time-unit")
     dev = np.abs(d - dt) / dt
     off = np.flatnonzero(dev > jitter_tolerance)
     if off.size and not resample:
         i = int(off[0]) + 1
         what = "gap" if d[i - 1] > dt else "jitter"
+        hint = "pass resample=True (--resample) to interpolate onto a uniform grid" if d.max() <= max_gap_s else \
+            f"a gap this long cannot be interpolated (over {max_gap_s:g} s, --max-gap); split the log there"
         raise RecordingError(
             f"{path}: {what} in the sample period at row {i + 2} (time {t[i]}): interval {d[i - 1]:.6g} s vs "
-            f"nominal {dt:.6g} s (tolerance {100 * jitter_tolerance:.0f} %); {off.size} such interval(s); "
-            "pass resample=True (--resample) to interpolate onto a uniform grid")
+            f"nominal {dt:.6g} s (tolerance {100 * jitter_tolerance:.0f} %); {off.size} such interval(s); " + hint)
     conv = np.pi / 180 if angles == "deg" else 1.0
 
     def arr(names, scale=1.0):
@@ -151,21 +235,53 @@ def load_recording(path, *, angles: str = "rad", resample: bool = False, jitter_
             raise RecordingError(
                 f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} at row {i + 2} (time {t[i]}) looks like degrees in a "
                 "radians file; pass angles='deg' (--angles deg)")
+    if mechanical_range is not None:
+        lim = np.asarray(mechanical_range, dtype=float)
+        out = (q < lim[:, 0]) | (q > lim[:, 1])
+        if out.any():
+            i, j = (int(x[0]) for x in np.nonzero(out))
+            raise RecordingError(
+                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} rad at row {i + 2} (time {t[i]}) is outside the "
+                f"{_JOINT[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
+                "wrapped encoder?")
     tau = arr(["tau_a1", "tau_a2", "tau_a3"])
+    if saturation is not None:
+        lim = np.asarray(saturation, dtype=float) * (1.0 + torque_tolerance)
+        over = np.abs(tau) > lim
+        if over.any():
+            i, j = (int(x[0]) for x in np.nonzero(over))
+            raise RecordingError(
+                f"{path}: column 'tau_a{j + 1}' = {tau[i, j]:.4g} N m at row {i + 2} (time {t[i]}) exceeds the "
+                f"{_JOINT[j]} actuator's limit {lim[j] / (1 + torque_tolerance):.6g} N m by more than "
+                f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)")
     dq = arr(OPTIONAL_COLUMNS, conv) if all(has_dq) else None
     truth = {k: (arr(v, conv if k != "tau_int" else 1.0) if all(c in cols for c in v) else None)
              for k, v in TRUTH.items()}
+    interpolated = None
     if off.size and resample:
-        grid = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
+        if d.max() > max_gap_s:
+            i = int(np.argmax(d)) + 1
+            raise RecordingError(f"{path}: gap of {d[i - 1]:.6g} s at row {i + 2} (time {t[i]}) is longer than "
+                                 f"{max_gap_s:g} s (--max-gap): nothing is interpolated over it; split the log there")
+        n_new = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
+        if n_new > max_resample_growth * len(t):
+            raise RecordingError(
+                f"{path}: resampling at {dt:.6g} s would grow {len(t)} rows to {n_new} (more than "
+                f"{max_resample_growth:g}x): is the sample period (sidecar 'sample_period_s', time unit) right?")
+        grid = t[0] + dt * np.arange(n_new)
         interp = lambda a: None if a is None else np.column_stack([np.interp(grid, t, a[:, j]) for j in range(3)])
         q, tau, dq = interp(q), interp(tau), interp(dq)
         truth = {k: interp(v) for k, v in truth.items()}
+        # a grid point is measured where a sample lies within the jitter tolerance of it
+        k = np.clip(np.searchsorted(t, grid), 1, len(t) - 1)
+        near = np.minimum(np.abs(t[k] - grid), np.abs(t[k - 1] - grid))
+        interpolated = near > jitter_tolerance * dt
         t = grid
-        meta = {**meta, "resampled": True}
+        meta = {**meta, "resampled": True, "interpolated_samples": int(interpolated.sum())}
     derived = dq is None
     if derived:
         dq = np.gradient(q, t, axis=0)
     meta = {**meta, "source_file": str(path), "sample_period_s": dt, "dq_derived_from_q": derived,
-            "angles_unit_in_file": angles}
+            "angles_unit_in_file": angles, "time_unit_in_file": unit}
     return Recording(time=t, q=q, dq=dq, tau_a=tau, q_true=truth["q_true"], dq_true=truth["dq_true"],
-                     tau_int=truth["tau_int"], metadata=meta)
+                     tau_int=truth["tau_int"], interpolated=interpolated, metadata=meta)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .estimators.estimators import PAPER_X, _model, _period, calibrated_model, observer_gain
+from .estimators.estimators import PAPER_X, WARMUP_S, _model, _period, calibrated_model, observer_gain
 from .estimators.kernels import ACC_SIZE, NDO_SIZE, RAW, id_step, ndo_step
 from .estimators.results import CalibrationResult
 
@@ -94,7 +94,7 @@ class OnlineEstimator:
     """
 
     def __init__(self, model, method: str = "NDO", sample_period: float = 1e-3,
-                 Y=1.0 / PAPER_X, gap_factor: float = 3.0, warmup_s: float = 0.05):
+                 Y=1.0 / PAPER_X, gap_factor: float = 3.0, warmup_s: float = WARMUP_S):
         self.model = _model(model)
         self.chi, self._jp = self.model.kernel_arrays()
         m = method.upper()

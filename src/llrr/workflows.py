@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,7 +15,8 @@ from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrato
 from .io import RecordingError, load_recording
 from .model import RobotModel
 from .parameters import Parameters
-from .simulation.recording import Recording, atomic_write
+from ._outputs import check_output, transaction
+from .simulation.recording import Recording
 
 __all__ = ["nominal_parameters", "calibrate_recording", "calibrate_simulated", "estimate_recording",
            "check_calibration_matches", "EstimationRun", "MIN_CALIBRATION_S", "ROBOT_NAME"]
@@ -43,17 +45,46 @@ def nominal_parameters(recording: Recording, height=None, mass=None) -> tuple[Pa
                          "{'subject': {'height_m': ..., 'mass_kg': ...}} to the recording's JSON sidecar")
 
 
-def calibrate_recording(path_or_recording, *, height=None, mass=None, angles="rad", max_condition=1e3,
-                        min_duration=MIN_CALIBRATION_S, resample=False, **calibrator_options) -> CalibrationResult:
-    """Identify chi_hat from a calibration-phase log (subject relaxed, exciting trajectory)."""
-    rec = path_or_recording if isinstance(path_or_recording, Recording) else load_recording(
-        path_or_recording, angles=angles, resample=resample)
+def _load(path_or_recording, load_options) -> Recording:
+    if isinstance(path_or_recording, Recording):
+        return path_or_recording
+    return load_recording(path_or_recording, **(load_options or {}))
+
+
+#: what ``llrr calibrate --no-friction`` fits: the rigid body and rotor inertia, friction fixed at nominal
+NO_FRICTION = ("chi", "armature")
+
+
+def calibrate_recording(path_or_recording, *, height=None, mass=None, method="batch", identify=None,
+                        max_relative_se=0.2, max_condition=1e3, min_duration=MIN_CALIBRATION_S, load_options=None,
+                        **calibrator_options) -> CalibrationResult:
+    """Identify the model from a calibration-phase log (subject relaxed, exciting trajectory).
+
+    ``method="batch"`` (default): :class:`~llrr.estimators.batch_calibration.BatchCalibrator`, filtered least
+    squares of chi, rotor inertia and friction (``identify``), physically consistent, with standard errors;
+    it raises :class:`~llrr.estimators.batch_calibration.CalibrationError` when the fit is not consistent,
+    not confident or leaves a residual the sensor noise does not explain.  ``method="online"``: the paper's
+    Riani estimator (chi only).  ``load_options`` go to :func:`llrr.io.load_recording`.
+    """
+    from .estimators.batch_calibration import DEFAULT_IDENTIFY, BatchCalibrator
+
+    rec = _load(path_or_recording, load_options)
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:
         raise RecordingError(f"calibration log too short: {duration:.2f} s < {min_duration} s needed to excite "
                              "all nine parameters")
     p, subject = nominal_parameters(rec, height, mass)
-    cal = OnlineCalibrator(RobotModel.from_parameters(p), rec.sample_period, **calibrator_options)
+    nominal = RobotModel.from_parameters(p)
+    if method == "batch":
+        cal = BatchCalibrator(nominal, rec.sample_period, identify=identify or DEFAULT_IDENTIFY,
+                              max_relative_se=max_relative_se, lengths=p.lengths, gravity=p.gravity,
+                              **calibrator_options)
+    elif method == "online":
+        if identify is not None:
+            raise ValueError("the online (paper) calibration identifies chi only; identify= is for method='batch'")
+        cal = OnlineCalibrator(nominal, rec.sample_period, **calibrator_options)
+    else:
+        raise ValueError(f"method = {method!r}: allowed 'batch' or 'online'")
     res = cal.run(rec)
     if not np.isfinite(res.condition_number) or res.condition_number > max_condition:
         raise RecordingError(
@@ -62,8 +93,7 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, angles="ra
     meta = dict(res.metadata)
     meta.update({"subject": subject, "robot": rec.metadata.get("robot", ROBOT_NAME), "llrr_version": __version__,
                  "nominal_parameters": p.to_dict(), "source": rec.metadata.get("source_file", "in-process")})
-    return CalibrationResult(res.chi_initial, res.chi_hat, res.chi_true, res.time_history, res.chi_history,
-                             res.convergence_time_s, res.condition_number, res.tolerance, res.settings, meta)
+    return dataclasses.replace(res, metadata=meta)
 
 
 def calibrate_simulated(seed=None, height=None, mass=None) -> CalibrationResult:
@@ -104,16 +134,20 @@ class EstimationRun:
 
 
 def estimate_recording(path_or_recording, *, method="INDO", calibration=None, height=None, mass=None,
-                       angles="rad", out=None, plot=None, resample=False):
+                       out=None, plot=None, load_options=None):
     """Estimate tau_int for a log; returns an :class:`EstimationRun`.
 
     ``out`` (CSV/Parquet) receives ``time, tau_int_hat1..3, valid``, written
-    atomically; ``plot`` a PNG against the truth when the log has it.
+    atomically; ``plot`` a PNG against the truth when the log has it.  ``load_options`` go to
+    :func:`llrr.io.load_recording` (``angles``, ``time_unit``, ``resample``, ...).
     """
-    rec = path_or_recording if isinstance(path_or_recording, Recording) else load_recording(
-        path_or_recording, angles=angles, resample=resample)
-    if out is not None and Path(out).suffix.lower() not in (".csv", ".parquet"):
-        raise RecordingError(f"{out}: unsupported output format; use .csv or .parquet")
+    rec = _load(path_or_recording, load_options)
+    src = None if isinstance(path_or_recording, Recording) else path_or_recording
+    if out is not None:
+        check_output(out, inputs=[src, calibration if not isinstance(calibration, CalibrationResult) else None],
+                     suffixes=(".csv", ".parquet"), kind="estimates file")
+    if plot is not None:
+        check_output(plot, inputs=[src], suffixes=(".png", ".pdf", ".svg"), kind="plot")
     p, subject = nominal_parameters(rec, height, mass)
     model = RobotModel.from_parameters(p)
     warnings = []
@@ -129,19 +163,20 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
         if calibration is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")
         res = make_estimator(m, model, rec.sample_period).run(rec)
-    if out is not None:
-        df = res.to_pandas()
-        out = Path(out)
-
-        def write(tmp):
-            if out.suffix.lower() == ".csv":
-                df.to_csv(tmp, index=False, float_format="%.17g")
+    targets = [p for p in (out, plot) if p is not None]
+    with transaction(*targets) as tmps:  # the estimates and the plot appear together or not at all
+        tmp = dict(zip([id(p) for p in targets], tmps))
+        if out is not None:
+            df = res.to_pandas()
+            t = tmp[id(out)]
+            if Path(out).suffix.lower() == ".csv":
+                df.to_csv(t, index=False, float_format="%.17g")
             else:
-                df.to_parquet(tmp, index=False)
+                df.to_parquet(t, index=False)
+        if plot is not None:
+            from .experiments.figures import plot_estimate
 
-        atomic_write(out, write)
-    if plot is not None:
-        from .experiments.figures import plot_estimate
-
-        plot_estimate(res, plot, truth=rec.tau_int, title=f"{m} estimate of {Path(str(rec.metadata.get('source_file', '')))}")
+            plot_estimate(res, tmp[id(plot)], truth=rec.tau_int,
+                          title=f"{m} estimate of {Path(str(rec.metadata.get('source_file', '')))}",
+                          format=Path(plot).suffix[1:].lower())
     return EstimationRun(res, rec, warnings)

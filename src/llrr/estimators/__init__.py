@@ -11,3 +11,9 @@ __all__ = [
     "OnlineCalibrator", "TwoPhaseEstimator", "condition_number_from_gram", "convergence_times", "make_estimator",
     "CalibrationFileError", "CalibrationResult", "EstimateResult",
 ]
+
+from .batch_calibration import DEFAULT_IDENTIFY, BatchCalibrator, CalibrationError, segment_map  # noqa: E402
+from .results import ROM_GRID, check_model_physics  # noqa: E402
+
+__all__ += ["BatchCalibrator", "CalibrationError", "DEFAULT_IDENTIFY", "segment_map", "ROM_GRID",
+            "check_model_physics"]

@@ -42,6 +42,8 @@ __all__ = [
     "PAPER_K0",
     "make_estimator",
     "calibrated_model",
+    "valid_samples",
+    "WARMUP_S",
 ]
 
 #: NDO design of Section 6.4 (errata E9): X = 0.0028 I, so Y = X^-1 ~ 357 I.
@@ -114,6 +116,21 @@ def _check_dt(recording, dt):
         raise ValueError(f"recording sample period {rec_dt} s differs from the estimator's {dt} s")
 
 
+#: one warm-up rule for batch runs and the streaming OnlineEstimator: the estimate of the first WARMUP_S
+#: seconds of a log (and after a gap, in streaming) is not shown while the observer converges [s]
+WARMUP_S = 0.05
+
+
+def valid_samples(recording, tau_hat) -> np.ndarray:
+    """Which estimates may be shown: finite, measured (not interpolated), and after the warm-up."""
+    t = np.asarray(recording.time, dtype=float)
+    ok = np.all(np.isfinite(tau_hat), axis=1) & (t >= t[0] + WARMUP_S)
+    interp = getattr(recording, "interpolated", None)
+    if interp is not None:
+        ok &= ~np.asarray(interp, dtype=bool)
+    return ok
+
+
 def _prepare(recording, dt):
     """Validated signals of a recording and an output buffer: q, dq, tau_a, out (N, 3)."""
     q, dq, tau = _signals(recording)
@@ -165,8 +182,8 @@ class InverseDynamicsEstimator:
         n = q.shape[0]
         ddq = np.empty((n, 3))
         id_batch(self.chi, self._jp, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
-        return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
-                              {"ddq": ddq})
+        return EstimateResult(self.method, np.asarray(recording.time), out, valid_samples(recording, out),
+                              self.chi.copy(), {"ddq": ddq})
 
 
 class DisturbanceObserver:
@@ -214,8 +231,8 @@ class DisturbanceObserver:
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
         ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(NDO_SIZE), self.sample_period, out)
-        return EstimateResult(self.method, np.asarray(recording.time), out, np.ones(n, bool), self.chi.copy(),
-                              {"Y": self.Y.copy()})
+        return EstimateResult(self.method, np.asarray(recording.time), out, valid_samples(recording, out),
+                              self.chi.copy(), {"Y": self.Y.copy()})
 
 
 class OnlineCalibrator:

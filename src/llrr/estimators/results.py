@@ -1,4 +1,9 @@
-"""Result objects of the estimators (time series + internals, ``to_pandas``)."""
+"""Result objects of the estimators (time series + internals, ``to_pandas``).
+
+Calibration files (:meth:`CalibrationResult.save` / :meth:`CalibrationResult.load`) are validated on
+load: field types, lengths and finiteness (a pydantic schema), the llrr version that wrote them (a
+file from a newer llrr is refused), and the physics of the model they carry (:data:`ROM_GRID`).
+"""
 
 from __future__ import annotations
 
@@ -9,8 +14,18 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
+from ..model import THETA_NAMES, ModelError, RobotModel
+from ..parameters import ParameterError, Parameters
 
-__all__ = ["EstimateResult", "CalibrationResult", "CalibrationFileError"]
+__all__ = ["EstimateResult", "CalibrationResult", "CalibrationFileError", "ROM_GRID", "check_model_physics"]
+
+#: configurations on which a loaded model must have a positive definite M(q): q1 in [-pi, pi],
+#: q2 (knee) in [-2.4, 0.1] rad, q3 (ankle) in [0.5, 2.7] rad, 13 x 25 x 23 points (M does not depend on
+#: q1; the grid covers the seated range of motion with margin: knee flexion to 137 deg, ankle +-63 deg
+#: about 90 deg).
+ROM_GRID = np.stack(np.meshgrid(np.linspace(-np.pi, np.pi, 13), np.linspace(-2.4, 0.1, 25),
+                                np.linspace(0.5, 2.7, 23), indexing="ij"), axis=-1).reshape(-1, 3)
+ROM_GRID.setflags(write=False)
 
 
 class CalibrationFileError(ValueError):
@@ -60,9 +75,21 @@ class EstimateResult:
         }
 
 
+def _vec_or_none(v):
+    return None if v is None else np.asarray(v, dtype=float)
+
+
+def _model_or_none(m):
+    if m is None or isinstance(m, RobotModel):
+        return m
+    if isinstance(m, dict):
+        return RobotModel.from_dict(m)
+    raise TypeError(f"model: expected a RobotModel, its dict or None, got {type(m).__name__}")
+
+
 @dataclass(frozen=True, eq=False)
 class CalibrationResult:
-    """Outcome of the calibration phase (online parameter estimation).
+    """Outcome of the calibration phase: online parameter estimation or batch calibration.
 
     Attributes
     ----------
@@ -71,13 +98,23 @@ class CalibrationResult:
     chi_true : (9,) or None
         Ground truth (simulation only), for the per-parameter errors.
     time_history : (H,) [s] and chi_history : (H, 9)
-        Decimated evolution of chi_hat (Fig. 4).
+        Decimated evolution of chi_hat (Fig. 4); empty for a batch calibration.
     convergence_time_s : (9,)
         Per parameter: first time after which chi_hat stays within
         ``tolerance`` (relative) of the reference (truth if known, else the final
-        value); NaN if never.
+        value); NaN if never (always NaN for a batch calibration).
     condition_number : float
         kappa_2 of the stacked regressor of the data used (eq. 27).
+    method : "online" (:class:`~llrr.estimators.OnlineCalibrator`) or "batch"
+        (:class:`~llrr.estimators.BatchCalibrator`).
+    model, model_initial, model_true : RobotModel or None
+        The calibrated model (batch; None for the online calibration, see :meth:`robot_model`),
+        the nominal model it started from, and the truth (simulation).
+    theta_names : names (:data:`llrr.model.THETA_NAMES`) of the fitted parameters, in order.
+    standard_error, relative_standard_error : per fitted parameter (batch).
+    residual_rms : (3,) [N m] RMS of the filtered regression residual per joint (batch);
+    residual_relative : (3,) the same relative to the filtered torque RMS.
+    min_mass_eigenvalue : smallest eigenvalue of M(q) on the configurations checked [kg m^2].
     """
 
     chi_initial: np.ndarray
@@ -90,6 +127,33 @@ class CalibrationResult:
     tolerance: float
     settings: dict
     metadata: dict = field(default_factory=dict)
+    method: str = "online"
+    model: RobotModel | None = None
+    model_initial: RobotModel | None = None
+    model_true: RobotModel | None = None
+    theta_names: tuple = ()
+    standard_error: np.ndarray | None = None
+    relative_standard_error: np.ndarray | None = None
+    residual_rms: np.ndarray | None = None
+    residual_relative: np.ndarray | None = None
+    min_mass_eigenvalue: float | None = None
+
+    def __post_init__(self):
+        s = object.__setattr__
+        if self.method not in ("online", "batch"):
+            raise ValueError(f"method = {self.method!r}: allowed 'online', 'batch'")
+        for name in ("model", "model_initial", "model_true"):
+            s(self, name, _model_or_none(getattr(self, name)))
+        s(self, "theta_names", tuple(self.theta_names or ()))
+        for name in ("standard_error", "relative_standard_error", "residual_rms", "residual_relative"):
+            s(self, name, _vec_or_none(getattr(self, name)))
+        n = len(self.theta_names)
+        for name in ("standard_error", "relative_standard_error"):
+            v = getattr(self, name)
+            if v is not None and v.shape != (n,):
+                raise ValueError(f"{name}: expected one value per fitted parameter ({n}), got shape {v.shape}")
+        if self.min_mass_eigenvalue is not None:
+            s(self, "min_mass_eigenvalue", float(self.min_mass_eigenvalue))
 
     @property
     def relative_error(self) -> np.ndarray | None:
@@ -104,25 +168,90 @@ class CalibrationResult:
             return None
         return (self.chi_initial - self.chi_true) / self.chi_true
 
+    def robot_model(self, nominal_viscous=None) -> RobotModel:
+        """The calibrated :class:`RobotModel`.
+
+        Batch: :attr:`model`.  Online: ``chi_hat`` with the nominal joint model, i.e. viscous friction
+        ``nominal_viscous`` or, by default, ``metadata["nominal_parameters"]["viscous_friction"]``
+        (saturation and gravity from the nominal parameters too when recorded).
+        """
+        if self.model is not None:
+            return self.model if nominal_viscous is None else self.model.replace(viscous=nominal_viscous)
+        p = self.metadata.get("nominal_parameters")
+        kw = {}
+        if p:
+            try:
+                pp = Parameters.from_dict(p)
+            except (ParameterError, TypeError) as exc:
+                raise CalibrationFileError(f"metadata.nominal_parameters: {exc}") from None
+            kw = {"saturation": pp.saturation, "gravity": pp.gravity}
+            if nominal_viscous is None:
+                nominal_viscous = pp.viscous_friction
+        if nominal_viscous is None:
+            raise CalibrationFileError("the calibration records no nominal viscous friction "
+                                       "(metadata.nominal_parameters): pass nominal_viscous=")
+        return RobotModel(chi=self.chi_hat, viscous=nominal_viscous, **kw)
+
+    def _fitted_index(self, name):
+        try:
+            return self.theta_names.index(name)
+        except ValueError:
+            return None
+
     def to_pandas(self):
+        """One row per parameter: chi1..9 (existing columns), then the other fitted theta parameters.
+
+        Columns ``parameter, initial, estimated, convergence_time_s[, true, initial_error_pct, error_pct]``
+        and, for a batch calibration, ``standard_error, relative_standard_error`` (NaN for parameters not
+        fitted).  Relative errors of a parameter whose truth is 0 are NaN.
+        """
         import pandas as pd
 
-        d = {
-            "parameter": [f"chi{i + 1}" for i in range(9)],
-            "initial": self.chi_initial,
-            "estimated": self.chi_hat,
-            "convergence_time_s": self.convergence_time_s,
-        }
-        if self.chi_true is not None:
-            d["true"] = self.chi_true
-            d["initial_error_pct"] = 100 * self.initial_relative_error
-            d["error_pct"] = 100 * self.relative_error
+        names = [f"chi{i + 1}" for i in range(9)]
+        initial = list(self.chi_initial)
+        estimated = list(self.chi_hat)
+        true = None if self.chi_true is None else list(self.chi_true)
+        conv = list(self.convergence_time_s)
+        extra = [n for n in self.theta_names if n not in names]
+        if extra:
+            idx = [THETA_NAMES.index(n) for n in extra]
+            th0 = self.model_initial.theta if self.model_initial is not None else np.full(len(THETA_NAMES), np.nan)
+            th = self.model.theta if self.model is not None else np.full(len(THETA_NAMES), np.nan)
+            names += extra
+            initial += [th0[i] for i in idx]
+            estimated += [th[i] for i in idx]
+            conv += [np.nan] * len(extra)
+            if true is not None:
+                tt = self.model_true.theta if self.model_true is not None else np.full(len(THETA_NAMES), np.nan)
+                true += [tt[i] for i in idx]
+        d = {"parameter": names, "initial": np.array(initial, float), "estimated": np.array(estimated, float),
+             "convergence_time_s": np.array(conv, float)}
+        if true is not None:
+            t = np.array(true, float)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = lambda v: np.where(t != 0, 100 * (v - t) / np.where(t != 0, t, 1.0), np.nan)  # noqa: E731
+                d["true"] = t
+                d["initial_error_pct"] = rel(d["initial"])
+                d["error_pct"] = rel(d["estimated"])
+        if self.standard_error is not None:
+            se = np.full(len(names), np.nan)
+            rse = np.full(len(names), np.nan)
+            for k, n in enumerate(names):
+                i = self._fitted_index(n)
+                if i is not None:
+                    se[k] = self.standard_error[i]
+                    if self.relative_standard_error is not None:
+                        rse[k] = self.relative_standard_error[i]
+            d["standard_error"] = se
+            d["relative_standard_error"] = rse
         return pd.DataFrame(d)
 
     def to_dict(self, history: bool = True) -> dict:
+        lst = lambda v: None if v is None else [float(x) for x in v]  # noqa: E731
         d = {
             "format": "llrr-calibration",
             "llrr_version": __version__,
+            "method": self.method,
             "chi_initial": self.chi_initial.tolist(),
             "chi_hat": self.chi_hat.tolist(),
             "chi_true": None if self.chi_true is None else self.chi_true.tolist(),
@@ -131,6 +260,15 @@ class CalibrationResult:
             "tolerance": self.tolerance,
             "settings": self.settings,
             "metadata": self.metadata,
+            "model": None if self.model is None else self.model.to_dict(),
+            "model_initial": None if self.model_initial is None else self.model_initial.to_dict(),
+            "model_true": None if self.model_true is None else self.model_true.to_dict(),
+            "theta_names": list(self.theta_names),
+            "standard_error": lst(self.standard_error),
+            "relative_standard_error": lst(self.relative_standard_error),
+            "residual_rms": lst(self.residual_rms),
+            "residual_relative": lst(self.residual_relative),
+            "min_mass_eigenvalue": self.min_mass_eigenvalue,
         }
         if history:
             d["time_history"] = self.time_history.tolist()
@@ -148,28 +286,42 @@ class CalibrationResult:
 
     @classmethod
     def from_dict(cls, d: dict) -> "CalibrationResult":
-        if not isinstance(d, dict) or d.get("format") != "llrr-calibration":
-            raise CalibrationFileError("not an llrr calibration file (missing 'format': 'llrr-calibration')")
-        try:
-            chi_hat = np.array(d["chi_hat"], dtype=float)
-            chi_initial = np.array(d["chi_initial"], dtype=float)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CalibrationFileError(f"calibration file: bad or missing chi_hat/chi_initial ({exc})") from None
-        if chi_hat.shape != (9,) or not np.all(np.isfinite(chi_hat)):
-            raise CalibrationFileError(f"calibration file: chi_hat must be 9 finite numbers, got {d.get('chi_hat')!r}")
-        conv = np.array([np.nan if v is None else v for v in d.get("convergence_time_s", [None] * 9)], dtype=float)
-        return cls(
-            chi_initial=chi_initial,
-            chi_hat=chi_hat,
-            chi_true=None if d.get("chi_true") is None else np.array(d["chi_true"], dtype=float),
-            time_history=np.array(d.get("time_history", []), dtype=float),
-            chi_history=np.array(d.get("chi_history", []), dtype=float).reshape(-1, 9),
-            convergence_time_s=conv,
-            condition_number=float(d.get("condition_number", np.nan)),
-            tolerance=float(d.get("tolerance", 0.02)),
-            settings=d.get("settings", {}),
-            metadata=d.get("metadata", {}),
+        """Validated inverse of :meth:`to_dict`; raises :class:`CalibrationFileError` naming the field.
+
+        Checks, in order: the format tag; the llrr version that wrote the file (newer than this llrr:
+        refused); field types, lengths and finiteness; the nominal parameters; then the physics of the
+        model the calibration gives (:func:`check_model_physics`).
+        """
+        v = _validate_calibration_dict(d)
+        res = cls(
+            chi_initial=np.array(v.chi_initial, dtype=float),
+            chi_hat=np.array(v.chi_hat, dtype=float),
+            chi_true=None if v.chi_true is None else np.array(v.chi_true, dtype=float),
+            time_history=np.array(v.time_history, dtype=float),
+            chi_history=np.array(v.chi_history, dtype=float).reshape(-1, 9),
+            convergence_time_s=np.array([np.nan if x is None else x for x in v.convergence_time_s], dtype=float),
+            condition_number=float("nan") if v.condition_number is None else float(v.condition_number),
+            tolerance=float(v.tolerance),
+            settings=d.get("settings") or {},
+            metadata=d.get("metadata") or {},
+            method=v.method,
+            model=v.model_obj,
+            model_initial=v.model_initial_obj,
+            model_true=v.model_true_obj,
+            theta_names=tuple(v.theta_names or ()),
+            standard_error=v.standard_error,
+            relative_standard_error=v.relative_standard_error,
+            residual_rms=v.residual_rms,
+            residual_relative=v.residual_relative,
+            min_mass_eigenvalue=v.min_mass_eigenvalue,
         )
+        try:
+            model = res.robot_model() if (res.model is not None or res.metadata.get("nominal_parameters")) \
+                else RobotModel(chi=res.chi_hat, viscous=np.zeros(3))
+        except ModelError as exc:
+            raise CalibrationFileError(f"calibration file: {exc}") from None
+        check_model_physics(model, what="calibration file")
+        return res
 
     @classmethod
     def load(cls, path) -> "CalibrationResult":
@@ -177,3 +329,224 @@ class CalibrationResult:
 
         return cls.from_dict(read_structured(path, json.loads, json.JSONDecodeError, CalibrationFileError,
                                              "calibration", "JSON"))
+
+
+#: chi entries that are sums of inertias about joints (J_i >= 0): must be > 0
+_INERTIAL_CHI = {0: "J1 + J2 + J3 + ...", 2: "m3 l2^2 + J2 + J3", 5: "J3, the foot's inertia about the ankle"}
+
+
+def check_model_physics(model: RobotModel, q_grid=None, what: str = "model") -> float:
+    """Refuse a physically impossible model (:class:`CalibrationFileError`); returns min eig M on the grid.
+
+    chi1, chi3 and chi6 are inertias about joints and must be > 0; M(q) (with armature) must be
+    positive definite on ``q_grid`` (default :data:`ROM_GRID`).  Friction and armature >= 0 and
+    finiteness are enforced by :class:`RobotModel` itself.
+    """
+    for i, meaning in _INERTIAL_CHI.items():
+        if not model.chi[i] > 0:
+            raise CalibrationFileError(f"{what}: chi{i + 1} = {model.chi[i]:.6g} is not physical: it is an inertia "
+                                       f"({meaning}) and must be > 0")
+    lam, q = model.min_mass_eigenvalue(ROM_GRID if q_grid is None else q_grid)
+    if not lam > 0:
+        raise CalibrationFileError(
+            f"{what}: the mass matrix M(q) is not positive definite on the range of motion (min eigenvalue "
+            f"{lam:.4g} at q = {np.round(q, 3).tolist()} rad): chi = {np.round(model.chi, 5).tolist()} is not "
+            f"a physical robot")
+    return lam
+
+
+# ----------------------------------------------------------------------------
+# calibration-file schema (pydantic): types, lengths, finiteness
+# ----------------------------------------------------------------------------
+from typing import Annotated, Any, Literal, Optional, Union  # noqa: E402
+
+from pydantic import (  # noqa: E402
+    AfterValidator, BaseModel, ConfigDict, Field, StrictFloat, StrictInt, StrictStr, ValidationError, model_validator,
+)
+
+_Num = Union[StrictInt, StrictFloat]
+
+
+def _finite(x):
+    if not np.isfinite(x):
+        raise ValueError(f"must be a finite number, got {x!r}")
+    return float(x)
+
+
+def _positive(x):
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"must be a finite number > 0, got {x!r}")
+    return float(x)
+
+
+def _nonneg(x):
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"must be a finite number >= 0, got {x!r}")
+    return float(x)
+
+
+_Finite = Annotated[_Num, AfterValidator(_finite)]
+_Positive = Annotated[_Num, AfterValidator(_positive)]
+_NonNeg = Annotated[_Num, AfterValidator(_nonneg)]
+_Vec9 = Annotated[list[_Finite], Field(min_length=9, max_length=9)]
+_Vec3NonNeg = Annotated[list[_NonNeg], Field(min_length=3, max_length=3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow", strict=True)
+
+
+class _Subject(_Open):
+    height_m: Optional[_Positive] = None
+    mass_kg: Optional[_Positive] = None
+    model: Optional[StrictStr] = None
+
+
+class _Metadata(_Open):
+    subject: Optional[_Subject] = None
+    robot: Optional[StrictStr] = None
+    llrr_version: Optional[StrictStr] = None
+    source: Optional[StrictStr] = None
+    seed: Optional[StrictInt] = None
+    nominal_parameters: Optional[dict[str, Any]] = None
+    true_parameters: Optional[dict[str, Any]] = None
+    batch_diagnostics: Optional[dict[str, Any]] = None
+
+
+class _Settings(_Open):
+    sample_period_s: Optional[_Positive] = None
+    filter_hz: Optional[_Positive] = None
+    method: Optional[StrictStr] = None
+
+
+def _model_values(d: dict) -> dict:
+    """A model dict holds numbers or lists of numbers only (no strings, no nesting)."""
+    for k, v in d.items():
+        items = v if isinstance(v, list) else [v]
+        for x in items:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise ValueError(f"field {k!r}: expected numbers, got {v!r}")
+            if not np.isfinite(x):
+                raise ValueError(f"field {k!r}: must be finite, got {v!r}")
+    return d
+
+
+_ModelDict = Annotated[dict[str, Any], AfterValidator(_model_values)]
+
+
+class _CalibrationFile(_Strict):
+    format: Literal["llrr-calibration"]
+    llrr_version: StrictStr
+    method: Literal["online", "batch"] = "online"
+    chi_initial: _Vec9
+    chi_hat: _Vec9
+    chi_true: Optional[_Vec9] = None
+    convergence_time_s: Annotated[list[Optional[_Finite]], Field(min_length=9, max_length=9)] = [None] * 9
+    condition_number: Optional[_Num] = None
+    tolerance: _Positive = 0.02
+    settings: _Settings = _Settings()
+    metadata: _Metadata = _Metadata()
+    time_history: list[_Finite] = []
+    chi_history: list[_Vec9] = []
+    model: Optional[_ModelDict] = None
+    model_initial: Optional[_ModelDict] = None
+    model_true: Optional[_ModelDict] = None
+    theta_names: Optional[list[StrictStr]] = None
+    standard_error: Optional[list[_NonNeg]] = None
+    relative_standard_error: Optional[list[_NonNeg]] = None
+    residual_rms: Optional[_Vec3NonNeg] = None
+    residual_relative: Optional[_Vec3NonNeg] = None
+    min_mass_eigenvalue: Optional[_Finite] = None
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if len(self.chi_history) != len(self.time_history):
+            raise ValueError(f"chi_history has {len(self.chi_history)} rows, time_history {len(self.time_history)}")
+        cn = self.condition_number
+        if cn is not None and not (np.isnan(cn) or cn > 0):
+            raise ValueError(f"condition_number = {cn!r}: must be > 0 (inf allowed) or NaN")
+        names = self.theta_names or []
+        unknown = [n for n in names if n not in THETA_NAMES]
+        if unknown:
+            raise ValueError(f"theta_names: unknown parameter(s) {unknown}; known: {list(THETA_NAMES)}")
+        if len(set(names)) != len(names):
+            raise ValueError("theta_names: repeated parameter names")
+        for f in ("standard_error", "relative_standard_error"):
+            v = getattr(self, f)
+            if v is not None and len(v) != len(names):
+                raise ValueError(f"{f}: {len(v)} values for {len(names)} theta_names")
+        if self.method == "batch" and self.model is None:
+            raise ValueError("a batch calibration must carry its model")
+        return self
+
+
+def _version_tuple(v: str):
+    import re
+
+    m = re.match(r"^\s*(\d+)(?:\.(\d+))?(?:\.(\d+))?", v)
+    if not m:
+        return None
+    return tuple(int(x or 0) for x in m.groups())
+
+
+def _short(x, n=80):
+    r = repr(x)
+    return r if len(r) <= n else r[: n - 3] + "..."
+
+
+class _Validated:
+    """The validated content of a calibration file, with its models built."""
+
+    def __init__(self, f: _CalibrationFile):
+        self.__dict__.update({k: getattr(f, k) for k in type(f).model_fields})
+        for k in ("standard_error", "relative_standard_error", "residual_rms", "residual_relative"):
+            v = getattr(f, k)
+            setattr(self, k, None if v is None else np.array(v, dtype=float))
+        for k in ("model", "model_initial", "model_true"):
+            m = getattr(f, k)
+            try:
+                obj = None if m is None else RobotModel.from_dict(m)
+            except (ModelError, TypeError, ValueError) as exc:
+                raise CalibrationFileError(f"calibration file: {k}: {exc}") from None
+            setattr(self, k + "_obj", obj)
+        if self.model_obj is not None and not np.allclose(self.model_obj.chi, np.asarray(f.chi_hat), rtol=1e-9,
+                                                          atol=1e-12):
+            raise CalibrationFileError(
+                f"calibration file: chi_hat {_short(f.chi_hat)} and model.chi {_short(self.model_obj.chi.tolist())} "
+                "disagree (hand-edited?)")
+
+
+def _validate_calibration_dict(d) -> _Validated:
+    if not isinstance(d, dict) or d.get("format") != "llrr-calibration":
+        raise CalibrationFileError("not an llrr calibration file (missing 'format': 'llrr-calibration')")
+    ver = d.get("llrr_version")
+    if not isinstance(ver, str):
+        raise CalibrationFileError(f"calibration file: llrr_version = {_short(ver)}: expected a version string "
+                                   f"such as {__version__!r}")
+    vt, mine = _version_tuple(ver), _version_tuple(__version__)
+    if vt is None:
+        raise CalibrationFileError(f"calibration file: llrr_version = {ver!r} is not a version number")
+    if mine is not None and vt > mine:
+        raise CalibrationFileError(f"calibration file written by llrr {ver}, newer than this llrr {__version__}: "
+                                   "upgrade llrr to read it")
+    try:
+        f = _CalibrationFile.model_validate(d)
+    except ValidationError as exc:
+        errs = []
+        for e in exc.errors()[:3]:
+            loc = ".".join(str(x) for x in e["loc"]) or "(file)"
+            errs.append(f"{loc}: {e['msg']} (got {_short(e.get('input'))})")
+        more = f" (+{exc.error_count() - 3} more)" if exc.error_count() > 3 else ""
+        raise CalibrationFileError("calibration file: " + "; ".join(errs) + more) from None
+    for k in ("nominal_parameters", "true_parameters"):
+        p = getattr(f.metadata, k)
+        if p is not None:
+            try:
+                Parameters.from_dict(p)
+            except (ParameterError, TypeError, ValueError) as exc:
+                raise CalibrationFileError(f"calibration file: metadata.{k}: {exc}") from None
+    return _Validated(f)

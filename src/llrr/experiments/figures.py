@@ -150,7 +150,7 @@ def save_all_figures(result, folder) -> dict:
     }
 
 
-def plot_estimate(estimate, path, truth=None, time=None, title=None):
+def plot_estimate(estimate, path, truth=None, time=None, title=None, format=None):
     """One estimate (and the truth if known) per joint, for ``llrr estimate --plot``."""
     plt = _plt()
     t = estimate.time if time is None else time
@@ -168,6 +168,6 @@ def plot_estimate(estimate, path, truth=None, time=None, title=None):
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, format=format)
     plt.close(fig)
     return Path(path)

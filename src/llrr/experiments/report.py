@@ -135,6 +135,7 @@ configuration: {html.escape(json.dumps(cfg.model_dump(mode='json')))}</p>
 <p>Online parameter estimation (alpha = {cfg.alpha}, K0 = {cfg.K0} I) on the eq. 28 trajectory, subject relaxed,
 starting from the +{100 * cfg.uncertainty:.0f} % model. Per-parameter error after the phase: {cal_err}.
 Convergence: {conv}. Condition number of the data used: {cal.condition_number:.3g}.</p>
+{_batch_paragraph(result)}
 {_img(paths["figure4"])}
 <h2>Squat (Table 3, Figs. 6 and 7)</h2>
 <p>Each cell: ours (paper). MAE and RMSE in N m.</p>
@@ -153,6 +154,16 @@ paper's.</p>
 the paper's formulas are listed in docs/paper-errata.md.</p>
 </body></html>"""
     return body
+
+
+def _batch_paragraph(result: StudyResult) -> str:
+    cb = result.calibration_batch
+    if cb is None:
+        return ""
+    err = "" if cb.relative_error is None else ", ".join(f"{100 * e:+.2f} %" for e in cb.relative_error)
+    return (f"<p>Beside the paper's method, llrr's default calibration (<code>llrr calibrate</code>, a batch "
+            f"least-squares fit of the filtered momentum model of the same 30 s, physically consistent, with "
+            f"standard errors) gives: {err}. The tables below use the paper's online calibration.</p>")
 
 
 def _differences(result: StudyResult) -> list[str]:

@@ -68,33 +68,40 @@ class StudyResult:
     recordings: dict  # exercise -> Recording
     estimates: dict  # exercise -> method -> EstimateResult
     metrics: dict  # exercise -> method -> JointMetrics
+    calibration_batch: CalibrationResult | None = None  # the batch calibration of the same log (not the paper's)
     evidence: dict = field(default_factory=dict)  # method -> evidence dict
     requirements: dict = field(default_factory=dict)  # method -> id -> RequirementResult
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        cal = self.calibration
         d = {
             "llrr_version": __version__,
             "config": self.config.model_dump(mode="json"),
-            "calibration": {
-                "chi_true": None if cal.chi_true is None else cal.chi_true.tolist(),
-                "chi_initial": cal.chi_initial.tolist(),
-                "chi_estimated": cal.chi_hat.tolist(),
-                "relative_error": None if cal.relative_error is None else cal.relative_error.tolist(),
-                "convergence_time_s": _norm_converged(cal, CONVERGENCE_TOLERANCE),
-                "convergence_definition": "first time after which ||chi_hat - chi|| / ||chi|| stays <= "
-                                          f"{CONVERGENCE_TOLERANCE:g} (chi: truth, else the final estimate)",
-                "convergence_time_per_parameter_s": [None if not np.isfinite(v) else float(v)
-                                                     for v in cal.convergence_time_s],
-                "convergence_time_per_parameter_tolerance": cal.tolerance,
-                "condition_number": cal.condition_number,
-            },
+            "calibration": _calibration_dict(self.calibration),
+            "calibration_batch": None if self.calibration_batch is None else _calibration_dict(self.calibration_batch),
             "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()} for ex, ms in self.metrics.items()},
             "requirements": {m: {str(i): r.to_dict() for i, r in rs.items()} for m, rs in self.requirements.items()},
         }
         d.update(self.extra)
         return d
+
+
+def _calibration_dict(cal: CalibrationResult) -> dict:
+    """The calibration block of results.json (the same keys for the online and the batch calibration)."""
+    return {
+        "chi_true": None if cal.chi_true is None else cal.chi_true.tolist(),
+        "chi_initial": cal.chi_initial.tolist(),
+        "chi_estimated": cal.chi_hat.tolist(),
+        "relative_error": None if cal.relative_error is None else cal.relative_error.tolist(),
+        "convergence_time_s": _norm_converged(cal, CONVERGENCE_TOLERANCE),
+        "convergence_definition": "first time after which ||chi_hat - chi|| / ||chi|| stays <= "
+                                  f"{CONVERGENCE_TOLERANCE:g} (chi: truth, else the final estimate); null for a "
+                                  "batch fit, which has no history",
+        "convergence_time_per_parameter_s": [None if not np.isfinite(v) else float(v)
+                                             for v in cal.convergence_time_s],
+        "convergence_time_per_parameter_tolerance": cal.tolerance,
+        "condition_number": cal.condition_number,
+    }
 
 
 #: tolerance of the summary convergence time in results.json (relative norm error); the
@@ -106,6 +113,8 @@ ROM_MARGIN_DEG = 5.0
 
 
 def _norm_converged(cal: CalibrationResult, tol: float):
+    if cal.chi_history.size == 0:
+        return None
     ref = cal.chi_true if cal.chi_true is not None else cal.chi_hat
     err = np.linalg.norm(cal.chi_history - ref, axis=1) / np.linalg.norm(ref)
     ok = err <= tol
@@ -140,6 +149,13 @@ class _Runner:
                                    filter_hz=self.cfg.calibration_filter_hz).run(rec)
             self._cal[key] = (cal, rec)
         return self._cal[key]
+
+    def calibrate_batch(self, rec: Recording) -> CalibrationResult:
+        """The batch calibration (llrr calibrate's default) of the same log, reported beside the paper's."""
+        from ..estimators.batch_calibration import BatchCalibrator
+
+        b = self.cfg.scenario(self.cfg.calibration).build()
+        return BatchCalibrator(_estimator_model(b), b.dt).run(rec)
 
     def estimate(self, sc: Scenario, cal: CalibrationResult, rec: Recording | None = None):
         rec = simulate(sc) if rec is None else rec
@@ -192,13 +208,14 @@ def run_study(cfg: StudyConfig | None = None, progress: Callable[[str], None] | 
     R = _Runner(cfg, progress)
     R.progress("calibration (eq. 28, subject relaxed)")
     cal, cal_rec = R.calibrate()
+    cal_batch = R.calibrate_batch(cal_rec)
     recordings, estimates, metrics = {}, {}, {}
     for ex, name in (("squat", cfg.squat), ("leg_press", cfg.leg_press)):
         R.progress(f"{ex}: simulate and estimate")
         rec, est = R.estimate(cfg.scenario(name), cal)
         recordings[ex], estimates[ex] = rec, est
         metrics[ex] = {m: compute_metrics(r.tau_int_hat, rec.tau_int, r.valid) for m, r in est.items()}
-    result = StudyResult(cfg, cal, cal_rec, recordings, estimates, metrics)
+    result = StudyResult(cfg, cal, cal_rec, recordings, estimates, metrics, calibration_batch=cal_batch)
     if cfg.requirements:
         result.evidence = _requirement_evidence(cfg, R, result)
         result.requirements = evaluate_requirements(result.evidence)

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import new_file_mode
+
 __all__ = ["Recording", "MEASURED_COLUMNS", "TRUTH_COLUMNS", "atomic_write"]
 
 
@@ -30,13 +32,18 @@ TRUTH_COLUMNS = [*_cols("q", "_true"), *_cols("dq", "_true"), *_cols("tau_int")]
 
 
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename onto ``path``; nothing is left on failure."""
+    """Call ``write(tmp_path)`` then rename onto ``path``; nothing is left on failure.
+
+    The file gets the mode of the file it replaces, or the user's umask for a new one (like any Unix tool),
+    not the 0600 of the temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
         write(Path(tmp))
+        os.chmod(tmp, new_file_mode(path))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -56,6 +63,7 @@ class Recording:
     tau_a_true : actuator torque actually applied (before torque-sensor noise)
     q_d, dq_d, ddq_d : desired trajectory (simulation only)
     ddq_true : true joint acceleration at each sample (simulation only)
+    interpolated : (N,) bool, samples a resampled log invented (never shown as valid estimates)
     metadata : dict (JSON-serialisable): scenario, seed, version, subject, ...
     """
 
@@ -71,6 +79,7 @@ class Recording:
     dq_d: np.ndarray | None = None
     ddq_d: np.ndarray | None = None
     ddq_true: np.ndarray | None = None
+    interpolated: np.ndarray | None = None
     metadata: dict = field(default_factory=dict)
 
     @property
@@ -124,15 +133,15 @@ class Recording:
         if suffix not in (".csv", ".parquet"):
             raise ValueError(f"{path}: unsupported format {suffix!r}; use .csv or .parquet")
 
-        def write(tmp):
+        from .._outputs import transaction
+
+        meta_path = path.with_name(path.name + ".json")
+        with transaction(path, meta_path) as (tmp, tmp_meta):  # both or neither
             if suffix == ".csv":
                 df.to_csv(tmp, index=False, float_format="%.17g")
             else:
                 df.to_parquet(tmp, index=False)
-
-        atomic_write(path, write)
-        meta_path = path.with_name(path.name + ".json")
-        atomic_write(meta_path, lambda tmp: tmp.write_text(json.dumps(self.metadata, indent=2, default=_json_default)))
+            tmp_meta.write_text(json.dumps(self.metadata, indent=2, default=_json_default))
         return path
 
 

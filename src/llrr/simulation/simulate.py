@@ -65,6 +65,9 @@ def plant_arrays(b: BuiltScenario):
 
 
 def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_000) -> _Buffers:
+    if b.scenario.plant.engine == "mujoco":  # optional dependency: imported only when asked for
+        from .mujoco_plant import run_mujoco
+        return run_mujoco(b, noise_q, noise_dq, sig_q, sig_dq, progress, chunk)
     n = b.n_samples
     out = _Buffers(n)
     chi_p, jp_p, fc_p, fs_p, lag = plant_arrays(b)

@@ -1,0 +1,113 @@
+"""Validation on plants llrr's estimators do not assume: friction, stiction, rotor inertia, actuator lag,
+and MuJoCo as an independent plant.
+
+For each plant (compiled, MuJoCo) and condition: simulate the 30 s calibration (eq. 28, 40 dB) and a squat on
+that plant, calibrate with the batch calibrator (chi, armature, viscous and Coulomb friction identified) and
+with the paper's online calibrator, then report
+
+* the largest calibration error of the nine base parameters [%],
+* the calibrated model's torque bias along the squat, RMS of Y_rb (theta_hat - theta) [N m] (hip, knee),
+* INDO's MAE in the squat [N m] (hip, knee, ankle) with each calibration.
+
+Run:  python benchmarks/validation_table.py [--out docs/validation.md] [--plants compiled,mujoco]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from llrr.estimators import OnlineCalibrator, make_estimator
+from llrr.estimators.batch_calibration import BatchCalibrator
+from llrr.evaluation.metrics import compute_metrics, model_torque_bias
+from llrr.model import RobotModel
+from llrr.simulation import Scenario, load_scenario, simulate
+
+SAT = np.array([768.458, 371.377, 102.689])
+CONDITIONS = {
+    "frictionless (paper)": {},
+    "Coulomb 2 % of saturation": {"coulomb_nm": tuple(np.round(0.02 * SAT, 1))},
+    "Coulomb 5 % of saturation": {"coulomb_nm": tuple(np.round(0.05 * SAT, 1))},
+    "armature 0.5/0.3/0.1 kg m^2": {"armature": (0.5, 0.3, 0.1)},
+    "actuator lag 5 ms": {"actuator_lag_s": (0.005, 0.005, 0.005)},
+    "Coulomb 2 % + armature": {"coulomb_nm": tuple(np.round(0.02 * SAT, 1)), "armature": (0.5, 0.3, 0.1)},
+}
+
+
+def scenario(name: str, engine: str, plant: dict) -> Scenario:
+    return load_scenario(name).with_overrides(plant={"engine": engine, **plant})
+
+
+def nominal_model(sc: Scenario) -> RobotModel:
+    """What a user knows: nominal BSIPs (+20 %) and the robot's viscous friction; no Coulomb, no armature."""
+    b = sc.build()
+    return RobotModel.from_parameters(b.nominal_params).replace(viscous=b.true_params.viscous_friction)
+
+
+def row(engine: str, label: str, plant: dict) -> dict:
+    cal_sc, sq_sc = scenario("calibration", engine, plant), scenario("squat", engine, plant)
+    cal_rec, sq = simulate(cal_sc), simulate(sq_sc)
+    truth = sq_sc.build().true_model
+    nominal = nominal_model(sq_sc)
+    out = {"plant": engine, "condition": label}
+    t0 = time.perf_counter()
+    for name, make in (("batch", lambda: BatchCalibrator(nominal, cal_rec.sample_period).run(cal_rec)),
+                       ("online", lambda: OnlineCalibrator(nominal, cal_rec.sample_period).run(cal_rec))):
+        try:
+            cal = make()
+        except ValueError as exc:  # a refused calibration is a result too
+            out[f"{name}_refused"] = str(exc).splitlines()[0][:90]
+            continue
+        est = make_estimator("INDO", nominal).run(sq, calibration=cal)
+        model_hat = make_estimator("INDO", nominal).calibrated_model(cal)
+        bias = model_torque_bias(model_hat, truth, sq.q_true, sq.dq_true, sq.ddq_true)
+        jm = compute_metrics(est.tau_int_hat, sq.tau_int, est.valid)
+        out[f"{name}_chi_err_pct"] = float(100 * np.abs(cal.chi_hat / truth.chi - 1).max())
+        out[f"{name}_bias"] = bias[:2].tolist()
+        out[f"{name}_mae"] = list(jm.MAE)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def fmt(v):
+    return "/".join(f"{x:.2f}" for x in v)
+
+
+def markdown(rows) -> str:
+    lines = ["| plant | condition | batch: max chi error % | batch: bias hip/knee [N m] | INDO MAE (batch cal.) "
+             "| online: max chi error % | online: bias hip/knee | INDO MAE (online cal.) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cells = [r["plant"], r["condition"]]
+        for m in ("batch", "online"):
+            if f"{m}_refused" in r:
+                cells += [f"refused: {r[f'{m}_refused']}", "", ""]
+            else:
+                cells += [f"{r[f'{m}_chi_err_pct']:.2f}", fmt(r[f"{m}_bias"]), fmt(r[f"{m}_mae"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
+    ap.add_argument("--plants", default="compiled,mujoco")
+    a = ap.parse_args(argv)
+    rows = []
+    for engine in a.plants.split(","):
+        for label, plant in CONDITIONS.items():
+            r = row(engine, label, plant)
+            rows.append(r)
+            print(r, file=sys.stderr, flush=True)
+    table = markdown(rows)
+    print(table)
+    if a.out:
+        a.out.write_text(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
