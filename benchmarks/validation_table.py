@@ -5,7 +5,8 @@ For each plant (compiled, MuJoCo) and condition: simulate the 30 s calibration (
 that plant, calibrate with the batch calibrator (chi, armature, viscous and Coulomb friction identified) and
 with the paper's online calibrator, then report
 
-* the largest calibration error of the nine base parameters [%],
+* the largest calibration error of the nine base parameters [%] (chi1 against chi1 + the hip's rotor
+  inertia, which has the same regressor column and is folded into it),
 * the calibrated model's torque bias along the squat, RMS of Y_rb (theta_hat - theta) [N m] (hip, knee),
 * INDO's MAE in the squat [N m] (hip, knee, ankle) with each calibration.
 
@@ -26,6 +27,7 @@ from llrr.estimators.batch_calibration import BatchCalibrator
 from llrr.evaluation.metrics import compute_metrics, model_torque_bias
 from llrr.model import RobotModel
 from llrr.simulation import Scenario, load_scenario, simulate
+from llrr.workflows import check_online_calibration
 
 SAT = np.array([768.458, 371.377, 102.689])
 CONDITIONS = {
@@ -62,11 +64,21 @@ def row(engine: str, label: str, plant: dict) -> dict:
         except ValueError as exc:  # a refused calibration is a result too
             out[f"{name}_refused"] = str(exc).splitlines()[0][:90]
             continue
+        if name == "online":  # what llrr calibrate --method online checks
+            try:
+                check_online_calibration(cal, nominal, cal_rec.q[::100])
+            except ValueError as exc:
+                msg = str(exc)
+                out[f"{name}_refused"] = "refused: " + ("M(q) not positive definite" if "positive definite" in msg
+                                                        else msg.split(":")[1].strip()[:50])
+                continue
         est = make_estimator("INDO", nominal).run(sq, calibration=cal)
         model_hat = make_estimator("INDO", nominal).calibrated_model(cal)
         bias = model_torque_bias(model_hat, truth, sq.q_true, sq.dq_true, sq.ddq_true)
         jm = compute_metrics(est.tau_int_hat, sq.tau_int, est.valid)
-        out[f"{name}_chi_err_pct"] = float(100 * np.abs(cal.chi_hat / truth.chi - 1).max())
+        # the hip's rotor inertia is not identifiable apart from chi1 (the same column): chi1 includes it
+        chi_ref = truth.chi + np.eye(9)[0] * truth.armature[0]
+        out[f"{name}_chi_err_pct"] = float(100 * np.abs(cal.chi_hat / chi_ref - 1).max())
         out[f"{name}_bias"] = bias[:2].tolist()
         out[f"{name}_mae"] = list(jm.MAE)
     out["seconds"] = time.perf_counter() - t0
@@ -85,7 +97,7 @@ def markdown(rows) -> str:
         cells = [r["plant"], r["condition"]]
         for m in ("batch", "online"):
             if f"{m}_refused" in r:
-                cells += [f"refused: {r[f'{m}_refused']}", "", ""]
+                cells += [f"{r[f'{m}_refused']}", "", ""]
             else:
                 cells += [f"{r[f'{m}_chi_err_pct']:.2f}", fmt(r[f"{m}_bias"]), fmt(r[f"{m}_mae"])]
         lines.append("| " + " | ".join(cells) + " |")

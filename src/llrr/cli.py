@@ -309,10 +309,17 @@ def calibrate(
         title += "; residual RMS " + "/".join(f"{v:.3g}" for v in rr) + " N m"
     t = Table(title=title + ")")
     df = res.to_pandas()
-    for c in df.columns:
-        t.add_column(c)
+    # the columns a person reads; the JSON (--out) and to_pandas() have all of them
+    short = {"parameter": "parameter", "estimated": "estimate", "standard_error": "std err",
+             "relative_standard_error": "rel. SE", "initial": "nominal", "convergence_time_s": "converged [s]",
+             "true": "true", "error_pct": "error %"}
+    cols = [c for c in short if c in df.columns and not (df[c].isna().all())]
+    for c in cols:
+        t.add_column(short[c], justify="left" if c == "parameter" else "right")
     for _, r in df.iterrows():
-        t.add_row(*[f"{v:.5g}" if isinstance(v, float) else str(v) for v in r])
+        t.add_row(*["" if isinstance(r[c], float) and not np.isfinite(r[c]) else
+                    f"{100 * r[c]:.2g} %" if c == "relative_standard_error" else
+                    f"{r[c]:.5g}" if isinstance(r[c], float) else str(r[c]) for c in cols])
     out_console.print(t)
     if out:
         console.print(f"wrote {out}")

@@ -18,7 +18,7 @@ from .parameters import Parameters
 from ._outputs import check_output, transaction
 from .simulation.recording import Recording
 
-__all__ = ["nominal_parameters", "calibrate_recording", "calibrate_simulated", "estimate_recording",
+__all__ = ["nominal_parameters", "calibrate_recording", "check_online_calibration", "calibrate_simulated", "estimate_recording",
            "check_calibration_matches", "EstimationRun", "MIN_CALIBRATION_S", "ROBOT_NAME"]
 
 #: a calibration log shorter than this cannot excite all nine parameters (eq. 28 needs ~20 s)
@@ -86,6 +86,8 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
     else:
         raise ValueError(f"method = {method!r}: allowed 'batch' or 'online'")
     res = cal.run(rec)
+    if method == "online":
+        check_online_calibration(res, nominal, rec.q[::100])
     if not np.isfinite(res.condition_number) or res.condition_number > max_condition:
         raise RecordingError(
             f"calibration log not exciting enough: condition number of the regressor {res.condition_number:.3g} "
@@ -94,6 +96,25 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
     meta.update({"subject": subject, "robot": rec.metadata.get("robot", ROBOT_NAME), "llrr_version": __version__,
                  "nominal_parameters": p.to_dict(), "source": rec.metadata.get("source_file", "in-process")})
     return dataclasses.replace(res, metadata=meta)
+
+
+def check_online_calibration(res: CalibrationResult, nominal: RobotModel, q=None) -> RobotModel:
+    """Refuse an online (paper) calibration that diverged or gives a physically impossible model.
+
+    The batch calibrator checks itself; the paper's estimator has no such check and, on a robot with
+    unmodelled friction, can end with an indefinite inertia matrix (every estimate then NaN).
+    """
+    from .estimators.batch_calibration import CalibrationError
+    from .estimators.results import check_model_physics
+    from .model import ModelError
+
+    try:
+        model = nominal.replace(chi=res.chi_hat)
+        check_model_physics(model, q, what="online calibration")
+    except (ModelError, CalibrationFileError) as exc:
+        raise CalibrationError(f"{exc}; the paper's online estimator does not model Coulomb friction or "
+                               "saturation: use the batch calibration (--method batch)") from None
+    return model
 
 
 def calibrate_simulated(seed=None, height=None, mass=None) -> CalibrationResult:

@@ -70,15 +70,19 @@ configurations, decimated).
 
 Confidence
 ----------
-``standard_error = sqrt(diag(cov))`` with ``cov = H^-1`` projected onto the equality constraints.  The
-filtered residual is not white: the differentiated velocity noise makes a bump near ``filter_hz``
-that the slow regressors do not see, while the angle noise (gravity terms) is white down to 0 Hz.
-What sets the parameter error is the residual's spectral density where the regressors have their
-power, so sigma_j^2 is the residual variance times ``c_j >= 1``, the ratio of that density (Welch,
-weighted by the normalised regressor spectra) to the white-noise density of the same variance
-(an effective sample size n_eff = n / c_j).  A floor of 1e-4 x the joint's filtered torque RMS on
-sigma_j stands for the discretisation accuracy of the model (noise-free data would otherwise
-claim standard errors a hundred times below its real, systematic error).
+``standard_error = sqrt(diag(cov))``, ``cov`` the inverse of the information (data + prior), projected
+onto the equality constraints when consistency is on.  The filtered, decimated residual is neither
+white nor uncorrelated between joints: the differentiated velocity noise makes a bump near
+``filter_hz`` that the slow regressors do not see, the angle noise (gravity terms) is white down to
+0 Hz, and one joint's velocity noise enters all three equations through M.  The data information is
+therefore the sandwich ``H meat^-1 H`` with ``meat`` the covariance of the weighted score computed in
+the frequency domain from the residuals' Welch cross-spectra (``_spectral_meat``): the
+effective-sample-size correction of each parameter in the band where its regressor has power.
+Measured on 12 noise seeds of the paper's 40 dB calibration: RMS of (estimate - truth) / SE = 0.9 to
+1.2 per chi (a plain ``sigma^2 H^-1`` gives 0.6 to 3.4).  For the shortest subjects, closed-loop
+effects leave the SEs of chi1 to chi3 up to ~1.8x optimistic.  A floor of 1e-4 x the joint's
+filtered torque RMS on sigma_j stands for the discretisation accuracy of the model (noise-free
+data would otherwise claim SEs far below its real, systematic error).
 ``relative_standard_error = se / max(|theta|, r)`` with r = 0 for chi and the prior spread for the
 joint parameters (which may be 0): 1 means the data added nothing to the prior.
 
@@ -87,12 +91,15 @@ Loud failures (:class:`CalibrationError`, naming the joint or parameter)
 * saturation: more than ``saturation_samples`` (3) samples at ``|tau_a| >= saturation (1 - 1e-6)``,
   or more than ``max(10, 0.1 % of N)`` samples at exactly the column's extreme (a clipped signal);
 * residual: joint j's residual RMS above ``max(residual_factor x noise-explained, residual_relative
-  x filtered torque RMS, residual_floor)`` = max(10 x, 1 %, 0.05 N m).  "Noise-explained" is the
-  filtered, decimated residual that synthetic white noise of the measured sensor-noise levels
-  (high-frequency content of q, dq and tau_a) produces through the fitted model: an upper bound (the
-  controller's reaction to noise also counts as torque noise).  Measured on the paper's 40 dB
-  calibration: residual 0.43 %, 0.69 %, 0.09 % of the torque RMS (hip, knee, ankle); a 15/7/2 N m
-  Coulomb friction left out of the model: 3-5 % (docs of tests/test_batch_calibration.py);
+  x filtered torque RMS, residual_floor)`` = max(3 x, 1 %, 0.05 N m).  "Noise-explained" is the
+  filtered, decimated residual that synthetic white noise of the measured sensor-noise levels (from
+  the high-frequency content of q, dq and tau_a) produces through the fitted model.  It is an upper
+  bound: the torque channel's high-frequency content includes the controller's reaction to encoder
+  noise, which is real torque (0.72 N m on the hip at 40 dB, 10x what the encoders leave).
+  Measured on the paper's 40 dB calibration: residual 0.074, 0.060, 0.022 N m (0.04 %, 0.07 %,
+  0.09 % of the torque RMS), 3 % to 4 % of its limit.  A 15/7/2 N m Coulomb friction left out of
+  the model leaves 15.5 N m on the hip (7x the limit), and viscous friction alone absorbs only
+  part of it (ankle 0.86 N m, 1.7x);
 * consistency (above), M(q) not positive definite, a fitted parameter with a relative standard
   error above ``max_relative_se`` (0.2).
 """
@@ -483,7 +490,8 @@ class BatchCalibrator:
         theta_ls_full = theta_nom.copy()
         theta_ls_full[fit] = th_ls
         res_rms = np.array([np.sqrt(np.mean(r_ls[keep[:, j], j] ** 2)) for j in range(3)])
-        noise_expl = self._noise_explained(q, dq, theta_ls_full, vs, sig_q, sig_dq, sig_tau, dec, keep, shrink)
+        noise_expl, noise_enc, noise_tau = self._noise_explained(q, dq, theta_ls_full, vs, sig_q, sig_dq, sig_tau,
+                                                                 dec, keep)
         allowed = np.maximum.reduce([self.residual_factor * noise_expl, self.residual_relative * tau_rms,
                                      np.full(3, self.residual_floor)])
         for j in np.argsort(-(res_rms / allowed)):
@@ -495,21 +503,14 @@ class BatchCalibrator:
                     f"{tau_rms[j]:.3g} N m, limit {allowed[j]:.3g} N m): the model misses something "
                     f"(unmodelled friction? saturated actuator? identify={list(self.identify)})")
 
-        # --- physical consistency
+        # --- physical consistency (projection), then confidence, then the consistency test
         names = [THETA_NAMES[i] for i in fit]
         cov = _inv_spd(H)
+        cov_ls = cov
         dchi2 = 0.0
         th = th_ls
         if self.consistency:
             th, dchi2, C = self._project(th_ls, H, cov, meta)
-            thr = _chi2_ppf(self.confidence, fit.size)
-            if dchi2 > thr:
-                moved = (th - th_ls) / np.sqrt(np.diag(cov))
-                k = int(np.argmax(np.abs(moved)))
-                raise CalibrationError(
-                    f"not physically consistent: the nearest realizable parameters are {dchi2:.3g} (normalised "
-                    f"chi-square) from the fit, above the {self.confidence:g} quantile {thr:.3g}; most moved: "
-                    f"{names[k]} from {th_ls[k]:.5g} to {th[k]:.5g} ({moved[k]:+.3g} standard errors)")
             if C is not None and C.shape[0]:
                 G = cov @ C.T
                 cov = cov - G @ np.linalg.solve(C @ G, G.T)
@@ -523,13 +524,10 @@ class BatchCalibrator:
                         f"not physically consistent: {names[k]} = {th[k]:.4g} < 0 ({th[k] / se[k]:+.3g} standard "
                         f"errors); use consistency=True or leave its group out of identify")
                 th[k] = theta[i] = 0.0  # compatible with 0: at the bound
-        model = nom.with_theta(theta)
 
-        # --- confidence
+        # poorly determined parameters first: they make the consistency test meaningless
         ref = np.where(fit < 9, 0.0, (self._spread if self._spread is not None else self._default_spread())[fit])
-        rel_se = se / np.maximum(np.abs(th), ref)
-        r_c = resid(th)
-        res_rms = np.array([np.sqrt(np.mean(r_c[keep[:, j], j] ** 2)) for j in range(3)])
+        rel_se = se / np.maximum(np.abs(th), np.maximum(ref, 1e-300))
         if self.max_relative_se is not None:
             k = int(np.argmax(rel_se))
             if rel_se[k] > self.max_relative_se:
@@ -537,6 +535,18 @@ class BatchCalibrator:
                     f"parameter {names[k]} = {th[k]:.4g} is poorly determined: standard error {se[k]:.3g} "
                     f"({100 * rel_se[k]:.3g} % relative, limit {100 * self.max_relative_se:g} %): the log does not "
                     f"excite it; use a richer trajectory (`llrr design`) or leave its group out of identify")
+        if self.consistency:
+            thr = _chi2_ppf(self.confidence, fit.size)
+            if dchi2 > thr:
+                moved = (th - th_ls) / np.sqrt(np.diag(cov_ls))
+                k = int(np.argmax(np.abs(moved)))
+                raise CalibrationError(
+                    f"not physically consistent: the nearest realizable parameters are {dchi2:.3g} (normalised "
+                    f"chi-square) from the fit, above the {self.confidence:g} quantile {thr:.3g}; most moved: "
+                    f"{names[k]} from {th_ls[k]:.5g} to {th[k]:.5g} ({moved[k]:+.3g} standard errors)")
+        model = nom.with_theta(theta)
+        r_c = resid(th)
+        res_rms = np.array([np.sqrt(np.mean(r_c[keep[:, j], j] ** 2)) for j in range(3)])
 
         # --- M(q) positive definite
         qc = q[dec] if self.q_check is None else self.q_check
@@ -560,7 +570,8 @@ class BatchCalibrator:
         diag = {
             "sigma_residual": sig.tolist(),
             "information_ratio": (np.diag(info) / np.maximum(np.diag(H_data), 1e-300)).tolist(),
-            "noise_explained": noise_expl.tolist(), "residual_limit": allowed.tolist(),
+            "noise_explained": noise_expl.tolist(), "noise_explained_encoders": noise_enc.tolist(),
+            "noise_explained_torque": noise_tau.tolist(), "residual_limit": allowed.tolist(),
             "sensor_noise": {"q": sig_q.tolist(), "dq": sig_dq.tolist(), "tau_a": sig_tau.tolist()},
             "consistency_chi2": float(dchi2), "rows_per_joint": keep.sum(axis=0).tolist(),
             "rows_dropped_stiction": n_stick.tolist(), "decimation": step,
@@ -621,18 +632,19 @@ class BatchCalibrator:
                 meat += term if j == k else term + term.T
         return 0.5 * (meat + meat.T)
 
-    def _noise_explained(self, q, dq, theta, vs, sig_q, sig_dq, sig_tau, dec, keep, shrink) -> np.ndarray:
-        """RMS of the filtered, decimated residual that white sensor noise of the measured levels makes."""
-        rng = np.random.default_rng(0)
+    def _noise_explained(self, q, dq, theta, vs, sig_q, sig_dq, sig_tau, dec, keep):
+        """RMS per joint of the filtered, decimated residual that white sensor noise of the measured
+        levels makes: ``(total, encoders (q, dq) through the model, torque channel)``."""
+        rng = np.random.default_rng(0)  # deterministic: the same log gives the same limits
         n = q.shape[0]
         nq = rng.standard_normal((n, 3)) * sig_q
         ndq = rng.standard_normal((n, 3)) * sig_dq
         nt = rng.standard_normal((n - 1, 3)) * sig_tau
-        th = theta.copy()
-        th[:9] = th[:9] / shrink[:9]
-        d = self._torque_rows(q + nq, dq + ndq, th, vs) - self._torque_rows(q, dq, th, vs) + nt
-        d = self._filter(d)[dec]
-        return np.array([np.sqrt(np.mean(d[keep[:, j], j] ** 2)) for j in range(3)])
+        enc = self._torque_rows(q + nq, dq + ndq, theta, vs) - self._torque_rows(q, dq, theta, vs)
+        d = self._filter(np.hstack([enc, nt]))[dec]
+        rms = lambda x: np.array([np.sqrt(np.mean(x[keep[:, j], j] ** 2)) for j in range(3)])  # noqa: E731
+        e, t = rms(d[:, :3]), rms(d[:, 3:])
+        return np.hypot(e, t), e, t
 
     @staticmethod
     def _condition(X_all, keep) -> float:

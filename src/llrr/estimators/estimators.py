@@ -476,8 +476,8 @@ class TwoPhaseEstimator:
                 self.estimator = self._estimator_for(self.model.replace(chi=self.calibrator.chi_hat.copy()))
             return self.estimate
         self.n_samples += 1
-        self.valid = True
         self.estimate = self.estimator.step(q, dq, tau_a)
+        self.valid = bool(np.isfinite(self.estimate).all())  # a non-finite estimate is never valid
         return self.estimate
 
     def run(self, recording, calibration=None) -> EstimateResult:

@@ -8,6 +8,7 @@ file from a newer llrr is refused), and the physics of the model they carry (:da
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -485,8 +486,6 @@ class _CalibrationFile(_Strict):
 
 
 def _version_tuple(v: str):
-    import re
-
     m = re.match(r"^\s*(\d+)(?:\.(\d+))?(?:\.(\d+))?", v)
     if not m:
         return None
@@ -520,6 +519,28 @@ class _Validated:
                 "disagree (hand-edited?)")
 
 
+_UNION_TAGS = {"int", "float", "str", "bool", "none", "dict", "list"}
+
+
+def _format_errors(exc: ValidationError, limit: int = 3) -> str:
+    """One message per field (the branches of a number union merged), naming the field and the value."""
+    merged: dict[str, list] = {}
+    for e in exc.errors():
+        loc = [str(x) for x in e["loc"] if not (isinstance(x, str) and (x in _UNION_TAGS or "[" in x))]
+        key = ".".join(loc) or "(file)"
+        msg = re.sub(r" or instance of _\w+", "", e["msg"].removeprefix("Value error, "))
+        if e["type"] in ("int_type", "float_type"):
+            msg = "expected a number"
+        if key not in merged:
+            merged[key] = [msg, e.get("input")]
+    out = []
+    for key, (msg, value) in list(merged.items())[:limit]:
+        shown = "" if key == "(file)" or "got" in msg else f" (got {_short(value)})"
+        out.append(f"{key}: {msg}{shown}")
+    more = f" (+{len(merged) - limit} more)" if len(merged) > limit else ""
+    return "; ".join(out) + more
+
+
 def _validate_calibration_dict(d) -> _Validated:
     if not isinstance(d, dict) or d.get("format") != "llrr-calibration":
         raise CalibrationFileError("not an llrr calibration file (missing 'format': 'llrr-calibration')")
@@ -536,12 +557,7 @@ def _validate_calibration_dict(d) -> _Validated:
     try:
         f = _CalibrationFile.model_validate(d)
     except ValidationError as exc:
-        errs = []
-        for e in exc.errors()[:3]:
-            loc = ".".join(str(x) for x in e["loc"]) or "(file)"
-            errs.append(f"{loc}: {e['msg']} (got {_short(e.get('input'))})")
-        more = f" (+{exc.error_count() - 3} more)" if exc.error_count() > 3 else ""
-        raise CalibrationFileError("calibration file: " + "; ".join(errs) + more) from None
+        raise CalibrationFileError("calibration file: " + _format_errors(exc)) from None
     for k in ("nominal_parameters", "true_parameters"):
         p = getattr(f.metadata, k)
         if p is not None:
