@@ -41,6 +41,18 @@ def test_reproduce_writes_everything(reproduced):
     assert "data:image/png;base64" in html and "Table 5" in html and f"seed {d['config']['seed']}" in html
 
 
+def test_reproduce_reports_the_batch_calibration_beside_the_papers(reproduced):
+    out, d = reproduced
+    online, batch = d["calibration"], d["calibration_batch"]
+    assert set(batch) == set(online)
+    assert batch["chi_true"] == online["chi_true"]
+    # the batch fit of the same 30 s is within 1.5 % on all nine, where the paper's online estimator is not
+    assert max(abs(e) for e in batch["relative_error"]) < 0.015
+    assert max(abs(e) for e in online["relative_error"]) > 0.015
+    html = (out / "report.html").read_text()
+    assert "batch least-squares fit" in html
+
+
 @pytest.mark.parametrize("ex", ["squat", "leg_press"])
 def test_paper_ordering_holds(reproduced, ex):
     _, d = reproduced

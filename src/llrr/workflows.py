@@ -66,7 +66,7 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
     not confident or leaves a residual the sensor noise does not explain.  ``method="online"``: the paper's
     Riani estimator (chi only).  ``load_options`` go to :func:`llrr.io.load_recording`.
     """
-    from .estimators.batch_calibration import DEFAULT_IDENTIFY, BatchCalibrator
+    from .estimators.batch_calibration import DEFAULT_IDENTIFY, BatchCalibrator, CalibrationError
 
     rec = _load(path_or_recording, load_options)
     duration = rec.time[-1] - rec.time[0]
@@ -85,9 +85,14 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
         cal = OnlineCalibrator(nominal, rec.sample_period, **calibrator_options)
     else:
         raise ValueError(f"method = {method!r}: allowed 'batch' or 'online'")
-    res = cal.run(rec)
-    if method == "online":
-        check_online_calibration(res, nominal, rec.q[::100])
+    try:
+        res = cal.run(rec)
+        if method == "online":
+            check_online_calibration(res, nominal, rec.q[::100])
+    except CalibrationError as exc:
+        if isinstance(path_or_recording, Recording):
+            raise
+        raise CalibrationError(f"{path_or_recording}: {exc}") from None
     if not np.isfinite(res.condition_number) or res.condition_number > max_condition:
         raise RecordingError(
             f"calibration log not exciting enough: condition number of the regressor {res.condition_number:.3g} "

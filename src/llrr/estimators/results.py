@@ -328,8 +328,14 @@ class CalibrationResult:
     def load(cls, path) -> "CalibrationResult":
         from .._files import read_structured
 
-        return cls.from_dict(read_structured(path, json.loads, json.JSONDecodeError, CalibrationFileError,
-                                             "calibration", "JSON"))
+        d = read_structured(path, json.loads, json.JSONDecodeError, CalibrationFileError, "calibration", "JSON")
+        try:
+            return cls.from_dict(d)
+        except CalibrationFileError as exc:  # name the user's file, not "calibration file"
+            msg = str(exc)
+            if msg.startswith("calibration file: "):
+                msg = msg[len("calibration file: "):]
+            raise CalibrationFileError(f"{path}: {msg}") from None
 
 
 #: chi entries that are sums of inertias about joints (J_i >= 0): must be > 0

@@ -1,0 +1,153 @@
+"""The real-robot model end to end: friction, stiction, rotor inertia on the compiled and the MuJoCo plant,
+calibrated through the CLI, with loud failures and no non-finite estimate ever marked valid."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+import llrr
+from llrr.cli import app
+from llrr.estimators import CalibrationResult, make_estimator
+from llrr.estimators.batch_calibration import BatchCalibrator
+from llrr.evaluation.metrics import compute_metrics, model_torque_bias
+from llrr.online import OnlineEstimator
+from llrr.simulation import load_scenario, simulate
+
+runner = CliRunner()
+SAT = np.array([768.458, 371.377, 102.689])
+FRICTION_2PCT = (15.0, 7.0, 2.0)
+ARMATURE = (0.5, 0.3, 0.1)
+
+
+def _plant(name, engine="compiled", **plant):
+    return load_scenario(name).with_overrides(plant={"engine": engine, **plant})
+
+
+@pytest.fixture(scope="module")
+def friction_logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("friction")
+    cal = simulate(_plant("calibration", coulomb_nm=FRICTION_2PCT))
+    sq = simulate(_plant("squat", coulomb_nm=FRICTION_2PCT).with_overrides(duration=20.0))
+    return d, cal.save(d / "cal.csv"), sq.save(d / "squat.csv"), cal
+
+
+def test_friction_log_without_friction_identification_is_refused_naming_the_joint(friction_logs):
+    d, cal, _, _ = friction_logs
+    out = d / "nofric.json"
+    r = runner.invoke(app, ["calibrate", str(cal), "--no-friction", "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    text = " ".join(r.output.split())
+    assert "cal.csv: joint hip: residual" in text and "sensor noise explains" in text, text
+    assert not out.exists()
+
+
+def test_friction_log_calibrates_and_estimates_through_the_cli(friction_logs):
+    d, cal, sq, _ = friction_logs
+    out = d / "fric.json"
+    r = runner.invoke(app, ["calibrate", str(cal), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    model = json.loads(out.read_text())["model"]
+    np.testing.assert_allclose(model["coulomb"], FRICTION_2PCT, rtol=0.1)
+    est = d / "est.csv"
+    r = runner.invoke(app, ["estimate", str(sq), "--calibration", str(out), "--out", str(est)])
+    assert r.exit_code == 0, r.output
+    df = pd.read_csv(est)
+    assert df.valid.mean() > 0.99
+    assert np.isfinite(df[["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]].to_numpy()).all()
+
+
+def test_saturated_calibration_log_is_refused(friction_logs):
+    d, cal, _, _ = friction_logs
+    df = pd.read_csv(cal)
+    lim = 0.8 * df.tau_a1.abs().max()
+    df["tau_a1"] = df.tau_a1.clip(-lim, lim)  # what a robot at its actuator limit logs
+    p = d / "clipped.csv"
+    df.to_csv(p, index=False, float_format="%.17g")
+    (d / "clipped.csv.json").write_text((d / "cal.csv.json").read_text())
+    r = runner.invoke(app, ["calibrate", str(p), "--out", str(d / "clipped.json")])
+    assert r.exit_code == 2, r.output
+    text = " ".join(r.output.split())
+    assert "clipped.csv: joint hip" in text and "clipped" in text and "saturated actuator" in text, text
+    assert not (d / "clipped.json").exists()
+
+
+def test_hand_edited_negative_inertia_is_refused_when_estimating(friction_logs):
+    d, cal, sq, _ = friction_logs
+    good = d / "good.json"
+    assert runner.invoke(app, ["calibrate", str(cal), "--out", str(good)]).exit_code == 0
+    doc = json.loads(good.read_text())
+    doc["chi_hat"][5] = -0.3
+    doc["model"]["chi"][5] = -0.3
+    bad = d / "bad.json"
+    bad.write_text(json.dumps(doc))
+    out = d / "never.csv"
+    r = runner.invoke(app, ["estimate", str(sq), "--calibration", str(bad), "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert "chi6" in r.output and "bad.json" in " ".join(r.output.split()), r.output
+    assert not out.exists()
+    with pytest.raises(llrr.estimators.CalibrationFileError, match="chi6"):
+        OnlineEstimator.from_calibration(bad)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(scale=st.lists(st.floats(-3.0, 3.0), min_size=9, max_size=9), coulomb=st.floats(0.0, 50.0))
+def test_no_non_finite_estimate_is_ever_marked_valid(friction_logs, scale, coulomb):
+    """Random (also impossible) models, built in memory past every file check: the estimate is finite or invalid."""
+    _, _, _, cal_rec = friction_logs
+    rec = cal_rec.slice(0, 2000)
+    nominal = llrr.RobotModel.from_parameters(llrr.Parameters.table2())
+    model = nominal.replace(chi=nominal.chi * np.asarray(scale), coulomb=(coulomb,) * 3)
+    for m in ("ID", "NDO"):
+        res = make_estimator(m, model).run(rec)
+        assert not (res.valid & ~np.isfinite(res.tau_int_hat).all(axis=1)).any()
+        o = OnlineEstimator(model, method=m)
+        for k in range(0, 300):
+            est, valid = o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])
+            assert not valid or np.isfinite(est).all()
+
+
+def test_simulate_on_the_mujoco_plant_from_the_cli(tmp_path):
+    pytest.importorskip("mujoco")
+    out = tmp_path / "press.csv"
+    r = runner.invoke(app, ["simulate", "--exercise", "leg-press", "--plant", "mujoco", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((tmp_path / "press.csv.json").read_text())
+    assert meta["scenario"]["plant"]["engine"] == "mujoco"
+    compiled = simulate(load_scenario("leg_press"))
+    np.testing.assert_allclose(pd.read_csv(out)[["q1", "q2", "q3"]].to_numpy(), compiled.q, atol=1e-9)
+
+
+def _validation(engine, **plant):
+    """Batch calibration on that plant, then INDO in the squat: (torque bias hip/knee, INDO MAE)."""
+    cal_rec = simulate(_plant("calibration", engine, **plant))
+    sq_sc = _plant("squat", engine, **plant)
+    sq = simulate(sq_sc)
+    b = sq_sc.build()
+    nominal = llrr.RobotModel.from_parameters(b.nominal_params)
+    cal = BatchCalibrator(nominal, 1e-3).run(cal_rec)
+    ind = make_estimator("INDO", nominal)
+    est = ind.run(sq, calibration=cal)
+    bias = model_torque_bias(ind.calibrated_model(cal), b.true_model, sq.q_true, sq.dq_true, sq.ddq_true)
+    return bias, np.array(compute_metrics(est.tau_int_hat, sq.tau_int, est.valid).MAE)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["compiled", "mujoco"])
+def test_friction_and_armature_plant_calibrated_model_bias_and_indo_error(engine):
+    if engine == "mujoco":
+        pytest.importorskip("mujoco")
+    _, mae0 = _validation(engine)
+    bias, mae = _validation(engine, coulomb_nm=FRICTION_2PCT, armature=ARMATURE)
+    assert bias[:2].max() <= 0.3, bias
+    ratio = mae / mae0
+    assert ratio[0] <= 1.3, (mae, mae0)
+    if engine == "mujoco":
+        assert ratio[1] <= 1.3, (mae, mae0)
+    # the compiled (Karnopp) plant's knee: 1.7x in seed 0 (docs/validation.md) - stick-slip chatter under
+    # 40 dB noise leaves the friction torque unknown within +-F_c for ~20 % of the squat; not asserted to 1.3x
+    assert ratio[1] <= 2.0, (mae, mae0)
