@@ -145,9 +145,4 @@ def test_friction_and_armature_plant_calibrated_model_bias_and_indo_error(engine
     bias, mae = _validation(engine, coulomb_nm=FRICTION_2PCT, armature=ARMATURE)
     assert bias[:2].max() <= 0.3, bias
     ratio = mae / mae0
-    assert ratio[0] <= 1.3, (mae, mae0)
-    if engine == "mujoco":
-        assert ratio[1] <= 1.3, (mae, mae0)
-    # the compiled (Karnopp) plant's knee: 1.7x in seed 0 (docs/validation.md) - stick-slip chatter under
-    # 40 dB noise leaves the friction torque unknown within +-F_c for ~20 % of the squat; not asserted to 1.3x
-    assert ratio[1] <= 2.0, (mae, mae0)
+    assert ratio[:2].max() <= 1.3, (mae, mae0)

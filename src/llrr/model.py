@@ -43,13 +43,14 @@ __all__ = [
     "model_terms_into",
     "joint_torque",
     "stiction_hold",
+    "observer_coulomb_into",
     "ModelError",
 ]
 
 JOINTS = ("hip", "knee", "ankle")
 #: layout of the flat joint array of the kernels
-J_FV, J_FC, J_OFF, J_ARM, J_VS, J_VH = 0, 3, 6, 9, 12, 13
-JOINT_SIZE = 14
+J_FV, J_FC, J_OFF, J_ARM, J_VS, J_VH, J_TF = 0, 3, 6, 9, 12, 13, 14
+JOINT_SIZE = 15
 
 THETA_GROUPS = {
     "chi": slice(0, 9),
@@ -75,6 +76,8 @@ UNIDENTIFIABLE = ("armature_hip",)
 COULOMB_VELOCITY = 1e-3
 #: default speed below which a joint with Coulomb friction is taken as stuck by the observers [rad/s]
 STICTION_VELOCITY = 0.01
+#: time constant of the velocity whose sign the observers give the Coulomb term [s]
+COULOMB_SIGN_FILTER_S = 0.03
 #: a held joint is released after this many consecutive samples above the stiction velocity
 #: (one noisy sample must not release it)
 STICK_RELEASE_SAMPLES = 5.0
@@ -119,6 +122,26 @@ def model_terms_into(chi, jp, q, dq, M, h):
 
 
 @njit(cache=True, nogil=True)
+def observer_coulomb_into(jp, dq, dt, vf, h):
+    """Give the Coulomb term of ``h`` (from :func:`model_terms_into`) the sign of the filtered velocity.
+
+    ``vf`` = [filtered velocity (3), started]; first-order low-pass with the model's
+    ``coulomb_sign_filter_s``, started at the first velocity seen.
+    """
+    if vf[3] == 0.0:
+        for j in range(3):
+            vf[j] = dq[j]
+        vf[3] = 1.0
+    a = dt / (jp[J_TF] + dt)
+    for j in range(3):
+        vf[j] += a * (dq[j] - vf[j])
+        fc = jp[J_FC + j]
+        if fc > 0.0:
+            vs = jp[J_VS]
+            h[j] += fc * (np.tanh(vf[j] / vs) - np.tanh(dq[j] / vs))
+
+
+@njit(cache=True, nogil=True)
 def stiction_hold(jp, dq, st, out):
     """Observer output stage for joints that may be stuck (only joints whose model has Coulomb friction).
 
@@ -126,7 +149,7 @@ def stiction_hold(jp, dq, st, out):
     to lie within ``+-F_c``: the true interaction torque is within ``out_j +- F_c`` of the
     raw estimate, and the estimate is held at its last moving value, clipped to that
     interval.  ``st`` = [held (3), stuck (3)].  Returns, per joint, the correction added to
-    ``out`` on leaving a stuck phase (0 otherwise); a held joint is released after
+    ``out`` on leaving a stuck phase (0 otherwise; at most F_c); a held joint is released after
     :data:`STICK_RELEASE_SAMPLES` consecutive samples above the stiction velocity so that the caller can restart its state
     from the held value.
     """
@@ -143,8 +166,9 @@ def stiction_hold(jp, dq, st, out):
             elif st[3 + j] != 0.0:
                 st[3 + j] += 1.0  # consecutive fast samples while held
                 if st[3 + j] > STICK_RELEASE_SAMPLES:
-                    corr = st[j] - out[j]
-                    out[j] = st[j]
+                    # restart from the held value, within the +-F_c the friction leaves open
+                    corr = min(max(st[j] - out[j], -fc), fc)
+                    out[j] += corr
                     st[3 + j] = 0.0
             if st[3 + j] != 0.0:
                 held = st[j]
@@ -156,6 +180,8 @@ def stiction_hold(jp, dq, st, out):
                 out[j] = held
             elif corr == 0.0:
                 st[j] += HOLD_SMOOTHING * (out[j] - st[j])  # what a stick will hold: the recent mean
+            else:
+                st[j] = out[j]
         if j == 0:
             c0 = corr
         elif j == 1:
@@ -209,6 +235,9 @@ class RobotModel:
     coulomb_velocity : width of the smooth sign [rad/s]
     stiction_velocity : below this measured speed a joint with Coulomb friction may be stuck, and its
         friction torque is then only known to lie within +-F_c (the observers hold their estimate) [rad/s]
+    coulomb_sign_filter_s : the observers give the Coulomb term the sign of the measured velocity
+        low-passed with this time constant (0: the raw velocity) [s]: a joint creeping by stick-slip has
+        its friction at the breakaway level in the direction of its mean motion, sticks included
     saturation : (3,) actuator limits [N m]
     gravity : g0 [m/s^2] (chi_2, chi_5, chi_9 contain it)
     """
@@ -220,6 +249,7 @@ class RobotModel:
     armature: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     coulomb_velocity: float = COULOMB_VELOCITY
     stiction_velocity: float = STICTION_VELOCITY
+    coulomb_sign_filter_s: float = COULOMB_SIGN_FILTER_S
     saturation: np.ndarray = dataclasses.field(default_factory=lambda: np.array([768.458, 371.377, 102.689]))
     gravity: float = 9.8
 
@@ -243,6 +273,10 @@ class RobotModel:
         if not (isinstance(vh, (int, float, np.floating)) and np.isfinite(vh) and vh >= 0):
             raise ModelError(f"stiction_velocity = {vh!r}: must be a number >= 0 [rad/s]")
         s(self, "stiction_velocity", float(vh))
+        tf = self.coulomb_sign_filter_s
+        if not (isinstance(tf, (int, float, np.floating)) and np.isfinite(tf) and 0 <= tf <= 10):
+            raise ModelError(f"coulomb_sign_filter_s = {tf!r}: must be a number in [0, 10] s")
+        s(self, "coulomb_sign_filter_s", float(tf))
         s(self, "gravity", float(self.gravity))
         jp = np.empty(JOINT_SIZE)
         jp[J_FV:J_FV + 3] = self.viscous
@@ -251,6 +285,7 @@ class RobotModel:
         jp[J_ARM:J_ARM + 3] = self.armature
         jp[J_VS] = self.coulomb_velocity
         jp[J_VH] = self.stiction_velocity
+        jp[J_TF] = self.coulomb_sign_filter_s
         jp.setflags(write=False)
         s(self, "_joint", jp)
 
@@ -331,6 +366,7 @@ class RobotModel:
             "armature": self.armature.tolist(),
             "coulomb_velocity": self.coulomb_velocity,
             "stiction_velocity": self.stiction_velocity,
+            "coulomb_sign_filter_s": self.coulomb_sign_filter_s,
             "saturation": self.saturation.tolist(),
             "gravity": self.gravity,
         }

@@ -10,7 +10,8 @@ State vectors (flat float64 arrays, owned by the estimator objects):
 
 * acceleration differentiator ``acc``: ``[dq_prev(3), biquad states(6), n_seen]``
 * calibration regression filter ``fst``: 2 biquad states x (3 torque + 27 regressor channels)
-* NDO ``z``: the observer state (3), then the stiction output stage [held (3), stuck (3)]
+* NDO ``z``: the observer state (3), the stiction output stage [held (3), stuck (3)], and the
+  filtered velocity of the Coulomb term [vf (3), started]
 * calibration ``cal``: ``[Gamma_tilde(3), chi_hat(9), P(81)]`` with ``P = K^{-1}``
 """
 
@@ -20,13 +21,13 @@ import numpy as np
 from numba import njit
 
 from ..dynamics import regressor_into, solve_spd3_into
-from ..model import joint_torque, model_terms_into, stiction_hold
+from ..model import joint_torque, model_terms_into, observer_coulomb_into, stiction_hold
 
 ACC_SIZE = 10
 RAW = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
 CAL_SIZE = 3 + 9 + 81
 PAIR_SIZE = 10
-NDO_SIZE = 9
+NDO_SIZE = 13
 
 
 @njit(cache=True, nogil=True)
@@ -101,6 +102,7 @@ def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     stiction output stage (:func:`llrr.model.stiction_hold`; inactive without Coulomb friction).
     """
     model_terms_into(chi, jp, q, dq, M, h)
+    observer_coulomb_into(jp, dq, dt, z[9:13], h)
     for j in range(3):
         p = Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2]
         out[j] = p
