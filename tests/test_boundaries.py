@@ -238,3 +238,68 @@ def test_sigterm_during_simulate_leaves_no_temporary_files(tmp_path):
     assert proc.returncode != 0
     assert not out.exists()
     assert not list(tmp_path.glob(".long*")), list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------ simulation limits
+def test_a_scenario_too_big_for_memory_is_refused_before_allocating(tmp_path):
+    cfg = tmp_path / "day.toml"
+    cfg.write_text('name = "day"\nexercise = "squat"\nduration_s = 86400.0\n[trajectory]\nkind = "squat"\n')
+    t0 = time.monotonic()
+    _refused(["simulate", "--exercise", "squat", "--config", str(cfg), "--out", str(tmp_path / "d.csv")],
+             r"scenario 'day': 86400000 samples .* need about 57\.9 GiB, more than the limit of 4 GiB "
+             r"\(--max-memory-gb\)")
+    assert time.monotonic() - t0 < 20
+    assert not (tmp_path / "d.csv").exists()
+
+
+def test_a_lost_trajectory_is_reported_and_recorded(tmp_path):
+    cfg = tmp_path / "limp.toml"
+    cfg.write_text('name = "limp"\nexercise = "squat"\nduration_s = 3.0\n[trajectory]\nkind = "squat"\n'
+                   '[controller]\nkind = "none"\n')
+    out = tmp_path / "limp.csv"
+    r = runner.invoke(app, ["simulate", "--exercise", "squat", "--config", str(cfg), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "warning: the robot lost the trajectory" in " ".join(r.output.split())
+    meta = json.loads((tmp_path / "limp.csv.json").read_text())
+    assert meta["tracking_lost"] is True and max(meta["max_tracking_error_rad"]) > np.radians(20)
+    ok = tmp_path / "ok.csv"
+    r = runner.invoke(app, ["simulate", "--exercise", "leg-press", "--out", str(ok)])
+    assert "lost the trajectory" not in r.output
+    assert json.loads((tmp_path / "ok.csv.json").read_text())["tracking_lost"] is False
+
+
+def test_out_of_range_subject_can_be_allowed_from_the_cli(tmp_path):
+    out = tmp_path / "small.csv"
+    _refused(["simulate", "--exercise", "leg-press", "--height", "1.3", "--mass", "40", "--out", str(out)],
+             r"height = 1\.3 m: the robot is built for 1\.44-1\.85 m .*--allow-out-of-range")
+    r = runner.invoke(app, ["simulate", "--exercise", "leg-press", "--height", "1.3", "--mass", "40", "--out", str(out),
+                            "--allow-out-of-range"])
+    assert r.exit_code == 0, r.output
+
+
+def test_an_unwritable_system_path_names_the_users_file(log, tmp_path):
+    df, meta = log
+    p = _write(tmp_path, df, meta)
+    _refused(["estimate", str(p), "--method", "NDO", "--out", "/proc/llrr-test.csv"],
+             r"^error: /proc/llrr-test\.csv: cannot")
+
+
+def test_online_calibration_that_has_not_settled_is_refused(tmp_path):
+    rec = simulate(load_scenario("calibration").with_overrides(duration=15.0))
+    p = rec.save(tmp_path / "c15.csv")
+    _refused(["calibrate", str(p), "--method", "online"], r"c15\.csv: online calibration: chi\d comes within 10 % of "
+                                                          r"its final value only at t = .* not converged")
+
+
+@pytest.mark.slow
+def test_reproduce_replaces_an_earlier_run_whole(tmp_path):
+    out = tmp_path / "results"
+    (out / "tables").mkdir(parents=True)
+    (out / "results.json").write_text("{}")  # an earlier llrr run
+    (out / "tables" / "table5.csv").write_text("stale")
+    r = runner.invoke(app, ["reproduce", "--out", str(out), "--no-requirements"])
+    assert r.exit_code == 0, r.output
+    assert not (out / "tables" / "table5.csv").exists()  # not left beside the new results
+    assert json.loads((out / "results.json").read_text())["requirements"] == {}
+    assert (out / "report.html").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left

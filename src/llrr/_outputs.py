@@ -74,17 +74,30 @@ def transaction(*paths):
     """Yield temporary paths for ``paths``; rename all of them into place only if the block succeeds."""
     paths = [Path(p) for p in paths]
     tmps = []
+    current = None
     try:
         for p in paths:
+            current = p
             p.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=p.suffix, dir=p.parent)
             os.close(fd)
             tmps.append(Path(tmp))
-        yield tmps
+        current = None
+        try:
+            yield tmps
+        except OSError as exc:  # a write failed: name the user's file, not the temporary one
+            if exc.filename is not None and Path(exc.filename) in tmps:
+                user = paths[tmps.index(Path(exc.filename))]
+                raise OutputError(f"{user}: cannot write it ({exc.strerror})") from None
+            raise
         for p, t in zip(paths, tmps):
+            current = p
             os.chmod(t, new_file_mode(p))
-        for p, t in zip(paths, tmps):
             os.replace(t, p)
+    except OSError as exc:
+        if current is None:
+            raise
+        raise OutputError(f"{current}: cannot write it ({exc.strerror or exc})") from None
     finally:
         for t in tmps:
             if t.exists():

@@ -103,6 +103,9 @@ def simulate(
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] (anthropometric model)."),
     plant: Optional[Plant] = typer.Option(None, help="True plant: llrr's compiled one or MuJoCo (needs llrr[mujoco]); "
                                                      "default: the scenario's [plant] engine."),
+    allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's 1.44-1.85 m, "
+                                                        "85 kg range."),
+    max_memory_gb: float = typer.Option(4.0, help="Refuse a scenario that would need more memory [GiB]."),
 ):
     """Simulate one closed-loop session and save the recording."""
     from .simulation import Scenario, load_scenario
@@ -112,16 +115,22 @@ def simulate(
         check_output(out, inputs=[config], suffixes=(".csv", ".parquet"), kind="recording")
         sc = Scenario.from_toml(config) if config else load_scenario(exercise.value)
         sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass,
-                               plant=None if plant is None else {"engine": plant.value})
+                               plant=None if plant is None else {"engine": plant.value},
+                               allow_out_of_range=allow_out_of_range or None)
         with _progress() as prog:
             task = prog.add_task(f"simulating {sc.name}", total=1.0)
-            rec = run(sc, progress=lambda done, total: prog.update(task, completed=done / total))
+            rec = run(sc, progress=lambda done, total: prog.update(task, completed=done / total),
+                      max_memory_gb=max_memory_gb)
         rec.save(out)
     except _user_errors() as exc:
         _fail(exc)
-    err = abs(rec.q_true - rec.q_d).max(axis=0)
+    err_deg = np.degrees(rec.metadata["max_tracking_error_rad"])
+    if rec.metadata["tracking_lost"]:
+        console.print(f"warning: the robot lost the trajectory (max tracking error "
+                      f"{', '.join(f'{x:.1f}' for x in err_deg)} deg, hip/knee/ankle): the recording does not "
+                      "show the exercise; recorded as 'tracking_lost' in the sidecar", highlight=False)
     console.print(f"wrote {out} ({rec.n_samples} samples, {rec.time[-1] + rec.sample_period:.1f} s); "
-                  f"max tracking error {', '.join(f'{x * 57.29578:.2f}' for x in err)} deg")
+                  f"max tracking error {', '.join(f'{x:.2f}' for x in err_deg)} deg")
 
 
 @app.command()
@@ -271,6 +280,7 @@ def calibrate(
                                   "(batch); --no-friction keeps the nominal viscous friction."),
     max_relative_se: float = typer.Option(0.2, help="Refuse a fit whose parameter has a larger relative standard "
                                                     "error (batch)."),
+    allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's range."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
     angles: Angles = _ANGLES,
@@ -296,7 +306,7 @@ def calibrate(
             if method == CalibrationMethod.batch:
                 extra = {"max_relative_se": max_relative_se, "identify": None if friction else NO_FRICTION}
             res = calibrate_recording(recording, height=height, mass=mass, method=method.value,
-                                      max_condition=max_condition,
+                                      max_condition=max_condition, allow_out_of_range=allow_out_of_range,
                                       load_options=_load_options(angles, time_unit, resample, max_gap,
                                                                  torque_tolerance), **extra)
         if out:
@@ -339,13 +349,14 @@ def estimate(
     resample: bool = _RESAMPLE,
     max_gap: float = _MAX_GAP,
     torque_tolerance: float = _TORQUE_TOL,
+    allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's range."),
 ):
     """Estimate the interaction torque tau_int of a recording."""
     from .workflows import estimate_recording
 
     try:
         run = estimate_recording(recording, method=method.value, calibration=calibration, height=height, mass=mass,
-                                 out=out, plot=plot,
+                                 out=out, plot=plot, allow_out_of_range=allow_out_of_range,
                                  load_options=_load_options(angles, time_unit, resample, max_gap, torque_tolerance))
     except _user_errors() as exc:
         _fail(exc)

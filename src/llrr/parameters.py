@@ -189,12 +189,12 @@ class Parameters:
             if not lo <= height <= hi:
                 raise SubjectRangeError(
                     f"height = {height} m: the robot is built for {lo}-{hi} m "
-                    "(pass allow_out_of_range=True to override)"
+                    "(allow_out_of_range=True, or --allow-out-of-range on the command line, to override)"
                 )
             if mass > SUBJECT_MAX_MASS:
                 raise SubjectRangeError(
                     f"mass = {mass} kg: the robot is built for up to {SUBJECT_MAX_MASS} kg "
-                    "(pass allow_out_of_range=True to override)"
+                    "(allow_out_of_range=True, or --allow-out-of-range on the command line, to override)"
                 )
 
         def merged(name, override, table):

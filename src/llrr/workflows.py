@@ -27,20 +27,23 @@ ROBOT_NAME = "Nukawa"
 SUBJECT_TOLERANCE = {"height_m": 0.01, "mass_kg": 0.5}
 
 
-def nominal_parameters(recording: Recording, height=None, mass=None) -> tuple[Parameters, dict]:
+def nominal_parameters(recording: Recording, height=None, mass=None,
+                       allow_out_of_range: bool = False) -> tuple[Parameters, dict]:
     """The nominal model: the subject given on the command line, else the log's metadata."""
     meta = recording.metadata
     if height is not None or mass is not None:
         if height is None or mass is None:
             raise RecordingError("give both --height and --mass for the nominal model")
-        return Parameters.from_subject(height, mass), {"height_m": height, "mass_kg": mass}
+        return Parameters.from_subject(height, mass, allow_out_of_range=allow_out_of_range), \
+            {"height_m": height, "mass_kg": mass}
     if "nominal_parameters" in meta:
         subj = meta.get("subject", {})
         return Parameters.from_dict(meta["nominal_parameters"]), {"height_m": subj.get("height_m"),
                                                                    "mass_kg": subj.get("mass_kg")}
     subj = meta.get("subject") or {}
     if subj.get("height_m") and subj.get("mass_kg"):
-        return Parameters.from_subject(subj["height_m"], subj["mass_kg"]), dict(subj)
+        return Parameters.from_subject(subj["height_m"], subj["mass_kg"], allow_out_of_range=allow_out_of_range), \
+            dict(subj)
     raise RecordingError("no subject for the nominal model: pass --height and --mass, or add "
                          "{'subject': {'height_m': ..., 'mass_kg': ...}} to the recording's JSON sidecar")
 
@@ -57,7 +60,7 @@ NO_FRICTION = ("chi", "armature")
 
 def calibrate_recording(path_or_recording, *, height=None, mass=None, method="batch", identify=None,
                         max_relative_se=0.2, max_condition=1e3, min_duration=MIN_CALIBRATION_S, load_options=None,
-                        **calibrator_options) -> CalibrationResult:
+                        allow_out_of_range=False, **calibrator_options) -> CalibrationResult:
     """Identify the model from a calibration-phase log (subject relaxed, exciting trajectory).
 
     ``method="batch"`` (default): :class:`~llrr.estimators.batch_calibration.BatchCalibrator`, filtered least
@@ -73,7 +76,7 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
     if duration < min_duration:
         raise RecordingError(f"calibration log too short: {duration:.2f} s < {min_duration} s needed to excite "
                              "all nine parameters")
-    p, subject = nominal_parameters(rec, height, mass)
+    p, subject = nominal_parameters(rec, height, mass, allow_out_of_range)
     nominal = RobotModel.from_parameters(p)
     if method == "batch":
         cal = BatchCalibrator(nominal, rec.sample_period, identify=identify or DEFAULT_IDENTIFY,
@@ -119,7 +122,27 @@ def check_online_calibration(res: CalibrationResult, nominal: RobotModel, q=None
     except (ModelError, CalibrationFileError) as exc:
         raise CalibrationError(f"{exc}; the paper's online estimator does not model Coulomb friction or "
                                "saturation: use the batch calibration (--method batch)") from None
+    from .estimators.estimators import convergence_times
+
+    t = res.time_history
+    if t.size > 1:
+        # when each parameter came within SETTLED_TOLERANCE of where it ended, for good
+        settled = convergence_times(t, res.chi_history, res.chi_hat, SETTLED_TOLERANCE)
+        settled[~np.isfinite(settled)] = t[-1]
+        last = float(settled.max())
+        if last > t[-1] - LAST_SETTLED_S:
+            i = int(np.argmax(settled))
+            raise CalibrationError(
+                f"online calibration: chi{i + 1} comes within {100 * SETTLED_TOLERANCE:g} % of its final value only "
+                f"at t = {last:.2f} s, in the last {LAST_SETTLED_S:g} s of the log (ends at {t[-1]:.2f} s): not "
+                "converged; record a longer calibration or use --method batch")
     return model
+
+
+#: an online calibration is converged when every parameter stays within SETTLED_TOLERANCE of its final value
+#: for the last LAST_SETTLED_S of the log (the paper's estimator, alpha = 1, wanders by ~5 % at 40 dB)
+SETTLED_TOLERANCE = 0.10
+LAST_SETTLED_S = 3.0
 
 
 def calibrate_simulated(seed=None, height=None, mass=None) -> CalibrationResult:
@@ -160,7 +183,7 @@ class EstimationRun:
 
 
 def estimate_recording(path_or_recording, *, method="INDO", calibration=None, height=None, mass=None,
-                       out=None, plot=None, load_options=None):
+                       out=None, plot=None, load_options=None, allow_out_of_range=False):
     """Estimate tau_int for a log; returns an :class:`EstimationRun`.
 
     ``out`` (CSV/Parquet) receives ``time, tau_int_hat1..3, valid``, written
@@ -174,7 +197,7 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
                      suffixes=(".csv", ".parquet"), kind="estimates file")
     if plot is not None:
         check_output(plot, inputs=[src], suffixes=(".png", ".pdf", ".svg"), kind="plot")
-    p, subject = nominal_parameters(rec, height, mass)
+    p, subject = nominal_parameters(rec, height, mass, allow_out_of_range)
     model = RobotModel.from_parameters(p)
     warnings = []
     m = method.upper()

@@ -121,10 +121,19 @@ def _check_dt(recording, dt):
 WARMUP_S = 0.05
 
 
-def valid_samples(recording, tau_hat) -> np.ndarray:
-    """Which estimates may be shown: finite, measured (not interpolated), and after the warm-up."""
+#: an interaction torque beyond this multiple of the actuator limits is not physical: the robot could not
+#: have held the patient (it would be back-driven); such an estimate is invalid
+PHYSICAL_BOUND = 1.5
+
+
+def valid_samples(recording, tau_hat, saturation=None) -> np.ndarray:
+    """Which estimates may be shown: finite, within the physical bound, measured (not interpolated), after
+    the warm-up."""
     t = np.asarray(recording.time, dtype=float)
     ok = np.all(np.isfinite(tau_hat), axis=1) & (t >= t[0] + WARMUP_S)
+    if saturation is not None:
+        with np.errstate(invalid="ignore"):
+            ok &= np.all(np.abs(tau_hat) <= PHYSICAL_BOUND * np.asarray(saturation), axis=1)
     interp = getattr(recording, "interpolated", None)
     if interp is not None:
         ok &= ~np.asarray(interp, dtype=bool)
@@ -182,8 +191,8 @@ class InverseDynamicsEstimator:
         n = q.shape[0]
         ddq = np.empty((n, 3))
         id_batch(self.chi, self._jp, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
-        return EstimateResult(self.method, np.asarray(recording.time), out, valid_samples(recording, out),
-                              self.chi.copy(), {"ddq": ddq})
+        return EstimateResult(self.method, np.asarray(recording.time), out,
+                              valid_samples(recording, out, self.model.saturation), self.chi.copy(), {"ddq": ddq})
 
 
 class DisturbanceObserver:
@@ -231,8 +240,9 @@ class DisturbanceObserver:
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
         ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(NDO_SIZE), self.sample_period, out)
-        return EstimateResult(self.method, np.asarray(recording.time), out, valid_samples(recording, out),
-                              self.chi.copy(), {"Y": self.Y.copy()})
+        return EstimateResult(self.method, np.asarray(recording.time), out,
+                              valid_samples(recording, out, self.model.saturation), self.chi.copy(),
+                              {"Y": self.Y.copy()})
 
 
 class OnlineCalibrator:

@@ -180,9 +180,11 @@ class Scenario(_Model):
         return cls.from_dict(data, source=str(path))
 
     def with_overrides(self, *, seed=None, snr_db=..., uncertainty=None, height=None, mass=None, duration=None,
-                       plant=None) -> "Scenario":
+                       plant=None, allow_out_of_range=None) -> "Scenario":
         """Copy with command-line overrides applied (validated again); ``plant`` is a dict of [plant] fields."""
         d = self.model_dump()
+        if allow_out_of_range is not None:
+            d["subject"]["allow_out_of_range"] = bool(allow_out_of_range)
         if plant:
             d["plant"] = {**d["plant"], **plant}
         if seed is not None:

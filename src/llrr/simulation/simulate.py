@@ -20,7 +20,7 @@ from .._version import __version__
 from ..dynamics import base_parameters
 from .closed_loop import CONTROL_CTC, CONTROL_NONE, STATE_SIZE, closed_loop_kernel
 from .recording import Recording
-from .scenario import BuiltScenario, Scenario
+from .scenario import BuiltScenario, Scenario, ScenarioError
 
 __all__ = ["simulate", "noise_sigma", "measured_snr_db"]
 
@@ -97,8 +97,21 @@ def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_
     return out
 
 
+#: (N, 3) float64 arrays alive at once in a simulation with noise (two passes, noise, the recording)
+_ARRAYS_PER_SAMPLE = 30
+#: default refusal limit of a simulation's memory [GiB] (the machines llrr runs on have 8-32 GiB)
+MAX_MEMORY_GB = 4.0
+#: a simulation whose tracking error exceeds this is reported as having lost the trajectory [rad]
+TRACKING_LIMIT_RAD = float(np.radians(20.0))
+
+
+def memory_needed(n_samples: int) -> int:
+    """Bytes a simulation of ``n_samples`` needs at its peak (estimate)."""
+    return int(n_samples) * 3 * 8 * _ARRAYS_PER_SAMPLE
+
+
 def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int], None] | None = None,
-             check_rom: bool | None = None) -> Recording:
+             check_rom: bool | None = None, max_memory_gb: float = MAX_MEMORY_GB) -> Recording:
     """Simulate ``scenario``; the same seed gives the same numbers.
 
     Parameters
@@ -113,6 +126,11 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     b = scenario.build() if isinstance(scenario, Scenario) else scenario
     sc = b.scenario
     n = b.n_samples
+    need = memory_needed(n)
+    if not need <= max_memory_gb * 2**30:
+        raise ScenarioError(
+            f"scenario {sc.name!r}: {n} samples ({n * b.dt:.6g} s at {b.dt:g} s) need about {need / 2**30:.1f} GiB, "
+            f"more than the limit of {max_memory_gb:g} GiB (--max-memory-gb); shorten duration_s or raise the limit")
     t = np.arange(n) * b.dt
     if check_rom is None:
         check_rom = sc.rom.enforce
@@ -146,7 +164,10 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         sig_tau = noise_sigma(out.tau_a, snr)
         tau_meas += sig_tau * noise_tau
 
+    err = np.abs(out.q_true - out.qd).max(axis=0)
     meta = {
+        "max_tracking_error_rad": err.tolist(),
+        "tracking_lost": bool(err.max() > TRACKING_LIMIT_RAD),
         "llrr_version": __version__,
         "source": "simulation",
         "scenario": sc.model_dump(mode="json"),
