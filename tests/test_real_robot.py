@@ -146,3 +146,30 @@ def test_friction_and_armature_plant_calibrated_model_bias_and_indo_error(engine
     assert bias[:2].max() <= 0.3, bias
     ratio = mae / mae0
     assert ratio[:2].max() <= 1.3, (mae, mae0)
+
+
+def test_step_and_run_agree_exactly_with_the_friction_stages(friction_logs):
+    """The Coulomb-sign filter and the stiction hold live in the kernel state: streaming == batch, bit for bit."""
+    _, _, _, cal_rec = friction_logs
+    rec = cal_rec.slice(0, 5000)
+    model = llrr.RobotModel.from_parameters(llrr.Parameters.table2(), coulomb=FRICTION_2PCT)
+    for m in ("NDO", "ID"):
+        batch = make_estimator(m, model).run(rec)
+        e = make_estimator(m, model)
+        stream = np.array([e.step(rec.q[k], rec.dq[k], rec.tau_a[k]).copy() for k in range(rec.n_samples)])
+        np.testing.assert_array_equal(stream, batch.tau_int_hat)
+        o = OnlineEstimator(model, method=m)
+        online = np.array([o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])[0].copy()
+                           for k in range(rec.n_samples)])
+        np.testing.assert_array_equal(online, batch.tau_int_hat)
+
+
+def test_batch_and_streaming_mark_the_same_warm_up_invalid(friction_logs):
+    _, _, _, cal_rec = friction_logs
+    rec = cal_rec.slice(0, 400)
+    model = llrr.RobotModel.from_parameters(llrr.Parameters.table2())
+    batch = make_estimator("NDO", model).run(rec)
+    o = OnlineEstimator(model, method="NDO")
+    valid = np.array([o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])[1] for k in range(rec.n_samples)])
+    np.testing.assert_array_equal(valid, batch.valid)
+    assert not valid[:50].any() and valid[50:].all()
