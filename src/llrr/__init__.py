@@ -5,6 +5,7 @@ SI units and radians everywhere inside; joint order hip, knee, ankle; arrays
 of samples are ``(N, 3)``.  See docs/conventions.md.
 """
 
+from . import _numba_cache  # noqa: F401  (first: keys numba's cache by llrr's sources)
 from ._version import __version__
 from .parameters import Parameters, ParameterError, SubjectRangeError
 from .dynamics import (
