@@ -26,5 +26,5 @@ def read_structured(path, parse, decode_error: type[Exception], error: type[Exce
         raise error(f"{path}: no such {kind} file") from None
     try:
         return parse(text)
-    except decode_error as exc:
+    except (decode_error, ValueError) as exc:  # ValueError: e.g. an integer literal too long to convert
         raise error(f"{path}: not valid {fmt} ({exc})") from None

@@ -126,8 +126,11 @@ def check_output_folder(out, *, force: bool = False) -> Path:
 def output_folder(out, *, force: bool = False):
     """Yield a fresh temporary folder beside ``out``; on success it replaces ``out`` whole."""
     out = check_output_folder(out, force=force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
     old = None
     try:
         mask = os.umask(0o022)

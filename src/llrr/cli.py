@@ -297,11 +297,11 @@ def calibrate(
     try:
         if not np.isfinite(max_condition) or not np.isfinite(max_relative_se):
             raise ValueError("--max-condition and --max-relative-se must be finite numbers")
+        if out:
+            check_output(out, inputs=[recording], suffixes=(".json",), kind="calibration file")
         if recording is None:
             res = calibrate_simulated(seed=seed, height=height, mass=mass)
         else:
-            if out:
-                check_output(out, inputs=[recording], suffixes=(".json",), kind="calibration file")
             extra = {}
             if method == CalibrationMethod.batch:
                 extra = {"max_relative_se": max_relative_se, "identify": None if friction else NO_FRICTION}

@@ -15,8 +15,11 @@ import json
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from typing import Any, Literal
 
+from pydantic import BaseModel, ConfigDict, StrictStr, ValidationError, field_validator
+
+from .parameters import ParameterError, Parameters
 from .simulation.recording import Recording
 
 __all__ = ["RecordingError", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "TIME_UNITS",
@@ -42,15 +45,79 @@ SLOW_LOG_S = 0.1
 _JOINT = ("hip", "knee", "ankle")
 
 
+def _finite_number(v) -> float | None:
+    """``v`` as a float if it is a finite JSON number (not a bool, not a string, not beyond float range)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        x = float(v)
+    except OverflowError:
+        return None
+    return x if np.isfinite(x) else None
+
+
+def _check_number(v, *, positive=False, integer=False):
+    x = _finite_number(v)
+    if x is None or (positive and not x > 0) or (integer and not (isinstance(v, int) and v >= 0)):
+        raise ValueError("must be " + ("a whole number >= 0" if integer else
+                                       "a finite number > 0" if positive else "a finite number"))
+    return v
+
+
+def _check_vector(v, n):
+    if not isinstance(v, list) or len(v) != n:
+        raise ValueError(f"must be a list of {n} finite numbers")
+    for x in v:
+        _check_number(x)
+    return v
+
+
+class _Subject(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    height_m: Any = None
+    mass_kg: Any = None
+
+    @field_validator("height_m", "mass_kg")
+    @classmethod
+    def _pos(cls, v):
+        return None if v is None else _check_number(v, positive=True)
+
+
 class _Sidecar(BaseModel):
-    """The fields of a sidecar llrr reads (others are kept as they are)."""
+    """The fields of a sidecar llrr reads, with their types (others are kept as they are)."""
 
     model_config = ConfigDict(extra="allow")
 
-    subject: dict | None = None
-    robot: str | None = None
-    sample_period_s: float | None = Field(None, gt=0.0, le=1.0)
-    time_unit: str | None = None
+    subject: _Subject | None = None
+    robot: StrictStr | None = None
+    sample_period_s: Any = None
+    time_unit: Literal["s", "ms", "us"] | None = None
+    seed: Any = None
+    chi_true: Any = None
+    chi_nominal: Any = None
+    nominal_parameters: dict | None = None
+    true_parameters: dict | None = None
+
+    @field_validator("sample_period_s")
+    @classmethod
+    def _period(cls, v):
+        if v is None:
+            return v
+        _check_number(v, positive=True)
+        if not float(v) <= 1.0:
+            raise ValueError("must be a number of seconds in (0, 1]")
+        return v
+
+    @field_validator("seed")
+    @classmethod
+    def _seed(cls, v):
+        return None if v is None else _check_number(v, integer=True)
+
+    @field_validator("chi_true", "chi_nominal")
+    @classmethod
+    def _chi(cls, v):
+        return None if v is None else _check_vector(v, 9)
 
 
 class RecordingError(ValueError):
@@ -79,7 +146,7 @@ def _metadata(path: Path) -> dict:
     if side.exists():
         try:
             meta = json.loads(side.read_text())
-        except json.JSONDecodeError as exc:
+        except ValueError as exc:  # JSONDecodeError, or an integer literal too long to convert
             raise RecordingError(f"{side}: metadata sidecar is not valid JSON ({exc})") from None
         if not isinstance(meta, dict):
             raise RecordingError(f"{side}: metadata sidecar must be a JSON object "
@@ -89,14 +156,17 @@ def _metadata(path: Path) -> dict:
         except ValidationError as exc:
             e = exc.errors()[0]
             loc = ".".join(str(x) for x in e["loc"])
-            raise RecordingError(f"{side}: metadata field '{loc}' = {e.get('input')!r}: {e['msg']}") from None
-        subj = meta.get("subject")
-        if subj is not None:
-            for k in ("height_m", "mass_kg"):
-                v = subj.get(k)
-                if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                          and np.isfinite(v) and v > 0):
-                    raise RecordingError(f"{side}: metadata field 'subject.{k}' = {v!r}: must be a number > 0")
+            shown = repr(e.get("input"))
+            shown = shown if len(shown) <= 60 else shown[:57] + "..."
+            msg = e["msg"].removeprefix("Value error, ")
+            raise RecordingError(f"{side}: metadata field '{loc}' = {shown}: {msg}") from None
+        for k in ("nominal_parameters", "true_parameters"):
+            if meta.get(k) is not None:
+                try:
+                    Parameters.from_dict(meta[k])
+                except (ParameterError, TypeError, OverflowError) as exc:
+                    raise RecordingError(f"{side}: metadata field '{k}': {exc}") from None
+        meta["sidecar_file"] = str(side)
     if path.suffix.lower() == ".parquet":
         try:
             import pyarrow.parquet as pq

@@ -91,7 +91,10 @@ class ModelError(ParameterError):
 
 
 def _vec3(name, v, *, nonneg=True):
-    a = np.array(v, dtype=float).reshape(-1) if np.ndim(v) else np.full(3, float(v))
+    try:
+        a = np.array(v, dtype=float).reshape(-1) if np.ndim(v) else np.full(3, float(v))
+    except (TypeError, ValueError, OverflowError):
+        raise ModelError(f"{name}: expected 3 numbers (hip, knee, ankle), got {v!r}"[:200]) from None
     if a.shape != (3,):
         raise ModelError(f"{name}: expected 3 numbers (hip, knee, ankle), got {v!r}")
     for i, x in enumerate(a):
@@ -265,6 +268,8 @@ class RobotModel:
         s(self, "offset", _vec3("offset", self.offset, nonneg=False))
         s(self, "armature", _vec3("armature", self.armature))
         s(self, "saturation", _vec3("saturation", self.saturation))
+        if not np.all(self.saturation > 0):
+            raise ModelError(f"saturation = {self.saturation.tolist()}: actuator limits must be > 0 [N m]")
         vs = self.coulomb_velocity
         if not (isinstance(vs, (int, float, np.floating)) and np.isfinite(vs) and vs > 0):
             raise ModelError(f"coulomb_velocity = {vs!r}: must be a number > 0 [rad/s]")

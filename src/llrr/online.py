@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .estimators.estimators import PAPER_X, WARMUP_S, _model, _period, calibrated_model, observer_gain
+from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, observer_gain
 from .estimators.kernels import ACC_SIZE, NDO_SIZE, RAW, id_step, ndo_step
 from .estimators.results import CalibrationResult
 
@@ -32,7 +32,8 @@ _ST = 6
 
 
 @njit(cache=True, nogil=True)
-def _online_step(kind, chi, jp, Y, dt, gap, warmup, st, t, q, tau_a, dq, has_dq, acc, z, M, h, r, w, ddq, dqb, out):
+def _online_step(kind, chi, jp, Y, dt, gap, warmup, bound, st, t, q, tau_a, dq, has_dq, acc, z, M, h, r, w, ddq, dqb,
+                 out):
     """One validated sample; returns 0 (rejected), 1 (accepted, warming up) or 2 (valid estimate)."""
     ok = np.isfinite(t)
     for j in range(3):
@@ -72,8 +73,8 @@ def _online_step(kind, chi, jp, Y, dt, gap, warmup, st, t, q, tau_a, dq, has_dq,
     if t < st[5]:
         return 1
     for j in range(3):
-        if not np.isfinite(out[j]):
-            return 1  # a non-finite estimate is never valid
+        if not (abs(out[j]) <= bound[j]):
+            return 1  # a non-finite estimate, or one beyond the physical bound, is never valid
     return 2
 
 
@@ -97,6 +98,7 @@ class OnlineEstimator:
                  Y=1.0 / PAPER_X, gap_factor: float = 3.0, warmup_s: float = WARMUP_S):
         self.model = _model(model)
         self.chi, self._jp = self.model.kernel_arrays()
+        self._bound = PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float)
         m = method.upper()
         if m not in ("ID", "NDO", "IID", "INDO"):
             raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")
@@ -138,7 +140,7 @@ class OnlineEstimator:
         """Process one sample; returns ``(estimate, valid)`` (the array is reused)."""
         has = dq is not None
         code = _online_step(self._kind, self.chi, self._jp, self.Y, self.sample_period, self.gap_factor,
-                          self.warmup_s, self._st, float(t), q, tau_a, dq if has else self._nodq, has, self._acc,
+                          self.warmup_s, self._bound, self._st, float(t), q, tau_a, dq if has else self._nodq, has, self._acc,
                           self.z, self._M, self._h, self._r, self._w, self._ddq, self._dqb, self.estimate)
         if code == 0:
             self.n_rejected += 1

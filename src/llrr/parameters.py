@@ -59,7 +59,7 @@ def _vector(name: str, value, *, positive: bool = True, allow_zero: bool = False
     """Validate and freeze a length-3 parameter vector."""
     try:
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ParameterError(f"{name}: expected 3 numbers (hip, knee, ankle), got {value!r}") from exc
     if arr.shape != (3,):
         raise ParameterError(
@@ -121,7 +121,11 @@ class Parameters:
         set_(self, "viscous_friction", _vector("viscous_friction", self.viscous_friction, allow_zero=True))
         set_(self, "saturation", _vector("saturation", self.saturation))
         g = self.gravity
-        if not isinstance(g, (int, float, np.floating)) or not np.isfinite(g) or g < 0:
+        try:
+            gf = float(g) if isinstance(g, (int, float, np.floating)) and not isinstance(g, bool) else float("nan")
+        except OverflowError:
+            gf = float("nan")
+        if not np.isfinite(gf) or gf < 0:
             raise ParameterError(f"gravity = {g!r}: must be a finite number >= 0 [m/s^2]")
         set_(self, "gravity", float(g))
 
@@ -182,7 +186,12 @@ class Parameters:
             Accept a subject outside the robot's design range.
         """
         for name, v in (("height", height), ("mass", mass)):
-            if not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v <= 0:
+            try:
+                ok = isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and np.isfinite(float(v)) \
+                    and v > 0
+            except OverflowError:
+                ok = False
+            if not ok:
                 raise ParameterError(f"{name} = {v!r}: must be a finite number > 0")
         lo, hi = SUBJECT_HEIGHT_RANGE
         if not allow_out_of_range:
@@ -279,9 +288,14 @@ class Parameters:
     def from_dict(cls, d: dict) -> "Parameters":
         """Inverse of :meth:`to_dict`; unknown keys are an error."""
         known = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(d, dict):
+            raise ParameterError(f"expected an object with the fields {sorted(known)}, got {type(d).__name__}")
         extra = set(d) - known
         if extra:
             raise ParameterError(f"unknown parameter field(s) {sorted(extra)}; known: {sorted(known)}")
+        missing = {"lengths", "masses", "com", "inertia", "viscous_friction"} - set(d)
+        if missing:
+            raise ParameterError(f"missing parameter field(s) {sorted(missing)}")
         return cls(**d)
 
     def __eq__(self, other) -> bool:

@@ -14,7 +14,7 @@ from ._version import __version__
 from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrator, make_estimator
 from .io import RecordingError, load_recording
 from .model import RobotModel
-from .parameters import Parameters
+from .parameters import ParameterError, Parameters
 from ._outputs import check_output, transaction
 from .simulation.recording import Recording
 
@@ -29,22 +29,26 @@ SUBJECT_TOLERANCE = {"height_m": 0.01, "mass_kg": 0.5}
 
 def nominal_parameters(recording: Recording, height=None, mass=None,
                        allow_out_of_range: bool = False) -> tuple[Parameters, dict]:
-    """The nominal model: the subject given on the command line, else the log's metadata."""
+    """The nominal model: the subject given on the command line, else the log's metadata (sidecar)."""
     meta = recording.metadata
     if height is not None or mass is not None:
         if height is None or mass is None:
             raise RecordingError("give both --height and --mass for the nominal model")
         return Parameters.from_subject(height, mass, allow_out_of_range=allow_out_of_range), \
             {"height_m": height, "mass_kg": mass}
-    if "nominal_parameters" in meta:
-        subj = meta.get("subject", {})
-        return Parameters.from_dict(meta["nominal_parameters"]), {"height_m": subj.get("height_m"),
-                                                                   "mass_kg": subj.get("mass_kg")}
+    where = meta.get("sidecar_file") or (f"{meta['source_file']}.json" if meta.get("source_file") else "recording")
     subj = meta.get("subject") or {}
-    if subj.get("height_m") and subj.get("mass_kg"):
-        return Parameters.from_subject(subj["height_m"], subj["mass_kg"], allow_out_of_range=allow_out_of_range), \
-            dict(subj)
-    raise RecordingError("no subject for the nominal model: pass --height and --mass, or add "
+    try:
+        if meta.get("nominal_parameters") is not None:
+            return Parameters.from_dict(meta["nominal_parameters"]), {"height_m": subj.get("height_m"),
+                                                                       "mass_kg": subj.get("mass_kg")}
+        if subj.get("height_m") and subj.get("mass_kg"):
+            return Parameters.from_subject(subj["height_m"], subj["mass_kg"],
+                                           allow_out_of_range=allow_out_of_range), dict(subj)
+    except (ParameterError, TypeError, OverflowError) as exc:
+        field_ = "nominal_parameters" if meta.get("nominal_parameters") is not None else "subject"
+        raise RecordingError(f"{where}: metadata field '{field_}': {exc}") from None
+    raise RecordingError(f"{where}: no subject for the nominal model: pass --height and --mass, or add "
                          "{'subject': {'height_m': ..., 'mass_kg': ...}} to the recording's JSON sidecar")
 
 
@@ -206,7 +210,13 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
         res = make_estimator(m[1:], model, rec.sample_period).run(rec)
     elif m in ("IID", "INDO"):
         cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
-        check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
+        try:
+            check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
+        except CalibrationFileError as exc:
+            if isinstance(calibration, CalibrationResult):
+                raise
+            raise CalibrationFileError(f"{calibration}: {exc} ({rec.metadata.get('source_file', 'the recording')})") \
+                from None
         res = make_estimator(m, model, rec.sample_period).run(rec, calibration=cal)
     else:
         if calibration is not None:

@@ -321,7 +321,13 @@ class CalibrationResult:
                 else RobotModel(chi=res.chi_hat, viscous=np.zeros(3))
         except ModelError as exc:
             raise CalibrationFileError(f"calibration file: {exc}") from None
-        check_model_physics(model, what="calibration file")
+        nominal = None
+        if res.metadata.get("nominal_parameters"):
+            try:
+                nominal = Parameters.from_dict(res.metadata["nominal_parameters"])
+            except (ParameterError, TypeError, OverflowError) as exc:
+                raise CalibrationFileError(f"calibration file: metadata.nominal_parameters: {exc}") from None
+        check_model_physics(model, what="calibration file", nominal=nominal)
         return res
 
     @classmethod
@@ -342,18 +348,41 @@ class CalibrationResult:
 _INERTIAL_CHI = {0: "J1 + J2 + J3 + ...", 2: "m3 l2^2 + J2 + J3", 5: "J3, the foot's inertia about the ankle"}
 
 
-def check_model_physics(model: RobotModel, q_grid=None, what: str = "model") -> float:
+#: a calibrated parameter further than this factor from the nominal (anthropometric) model is not the
+#: subject the calibration claims to be; the BSIP tables are off by tens of %, not by this
+PLAUSIBLE_FACTOR = 5.0
+
+
+def check_model_physics(model: RobotModel, q_grid=None, what: str = "model", nominal=None) -> float:
     """Refuse a physically impossible model (:class:`CalibrationFileError`); returns min eig M on the grid.
 
     chi1, chi3 and chi6 are inertias about joints and must be > 0; M(q) (with armature) must be
     positive definite on ``q_grid`` (default :data:`ROM_GRID`).  Friction and armature >= 0 and
-    finiteness are enforced by :class:`RobotModel` itself.
+    finiteness are enforced by :class:`RobotModel` itself.  With ``nominal`` (a :class:`Parameters`
+    or :class:`RobotModel`), every chi must be within :data:`PLAUSIBLE_FACTOR` of it (gravity terms and
+    inertias alike), and the actuator limits must be the nominal ones.
     """
     for i, meaning in _INERTIAL_CHI.items():
         if not model.chi[i] > 0:
             raise CalibrationFileError(f"{what}: chi{i + 1} = {model.chi[i]:.6g} is not physical: it is an inertia "
                                        f"({meaning}) and must be > 0")
-    lam, q = model.min_mass_eigenvalue(ROM_GRID if q_grid is None else q_grid)
+    if nominal is not None:
+        ref = RobotModel.from_parameters(nominal) if isinstance(nominal, Parameters) else nominal
+        with np.errstate(all="ignore"):
+            ratio = np.abs(model.chi) / np.maximum(np.abs(ref.chi), 1e-12)
+        for i in range(9):
+            if not 1.0 / PLAUSIBLE_FACTOR <= ratio[i] <= PLAUSIBLE_FACTOR and abs(ref.chi[i]) > 1e-9:
+                raise CalibrationFileError(
+                    f"{what}: chi{i + 1} = {model.chi[i]:.6g} is {ratio[i]:.3g} times the nominal {ref.chi[i]:.6g} "
+                    f"of the subject it is for (plausible: within {PLAUSIBLE_FACTOR:g}x): not this robot and subject")
+        if not np.allclose(model.saturation, ref.saturation, rtol=1e-6):
+            raise CalibrationFileError(f"{what}: actuator limits {model.saturation.tolist()} N m are not the "
+                                       f"robot's {ref.saturation.tolist()} N m")
+    try:
+        with np.errstate(all="ignore"):
+            lam, q = model.min_mass_eigenvalue(ROM_GRID if q_grid is None else q_grid)
+    except np.linalg.LinAlgError:
+        lam, q = float("nan"), np.full(3, np.nan)
     if not lam > 0:
         raise CalibrationFileError(
             f"{what}: the mass matrix M(q) is not positive definite on the range of motion (min eigenvalue "
@@ -374,22 +403,36 @@ from pydantic import (  # noqa: E402
 _Num = Union[StrictInt, StrictFloat]
 
 
+def _as_float(x) -> float:
+    try:
+        return float(x)
+    except OverflowError:  # an integer literal beyond float range
+        return float("inf")
+
+
+def _short_repr(x) -> str:
+    r = repr(x)
+    return r if len(r) <= 40 else r[:37] + "..."
+
+
 def _finite(x):
-    if not np.isfinite(x):
-        raise ValueError(f"must be a finite number, got {x!r}")
+    if not np.isfinite(_as_float(x)):
+        raise ValueError(f"must be a finite number, got {_short_repr(x)}")
     return float(x)
 
 
 def _positive(x):
-    if not (np.isfinite(x) and x > 0):
-        raise ValueError(f"must be a finite number > 0, got {x!r}")
-    return float(x)
+    v = _as_float(x)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"must be a finite number > 0, got {_short_repr(x)}")
+    return v
 
 
 def _nonneg(x):
-    if not (np.isfinite(x) and x >= 0):
-        raise ValueError(f"must be a finite number >= 0, got {x!r}")
-    return float(x)
+    v = _as_float(x)
+    if not (np.isfinite(v) and v >= 0):
+        raise ValueError(f"must be a finite number >= 0, got {_short_repr(x)}")
+    return v
 
 
 _Finite = Annotated[_Num, AfterValidator(_finite)]
@@ -437,8 +480,8 @@ def _model_values(d: dict) -> dict:
         for x in items:
             if isinstance(x, bool) or not isinstance(x, (int, float)):
                 raise ValueError(f"field {k!r}: expected numbers, got {v!r}")
-            if not np.isfinite(x):
-                raise ValueError(f"field {k!r}: must be finite, got {v!r}")
+            if not np.isfinite(_as_float(x)):
+                raise ValueError(f"field {k!r}: must be finite, got {_short_repr(v)}")
     return d
 
 
