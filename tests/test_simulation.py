@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
+from scipy.integrate import cumulative_simpson, solve_ivp
 
 import llrr
+import symbolic_model
 from llrr.simulation import (
     Scenario, ScenarioError, TorqueProfile, TrajectoryError, load_scenario, measured_snr_db, simulate, squat,
 )
@@ -46,20 +48,46 @@ def test_torque_sensor_noise_channel():
     np.testing.assert_allclose(measured_snr_db(r.tau_a_true, r.tau_a), 30.0, atol=0.5)
 
 
+def _paper_plant(r):
+    """The true parameters of a recording whose plant is the paper's: M ddq + C + G + F_v dq (no Coulomb, armature, lag)."""
+    plant = r.metadata["scenario"]["plant"]
+    assert plant["engine"] == "compiled"
+    assert plant["coulomb_nm"] == [0.0, 0.0, 0.0] and plant["armature"] == [0.0, 0.0, 0.0]
+    assert plant["actuator_lag_s"] == [0.0, 0.0, 0.0]
+    return llrr.Parameters.from_dict(r.metadata["true_parameters"])
+
+
 def test_plant_obeys_the_independent_model(press_run):
-    """Finite differences of the recorded true states satisfy tau_a + tau_int - Fv dq = M ddq + C + G."""
+    """The recorded true states satisfy tau_a + tau_int - F_v dq = M ddq + C + G with M, C, G from the
+    independent symbolic Euler-Lagrange derivation (tests/symbolic_model.py), not from llrr.dynamics."""
     r = press_run
-    p = llrr.Parameters.table2()
-    chi = llrr.base_parameters(p)
+    p = _paper_plant(r)
+    fv = np.asarray(p.viscous_friction)
     dt = r.sample_period
+    tau = r.tau_a_true + r.tau_int  # both held over [t_k, t_k + Ts)
+    # 1) every sample: finite differences; tau is held over each step, so the midpoint rule is O(dt^2)
     ddq_fd = (r.dq_true[1:] - r.dq_true[:-1]) / dt  # mean acceleration over each step
     qm = 0.5 * (r.q_true[1:] + r.q_true[:-1])
     dqm = 0.5 * (r.dq_true[1:] + r.dq_true[:-1])
-    lhs = r.tau_a_true[:-1] + r.tau_int[:-1] - p.viscous_friction * dqm
-    rhs = np.einsum("nij,nj->ni", llrr.inertia_matrix(chi, qm), ddq_fd) + llrr.coriolis(chi, qm, dqm) + llrr.gravity(chi, qm)
-    # tau_a and tau_int are held over each sample, so the midpoint rule is O(dt^2)
-    resid = np.abs(lhs - rhs)
-    assert resid.max() < 0.05  # N m, against actuator torques of ~100-300 N m
+    M, C, G = symbolic_model.evaluate(p, qm, dqm)
+    resid = np.abs(tau[:-1] - fv * dqm - (np.einsum("nij,nj->ni", M, ddq_fd) + C + G))
+    # 0.005-0.014 N m, against actuator torques of ~30-300 N m (a 1 % BSIP error gives 0.4-3.9 N m)
+    assert resid.max() < 0.05
+    # 2) 100 random samples: one sample of the recorded held torque through the symbolic forward dynamics,
+    # integrated with scipy from the recorded state, lands on the next recorded state (RK4 local error only)
+    ks = np.random.default_rng(0).choice(r.n_samples - 1, 100, replace=False)
+    err = np.empty((ks.size, 6))
+    for i, k in enumerate(ks):
+        def f(t, x, tk=tau[k]):
+            return np.concatenate([x[3:], symbolic_model.forward_dynamics(p, x[:3], x[3:], tk, fv)])
+
+        sol = solve_ivp(f, (0.0, dt), np.concatenate([r.q_true[k], r.dq_true[k]]), method="DOP853",
+                        rtol=1e-12, atol=1e-14)
+        assert sol.success
+        err[i] = np.abs(sol.y[:, -1] - np.concatenate([r.q_true[k + 1], r.dq_true[k + 1]]))
+    # observed 5e-10 rad and 1e-7 rad/s; a 1 % model error moves dq by ~1e-3 rad/s in one sample
+    assert err[:, :3].max() < 1e-8
+    assert err[:, 3:].max() < 1e-6
 
 
 def test_integration_error_is_negligible():
@@ -72,17 +100,41 @@ def test_integration_error_is_negligible():
     assert np.abs(coarse.tau_a - fine.tau_a).max() < 1e-3
 
 
-def test_frictionless_unforced_run_conserves_energy():
-    sc = Scenario.from_dict({
+def _unforced(viscous, substeps=4, duration=3.0):
+    return Scenario.from_dict({
         "name": "pendulum", "trajectory": {"kind": "sum_of_sines", "offset_deg": [10, -20, 80], "amplitude_deg": [[0], [0], [0]], "frequency": [[0], [0], [0]]},
-        "duration_s": 3.0, "controller": {"kind": "none"}, "sensors": {"snr_db": None},
-        "plant": {"viscous_friction": [0, 0, 0], "substeps": 4}, "rom": {"enforce": False},
+        "duration_s": duration, "controller": {"kind": "none"}, "sensors": {"snr_db": None},
+        "plant": {"viscous_friction": viscous, "substeps": substeps}, "rom": {"enforce": False},
     })
-    r = simulate(sc)
+
+
+def test_frictionless_unforced_run_conserves_energy():
+    r = simulate(_unforced([0, 0, 0]))
     chi = llrr.base_parameters(llrr.Parameters.table2())
     E = llrr.kinetic_energy(chi, r.q_true, r.dq_true) + llrr.potential_energy(chi, r.q_true)
+    np.testing.assert_array_equal(r.tau_a_true, 0.0)  # unactuated
     assert np.ptp(r.q_true[:, 0]) > 0.5  # it falls and swings
     assert np.abs(E - E[0]).max() < 1e-6 * np.abs(E).max()
+
+
+@pytest.mark.parametrize("viscous", [[3.0, 2.0, 0.5], [100.0, 100.0, 60.0]], ids=["light", "table2"])
+def test_unforced_run_loses_energy_at_the_viscous_friction_power(viscous):
+    """E(0) - E(t) = int_0^t dq^T F_v dq: the simulated plant dissipates exactly what its friction takes
+    (a friction of the wrong sign would feed the same energy in)."""
+    sc = _unforced(viscous)
+    r = simulate(sc)
+    p = sc.true_parameters()
+    np.testing.assert_array_equal(p.viscous_friction, viscous)
+    np.testing.assert_array_equal(r.tau_a_true, 0.0)
+    np.testing.assert_array_equal(r.tau_int, 0.0)
+    chi = llrr.base_parameters(p)
+    E = llrr.kinetic_energy(chi, r.q_true, r.dq_true) + llrr.potential_energy(chi, r.q_true)
+    power = np.einsum("ni,i,ni->n", r.dq_true, np.asarray(viscous), r.dq_true)
+    dissipated = cumulative_simpson(power, x=r.time, initial=0.0)
+    drop = E[0] - E
+    assert drop[-1] > 100.0  # J: it really moved and lost most of its energy
+    # observed 3e-8 J (light) and 2.5e-6 J (Table 2) against drops of 119 J and 261 J
+    assert np.abs(drop - dissipated).max() < 1e-7 * drop[-1]
 
 
 def test_same_seed_same_recording_other_seed_other_noise():
@@ -130,8 +182,16 @@ def test_trajectory_outside_rom_is_rejected():
 def test_eq28_in_hz_leaves_normal_rom():
     t = np.arange(0, 30, 0.001)
     q, _, _ = eq28("hz").evaluate(t)
-    with pytest.raises(TrajectoryError):
+    # errata E11: hip flexion 32-150 deg, knee flexion 0-180 deg, ankle -60-50 deg (seated, B_r = 90 deg)
+    with pytest.raises(TrajectoryError, match=r"hip flexion reaches 149.8 deg at t = 5.411 s \(first outside at t = 0.663 s\): "
+                                              r"it leaves the range of motion \[-20.0, 120.0\] deg"):
         RangeOfMotion.normal().check(q, np.radians(90), t)
+    # with the hip's limit widened, the knee is the next joint outside, then the ankle
+    with pytest.raises(TrajectoryError, match=r"knee flexion reaches 180.0 deg .*\[0.0, 135.0\] deg"):
+        RangeOfMotion.from_degrees((-20, 150), (0, 135), (-50, 20)).check(q, np.radians(90), t)
+    with pytest.raises(TrajectoryError, match=r"ankle dorsiflexion reaches (-60|50)\.\d deg .*\[-50.0, 20.0\] deg"):
+        RangeOfMotion.from_degrees((-20, 150), (0, 180), (-50, 20)).check(q, np.radians(90), t)
+    RangeOfMotion.from_degrees((-20, 150), (0, 180), (-61, 51)).check(q, np.radians(90), t)
 
 
 def test_interaction_profiles():
@@ -165,13 +225,67 @@ def test_scenario_validation_errors_name_field_value_and_range(patch, match):
         Scenario.from_dict(base)
 
 
-def test_toml_roundtrip_and_bad_file(tmp_path):
+def _everything_off_default():
+    """A scenario with most fields away from their defaults (inf, nested lists, optional fields set)."""
+    return Scenario.from_dict({
+        "name": "roundtrip", "exercise": "custom", "sample_period_s": 0.002, "duration_s": 2.0, "backrest_deg": 60.0,
+        "seed": 11, "uncertainty": -0.1,
+        "subject": {"model": "anthropometric", "height_m": 1.62, "mass_kg": 58.0},
+        "trajectory": {"kind": "sum_of_sines", "offset_deg": [10, -30, 90], "amplitude_deg": [[5, 2], [10, 0], [3, 1]],
+                       "frequency": [[0.1, 0.2], [0.15, 0.0], [0.2, 0.05]], "phase_deg": [[0, 30], [45, 0], [0, 90]],
+                       "max_frequency_hz": 0.3},
+        "rom": {"enforce": False, "knee_flexion_deg": [0, 140]},
+        "interaction": [
+            {"joint": "hip", "t_start": 0.5, "value": 9.8},
+            {"joint": "knee", "kind": "ramp", "t_start": 0.2, "t_end": 1.5, "value": 1.0, "value_end": 5.0},
+            {"joint": "ankle", "kind": "sinusoid", "t_start": 1.0, "value": 2.0, "frequency_hz": 0.5, "phase_deg": 10.0},
+        ],
+        "controller": {"kp": 120.0, "td": 0.12, "ti": 2.0},
+        "sensors": {"snr_db": 35.0, "noisy_channels": ["q", "dq", "tau_a"], "encoder_counts_per_rev": 4096,
+                    "velocity": "differentiated"},
+        "plant": {"substeps": 2, "viscous_friction": [90, 80, 50], "coulomb_nm": [2, 1, 0.5], "static_nm": [3, 1.5, 0.5],
+                  "stick_velocity": 1e-3, "armature": [0.1, 0.05, 0.01], "actuator_lag_s": [0.002, 0.002, 0.001]},
+    })
+
+
+def _assert_same_recording(a, b):
+    for name in ("time", "q", "dq", "tau_a", "q_true", "dq_true", "tau_int", "tau_a_true", "q_d", "ddq_true"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.metadata == b.metadata
+
+
+@pytest.mark.parametrize("name", ["calibration", "squat", "leg_press", "everything_off_default"])
+def test_toml_roundtrip(name, tmp_path):
+    """Scenario -> TOML file (the project's writer, tomli-w) -> Scenario.from_toml: the same scenario, the same run."""
+    from llrr.experiments.design_report import scenario_toml
+
+    sc = _everything_off_default() if name == "everything_off_default" else load_scenario(name)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(scenario_toml(sc.model_dump(mode="json")))
+    back = Scenario.from_toml(path)
+    assert back.model_dump() == sc.model_dump()
+    assert back == sc
+    if name != "everything_off_default":
+        sc, back = sc.with_overrides(duration=2.0), back.with_overrides(duration=2.0)
+    _assert_same_recording(simulate(sc), simulate(back))
+
+
+def test_toml_roundtrip_keeps_a_noise_free_scenario(tmp_path):
+    from llrr.experiments.design_report import scenario_toml
+
+    sc = load_scenario("leg_press").with_overrides(snr_db=None)
+    path = tmp_path / "clean.toml"
+    path.write_text(scenario_toml(sc.model_dump(mode="json")))
+    assert Scenario.from_toml(path).sensors.snr_db is None
+
+
+def test_toml_bad_file_is_refused_naming_the_field(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text('name = "x"\n[trajectory]\nkind = "squat"\nrepetitions = 0\n')
-    with pytest.raises(ScenarioError, match=r"s.toml: invalid configuration\n  trajectory.repetitions = 0"):
+    with pytest.raises(ScenarioError, match=r"s.toml: invalid configuration\n  trajectory.repetitions = 0: Input should be greater than or equal to 1"):
         Scenario.from_toml(p)
     p.write_text("not toml [")
-    with pytest.raises(ScenarioError, match="not valid TOML"):
+    with pytest.raises(ScenarioError, match=r"s.toml: not valid TOML \(Expected '=' after a key .*at line 1, column 5\)"):
         Scenario.from_toml(p)
 
 

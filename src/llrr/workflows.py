@@ -94,16 +94,16 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
         raise ValueError(f"method = {method!r}: allowed 'batch' or 'online'")
     try:
         res = cal.run(rec)
+        if not np.isfinite(res.condition_number) or res.condition_number > max_condition:
+            raise RecordingError(
+                f"calibration log not exciting enough: condition number of the regressor "
+                f"{res.condition_number:.3g} > {max_condition:g}; use a persistently exciting trajectory (`llrr design`)")
         if method == "online":
             check_online_calibration(res, nominal, rec.q[::100])
-    except CalibrationError as exc:
+    except (CalibrationError, RecordingError) as exc:
         if isinstance(path_or_recording, Recording):
             raise
-        raise CalibrationError(f"{path_or_recording}: {exc}") from None
-    if not np.isfinite(res.condition_number) or res.condition_number > max_condition:
-        raise RecordingError(
-            f"calibration log not exciting enough: condition number of the regressor {res.condition_number:.3g} "
-            f"> {max_condition:g}; use a persistently exciting trajectory (`llrr design`)")
+        raise type(exc)(f"{path_or_recording}: {exc}") from None
     meta = dict(res.metadata)
     meta.update({"subject": subject, "robot": rec.metadata.get("robot", ROBOT_NAME), "llrr_version": __version__,
                  "nominal_parameters": p.to_dict(), "source": rec.metadata.get("source_file", "in-process")})

@@ -30,8 +30,18 @@ def excitation_scenario(excitation: dict, name: str = "calibration-ga") -> dict:
 
 
 def scenario_toml(d: dict) -> str:
-    """TOML text of a scenario dict (``None`` entries dropped; written with tomli-w)."""
+    """TOML text of a scenario dict (written with tomli-w).
+
+    TOML has no null: ``None`` entries are dropped (their defaults are ``None``), except a noise-free
+    ``sensors.snr_db``, written as ``"none"``.
+    """
+    import copy
+
     import tomli_w
+
+    d = copy.deepcopy(d)
+    if isinstance(d.get("sensors"), dict) and "snr_db" in d["sensors"] and d["sensors"]["snr_db"] is None:
+        d["sensors"]["snr_db"] = "none"
 
     def drop_none(x):
         if isinstance(x, dict):

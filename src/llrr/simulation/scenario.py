@@ -106,7 +106,12 @@ class ControllerConfig(_Model):
 
 
 class SensorConfig(_Model):
-    snr_db: float | None = Field(40.0, ge=0.0, le=200.0)  # None: noise-free
+    snr_db: float | None = Field(40.0, ge=0.0, le=200.0)  # None (TOML: "none"): noise-free
+
+    @field_validator("snr_db", mode="before")
+    @classmethod
+    def _none_word(cls, v):
+        return None if isinstance(v, str) and v.strip().lower() in ("none", "off") else v
     noisy_channels: list[Literal["q", "dq", "tau_a"]] = ["q", "dq"]
     encoder_counts_per_rev: int | None = Field(None, ge=16, le=2**31)
     velocity: Literal["measured", "differentiated"] = "measured"
