@@ -2,6 +2,11 @@
 
 Built from CoM positions and link energies only (no base parameters), so that
 it checks llrr.dynamics (written in base parameters) from first principles.
+
+The expressions are lambdified entry by entry (no ``sympy.simplify``: it took
+~80 % of the derivation time and changes nothing numerically), so that every
+function broadcasts over stacks of states: ``evaluate`` takes one state (3,)
+or a stack (N, 3).
 """
 
 from functools import lru_cache
@@ -12,6 +17,7 @@ import sympy as sp
 
 @lru_cache(maxsize=1)
 def derive():
+    """Lambdified M, C, G and total energy T + U of the chain, as nested lists of entries."""
     q = sp.symbols("q1:4")
     dq = sp.symbols("dq1:4")
     l1, l2, l3 = sp.symbols("l1:4", positive=True)
@@ -52,19 +58,41 @@ def derive():
     G = eqs.subs({d: 0 for d in dd}).subs({w: 0 for w in dq})
     C = sp.expand(eqs.subs({d: 0 for d in dd}) - G)
     args = (q, dq, (l1, l2, l3), m, b, inertia, g0)
-    fM = sp.lambdify(args, sp.simplify(Mmat), "numpy")
-    fC = sp.lambdify(args, C, "numpy")
-    fG = sp.lambdify(args, G, "numpy")
+    # lists (not Matrices) so that constant entries broadcast against array-valued ones
+    fM = sp.lambdify(args, [[Mmat[i, j] for j in range(3)] for i in range(3)], "numpy")
+    fC = sp.lambdify(args, [C[i] for i in range(3)], "numpy")
+    fG = sp.lambdify(args, [G[i] for i in range(3)], "numpy")
     fE = sp.lambdify(args, (T + U).subs(subs), "numpy")
     return fM, fC, fG, fE
 
 
+def _args(p, q, dq):
+    q = np.asarray(q, dtype=float)
+    dq = np.asarray(dq, dtype=float)
+    return (tuple(q[..., i] for i in range(3)), tuple(dq[..., i] for i in range(3)), tuple(p.lengths),
+            tuple(p.masses), tuple(p.com), tuple(p.inertia), p.gravity), q.shape[:-1]
+
+
 def evaluate(p, q, dq):
-    """M, C, G from the symbolic model for llrr.Parameters ``p``."""
+    """M, C, G from the symbolic model for llrr.Parameters ``p``; q, dq of shape (3,) or (N, 3)."""
     fM, fC, fG, _ = derive()
-    args = (tuple(q), tuple(dq), tuple(p.lengths), tuple(p.masses), tuple(p.com), tuple(p.inertia), p.gravity)
-    return (
-        np.array(fM(*args), dtype=float),
-        np.array(fC(*args), dtype=float).ravel(),
-        np.array(fG(*args), dtype=float).ravel(),
-    )
+    args, lead = _args(p, q, dq)
+    M = np.array([[np.broadcast_to(np.asarray(e, dtype=float), lead) for e in row] for row in fM(*args)])
+    C = np.array([np.broadcast_to(np.asarray(e, dtype=float), lead) for e in fC(*args)])
+    G = np.array([np.broadcast_to(np.asarray(e, dtype=float), lead) for e in fG(*args)])
+    # entries first -> states first
+    return np.moveaxis(M, (0, 1), (-2, -1)), np.moveaxis(C, 0, -1), np.moveaxis(G, 0, -1)
+
+
+def energy(p, q, dq):
+    """Total mechanical energy T + U of the symbolic model; scalar or (N,)."""
+    _, _, _, fE = derive()
+    args, lead = _args(p, q, dq)
+    return np.broadcast_to(np.asarray(fE(*args), dtype=float), lead)
+
+
+def forward_dynamics(p, q, dq, tau, viscous_friction):
+    """ddq = M^-1 (tau - C - G - F_v dq) of the symbolic model (the paper's plant: no Coulomb, no armature)."""
+    M, C, G = evaluate(p, q, dq)
+    rhs = np.asarray(tau, dtype=float) - C - G - np.asarray(viscous_friction, dtype=float) * np.asarray(dq, dtype=float)
+    return np.linalg.solve(M, rhs[..., None])[..., 0]

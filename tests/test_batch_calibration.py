@@ -128,6 +128,7 @@ def test_subjects_across_the_range_at_plus_and_minus_20_percent():
 
 
 # ----------------------------------------------------------------------------- confidence
+@pytest.mark.slow
 def test_standard_errors_are_calibrated_over_noise_seeds():
     z = []
     for seed in range(4):

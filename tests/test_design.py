@@ -25,7 +25,9 @@ def test_paper_calibration_design_satisfies_eq26():
     assert best.certificate.min_eigenvalue >= d.certificate.min_eigenvalue - 1e-6
     assert np.linalg.eigvalsh(best.H()).min() == pytest.approx(best.certificate.min_eigenvalue)
     # closed form: H > 0 iff 0 < gamma < 2 alpha / k
-    with pytest.raises(InfeasibleLMIError, match="min eig"):
+    assert calibration_lmi(alpha=1.0, K=0.0212, gamma=2 / 0.0212 * 0.99).certificate.min_eigenvalue > 0
+    with pytest.raises(InfeasibleLMIError, match=r"calibration LMI \(eq. 19\) infeasible: min eig\(H\) = -0.189 for "
+                                                 r"alpha = 1.0, gamma = 95.28"):
         calibration_lmi(alpha=1.0, K=0.0212, gamma=2 / 0.0212 * 1.01)
 
 
@@ -57,7 +59,7 @@ def test_observer_design_with_paper_x_is_certified():
 
 
 def test_printed_y_cannot_satisfy_its_lmi():
-    with pytest.raises(InfeasibleLMIError, match="need Y >= zeta/2"):
+    with pytest.raises(InfeasibleLMIError, match=r"zeta = 30 \(need Y >= zeta/2 = 15; min eig\(Y\) = 0.0028\)"):
         observer_lmi(30.0, Y=0.0028)
 
 

@@ -5,6 +5,7 @@ from scipy.integrate import solve_ivp
 import llrr
 from llrr import Parameters
 
+import symbolic_model
 from symbolic_model import evaluate
 
 
@@ -14,6 +15,8 @@ def random_states(rng, n):
     ddq = rng.uniform(-10, 10, size=(n, 3))
     return q, dq, ddq
 
+
+FV = np.array(Parameters.table2().viscous_friction)
 
 SUBJECTS = [
     Parameters.table2(),
@@ -32,6 +35,14 @@ def test_agrees_with_independent_symbolic_euler_lagrange(p, rng):
         np.testing.assert_allclose(llrr.inertia_matrix(chi, q[k]), M_ref, rtol=0, atol=1e-10)
         np.testing.assert_allclose(llrr.coriolis(chi, q[k], dq[k]), C_ref, rtol=0, atol=1e-10)
         np.testing.assert_allclose(llrr.gravity(chi, q[k]), G_ref, rtol=0, atol=1e-10)
+    # and over a stack of states, with the energies (T + U from CoM positions, not from chi)
+    q, dq, _ = random_states(rng, 2000)
+    M_ref, C_ref, G_ref = evaluate(p, q, dq)
+    np.testing.assert_allclose(llrr.inertia_matrix(chi, q), M_ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(llrr.coriolis(chi, q, dq), C_ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(llrr.gravity(chi, q), G_ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(llrr.kinetic_energy(chi, q, dq) + llrr.potential_energy(chi, q),
+                               symbolic_model.energy(p, q, dq), rtol=0, atol=1e-10)
 
 
 def test_regressor_times_chi_is_the_dynamics(rng):
@@ -67,8 +78,13 @@ def test_single_state_and_stack_agree(rng):
     for k in range(5):
         np.testing.assert_array_equal(llrr.inertia_matrix(chi, q[k]), Ms[k])
         np.testing.assert_array_equal(llrr.regressor(q[k], dq[k], ddq[k]), llrr.regressor(q, dq, ddq)[k])
-    assert llrr.coriolis(chi, q[0], dq[0]).shape == (3,)
-    assert llrr.gravity(chi, q).shape == (5, 3)
+    Cs, Gs = llrr.coriolis(chi, q, dq), llrr.gravity(chi, q)
+    assert Ms.shape == (5, 3, 3) and Cs.shape == (5, 3) and Gs.shape == (5, 3)
+    for k in range(5):
+        np.testing.assert_array_equal(llrr.coriolis(chi, q[k], dq[k]), Cs[k])
+        np.testing.assert_array_equal(llrr.gravity(chi, q[k]), Gs[k])
+        np.testing.assert_array_equal(llrr.forward_dynamics(chi, FV, q[k], dq[k], ddq[k]),
+                                      llrr.forward_dynamics(chi, FV, q, dq, ddq)[k])
 
 
 def test_mass_matrix_symmetric_positive_definite(rng):
@@ -127,10 +143,30 @@ def test_unactuated_frictionless_chain_conserves_energy():
     assert np.abs(E - E[0]).max() < 1e-6 * (np.abs(E).max() + 1)
 
 
-def test_friction_is_dissipative():
-    p = Parameters.table2()
-    dq = np.array([1.0, -2.0, 0.5])
-    assert dq @ llrr.friction(p, dq) > 0
+@pytest.mark.parametrize("viscous", [(100.0, 100.0, 60.0), (3.0, 2.0, 0.5)], ids=["table2", "light"])
+def test_friction_is_dissipative(viscous):
+    """Errata E1: an unactuated chain with viscous friction loses mechanical energy at exactly the rate
+    dq^T F_v dq (the power of llrr.friction), so E(0) - E(t) = int_0^t dq . friction(dq) dt."""
+    p = Parameters.table2().replace(viscous_friction=viscous)
+    chi = llrr.base_parameters(p)
+    zero = np.zeros(3)
+
+    def f(t, x):  # state: q, dq and the energy dissipated so far
+        q, dq = x[:3], x[3:6]
+        power = dq @ llrr.friction(p, dq)
+        return np.concatenate([dq, llrr.forward_dynamics(chi, p.viscous_friction, q, dq, zero), [power]])
+
+    x0 = np.array([0.3, -0.4, 1.2, 0.5, -1.0, 2.0, 0.0])
+    sol = solve_ivp(f, (0, 5), x0, method="DOP853", rtol=1e-11, atol=1e-11)
+    q, dq, dissipated = sol.y[:3].T, sol.y[3:6].T, sol.y[6]
+    np.testing.assert_allclose(llrr.friction(p, dq), dq * np.array(viscous), rtol=1e-15)  # F_v dq, F_v diagonal
+    E = llrr.kinetic_energy(chi, q, dq) + llrr.potential_energy(chi, q)
+    drop = E[0] - E
+    assert np.ptp(q[:, 0]) > 0.5  # it moves ...
+    assert drop[-1] > 100.0  # ... and loses most of its energy (J)
+    assert np.all(np.diff(E) < 0)  # never gaining any
+    # observed 1e-12 J (Table 2) and 7e-10 J (light) against drops of 289 J and 176 J
+    assert np.abs(drop - dissipated).max() < 1e-8 * drop[-1]
 
 
 def test_bad_shapes_raise_clear_errors():

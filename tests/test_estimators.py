@@ -53,11 +53,10 @@ def test_calibration_paper_settings_noise_free_within_2pct_in_25s(cal_clean):
 def test_calibration_under_40db_reports_per_parameter_errors_like_eq31(cal_noisy):
     res = OnlineCalibrator(MODEL0).run(cal_noisy)
     err = res.relative_error
-    assert err.shape == (9,)
+    np.testing.assert_allclose(err, res.chi_hat / CHI - 1, rtol=0, atol=1e-14)  # relative to the true plant's chi
     paper_err = CHI_31 / CHI_29 - 1  # eq. 31 vs eq. 29: at most 1.7 %
-    assert np.abs(paper_err).max() < 0.02
-    # ours: the gravity and proximal parameters as good as the paper's, the ankle ones within 10 %
-    assert np.abs(err[[0, 1, 2, 3, 4, 8]]).max() < 0.02
+    # ours: the gravity and proximal parameters as good as the paper's worst, the ankle ones within 10 %
+    assert np.abs(err[[0, 1, 2, 3, 4, 8]]).max() < np.abs(paper_err).max()
     assert np.abs(err).max() < 0.10
     # and a large improvement on the +20 % BSIP start
     assert np.abs(err).mean() < 0.1 * np.abs(res.initial_relative_error).mean()
@@ -242,13 +241,13 @@ def test_single_recording_two_phase(cal_noisy):
 
 
 def test_bad_estimator_arguments():
-    with pytest.raises(ValueError, match="method = 'XYZ'"):
+    with pytest.raises(ValueError, match="method = 'XYZ': allowed ID, NDO, IID, INDO"):
         make_estimator("XYZ", MODEL0)
     with pytest.raises(TypeError, match="expected a llrr.RobotModel"):
         InverseDynamicsEstimator(CHI0)
-    with pytest.raises(ValueError, match="chi: expected 9 finite numbers"):
+    with pytest.raises(llrr.model.ModelError, match=r"chi: expected 9 finite numbers \(base parameters of eq. 11\), got array"):
         llrr.RobotModel(chi=CHI0[:3], viscous=FV)
-    with pytest.raises(ValueError, match="Y must be"):
+    with pytest.raises(ValueError, match="Y must be a positive scalar or a symmetric positive definite 3x3 matrix"):
         DisturbanceObserver(MODEL0, Y=-1.0)
-    with pytest.raises(ValueError, match="filter_hz = 900"):
+    with pytest.raises(ValueError, match=r"filter_hz = 900: must be in \(0, 500\) Hz"):
         OnlineCalibrator(MODEL0, filter_hz=900)

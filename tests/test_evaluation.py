@@ -33,7 +33,7 @@ def test_metrics_use_only_valid_samples_and_reject_nan():
     hat = np.array([[np.nan] * 3, [1, 1, 1], [2, 2, 2], [1, 1, 1]])
     m = compute_metrics(hat, tau, valid=[False, True, True, True])
     assert m.n_samples == 3 and m.MAE[0] == pytest.approx(1 / 3)
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="tau_hat has NaN or infinite values in the evaluated samples"):
         compute_metrics(hat, tau)
 
 

@@ -165,6 +165,7 @@ def test_divergence_is_an_error_not_a_silent_reset(tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------------------- optional dependency
+@pytest.mark.slow
 def test_llrr_works_without_mujoco():
     code = (
         "import sys; sys.modules['mujoco'] = None\n"  # makes `import mujoco` fail

@@ -20,9 +20,13 @@ def test_twenty_percent_uncertainty_reproduces_eq30_per_parameter():
 
 
 def test_eq30_base_parameter_errors_are_28_to_44_percent():
-    # errata E4: a 20 % BSIP error is not a 20 % base-parameter error
-    rel = CHI_30 / CHI_29 - 1
-    assert rel.min() > 0.27 and rel.max() < 0.45
+    # errata E4: a 20 % BSIP error is not a 20 % base-parameter error, in llrr's model ...
+    rel = llrr.base_parameters(Parameters.table2().with_bsip_uncertainty(0.2)) / llrr.base_parameters(Parameters.table2()) - 1
+    assert round(100 * rel.min()) == 28 and round(100 * rel.max()) == 44
+    # ... as in the paper's eqs. 29 and 30
+    np.testing.assert_allclose(rel, CHI_30 / CHI_29 - 1, atol=1e-3)
+    # 1.2 on each BSIP: m b terms grow by 1.44, inertia (m b^2 and I) terms by up to 1.2^3
+    assert rel.max() < 1.2**3 - 1 + 1e-12
 
 
 def test_table2_values_are_the_published_ones():
@@ -67,7 +71,11 @@ def test_segment_override_for_a_prosthesis():
     assert p.masses[2] == pytest.approx(11.0 + 0.5)
 
 
-@pytest.mark.parametrize("height,mass,match", [(1.30, 60, "height = 1.3 m"), (1.95, 60, "height"), (1.70, 95, "mass = 95")])
+@pytest.mark.parametrize("height,mass,match", [
+    (1.30, 60, r"height = 1.3 m: the robot is built for 1.44-1.85 m \(allow_out_of_range=True"),
+    (1.95, 60, r"height = 1.95 m: the robot is built for 1.44-1.85 m \(allow_out_of_range=True"),
+    (1.70, 95, r"mass = 95 kg: the robot is built for up to 85.0 kg \(allow_out_of_range=True"),
+])
 def test_subject_out_of_range_is_refused(height, mass, match):
     with pytest.raises(SubjectRangeError, match=match):
         Parameters.from_subject(height, mass)
@@ -82,18 +90,21 @@ def test_bad_parameters_name_the_field():
         t.replace(lengths=(1.0, 2.0))
     with pytest.raises(ParameterError, match=r"com\[2\] \(ankle\) = nan: must be finite"):
         t.replace(com=(0.1, 0.1, float("nan")))
-    with pytest.raises(ParameterError, match="gravity"):
+    with pytest.raises(ParameterError, match=r"gravity = inf: must be a finite number >= 0"):
         t.replace(gravity=float("inf"))
     with pytest.raises(ParameterError, match="height = nan"):
         Parameters.from_subject(float("nan"), 70)
 
 
 def test_parameters_are_immutable():
+    import dataclasses
+
     p = Parameters.table2()
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError, match="assignment destination is read-only"):
         p.masses[0] = 3.0
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError, match="cannot assign to field 'gravity'"):
         p.gravity = 1.0
+    assert p == Parameters.table2() and p.masses[0] == 29.8525 and p.gravity == 9.8
 
 
 def test_random_uncertainty_is_seeded_and_independent():
@@ -109,5 +120,5 @@ def test_random_uncertainty_is_seeded_and_independent():
 def test_roundtrip_dict():
     p = Parameters.from_subject(1.6, 60)
     assert Parameters.from_dict(p.to_dict()) == p
-    with pytest.raises(ParameterError, match="unknown parameter"):
+    with pytest.raises(ParameterError, match=r"unknown parameter field\(s\) \['colour'\]; known: \['com', "):
         Parameters.from_dict({**p.to_dict(), "colour": 1})

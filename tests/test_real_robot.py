@@ -111,6 +111,7 @@ def test_no_non_finite_estimate_is_ever_marked_valid(friction_logs, scale, coulo
             assert not valid or np.isfinite(est).all()
 
 
+@pytest.mark.slow
 def test_simulate_on_the_mujoco_plant_from_the_cli(tmp_path):
     pytest.importorskip("mujoco")
     out = tmp_path / "press.csv"

@@ -18,6 +18,7 @@ def reproduced(tmp_path_factory):
     return out, json.loads((out / "results.json").read_text())
 
 
+@pytest.mark.slow
 def test_reproduce_writes_everything(reproduced):
     out, d = reproduced
     for f in ["results.json", "report.html", "tables/table3.csv", "tables/table3.md", "tables/table4.csv",
@@ -41,6 +42,7 @@ def test_reproduce_writes_everything(reproduced):
     assert "data:image/png;base64" in html and "Table 5" in html and f"seed {d['config']['seed']}" in html
 
 
+@pytest.mark.slow
 def test_reproduce_reports_the_batch_calibration_beside_the_papers(reproduced):
     out, d = reproduced
     online, batch = d["calibration"], d["calibration_batch"]
@@ -54,6 +56,7 @@ def test_reproduce_reports_the_batch_calibration_beside_the_papers(reproduced):
 
 
 @pytest.mark.parametrize("ex", ["squat", "leg_press"])
+@pytest.mark.slow
 def test_paper_ordering_holds(reproduced, ex):
     _, d = reproduced
     m = d["exercises"][ex]
@@ -67,12 +70,14 @@ def test_paper_ordering_holds(reproduced, ex):
 
 
 @pytest.mark.parametrize("ex,paper", [("squat", PAPER_TABLE3), ("leg_press", PAPER_TABLE4)])
+@pytest.mark.slow
 def test_indo_mae_within_1p5x_of_the_paper(reproduced, ex, paper):
     _, d = reproduced
     ours = np.array(d["exercises"][ex]["INDO"]["MAE"])
     assert np.all(ours <= 1.5 * np.array(paper["INDO"]["MAE"]))
 
 
+@pytest.mark.slow
 def test_table5_is_computed_from_the_checks(reproduced):
     import pandas as pd
 
@@ -88,6 +93,7 @@ def test_reproduce_bad_override_is_clear(tmp_path):
     assert r.exit_code == 2 and "uncertainty = 5.0" in r.output
 
 
+@pytest.mark.slow
 def test_reproduce_with_a_study_file(tmp_path):
     cfg = tmp_path / "study.toml"
     cfg.write_text("[study]\nseed = 4\nrequirements = false\nsnr_db = 35.0\n")
@@ -113,6 +119,7 @@ def test_design_command(tmp_path):
     assert d["excitation"]["normal_rom_0.2Hz"]["rom_violation_deg"] <= 0
 
 
+@pytest.mark.slow
 def test_design_scenario_calibrates_inside_normal_rom(tmp_path):
     import llrr
     from llrr.estimators import OnlineCalibrator
@@ -130,6 +137,7 @@ def test_design_scenario_calibrates_inside_normal_rom(tmp_path):
     assert np.all(res.convergence_time_s < 25.0)
 
 
+@pytest.mark.slow
 def test_benchmark_json_shape():
     r = runner.invoke(app, ["benchmark", "--json", "--repeat", "1"])
     assert r.exit_code == 0, r.output
