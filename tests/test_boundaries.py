@@ -108,7 +108,9 @@ def test_resample_refuses_long_gaps_and_marks_interpolated_samples_invalid(log, 
     invented = (t > df.time[999] + 1e-9) & (t < df.time[1020] - 1e-9)
     assert invented.sum() == 20
     assert not out.valid[invented].any()
-    assert out.valid[~invented & (t > 0.1)].all()
+    from llrr.estimators.estimators import WARMUP_S
+
+    assert out.valid[~invented & (t >= WARMUP_S)].all()
     # a wrong period would multiply the rows: refused, not minutes of work
     p = _write(tmp_path, short, {**meta, "sample_period_s": 1e-5})
     _refused(_estimate(tmp_path, p, "--resample"), r"microseconds|would grow \d+ rows to \d+")

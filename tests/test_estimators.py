@@ -235,7 +235,10 @@ def test_single_recording_two_phase(cal_noisy):
     # calibration=None: the first calibration_duration seconds are the calibration phase
     est = make_estimator("INDO", MODEL0, calibration_duration=20.0)
     res = est.run(cal_noisy)
-    assert not res.valid[:20000].any() and res.valid[20000:].all()
+    from llrr.estimators.estimators import WARMUP_S
+
+    w = 20000 + int(round(WARMUP_S / 1e-3))  # the estimator's own warm-up follows the calibration phase
+    assert not res.valid[:w].any() and res.valid[w:].all()
     assert np.isnan(res.tau_int_hat[:20000]).all()
     assert res.calibration is not None
 

@@ -635,7 +635,8 @@ def test_clean_inputs_pass_the_same_judge(base, tmp_path):
     assert json.loads(_corrupt(base.cal_doc, [])) == base.cal_doc
     o = _calibration_case(base, tmp_path, "clean", [])
     assert o.exit_code == 0 and not o.problems, o.describe()
-    assert pd.read_csv(tmp_path / "clean_est.csv")["valid"].mean() > 0.9
+    df = pd.read_csv(tmp_path / "clean_est.csv")
+    assert df.valid[df.time >= 0.25].all()  # every sample after the 250 ms warm-up
     for flavour in ("simulated", "robot"):
         o = _sidecar_estimate_case(base, tmp_path, f"clean_{flavour}", flavour, [])
         assert o.exit_code == 0 and not o.problems, o.describe()

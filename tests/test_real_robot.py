@@ -57,7 +57,7 @@ def test_friction_log_calibrates_and_estimates_through_the_cli(friction_logs):
     r = runner.invoke(app, ["estimate", str(sq), "--calibration", str(out), "--out", str(est)])
     assert r.exit_code == 0, r.output
     df = pd.read_csv(est)
-    assert df.valid.mean() > 0.99
+    assert df.valid[df.time >= 0.25].all() and not df.valid[df.time < 0.25].any()  # after the warm-up
     assert np.isfinite(df[["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]].to_numpy()).all()
 
 
@@ -102,9 +102,12 @@ def test_no_non_finite_estimate_is_ever_marked_valid(friction_logs, scale, coulo
     rec = cal_rec.slice(0, 2000)
     nominal = llrr.RobotModel.from_parameters(llrr.Parameters.table2())
     model = nominal.replace(chi=nominal.chi * np.asarray(scale), coulomb=(coulomb,) * 3)
-    for m in ("ID", "NDO"):
-        res = make_estimator(m, model).run(rec)
-        assert not (res.valid & ~np.isfinite(res.tau_int_hat).all(axis=1)).any()
+    bound = 1.5 * model.saturation
+    for m in ("ID", "NDO", "IID", "INDO"):
+        res = make_estimator(m, model, calibration_duration=0.5).run(rec) if m in ("IID", "INDO") else \
+            make_estimator(m, model).run(rec)
+        shown = res.tau_int_hat[res.valid]
+        assert np.isfinite(shown).all() and (np.abs(shown) <= bound).all()
         o = OnlineEstimator(model, method=m)
         for k in range(0, 300):
             est, valid = o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])
@@ -167,10 +170,30 @@ def test_step_and_run_agree_exactly_with_the_friction_stages(friction_logs):
 
 def test_batch_and_streaming_mark_the_same_warm_up_invalid(friction_logs):
     _, _, _, cal_rec = friction_logs
-    rec = cal_rec.slice(0, 400)
+    from llrr.estimators.estimators import WARMUP_S
+
+    rec = cal_rec.slice(0, 600)
     model = llrr.RobotModel.from_parameters(llrr.Parameters.table2())
     batch = make_estimator("NDO", model).run(rec)
     o = OnlineEstimator(model, method="NDO")
     valid = np.array([o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])[1] for k in range(rec.n_samples)])
     np.testing.assert_array_equal(valid, batch.valid)
-    assert not valid[:50].any() and valid[50:].all()
+    n = int(round(WARMUP_S / 1e-3))
+    assert not valid[:n].any() and valid[n:].all()
+
+
+def test_an_observer_started_mid_motion_is_converged_when_its_estimate_becomes_valid():
+    """A log that starts while the robot moves (the observer's start-up transient is the largest): the first
+    valid estimate is within 1 N m of the truth, and so is every later one of a clean, relaxed log."""
+    rec = simulate(load_scenario("calibration").with_overrides(snr_db=None, uncertainty=0.0, duration=12.0))
+    late = rec.slice(5000)  # 5 s in: eq. 28 moving fast
+    model = llrr.RobotModel.from_parameters(llrr.Parameters.table2())
+    for m in ("NDO", "INDO"):
+        e = make_estimator(m, model)
+        est = e.run(late) if m == "NDO" else e.run(late, calibration=e.calibrator.run(rec))
+        err = np.abs(est.tau_int_hat - late.tau_int)[est.valid]
+        assert est.valid.sum() > 0.9 * late.n_samples and err.max() < 1.0, (m, err.max())
+    o = OnlineEstimator(model, method="NDO")
+    errs = [np.abs(e - late.tau_int[k]).max() for k in range(2000)
+            for e, v in [o.step(late.time[k], late.q[k], late.tau_a[k], late.dq[k])] if v]
+    assert errs and max(errs) < 1.0

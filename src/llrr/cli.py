@@ -105,7 +105,8 @@ def simulate(
                                                      "default: the scenario's [plant] engine."),
     allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's 1.44-1.85 m, "
                                                         "85 kg range."),
-    max_memory_gb: float = typer.Option(4.0, help="Refuse a scenario that would need more memory [GiB]."),
+    max_memory_gb: float = typer.Option(4.0, min=0.001, max=1e6, help="Refuse a scenario that would need more "
+                                                                      "memory [GiB]."),
 ):
     """Simulate one closed-loop session and save the recording."""
     from .simulation import Scenario, load_scenario
@@ -217,8 +218,8 @@ def _print_summary(result):
 def design(
     out: Optional[Path] = typer.Option(None, help="Save the design as JSON."),
     seed: int = typer.Option(0, help="GA seed."),
-    n_gen: int = typer.Option(30, help="GA generations."),
-    pop_size: int = typer.Option(60, help="GA population."),
+    n_gen: int = typer.Option(30, min=1, help="GA generations."),
+    pop_size: int = typer.Option(60, min=4, help="GA population."),
     scenario_out: Optional[Path] = typer.Option(None, help="Also write a calibration scenario TOML that follows "
                                                            "the GA trajectory (normal ROM) for `llrr simulate`."),
 ):
@@ -368,7 +369,7 @@ def estimate(
 
 @app.command()
 def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON object only."),
-              repeat: int = typer.Option(5, help="Repetitions (best is reported).")):
+              repeat: int = typer.Option(5, min=1, help="Repetitions (best is reported).")):
     """Throughput of the closed loop and of the estimators (after compilation)."""
     from .benchmark import run_benchmark
 

@@ -19,8 +19,9 @@ chi_1 (:data:`IDENTIFIABLE_GROUPS` leaves it out).
 
 :class:`RobotModel` is frozen; compiled kernels take the two flat arrays of
 :meth:`RobotModel.kernel_arrays` (``chi`` (9,) and ``joint`` (JOINT_SIZE,)),
-built once.  A new joint term is added here and in :func:`joint_torque` /
-:func:`model_terms_into`: nothing else reads the friction layout.
+built once.  A new joint term is added here (:func:`joint_torque`, the layout, the regressor
+column) and as a momentum-form column in ``estimators/batch_calibration.py``; only the kernels of
+this module read the joint array's layout.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .dynamics import N_BASE, _chi, _states, base_parameters, dynamics_terms_into, regressor
+from .dynamics import N_BASE, _chi, _states, base_parameters, dynamics_terms_into, regressor, solve_spd3_into
 from .parameters import Parameters, ParameterError
 
 __all__ = [
@@ -112,7 +113,11 @@ def _vec3(name, v, *, nonneg=True):
 @njit(cache=True, nogil=True)
 def joint_torque(jp, j, dqj):
     """Friction + offset torque of joint ``j`` at velocity ``dqj`` [N m] (no armature)."""
-    return jp[J_FV + j] * dqj + jp[J_FC + j] * np.tanh(dqj / jp[J_VS]) + jp[J_OFF + j]
+    f = jp[J_FV + j] * dqj + jp[J_OFF + j]
+    fc = jp[J_FC + j]
+    if fc != 0.0:  # the paper's model has none: skip the tanh in the 1 kHz loops
+        f += fc * np.tanh(dqj / jp[J_VS])
+    return f
 
 
 @njit(cache=True, nogil=True)
@@ -162,7 +167,7 @@ def stiction_hold(jp, dq, st, out):
     for j in range(3):
         fc = jp[J_FC + j]
         corr = 0.0
-        if fc > 0.0:
+        if fc > 0.0 and np.isfinite(out[j]):  # a non-finite estimate passes through: it is never held
             slow = abs(dq[j]) < jp[J_VH]
             if slow:
                 st[3 + j] = 1.0
@@ -192,6 +197,15 @@ def stiction_hold(jp, dq, st, out):
         else:
             c2 = corr
     return c0, c1, c2
+
+
+@njit(cache=True, nogil=True)
+def model_forward_into(chi, jp, q, dq, tau, M, h, ddq):
+    """ddq = M^-1 (tau - C - G - F(dq)) of the whole model (armature in M); ``M``, ``h`` scratch."""
+    model_terms_into(chi, jp, q, dq, M, h)
+    for j in range(3):
+        h[j] = tau[j] - h[j]
+    solve_spd3_into(M, h, ddq)
 
 
 @njit(cache=True)

@@ -6,8 +6,9 @@
   accepted one (stale, repeated), is rejected: the estimate is flagged invalid
   and the observer state is left untouched;
 * a timestamp gap larger than ``gap_factor`` sample periods restarts the
-  differentiators (the observer state is kept) and the estimate stays invalid
-  for ``warmup_s`` while it re-converges; likewise at start;
+  differentiators and the observer (its estimate from 0) and the estimate stays
+  invalid for ``warmup_s`` (250 ms) while it re-converges; likewise at start;
+* an estimate that is not finite or beyond 1.5x the actuator limits is invalid;
 * the whole step, checks included, is one compiled call writing into buffers
   owned by the object: no array is allocated per sample.
 
@@ -49,6 +50,8 @@ def _online_step(kind, chi, jp, Y, dt, gap, warmup, bound, st, t, q, tau_a, dq, 
     if restart:
         for i in range(acc.shape[0]):
             acc[i] = 0.0
+        for i in range(3, z.shape[0]):
+            z[i] = 0.0  # the observer restarts (its estimate from 0, its stiction and velocity stages afresh)
         st[5] = t + warmup
     if has_dq:
         for j in range(3):

@@ -117,8 +117,10 @@ def _check_dt(recording, dt):
 
 
 #: one warm-up rule for batch runs and the streaming OnlineEstimator: the estimate of the first WARMUP_S
-#: seconds of a log (and after a gap, in streaming) is not shown while the observer converges [s]
-WARMUP_S = 0.05
+#: seconds of a log (and after a gap, in streaming) is not shown while the observer converges [s].
+#: The paper's NDO has a time constant of up to M11 / Y = 16.5 / 357 = 46 ms at the hip: 0.25 s is 5 of them
+#: (the estimate then within 1 % of a step)
+WARMUP_S = 0.25
 
 
 #: an interaction torque beyond this multiple of the actuator limits is not physical: the robot could not
@@ -225,10 +227,12 @@ class DisturbanceObserver:
         self.reset()
 
     def reset(self, z0=None) -> None:
-        """Observer state z = tau_int_hat - Y dq; ``z0`` defaults to 0."""
+        """Observer state z = tau_int_hat - Y dq; by default the first sample sets it so that the estimate
+        starts at 0; ``z0`` gives it instead."""
         self.z = np.zeros(NDO_SIZE)
         if z0 is not None:
             self.z[:3] = _vec("z0", z0)
+            self.z[12] = 1.0
         self.estimate = np.zeros(3)
 
     def step(self, q, dq, tau_a) -> np.ndarray:
@@ -487,7 +491,10 @@ class TwoPhaseEstimator:
             return self.estimate
         self.n_samples += 1
         self.estimate = self.estimator.step(q, dq, tau_a)
-        self.valid = bool(np.isfinite(self.estimate).all())  # a non-finite estimate is never valid
+        # the batch rules, sample by sample: after the warm-up, finite and within the physical bound
+        bound = PHYSICAL_BOUND * np.asarray(self.model.saturation)
+        warm = (self.n_samples - self.calibration_samples) * self.sample_period >= WARMUP_S
+        self.valid = bool(warm and np.all(np.abs(self.estimate) <= bound))
         return self.estimate
 
     def run(self, recording, calibration=None) -> EstimateResult:
@@ -516,7 +523,7 @@ class TwoPhaseEstimator:
             tau = np.full((n, 3), np.nan)
             tau[offset:] = est.tau_int_hat
             valid = np.zeros(n, bool)
-            valid[offset:] = True
+            valid[offset:] = est.valid  # the estimator's own rules: warm-up, bound, interpolated samples
             return EstimateResult(self.method, np.asarray(recording.time), tau, valid, est.chi, est.internals, cal)
         return EstimateResult(self.method, est.time, est.tau_int_hat, est.valid, est.chi, est.internals, cal)
 

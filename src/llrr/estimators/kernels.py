@@ -101,6 +101,9 @@ def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     ``Y`` (errata E10).  ``z`` is updated in place; ``out`` gets ``z+ + p``, then the
     stiction output stage (:func:`llrr.model.stiction_hold`; inactive without Coulomb friction).
     """
+    if z[12] == 0.0:  # (re)start: the estimate starts at 0, not at Y dq
+        for j in range(3):
+            z[j] = -(Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2])
     model_terms_into(chi, jp, q, dq, M, h)
     observer_coulomb_into(jp, dq, dt, z[9:13], h)
     for j in range(3):

@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 
 from ..dynamics import solve_spd3_into
-from ..model import model_terms_into
+from ..model import model_forward_into, model_terms_into
 from .interaction import profile_eval_into
 from .trajectories import sos_eval_into
 
@@ -245,6 +245,10 @@ def closed_loop_kernel(
     for j in range(3):
         q[j] = state[j]
         dq[j] = state[3 + j]
+    coulomb = fc_p[0] > 0.0 or fc_p[1] > 0.0 or fc_p[2] > 0.0 or fs_p[0] > 0.0 or fs_p[1] > 0.0 or fs_p[2] > 0.0
+    qs, dqs = b[0], b[1]
+    k1v, k2v, k3v, k4v = b[2], b[3], b[4], b[5]
+    hs = dt / substeps
     for k in range(k0, k1):
         sense_control_step(k, dt, tr_off, tr_amp, tr_om, tr_ph, seg, chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
                            noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode, state, q, dq,
@@ -252,8 +256,33 @@ def closed_loop_kernel(
         actuator_step(lag, state, tau_a[k], tau_int[k], tmp)
         for j in range(3):
             tau_applied[k, j] = tmp[j] - tau_int[k, j]
-        plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, ddq_true[k],
-                   M, h, A, stuck, fc_dir, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], b[9], b[10])
+        if coulomb:
+            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, ddq_true[k],
+                       M, h, A, stuck, fc_dir, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], b[9], b[10])
+            continue
+        # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant)
+        for s in range(substeps):
+            model_forward_into(chi_p, jp_p, q, dq, tmp, M, h, k1v)
+            if s == 0:
+                for j in range(3):
+                    ddq_true[k, j] = k1v[j]
+            for j in range(3):
+                qs[j] = q[j] + 0.5 * hs * dq[j]
+                dqs[j] = dq[j] + 0.5 * hs * k1v[j]
+            model_forward_into(chi_p, jp_p, qs, dqs, tmp, M, h, k2v)
+            for j in range(3):
+                b[6, j] = dqs[j]
+                qs[j] = q[j] + 0.5 * hs * dqs[j]
+                dqs[j] = dq[j] + 0.5 * hs * k2v[j]
+            model_forward_into(chi_p, jp_p, qs, dqs, tmp, M, h, k3v)
+            for j in range(3):
+                b[7, j] = dqs[j]
+                qs[j] = q[j] + hs * dqs[j]
+                dqs[j] = dq[j] + hs * k3v[j]
+            model_forward_into(chi_p, jp_p, qs, dqs, tmp, M, h, k4v)
+            for j in range(3):
+                q[j] += hs / 6.0 * (dq[j] + 2.0 * b[6, j] + 2.0 * b[7, j] + dqs[j])
+                dq[j] += hs / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j])
     for j in range(3):
         state[j] = q[j]
         state[3 + j] = dq[j]
