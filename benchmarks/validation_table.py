@@ -73,7 +73,8 @@ def row(engine: str, label: str, plant: dict) -> dict:
             except ValueError as exc:
                 msg = str(exc)
                 out[f"{name}_refused"] = "refused: " + ("M(q) not positive definite" if "positive definite" in msg
-                                                        else msg.split(":")[1].strip()[:50])
+                                                        else "not converged" if "not converged" in msg
+                                                        else msg.split(":", 1)[1].strip()[:80])
                 continue
         est = make_estimator("INDO", nominal).run(sq, calibration=cal)
         model_hat = make_estimator("INDO", nominal).calibrated_model(cal)
@@ -167,7 +168,8 @@ What the table says:
   (`--raw-observer`) the error on the compiled plant is 1.7x/1.8x its frictionless value at hip/knee.
   At 5 % of saturation the error grows to 1.3-2.5x.
 * Rotor inertia is identified (knee, ankle) or absorbed into chi1 (hip) and costs nothing; a 5 ms actuator
-  lag, which the model does not have, biases the calibration by a few % and INDO's error by ~15 %.
+  lag, which the model does not have, biases the batch calibration by a few % and INDO's error by
+  10-20 %; the paper's online calibration does not settle on it and is refused.
 """
 
 

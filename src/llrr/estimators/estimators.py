@@ -463,6 +463,7 @@ class TwoPhaseEstimator:
         self.calibrator_options = dict(calibrator_options or {})
         self.estimator_options = dict(estimator_options or {})
         self.calibrator = OnlineCalibrator(self.model, self.sample_period, **self.calibrator_options)
+        self._bound = (PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float)).tolist()
         self.reset()
 
     def reset(self) -> None:
@@ -492,9 +493,9 @@ class TwoPhaseEstimator:
         self.n_samples += 1
         self.estimate = self.estimator.step(q, dq, tau_a)
         # the batch rules, sample by sample: after the warm-up, finite and within the physical bound
-        bound = PHYSICAL_BOUND * np.asarray(self.model.saturation)
-        warm = (self.n_samples - self.calibration_samples) * self.sample_period >= WARMUP_S
-        self.valid = bool(warm and np.all(np.abs(self.estimate) <= bound))
+        e, bd = self.estimate, self._bound
+        self.valid = (self.n_samples - self.calibration_samples) * self.sample_period >= WARMUP_S and \
+            abs(e[0]) <= bd[0] and abs(e[1]) <= bd[1] and abs(e[2]) <= bd[2]
         return self.estimate
 
     def run(self, recording, calibration=None) -> EstimateResult:
