@@ -305,3 +305,25 @@ def test_reproduce_replaces_an_earlier_run_whole(tmp_path):
     assert json.loads((out / "results.json").read_text())["requirements"] == {}
     assert (out / "report.html").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
+
+
+@pytest.mark.parametrize("edit, pattern", [
+    (lambda d: d.update(chi_hat=[0.0] * 9, model={**d["model"], "chi": [0.0] * 9}), r"chi1 = 0 is not physical"),
+    (lambda d: d.update(llrr_version="99.0.0"), r"written by llrr 99\.0\.0, newer than this llrr"),
+    (lambda d: d.update(settings="oops"), r"settings"),
+])
+def test_bad_calibration_files_are_refused_at_the_cli(log, tmp_path, edit, pattern):
+    df, meta = log
+    p = _write(tmp_path, df, meta)
+    cal = simulate(load_scenario("calibration").with_overrides(duration=12.0))
+    cal_path = cal.save(tmp_path / "cal.csv")
+    good = tmp_path / "good.json"
+    r = runner.invoke(app, ["calibrate", str(cal_path), "--out", str(good)])
+    assert r.exit_code == 0, r.output
+    d = json.loads(good.read_text())
+    edit(d)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    out = tmp_path / "never.csv"
+    _refused(["estimate", str(p), "--calibration", str(bad), "--out", str(out)], r"bad\.json: .*" + pattern)
+    assert not out.exists()
