@@ -327,3 +327,27 @@ def test_bad_calibration_files_are_refused_at_the_cli(log, tmp_path, edit, patte
     out = tmp_path / "never.csv"
     _refused(["estimate", str(p), "--calibration", str(bad), "--out", str(out)], r"bad\.json: .*" + pattern)
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_sigint_during_reproduce_keeps_the_earlier_run_whole(tmp_path):
+    out = tmp_path / "results"
+    (out / "tables").mkdir(parents=True)
+    (out / "results.json").write_text('{"earlier": true}')
+    (out / "tables" / "table3.csv").write_text("earlier")
+    proc = subprocess.Popen([sys.executable, "-m", "llrr.cli", "reproduce", "--out", str(out), "--no-requirements"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    # interrupt as soon as the new run starts writing its (temporary) folder
+    while time.monotonic() < deadline and proc.poll() is None:
+        if [p for p in tmp_path.iterdir() if p.name.startswith(".results.")]:
+            break
+        time.sleep(0.01)
+    assert proc.poll() is None, "reproduce finished before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    assert (out / "results.json").read_text() == '{"earlier": true}'  # the earlier run, byte for byte
+    assert (out / "tables" / "table3.csv").read_text() == "earlier"
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == ["results.json", "tables", "tables/table3.csv"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
