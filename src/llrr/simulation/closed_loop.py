@@ -260,7 +260,9 @@ def closed_loop_kernel(
             plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, ddq_true[k],
                        M, h, A, stuck, fc_dir, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], b[9], b[10])
             continue
-        # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant)
+        # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant). It restates
+        # plant_step's RK4 on purpose: routing it through plant_step measured 0.31 M samples/s against 0.47 M
+        # (docs/benchmarks.md)
         for s in range(substeps):
             model_forward_into(chi_p, jp_p, q, dq, tmp, M, h, k1v)
             if s == 0:
