@@ -41,7 +41,7 @@ def main():
         cnt = 0
         off = b * period
         for k in range(n_block):
-            est, valid = o.step(off + rec.time[k], q[k], tau[k], dq[k])
+            est, valid = o.step(q[k], dq[k], tau[k], off + rec.time[k])
             if valid:
                 err += np.abs(est - truth[k])
                 cnt += 1

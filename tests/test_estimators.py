@@ -244,7 +244,7 @@ def test_single_recording_two_phase(cal_noisy):
 
 
 def test_bad_estimator_arguments():
-    with pytest.raises(ValueError, match="method = 'XYZ': allowed ID, NDO, IID, INDO"):
+    with pytest.raises(ValueError, match="method = 'XYZ': allowed ID, IID, NDO, INDO, GMO, KF, STO"):
         make_estimator("XYZ", MODEL0)
     with pytest.raises(TypeError, match="expected a llrr.RobotModel"):
         InverseDynamicsEstimator(CHI0)

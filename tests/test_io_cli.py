@@ -199,7 +199,7 @@ def test_online_estimator_equals_batch_on_clean_data(sim_files):
         batch = make_estimator(m, model).run(sq)
         out = np.empty((sq.n_samples, 3))
         for k in range(sq.n_samples):
-            est, valid = o.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
+            est, valid = o.step(sq.q[k], sq.dq[k], sq.tau_a[k], sq.time[k])
             assert valid
             out[k] = est
         np.testing.assert_array_equal(out, batch.tau_int_hat)
@@ -217,16 +217,16 @@ def test_online_estimator_rejects_bad_samples_and_recovers(sim_files, tmp_path):
         q = sq.q[k].copy()
         if k in bad_rows:
             q[1] = np.nan
-        est, valid = o.step(sq.time[k], q, sq.tau_a[k], sq.dq[k])
+        est, valid = o.step(q, sq.dq[k], sq.tau_a[k], sq.time[k])
         if k in bad_rows:
             assert not valid
         if k == 4000:  # a stale, repeated sample
-            est, valid = o.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
+            est, valid = o.step(sq.q[k], sq.dq[k], sq.tau_a[k], sq.time[k])
             assert not valid
     assert o.n_rejected == 6
-    assert np.all(np.isfinite(o.z))  # observer state not corrupted
+    assert np.all(np.isfinite(o.estimator.z))  # observer state not corrupted
     for k in range(n):
-        ref.step(sq.time[k], sq.q[k], sq.tau_a[k], sq.dq[k])
+        ref.step(sq.q[k], sq.dq[k], sq.tau_a[k], sq.time[k])
     # after the gap the estimate re-converges to the undisturbed one
     np.testing.assert_allclose(o.estimate, ref.estimate, atol=1e-6)
     assert o.valid
@@ -237,10 +237,10 @@ def test_online_estimator_without_velocity(sim_files):
     chi0 = np.array(sq.metadata["chi_nominal"])
     fv = np.array(sq.metadata["true_parameters"]["viscous_friction"])
     o = OnlineEstimator.from_model(llrr.RobotModel(chi=chi0, viscous=fv), method="NDO")
-    e0, v0 = o.step(sq.time[0], sq.q[0], sq.tau_a[0])
+    e0, v0 = o.step(sq.q[0], None, sq.tau_a[0], sq.time[0])
     assert not v0
     for k in range(1, 2000):
-        est, valid = o.step(sq.time[k], sq.q_true[k], sq.tau_a[k])
+        est, valid = o.step(sq.q_true[k], None, sq.tau_a[k], sq.time[k])
     assert valid and np.all(np.isfinite(est))
 
 
@@ -271,3 +271,32 @@ def test_online_estimator_validates_its_gain(sim_files):
         OnlineEstimator.from_model(llrr.RobotModel(chi=chi0, viscous=np.ones(3)), method="NDO", Y=-5.0)
     with pytest.raises(ValueError, match="sample_period"):
         OnlineEstimator.from_model(llrr.RobotModel(chi=chi0, viscous=np.ones(3)), sample_period=0.0)
+
+
+@pytest.mark.parametrize("method", ["KF", "STO"])
+def test_cli_estimate_with_a_momentum_observer_equals_streaming(sim_files, tmp_path, method):
+    """llrr calibrate, then llrr estimate --method KF: the calibrated model and the calibration log's sensor noise;
+    OnlineEstimator.from_calibration on the same file gives the same numbers sample by sample."""
+    d, cal_rec, sq, paths = sim_files
+    cal_json = tmp_path / "cal.json"
+    assert runner.invoke(app, ["calibrate", str(paths["cal.parquet"]), "--out", str(cal_json)]).exit_code == 0
+    cal = llrr.estimators.CalibrationResult.load(cal_json)
+    assert len(cal.metadata["sensor_noise"]["sigma_q"]) == 3
+    out = tmp_path / "est.parquet"
+    r = runner.invoke(app, ["estimate", str(paths["squat.parquet"]), "--calibration", str(cal_json), "--method",
+                            method, "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    df = pd.read_parquet(out)
+    o = OnlineEstimator.from_calibration(cal_json, method=method)
+    n = 2000
+    stream = np.array([o.step(sq.q[k], sq.dq[k], sq.tau_a[k], sq.time[k])[0].copy() for k in range(n)])
+    np.testing.assert_allclose(df[["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]].to_numpy()[:n], stream,
+                               atol=1e-9, rtol=0)
+    err = np.abs(df[["tau_int_hat1", "tau_int_hat2"]].to_numpy() - sq.tau_int[:, :2])[df.valid.to_numpy()]
+    assert err.mean() < 0.5
+
+
+def test_cli_unknown_method_is_a_user_error(sim_files, tmp_path):
+    d, cal_rec, sq, paths = sim_files
+    r = runner.invoke(app, ["estimate", str(paths["squat.csv"]), "--method", "XYZ", "--out", str(tmp_path / "e.csv")])
+    assert r.exit_code == 2 and "KF" in r.output

@@ -110,7 +110,7 @@ def test_no_non_finite_estimate_is_ever_marked_valid(friction_logs, scale, coulo
         assert np.isfinite(shown).all() and (np.abs(shown) <= bound).all()
         o = OnlineEstimator(model, method=m)
         for k in range(0, 300):
-            est, valid = o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])
+            est, valid = o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
             assert not valid or np.isfinite(est).all()
 
 
@@ -163,7 +163,7 @@ def test_step_and_run_agree_exactly_with_the_friction_stages(friction_logs):
         stream = np.array([e.step(rec.q[k], rec.dq[k], rec.tau_a[k]).copy() for k in range(rec.n_samples)])
         np.testing.assert_array_equal(stream, batch.tau_int_hat)
         o = OnlineEstimator(model, method=m)
-        online = np.array([o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])[0].copy()
+        online = np.array([o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])[0].copy()
                            for k in range(rec.n_samples)])
         np.testing.assert_array_equal(online, batch.tau_int_hat)
 
@@ -176,7 +176,7 @@ def test_batch_and_streaming_mark_the_same_warm_up_invalid(friction_logs):
     model = llrr.RobotModel.from_parameters(llrr.Parameters.table2())
     batch = make_estimator("NDO", model).run(rec)
     o = OnlineEstimator(model, method="NDO")
-    valid = np.array([o.step(rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k])[1] for k in range(rec.n_samples)])
+    valid = np.array([o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])[1] for k in range(rec.n_samples)])
     np.testing.assert_array_equal(valid, batch.valid)
     n = int(round(WARMUP_S / 1e-3))
     assert not valid[:n].any() and valid[n:].all()
@@ -195,5 +195,5 @@ def test_an_observer_started_mid_motion_is_converged_when_its_estimate_becomes_v
         assert est.valid.sum() > 0.9 * late.n_samples and err.max() < 1.0, (m, err.max())
     o = OnlineEstimator(model, method="NDO")
     errs = [np.abs(e - late.tau_int[k]).max() for k in range(2000)
-            for e, v in [o.step(late.time[k], late.q[k], late.tau_a[k], late.dq[k])] if v]
+            for e, v in [o.step(late.q[k], late.dq[k], late.tau_a[k], late.time[k])] if v]
     assert errs and max(errs) < 1.0

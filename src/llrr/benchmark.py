@@ -11,7 +11,7 @@ import time
 
 
 from ._version import __version__
-from .estimators import make_estimator
+from .estimators.registry import get as method_spec, make_estimator, names as method_names
 from .simulation import load_scenario, simulate
 
 __all__ = ["run_benchmark"]
@@ -40,9 +40,10 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
     b = load_scenario("squat").build()
     model = b.nominal_model
     est = {}
-    for m in ("ID", "NDO", "IID", "INDO"):
+    for m in method_names():
+        two_phase = method_spec(m).model == "two-phase"
         e = make_estimator(m, model)
-        if m in ("IID", "INDO"):
+        if two_phase:
             # batch path including the calibration phase
             t = _best(lambda: e.run(rec, calibration=cal_rec), repeat)
             n = rec.n_samples + cal_rec.n_samples
@@ -50,7 +51,7 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
             t = _best(lambda: e.run(rec), repeat)
             n = rec.n_samples
         # streaming step() from Python, in the estimation phase
-        s = make_estimator(m, model, calibration_duration=1e-3) if m in ("IID", "INDO") else make_estimator(m, model)
+        s = make_estimator(m, model, calibration_duration=1e-3) if two_phase else make_estimator(m, model)
         q, dq, tau = rec.q, rec.dq, rec.tau_a
         s.step(q[0], dq[0], tau[0])
         s.step(q[1], dq[1], tau[1])
@@ -64,14 +65,14 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
     from .online import OnlineEstimator
 
     online = {}
-    for m in ("ID", "NDO"):
+    for m in method_names():
         o = OnlineEstimator.from_model(model, method=m)
         t = rec.time
-        o.step(t[0], q[0], tau[0], dq[0])
+        o.step(q[0], dq[0], tau[0], t[0])
         k = min(step_samples, rec.n_samples)
         t0 = time.perf_counter()
         for i in range(k):
-            o.step(t[i], q[i], tau[i], dq[i])
+            o.step(q[i], dq[i], tau[i], t[i])
         online[m] = {"step_us": (time.perf_counter() - t0) / k * 1e6}
     return {
         "llrr_version": __version__,

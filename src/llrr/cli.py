@@ -31,11 +31,20 @@ class Exercise(str, Enum):
     leg_press = "leg-press"
 
 
-class Method(str, Enum):
-    ID = "ID"
-    NDO = "NDO"
-    IID = "IID"
-    INDO = "INDO"
+def _method_enum():
+    """``--method`` choices: every registered estimator (llrr.estimators.registry)."""
+    from .estimators.registry import names
+
+    return Enum("Method", {n: n for n in names()}, type=str)
+
+
+Method = _method_enum()
+
+
+def _method_help() -> str:
+    from .estimators.registry import specs
+
+    return "; ".join(f"{s.name}: {s.title}" for s in specs()) + "."
 
 
 class Plant(str, Enum):
@@ -200,14 +209,13 @@ def _study_config(path, **overrides):
 
 
 def _print_summary(result):
-    t = Table(title="INDO / NDO / IID / ID: MAE [N m] (hip, knee, ankle)")
+    t = Table(title="MAE [N m] (hip, knee, ankle)")
     t.add_column("exercise")
-    from .experiments.study import METHODS
-
-    for m in METHODS:
+    ms0 = next(iter(result.metrics.values()))
+    for m in ms0:
         t.add_column(m)
     for ex, ms in result.metrics.items():
-        t.add_row(ex, *[", ".join(f"{v:.3g}" for v in ms[m].MAE) for m in METHODS])
+        t.add_row(ex, *[", ".join(f"{v:.3g}" for v in ms[m].MAE) for m in ms0])
     out_console.print(t)
     if result.requirements:
         n = {m: sum(r.passed for r in rs.values()) for m, rs in result.requirements.items()}
@@ -340,7 +348,7 @@ def calibrate(
 def estimate(
     recording: Path = typer.Argument(..., help="Recording (.csv or .parquet)."),
     out: Path = typer.Option(..., help="Estimates, .csv or .parquet."),
-    method: Method = typer.Option(Method.INDO, help="Estimator."),
+    method: Method = typer.Option(Method.INDO, help="Estimator (docs/estimators.md): " + _method_help()),
     calibration: Optional[Path] = typer.Option(None, help="Calibration JSON from `llrr calibrate`."),
     plot: Optional[Path] = typer.Option(None, help="Also draw the estimates (PNG)."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),

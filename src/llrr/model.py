@@ -32,7 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .dynamics import N_BASE, _chi, _states, base_parameters, dynamics_terms_into, regressor, solve_spd3_into
+from .dynamics import (
+    N_BASE, _chi, _mass_from_trig, _states, _trig, base_parameters, dynamics_terms_into, regressor, solve_spd3_into,
+)
 from .parameters import Parameters, ParameterError
 
 __all__ = [
@@ -127,6 +129,45 @@ def model_terms_into(chi, jp, q, dq, M, h):
     for j in range(3):
         M[j, j] += jp[J_ARM + j]
         h[j] += joint_torque(jp, j, dq[j])
+
+
+@njit(cache=True, nogil=True)
+def momentum_terms_into(chi, jp, q, dq, M, p, beta):
+    r"""Whole-model ``M`` (armature included), the generalized momentum ``p = M dq`` and its drift
+    :math:`\beta = G - C^T\dot q + F(\dot q)`, so that :math:`\dot p = \tau_a + \tau_{int} - \beta`.
+
+    From :math:`\dot M = C + C^T` and :math:`C\dot q = \dot M\dot q - \tfrac12\partial_q(\dot q^TM\dot q)`
+    (:func:`llrr.dynamics._coriolis_from_trig`): :math:`C^T\dot q = \tfrac12\partial_q(\dot q^TM\dot q)`,
+    which for this chain has no hip component.  One evaluation of the trigonometry, no regressor.
+    """
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    _mass_from_trig(chi, c2, c3, c23, M)
+    for j in range(3):
+        M[j, j] += jp[J_ARM + j]
+    w1 = dq[0]
+    w2 = dq[1]
+    w3 = dq[2]
+    for i in range(3):
+        p[i] = M[i, 0] * w1 + M[i, 1] * w2 + M[i, 2] * w3
+    x4 = chi[3]
+    x7 = chi[6]
+    x8 = chi[7]
+    # dM/dq2 and dM/dq3 (the armature is constant): as in _coriolis_from_trig
+    a11 = -2.0 * x4 * s2 - 2.0 * x8 * s23
+    a12 = -x4 * s2 - x8 * s23
+    a13 = -x8 * s23
+    b11 = -2.0 * x7 * s3 - 2.0 * x8 * s23
+    b12 = -2.0 * x7 * s3 - x8 * s23
+    b13 = -x7 * s3 - x8 * s23
+    b22 = -2.0 * x7 * s3
+    b23 = -x7 * s3
+    qd2q = a11 * w1 * w1 + 2.0 * a12 * w1 * w2 + 2.0 * a13 * w1 * w3
+    qd3q = b11 * w1 * w1 + b22 * w2 * w2 + 2.0 * b12 * w1 * w2 + 2.0 * b13 * w1 * w3 + 2.0 * b23 * w2 * w3
+    g3 = chi[8] * c123
+    g2 = chi[4] * c12 + g3
+    beta[0] = chi[1] * c1 + g2 + joint_torque(jp, 0, w1)
+    beta[1] = g2 - 0.5 * qd2q + joint_torque(jp, 1, w2)
+    beta[2] = g3 - 0.5 * qd3q + joint_torque(jp, 2, w3)
 
 
 @njit(cache=True, nogil=True)

@@ -12,6 +12,8 @@ import numpy as np
 
 from ._version import __version__
 from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrator, make_estimator
+from .estimators.estimators import calibrated_model, noise_options
+from .estimators.registry import get as method_spec
 from .io import RecordingError, load_recording
 from .model import RobotModel
 from .parameters import ParameterError, Parameters
@@ -204,22 +206,32 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
     p, subject = nominal_parameters(rec, height, mass, allow_out_of_range)
     model = RobotModel.from_parameters(p)
     warnings = []
-    m = method.upper()
-    if m in ("IID", "INDO") and calibration is None:
-        warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {m[1:]})")
-        res = make_estimator(m[1:], model, rec.sample_period).run(rec)
-    elif m in ("IID", "INDO"):
+    spec = method_spec(method)
+    m = spec.name
+    cal = None
+    if calibration is not None:
         cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
-        try:
-            check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
-        except CalibrationFileError as exc:
-            if isinstance(calibration, CalibrationResult):
-                raise
-            raise CalibrationFileError(f"{calibration}: {exc} ({rec.metadata.get('source_file', 'the recording')})") \
-                from None
+        if spec.needs_calibration:
+            try:
+                check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
+            except CalibrationFileError as exc:
+                if isinstance(calibration, CalibrationResult):
+                    raise
+                raise CalibrationFileError(f"{calibration}: {exc} ({rec.metadata.get('source_file', 'the recording')})") \
+                    from None
+    if spec.model == "two-phase" and cal is None:
+        warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {spec.stream_name})")
+        res = make_estimator(spec.stream_name, model, rec.sample_period).run(rec)
+    elif spec.model == "two-phase":
         res = make_estimator(m, model, rec.sample_period).run(rec, calibration=cal)
+    elif spec.model == "calibrated":
+        if cal is None:
+            warnings.append(f"no --calibration: {m} uses the nominal model")
+            res = make_estimator(m, model, rec.sample_period).run(rec)
+        else:  # the calibrated model with its identified friction, and the sensor noise of the calibration log
+            res = make_estimator(m, calibrated_model(cal, model), rec.sample_period, **noise_options(cal)).run(rec)
     else:
-        if calibration is not None:
+        if cal is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")
         res = make_estimator(m, model, rec.sample_period).run(rec)
     targets = [p for p in (out, plot) if p is not None]

@@ -17,3 +17,14 @@ from .results import ROM_GRID, check_model_physics  # noqa: E402
 
 __all__ += ["BatchCalibrator", "CalibrationError", "DEFAULT_IDENTIFY", "segment_map", "ROM_GRID",
             "check_model_physics"]
+
+from .gmo import GeneralizedMomentumObserver  # noqa: E402
+from .kf import MomentumKalmanFilter  # noqa: E402
+from .momentum import sensor_noise  # noqa: E402
+from .output import BiofeedbackFilter  # noqa: E402
+from .estimators import calibrated_model  # noqa: E402
+from .registry import MethodSpec, UnknownMethodError, names as method_names, register  # noqa: E402
+from .sto import SuperTwistingObserver  # noqa: E402
+
+__all__ += ["GeneralizedMomentumObserver", "MomentumKalmanFilter", "SuperTwistingObserver", "BiofeedbackFilter",
+            "sensor_noise", "calibrated_model", "MethodSpec", "UnknownMethodError", "method_names", "register"]

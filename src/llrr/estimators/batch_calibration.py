@@ -578,6 +578,11 @@ class BatchCalibrator:
             "theta_unconstrained": th_ls.tolist(), "run_time_s": _time.perf_counter() - t_start,
         }
         keep_meta["batch_diagnostics"] = diag
+        from .estimators import _measured_noise
+
+        noise = _measured_noise(recording)
+        if noise is not None:
+            keep_meta["sensor_noise"] = noise
         return CalibrationResult(
             chi_initial=nom.chi.copy(),
             chi_hat=model.chi.copy(),

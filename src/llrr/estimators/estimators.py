@@ -28,6 +28,7 @@ from ..model import RobotModel
 from .kernels import (
     ACC_SIZE, CAL_SIZE, NDO_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
 )
+from .registry import MethodSpec, make_estimator, register
 from .results import CalibrationResult, EstimateResult
 
 __all__ = [
@@ -378,7 +379,26 @@ class OnlineCalibrator:
             chi_true = recording.metadata["chi_true"]
         t_hist = np.asarray(recording.time)[::every][: hist.shape[0]]
         return summarise_calibration(self, state[3:12].copy(), t_hist, hist, gram, chi_true, tolerance,
-                                     recording.metadata)
+                                     recording.metadata, _measured_noise(recording))
+
+
+def _measured_noise(recording):
+    """The sensors' noise measured from a calibration log (recorded with the calibration, for the
+    observers that weigh it: llrr.estimators.momentum)."""
+    from .momentum import sensor_noise
+
+    m = sensor_noise(recording)
+    if m["q"] is None or m["dq"] is None:
+        return None
+    return {"sigma_q": m["q"], "sigma_dq": m["dq"]}
+
+
+def noise_options(cal: CalibrationResult | None) -> dict:
+    """``sigma_q``/``sigma_dq`` options from a calibration's recorded sensor noise (empty if none)."""
+    sn = None if cal is None else cal.metadata.get("sensor_noise")
+    if not sn or sn.get("sigma_q") is None or sn.get("sigma_dq") is None:
+        return {}
+    return {"sigma_q": list(sn["sigma_q"]), "sigma_dq": list(sn["sigma_dq"])}
 
 
 def calibrated_model(cal: CalibrationResult, nominal: RobotModel | None = None) -> RobotModel:
@@ -419,11 +439,14 @@ def convergence_times(t, history, reference, tolerance):
     return out
 
 
-def summarise_calibration(cal: OnlineCalibrator, chi_hat, t_hist, hist, gram, chi_true, tolerance, metadata):
+def summarise_calibration(cal: OnlineCalibrator, chi_hat, t_hist, hist, gram, chi_true, tolerance, metadata,
+                          sensor_noise_of=None):
     chi_true = None if chi_true is None else np.asarray(chi_true, dtype=float)
     ref = chi_true if chi_true is not None else chi_hat
     meta = {k: metadata[k] for k in ("subject", "true_parameters", "nominal_parameters", "seed", "llrr_version",
                                      "robot", "source") if k in metadata}
+    if sensor_noise_of is not None:
+        meta["sensor_noise"] = sensor_noise_of
     return CalibrationResult(
         chi_initial=cal.chi0.copy(),
         chi_hat=chi_hat,
@@ -543,17 +566,34 @@ class INDO(TwoPhaseEstimator):
     estimator_class = DisturbanceObserver
 
 
-def make_estimator(method: str, model: RobotModel, sample_period=1e-3, *, Y=1.0 / PAPER_X,
-                   accel_cutoff_hz=None, calibrator_options=None, calibration_duration=30.0):
-    """Build one of ID, NDO, IID, INDO by name on ``model`` (the nominal model; IID/INDO calibrate it)."""
-    m = method.upper()
-    if m == "ID":
-        return InverseDynamicsEstimator(model, sample_period, accel_cutoff_hz)
-    if m == "NDO":
-        return DisturbanceObserver(model, Y, sample_period)
-    if m == "IID":
-        return IID(model, sample_period, calibration_duration, calibrator_options,
-                   {"accel_cutoff_hz": accel_cutoff_hz})
-    if m == "INDO":
-        return INDO(model, sample_period, calibration_duration, calibrator_options, {"Y": Y})
-    raise ValueError(f"method = {method!r}: allowed ID, NDO, IID, INDO")
+def _id_factory(model, sample_period=1e-3, accel_cutoff_hz=None):
+    return InverseDynamicsEstimator(model, sample_period, accel_cutoff_hz)
+
+
+def _ndo_factory(model, sample_period=1e-3, Y=1.0 / PAPER_X):
+    return DisturbanceObserver(model, Y, sample_period)
+
+
+def _iid_factory(model, sample_period=1e-3, accel_cutoff_hz=None, calibrator_options=None, calibration_duration=30.0):
+    return IID(model, sample_period, calibration_duration, calibrator_options, {"accel_cutoff_hz": accel_cutoff_hz})
+
+
+def _indo_factory(model, sample_period=1e-3, Y=1.0 / PAPER_X, calibrator_options=None, calibration_duration=30.0):
+    return INDO(model, sample_period, calibration_duration, calibrator_options, {"Y": Y})
+
+
+_STATIC = "no dynamics of its own (one backward difference): nothing converges"
+_NDO_NOTE = "exponential convergence of the NDO (Theorem 1, Mohammadi et al.)"
+register(MethodSpec("ID", "inverse dynamics on the nominal model (Saadatzi)", "paper eq. 2", _id_factory,
+                    model="nominal", convergence="static", convergence_note=_STATIC, paper=True, color="tab:orange"))
+register(MethodSpec("IID", "identified inverse dynamics: online calibration, then ID (the paper)",
+                    "paper eqs. 20-21", _iid_factory, model="two-phase", convergence="exponential",
+                    convergence_note="the calibration converges exponentially (Riani); the ID has no dynamics",
+                    paper=True, streaming_method="ID", color="tab:blue"))
+register(MethodSpec("NDO", "nonlinear disturbance observer on the nominal model (Saadatzi)", "paper eqs. 6-8",
+                    _ndo_factory, model="nominal", convergence="exponential", convergence_note=_NDO_NOTE,
+                    paper=True, color="tab:red"))
+register(MethodSpec("INDO", "identified NDO: online calibration, then the NDO (the paper)", "paper eqs. 22-23",
+                    _indo_factory, model="two-phase", convergence="exponential",
+                    convergence_note=_NDO_NOTE + "; the calibration exponentially (Riani)", paper=True,
+                    streaming_method="NDO", color="tab:green"))

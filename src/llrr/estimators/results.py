@@ -456,8 +456,14 @@ class _Subject(_Open):
     model: Optional[StrictStr] = None
 
 
+class _SensorNoise(_Strict):
+    sigma_q: _Vec3NonNeg
+    sigma_dq: Optional[_Vec3NonNeg] = None
+
+
 class _Metadata(_Open):
     subject: Optional[_Subject] = None
+    sensor_noise: Optional[_SensorNoise] = None
     robot: Optional[StrictStr] = None
     llrr_version: Optional[StrictStr] = None
     source: Optional[StrictStr] = None

@@ -85,9 +85,12 @@ def _by_construction(note):
 
 
 def _finite_time(ev, thr):
-    return RequirementResult("exponential", thr, False,
-                             "no method has a finite-time guarantee: the NDO converges exponentially (Theorem 1), "
-                             "the calibration exponentially (Riani); ID has no dynamics of its own")
+    """Requirement 12 by analysis: the convergence guarantee the method is registered with
+    (``llrr.estimators.registry``; the theorem in its note and in docs/estimators.md)."""
+    kind = ev.get("convergence")
+    if kind is None:
+        return RequirementResult(None, thr, False, "no evidence 'convergence'")
+    return RequirementResult(kind, thr, kind == "finite-time", ev.get("convergence_note", ""))
 
 
 def _one_calibration(ev, thr):

@@ -12,7 +12,13 @@ import numpy as np
 __all__ = ["figure4", "figure_dynamics", "figure_estimates", "save_all_figures", "plot_estimate"]
 
 JOINTS = ("hip", "knee", "ankle")
-COLORS = {"true": "black", "ID": "tab:orange", "IID": "tab:blue", "NDO": "tab:red", "INDO": "tab:green"}
+def _colors() -> dict:
+    from ..estimators.registry import specs
+
+    return {"true": "black", **{s.name: s.color for s in specs()}}
+
+
+COLORS = _colors()
 
 
 def _plt():
@@ -110,8 +116,14 @@ def figure_estimates(result, exercise, path, number):
     est = result.estimates[exercise]
     k = _decimate(rec.n_samples)
     t = rec.time[::k]
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
-    for row, pair in enumerate((("ID", "IID"), ("NDO", "INDO"))):
+    groups = [("ID", "IID"), ("NDO", "INDO")]
+    new = tuple(m for m in est if m not in ("ID", "IID", "NDO", "INDO"))
+    if new:  # llrr's methods beside the paper's, the most accurate drawn last (on top)
+        mae = result.metrics[exercise]
+        groups.append(tuple(sorted(new, key=lambda m: -float(np.nansum(mae[m].MAE[:2])))))
+    groups = [tuple(m for m in g if m in est) for g in groups]
+    fig, axes = plt.subplots(len(groups), 3, figsize=(12, 3.25 * len(groups)), sharex=True, squeeze=False)
+    for row, pair in enumerate(groups):
         for j in range(3):
             ax = axes[row, j]
             arrays = [rec.tau_int[::k, j]]
@@ -120,14 +132,14 @@ def figure_estimates(result, exercise, path, number):
                 ax.plot(t, y, lw=0.6, color=COLORS[m], label=m, alpha=0.85)
                 arrays.append(y)
             ax.plot(t, rec.tau_int[::k, j], color="black", lw=1.4, label="true $\\tau_{int}$")
-            _robust_ylim(ax, arrays[1:] if row == 1 else arrays[-1:] + arrays[:1])
+            _robust_ylim(ax, arrays[1:] if row >= 1 else arrays[-1:] + arrays[:1])
             ax.grid(alpha=0.3)
             if row == 0:
                 ax.set_title(JOINTS[j])
             if j == 0:
-                ax.set_ylabel(f"({'ab'[row]}) $\\hat\\tau_{{int}}$ [N m]")
+                ax.set_ylabel(f"({'abc'[row]}) $\\hat\\tau_{{int}}$ [N m]")
                 ax.legend(fontsize=8, loc="upper right")
-            if row == 1:
+            if row == len(groups) - 1:
                 ax.set_xlabel("time [s]")
     fig.suptitle(f"{exercise.replace('_', ' ')}: interaction-torque estimates (Fig. {number}); "
                  "y-axis clipped to the 1-99 % range")

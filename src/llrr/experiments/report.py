@@ -13,8 +13,8 @@ from .._version import __version__
 from ..evaluation.requirements import REQUIREMENTS
 from ..simulation.recording import _json_default, atomic_write
 from .figures import save_all_figures
-from .study import METHODS, StudyResult
-from .tables import format_cell, table3, table4, table5, to_markdown
+from .study import StudyResult
+from .tables import format_cell, table3, table4, table5, table_display, to_markdown
 
 __all__ = ["write_outputs", "render_html"]
 
@@ -31,7 +31,7 @@ def write_outputs(result: StudyResult, out_dir) -> dict:
     d = result.to_dict()
     paths["results"] = out / "results.json"
     _write_text(paths["results"], json.dumps(d, indent=1, default=_json_default))
-    tables = {"table3": table3(result), "table4": table4(result)}
+    tables = {"table3": table3(result), "table4": table4(result), "display": table_display(result)}
     if result.requirements:  # Table 5 only when its experiments ran
         tables["table5"] = table5(result)
     for name, df in tables.items():
@@ -74,7 +74,7 @@ def _compact_metric_table(df, metric_order=("MAE", "RMSE", "R2")):
     import pandas as pd
 
     rows = []
-    for m in METHODS:
+    for m in dict.fromkeys(df.method):
         row = {"method": m}
         for metric in metric_order:
             sub = df[(df.method == m) & (df.metric == metric)]
@@ -92,7 +92,7 @@ def render_html(result: StudyResult, tables: dict, paths: dict) -> str:
     cfg = result.config
     sq = result.metrics["squat"]["INDO"]
     lp = result.metrics["leg_press"]["INDO"]
-    passed = {m: sum(result.requirements[m][r.id].passed for r in REQUIREMENTS) for m in METHODS} \
+    passed = {m: sum(result.requirements[m][r.id].passed for r in REQUIREMENTS) for m in result.requirements} \
         if result.requirements else {}
     cal = result.calibration
     cal_err = "" if cal.relative_error is None else ", ".join(f"{100 * e:+.2f} %" for e in cal.relative_error)
@@ -148,12 +148,50 @@ Convergence: {conv}. Condition number of the data used: {cal.condition_number:.3
 <p>Each requirement is an executed check (docs/requirements.md): measured value, threshold, our verdict and the
 paper's.</p>
 {_df_html(tables["table5"]) if result.requirements else "<p>(requirements not run)</p>"}
+<h2>Beyond the paper: llrr's estimators and the biofeedback output</h2>
+{_new_methods_paragraph(result)}
+{_df_html(_display_table(tables["display"]))}
 <h2>Where we differ from the paper, and why</h2>
 <ul>{''.join(f'<li>{d}</li>' for d in diffs)}</ul>
 <p class="meta">Full tables with every metric: tables/table3.csv, tables/table4.csv, tables/table5.csv. Deviations from
 the paper's formulas are listed in docs/paper-errata.md.</p>
 </body></html>"""
     return body
+
+
+def _new_methods_paragraph(result: StudyResult) -> str:
+    from ..estimators.registry import get
+
+    items = []
+    for m in result.metrics.get("squat", {}):
+        spec = get(m)
+        if spec.paper:
+            continue
+        sq, lp = result.metrics["squat"][m], result.metrics["leg_press"][m]
+        n = sum(result.requirements[m][r.id].passed for r in REQUIREMENTS) if result.requirements else None
+        items.append(f"<li><b>{html.escape(m)}</b>: {html.escape(spec.title)}. MAE hip / knee: squat "
+                     f"{sq.MAE[0]:.3g} / {sq.MAE[1]:.3g} N m, leg press {lp.MAE[0]:.3g} / {lp.MAE[1]:.3g} N m"
+                     + ("" if n is None else f"; {n} of 18 requirements") + ".</li>")
+    return ("<p>The methods below are not in the paper (docs/estimators.md). They run on the batch calibration of "
+            "the same calibration log, with its identified friction, and read the same sensors. The paper's "
+            "columns above are unchanged.</p><ul>" + "".join(items) + "</ul>"
+            "<p>The biofeedback output (what a display shows) is every method's estimate through a causal "
+            f"Butterworth low-pass (order {result.config.display_order}, cut-off {result.config.display_cutoff_hz} "
+            "Hz); each cell: display (raw).</p>")
+
+
+def _display_table(df):
+    import pandas as pd
+
+    rows = []
+    for (ex, m), sub in df.groupby(["exercise", "method"], sort=False):
+        row = {"exercise": ex, "method": m}
+        for metric in ("MAE", "RMSE", "R2"):
+            s = sub[sub.metric == metric]
+            row[f"{metric} hip / knee / ankle"] = " / ".join(
+                f"{format_cell(d)} ({format_cell(r)})" for d, r in zip(s.display, s.raw))
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def _batch_paragraph(result: StudyResult) -> str:
@@ -163,7 +201,8 @@ def _batch_paragraph(result: StudyResult) -> str:
     err = "" if cb.relative_error is None else ", ".join(f"{100 * e:+.2f} %" for e in cb.relative_error)
     return (f"<p>Beside the paper's method, llrr's default calibration (<code>llrr calibrate</code>, a batch "
             f"least-squares fit of the filtered momentum model of the same 30 s, physically consistent, with "
-            f"standard errors) gives: {err}. The tables below use the paper's online calibration.</p>")
+            f"standard errors) gives: {err}. The paper's IID and INDO use the paper's online calibration; llrr's GMO, "
+            f"KF and STO run on this batch calibration.</p>")
 
 
 def _differences(result: StudyResult) -> list[str]:

@@ -1,5 +1,11 @@
-"""The paper's study in one function: calibration, squat and leg press for ID, NDO,
-IID and INDO, plus the experiments behind the 18 requirements.
+"""The paper's study in one function: calibration, squat and leg press for every registered
+method (the paper's ID, NDO, IID, INDO and llrr's GMO, KF, STO), plus the experiments behind the
+18 requirements.
+
+Which model a method runs on comes from its registration (``llrr.estimators.registry``): the
+nominal model (ID, NDO), the paper's online calibration inside the method (IID, INDO), or the
+model of the batch calibration (``llrr calibrate``'s default, with its identified friction) of
+the same calibration log (GMO, KF, STO), with the sensor noise of each recording's SNR.
 
 ``run_study(StudyConfig())`` is what ``llrr reproduce`` runs.  Every random
 number comes from the scenario seeds derived from ``config.seed``.
@@ -15,15 +21,25 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .._version import __version__
 from ..model import RobotModel
-from ..estimators import EstimateResult, OnlineCalibrator, make_estimator
+from ..estimators import EstimateResult, OnlineCalibrator
+from ..estimators.estimators import calibrated_model
+from ..estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter
+from ..estimators.registry import get as method_spec, make_estimator, names as method_names
 from ..estimators.results import CalibrationResult
 from ..evaluation.metrics import compute_metrics, step_response
 from ..evaluation.requirements import evaluate_requirements
 from ..simulation import KG_TO_NM, Recording, Scenario, load_scenario, simulate
 
-__all__ = ["StudyConfig", "StudyResult", "run_study", "METHODS"]
+__all__ = ["StudyConfig", "StudyResult", "run_study", "METHODS", "methods"]
 
-METHODS = ("ID", "IID", "NDO", "INDO")
+
+def methods() -> tuple[str, ...]:
+    """Every registered method (the study runs them all)."""
+    return method_names()
+
+
+#: the registered methods at import (kept for callers that want a constant)
+METHODS = methods()
 
 
 class StudyConfig(BaseModel):
@@ -44,6 +60,11 @@ class StudyConfig(BaseModel):
     K0: float = Field(0.0212, gt=0.0, le=1e3)
     calibration_filter_hz: float | None = Field(2.0, gt=0.0, le=100.0)
     requirements: bool = True
+    #: the biofeedback output stage (a causal Butterworth low-pass of every method's estimate)
+    display_order: int = Field(DEFAULT_DISPLAY_ORDER, ge=1, le=8)
+    display_cutoff_hz: float | None = Field(DEFAULT_DISPLAY_CUTOFF_HZ, gt=0.0, lt=500.0)
+    #: options of the registered methods (e.g. {"gmo_gain": 25.0, "kf_torque_rate": 1.0}); see docs/estimators.md
+    estimator_options: dict = Field(default_factory=dict)
 
     def scenario(self, name: str, seed_offset: int = 0, over: dict | None = None) -> Scenario:
         sc = load_scenario(name)
@@ -69,6 +90,7 @@ class StudyResult:
     estimates: dict  # exercise -> method -> EstimateResult
     metrics: dict  # exercise -> method -> JointMetrics
     calibration_batch: CalibrationResult | None = None  # the batch calibration of the same log (not the paper's)
+    display_metrics: dict = field(default_factory=dict)  # exercise -> method -> JointMetrics of the biofeedback output
     evidence: dict = field(default_factory=dict)  # method -> evidence dict
     requirements: dict = field(default_factory=dict)  # method -> id -> RequirementResult
     extra: dict = field(default_factory=dict)
@@ -80,6 +102,12 @@ class StudyResult:
             "calibration": _calibration_dict(self.calibration),
             "calibration_batch": None if self.calibration_batch is None else _calibration_dict(self.calibration_batch),
             "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()} for ex, ms in self.metrics.items()},
+            "display": {"settings": {"order": self.config.display_order, "cutoff_hz": self.config.display_cutoff_hz},
+                        "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()}
+                                      for ex, ms in self.display_metrics.items()}},
+            "methods": {m: {"title": method_spec(m).title, "model": method_spec(m).model,
+                            "convergence": method_spec(m).convergence, "paper": method_spec(m).paper}
+                        for m in self.metrics.get("squat", {})},
             "requirements": {m: {str(i): r.to_dict() for i, r in rs.items()} for m, rs in self.requirements.items()},
         }
         d.update(self.extra)
@@ -124,9 +152,41 @@ def _norm_converged(cal: CalibrationResult, tol: float):
     return float(cal.time_history[0] if bad.size == 0 else cal.time_history[bad[-1] + 1])
 
 
-def _estimators(model, cfg: StudyConfig):
+@dataclass
+class _Calibration:
+    """The calibrations of one calibration log: the paper's online one and the batch one."""
+
+    online: CalibrationResult
+    batch: CalibrationResult | None
+    recording: Recording
+    batch_error: str | None = None
+
+
+def _sensor_noise(rec: Recording) -> dict:
+    """The sensors' noise of a recording from its SNR (simulation metadata), else measured from it."""
+    ns = rec.metadata.get("noise_sigma")
+    if ns and ns.get("q") is not None and ns.get("dq") is not None:
+        return {"sigma_q": ns["q"], "sigma_dq": ns["dq"]}
+    from ..estimators.momentum import sensor_noise
+
+    m = sensor_noise(rec)
+    return {"sigma_q": m["q"], "sigma_dq": m["dq"]}
+
+
+def _estimators(nominal: RobotModel, cfg: StudyConfig, cal: _Calibration | None, rec: Recording):
     cal_opts = {"alpha": cfg.alpha, "K0": cfg.K0, "filter_hz": cfg.calibration_filter_hz}
-    return {m: make_estimator(m, model, Y=1.0 / cfg.ndo_x, calibrator_options=cal_opts) for m in METHODS}
+    opts = {"Y": 1.0 / cfg.ndo_x, "calibrator_options": cal_opts, **_sensor_noise(rec), **cfg.estimator_options}
+    out = {}
+    for m in methods():
+        spec = method_spec(m)
+        if spec.model == "calibrated":
+            if cal is None or cal.batch is None:
+                continue  # no calibrated model: the method is reported as not run
+            model = calibrated_model(cal.batch, nominal)
+        else:
+            model = nominal
+        out[m] = make_estimator(m, model, **opts)
+    return out
 
 
 class _Runner:
@@ -137,33 +197,32 @@ class _Runner:
         self.progress = progress or (lambda msg: None)
         self._cal = {}
 
-    def calibrate(self, uncertainty=None, snr_db=..., seed_offset=0) -> tuple[CalibrationResult, Recording]:
+    def calibrate(self, uncertainty=None, snr_db=..., seed_offset=0) -> _Calibration:
         u = self.cfg.uncertainty if uncertainty is None else uncertainty
         snr = self.cfg.snr_db if snr_db is ... else snr_db
         key = (u, snr, seed_offset)
         if key not in self._cal:
+            from ..estimators.batch_calibration import BatchCalibrator, CalibrationError
+
             sc = self.cfg.scenario(self.cfg.calibration, seed_offset).with_overrides(snr_db=snr, uncertainty=u)
             rec = simulate(sc)
             b = sc.build()
             cal = OnlineCalibrator(_estimator_model(b), b.dt, alpha=self.cfg.alpha, K0=self.cfg.K0,
                                    filter_hz=self.cfg.calibration_filter_hz).run(rec)
-            self._cal[key] = (cal, rec)
+            try:
+                batch, err = BatchCalibrator(_estimator_model(b), b.dt).run(rec), None
+            except CalibrationError as e:  # refused: the calibrated methods are not run on it
+                batch, err = None, str(e)
+            self._cal[key] = _Calibration(cal, batch, rec, err)
         return self._cal[key]
 
-    def calibrate_batch(self, rec: Recording) -> CalibrationResult:
-        """The batch calibration (llrr calibrate's default) of the same log, reported beside the paper's."""
-        from ..estimators.batch_calibration import BatchCalibrator
-
-        b = self.cfg.scenario(self.cfg.calibration).build()
-        return BatchCalibrator(_estimator_model(b), b.dt).run(rec)
-
-    def estimate(self, sc: Scenario, cal: CalibrationResult, rec: Recording | None = None):
+    def estimate(self, sc: Scenario, cal: _Calibration, rec: Recording | None = None):
         rec = simulate(sc) if rec is None else rec
         b = sc.build()
-        est = _estimators(_estimator_model(b), self.cfg)
+        est = _estimators(_estimator_model(b), self.cfg, cal, rec)
         out = {}
         for m, e in est.items():
-            out[m] = e.run(rec, calibration=cal) if m in ("IID", "INDO") else e.run(rec)
+            out[m] = e.run(rec, calibration=cal.online) if method_spec(m).model == "two-phase" else e.run(rec)
         return rec, out
 
 
@@ -202,20 +261,31 @@ def _step_metrics(res: EstimateResult, rec: Recording, t_step: float):
     return [step_response(rec.time, res.tau_int_hat[:, j], rec.tau_int[:, j], t_step) for j in (0, 1)]
 
 
+def _display(cfg: StudyConfig, rec: Recording, res: EstimateResult) -> np.ndarray:
+    """The biofeedback output of an estimate (NaN where the estimate is not valid)."""
+    return BiofeedbackFilter(rec.sample_period, cfg.display_order, cfg.display_cutoff_hz).run(res.tau_int_hat,
+                                                                                               res.valid)
+
+
 def run_study(cfg: StudyConfig | None = None, progress: Callable[[str], None] | None = None) -> StudyResult:
     """Run the whole study (see module docstring)."""
     cfg = cfg or StudyConfig()
     R = _Runner(cfg, progress)
     R.progress("calibration (eq. 28, subject relaxed)")
-    cal, cal_rec = R.calibrate()
-    cal_batch = R.calibrate_batch(cal_rec)
-    recordings, estimates, metrics = {}, {}, {}
+    cals = R.calibrate()
+    recordings, estimates, metrics, display = {}, {}, {}, {}
     for ex, name in (("squat", cfg.squat), ("leg_press", cfg.leg_press)):
         R.progress(f"{ex}: simulate and estimate")
-        rec, est = R.estimate(cfg.scenario(name), cal)
+        rec, est = R.estimate(cfg.scenario(name), cals)
         recordings[ex], estimates[ex] = rec, est
         metrics[ex] = {m: compute_metrics(r.tau_int_hat, rec.tau_int, r.valid) for m, r in est.items()}
-    result = StudyResult(cfg, cal, cal_rec, recordings, estimates, metrics, calibration_batch=cal_batch)
+        for m, r in est.items():
+            r.internals["display"] = _display(cfg, rec, r)
+        display[ex] = {m: compute_metrics(r.internals["display"], rec.tau_int, r.valid) for m, r in est.items()}
+    result = StudyResult(cfg, cals.online, cals.recording, recordings, estimates, metrics,
+                         calibration_batch=cals.batch, display_metrics=display)
+    if cals.batch_error:
+        result.extra["calibration_batch_error"] = cals.batch_error
     if cfg.requirements:
         result.evidence = _requirement_evidence(cfg, R, result)
         result.requirements = evaluate_requirements(result.evidence)
@@ -223,14 +293,22 @@ def run_study(cfg: StudyConfig | None = None, progress: Callable[[str], None] | 
 
 
 def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
-    ev = {m: {"inputs": "q, dq, tau_a", "needs_calibration": m in ("IID", "INDO")} for m in METHODS}
-    cal = S.calibration
+    METHODS = list(S.estimates["squat"])  # the methods that ran (a calibrated method without a model did not)
+    ev = {}
+    for m in METHODS:
+        spec = method_spec(m)
+        ev[m] = {"inputs": "q, dq, tau_a", "needs_calibration": spec.needs_calibration,
+                 "convergence": spec.convergence, "convergence_note": spec.convergence_note}
+    cal = R.calibrate()
     sq, sq_est = S.recordings["squat"], S.estimates["squat"]
     t_step = 5.0
     for m in METHODS:
         jm = S.metrics["squat"][m]
         st = _step_metrics(sq_est[m], sq, t_step)
+        std = [step_response(sq.time, np.nan_to_num(sq_est[m].internals["display"][:, j]), sq.tau_int[:, j], t_step)
+               for j in (0, 1)]
         ev[m].update({
+            "display_delay_s": [s.delay_s for s in std],
             "delay_s": [s.delay_s for s in st],
             "settling_time_s": [s.settling_time_s for s in st],
             "overshoot_pct": [s.overshoot_pct for s in st],
@@ -244,22 +322,26 @@ def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
     R.progress("requirements 3-4: noise and BSIP sensitivity")
     lp = cfg.leg_press
     rmse = lambda res, rec: compute_metrics(res.tau_int_hat, rec.tau_int, res.valid).RMSE
-    cal_clean, _ = R.calibrate(snr_db=None)
+    cal_clean = R.calibrate(snr_db=None)
     rec_n, est_n = S.recordings["leg_press"], S.estimates["leg_press"]
     rec_c, est_c = R.estimate(cfg.scenario(lp).with_overrides(snr_db=None), cal_clean)
     # 4: BSIP sensitivity (no noise): RMSE(20 %) - RMSE(true parameters)
-    cal_true, _ = R.calibrate(uncertainty=0.0, snr_db=None)
+    cal_true = R.calibrate(uncertainty=0.0, snr_db=None)
     rec_t, est_t = R.estimate(cfg.scenario(lp).with_overrides(snr_db=None, uncertainty=0.0), cal_true)
     for m in METHODS:
+        if m not in est_c or m not in est_t:
+            continue
         a, b, c = rmse(est_n[m], rec_n), rmse(est_c[m], rec_c), rmse(est_t[m], rec_t)
         ev[m]["noise_sensitivity_nm"] = float(np.mean([a[0] - b[0], a[1] - b[1]]))
         ev[m]["bsip_sensitivity_nm"] = float(np.mean([b[0] - c[0], b[1] - c[1]]))
 
     # 5: accurate model parameters (squat, 40 dB)
     R.progress("requirement 5: accurate model parameters")
-    cal_acc, _ = R.calibrate(uncertainty=0.0)
+    cal_acc = R.calibrate(uncertainty=0.0)
     rec5, est5 = R.estimate(cfg.scenario(cfg.squat).with_overrides(uncertainty=0.0), cal_acc)
     for m in METHODS:
+        if m not in est5:
+            continue
         ev[m]["accurate_model_mape"] = _mape_hk(est5[m], rec5)
 
     # 11: distal joint only (ankle +-15 deg at 0.1 Hz, 9.8 N m ankle step)
@@ -273,12 +355,16 @@ def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
     })
     rec11, est11 = R.estimate(distal, cal)
     for m in METHODS:
+        if m not in est11:
+            continue
         ev[m]["distal_mape"] = _mape_hk(est11[m], rec11, joints=(2,))
 
     # 13: second session, new noise seed, first session's calibration
     R.progress("requirement 13: second session with the stored calibration")
     rec13, est13 = R.estimate(cfg.scenario(cfg.squat, seed_offset=1000), cal)
     for m in METHODS:
+        if m not in est13:
+            continue
         ev[m]["second_session_mape"] = _hk(compute_metrics(est13[m].tau_int_hat, rec13.tau_int, est13[m].valid).MAPE)
 
     # 14: ROM limits (hip flexion 0-115, knee flexion 0-130)
@@ -292,13 +378,15 @@ def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
         "repetitions": 2}})
     rec14, est14 = R.estimate(rom_sc, cal)
     for m in METHODS:
+        if m not in est14:
+            continue
         ev[m]["rom_limits_mape"] = _mape_hk(est14[m], rec14)
     # 15: 1 and 25 repetitions
     worst15 = {m: 0.0 for m in METHODS}
     for reps in (1, 25):
         rec15, est15 = R.estimate(cfg.scenario(cfg.squat, over={"trajectory": {"repetitions": reps}}), cal)
         for m in METHODS:
-            worst15[m] = max(worst15[m], _mape_hk(est15[m], rec15))
+            worst15[m] = max(worst15[m], _mape_hk(est15[m], rec15)) if m in est15 else float("inf")
     for m in METHODS:
         ev[m]["repetitions_mape"] = worst15[m]
     # 16: force ranges, leg press
@@ -310,7 +398,7 @@ def _requirement_evidence(cfg: StudyConfig, R: _Runner, S: StudyResult) -> dict:
                 for i, j in enumerate(("hip", "knee", "ankle"))]
         rec16, est16 = R.estimate(cfg.scenario(lp, over={"interaction": segs}), cal)
         for m in METHODS:
-            worst16[m] = max(worst16[m], _mape_hk(est16[m], rec16, joints=(0, 1, 2)))
+            worst16[m] = max(worst16[m], _mape_hk(est16[m], rec16, joints=(0, 1, 2))) if m in est16 else float("inf")
     for m in METHODS:
         ev[m]["force_range_mape"] = worst16[m]
     return ev

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..evaluation.metrics import METRIC_NAMES
 from ..evaluation.requirements import PAPER_TABLE5, REQUIREMENTS
-from .study import METHODS, StudyResult
+from .study import StudyResult
 
 __all__ = ["PAPER_TABLE3", "PAPER_TABLE4", "table3", "table4", "table5", "to_markdown", "format_cell"]
 
@@ -40,12 +40,11 @@ def _metric_table(result: StudyResult, exercise: str, paper: dict):
     import pandas as pd
 
     rows = []
-    for m in METHODS:
-        jm = result.metrics[exercise][m]
+    for m, jm in result.metrics[exercise].items():
         for metric in METRIC_NAMES:
             ours = getattr(jm, metric)
             for j, joint in enumerate(JOINTS):
-                p = paper[m][metric][j]
+                p = paper[m][metric][j] if m in paper else None  # published only for the paper's four
                 o = ours[j]
                 ratio = (o / p) if (o is not None and p not in (None, 0)) else None
                 rows.append({"method": m, "metric": metric, "joint": joint, "ours": o, "paper": p,
@@ -70,20 +69,37 @@ def table5(result: StudyResult):
     rows = []
     for req in REQUIREMENTS:
         row = {"item": req.id, "requirement": req.title, "threshold": req.threshold_text}
-        for m in METHODS:
+        for m in result.requirements:
             r = result.requirements[m][req.id]
             row[f"{m} value"] = _fmt_value(r.value)
             row[f"{m} ours"] = "pass" if r.passed else "fail"
-            row[f"{m} paper"] = "pass" if PAPER_TABLE5[m][req.id - 1] else "fail"
+            if m in PAPER_TABLE5:
+                row[f"{m} paper"] = "pass" if PAPER_TABLE5[m][req.id - 1] else "fail"
         rows.append(row)
     total = {"item": "total", "requirement": "passed", "threshold": ""}
-    for m in METHODS:
+    for m in result.requirements:
         n = sum(result.requirements[m][r.id].passed for r in REQUIREMENTS)
-        p = sum(PAPER_TABLE5[m])
         total[f"{m} value"] = ""
         total[f"{m} ours"] = f"{n} ({100 * n / 18:.1f} %)"
-        total[f"{m} paper"] = f"{p} ({100 * p / 18:.1f} %)"
+        if m in PAPER_TABLE5:
+            p = sum(PAPER_TABLE5[m])
+            total[f"{m} paper"] = f"{p} ({100 * p / 18:.1f} %)"
     rows.append(total)
+    return pd.DataFrame(rows)
+
+
+def table_display(result: StudyResult):
+    """The biofeedback output (every method's estimate through the display low-pass): MAE, RMSE, R2."""
+    import pandas as pd
+
+    rows = []
+    for ex, ms in result.display_metrics.items():
+        for m, jm in ms.items():
+            raw = result.metrics[ex][m]
+            for metric in ("MAE", "RMSE", "R2"):
+                for j, joint in enumerate(JOINTS):
+                    rows.append({"exercise": ex, "method": m, "metric": metric, "joint": joint,
+                                 "display": getattr(jm, metric)[j], "raw": getattr(raw, metric)[j]})
     return pd.DataFrame(rows)
 
 

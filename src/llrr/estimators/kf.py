@@ -1,0 +1,154 @@
+r"""KF: a Kalman filter on the momentum dynamics with the interaction torque as a random-walk state.
+
+Per joint j, with :math:`u = \tau_a - \beta(\hat q, \dot q)` (:mod:`llrr.estimators.momentum`) held
+over the sample:
+
+.. math::
+    \begin{bmatrix}p\\ d\end{bmatrix}_{k+1} =
+    \begin{bmatrix}1 & T_s\\ 0 & 1\end{bmatrix}\begin{bmatrix}p\\ d\end{bmatrix}_k
+    + \begin{bmatrix}T_s\\ 0\end{bmatrix}u_k + w_k,\qquad
+    y_k = p_k + v_k,\qquad \hat\tau_{int} = \hat d
+
+with the measured momentum :math:`y = M(\hat q)\dot q`.
+
+Noise covariances (docs/estimators.md, "KF tuning"):
+
+* measurement :math:`R_j = \sum_k M_{jk}^2\sigma_{\dot q,k}^2`, from the velocity sensor's noise,
+  recomputed every sample at the filtered angle;
+* momentum process noise :math:`Q_p = (T_s\sigma_u)^2` with :math:`\sigma_u` the torque-equivalent
+  noise of the model input left by the angle filter (``input_noise_nm``, default 0.1 N m);
+* interaction torque random walk :math:`Q_d = \sigma_d^2 T_s` with :math:`\sigma_d`
+  (``torque_rate``, N m/sqrt(s)) the design parameter: larger follows changes faster and lets more
+  noise through.  The default, 1 N m/sqrt(s), gives a lag of about 0.05 s (requirement 2: 0.1 s).
+
+The filter is the exact linear Kalman filter of this model for each joint (three 2-state filters:
+the cross-joint covariance of the measured momentum is not used).  It starts at the first sample
+with :math:`\hat p = y_0`, :math:`\hat d = 0`, :math:`P = \mathrm{diag}(R_j, (10\ \mathrm{N\,m})^2)`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output, momentum_variance_into
+from .registry import MethodSpec, register
+
+__all__ = ["MomentumKalmanFilter", "DEFAULT_TORQUE_RATE", "DEFAULT_INPUT_NOISE_NM"]
+
+DEFAULT_TORQUE_RATE = 1.0  # N m / sqrt(s)
+DEFAULT_INPUT_NOISE_NM = 0.1  # N m
+INITIAL_TORQUE_SD_NM = 10.0
+#: minimum measurement variance [(N m s)^2]: keeps the filter defined for noise-free velocities
+R_MIN = 1e-12
+
+
+@njit(cache=True, nogil=True)
+def kf_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
+    """One sample of the KF; ``par`` = [Q_p (3), Q_d (3), sigma_dq^2 (3), P_d0];
+    ``st[AF_SIZE:]`` = [p_hat (3), d_hat (3), P00 (3), P01 (3), P11 (3), started]."""
+    momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    o = AF_SIZE
+    momentum_variance_into(M, par[6:9], v[0:3])
+    if st[o + 15] == 0.0:
+        for j in range(3):
+            st[o + j] = v[3 + j]
+            st[o + 3 + j] = 0.0
+            st[o + 6 + j] = max(v[j], R_MIN)
+            st[o + 9 + j] = 0.0
+            st[o + 12 + j] = par[9]
+        st[o + 15] = 1.0
+    for j in range(3):
+        r = max(v[j], R_MIN)
+        p00 = st[o + 6 + j]
+        p01 = st[o + 9 + j]
+        p11 = st[o + 12 + j]
+        # measurement update with y = p
+        s = p00 + r
+        k0 = p00 / s
+        k1 = p01 / s
+        y = v[3 + j] - st[o + j]
+        st[o + j] += k0 * y
+        st[o + 3 + j] += k1 * y
+        n00 = (1.0 - k0) * p00
+        n01 = (1.0 - k0) * p01
+        n11 = p11 - k1 * p01
+        out[j] = st[o + 3 + j]
+        st[o + 6 + j] = n00
+        st[o + 9 + j] = n01
+        st[o + 12 + j] = n11
+    c0, c1, c2 = momentum_output(jp, dq, st, out)
+    st[o + 3] += c0
+    st[o + 4] += c1
+    st[o + 5] += c2
+    for j in range(3):  # time update over the sample, u held
+        n00 = st[o + 6 + j]
+        n01 = st[o + 9 + j]
+        n11 = st[o + 12 + j]
+        st[o + j] += dt * (v[6 + j] + st[o + 3 + j])
+        st[o + 6 + j] = n00 + 2.0 * dt * n01 + dt * dt * n11 + par[j]
+        st[o + 9 + j] = n01 + dt * n11
+        st[o + 12 + j] = n11 + par[3 + j]
+
+
+@njit(cache=True)
+def kf_batch(chi, jp, af, par, st, q, dq, tau_a, dt, out):
+    v = np.zeros(12)
+    M = np.zeros((3, 3))
+    for k in range(q.shape[0]):
+        kf_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
+
+
+class MomentumKalmanFilter(MomentumEstimator):
+    """The KF on ``model`` (module docstring).
+
+    Parameters
+    ----------
+    model : RobotModel (a calibrated one, with its identified friction)
+    sample_period : float [s]
+    torque_rate : float or (3,), sigma_d [N m/sqrt(s)], default :data:`DEFAULT_TORQUE_RATE`
+    input_noise_nm : float or (3,), sigma_u [N m], default :data:`DEFAULT_INPUT_NOISE_NM`
+    sigma_q, sigma_dq, angle_filter : sensor noise and the angle filter
+    """
+
+    method = "KF"
+    STATE = 16
+    _kernel = staticmethod(kf_step)
+    _batch = staticmethod(kf_batch)
+
+    def __init__(self, model, sample_period: float = 1e-3, torque_rate=DEFAULT_TORQUE_RATE,
+                 input_noise_nm=DEFAULT_INPUT_NOISE_NM, sigma_q=None, sigma_dq=None, angle_filter: bool = True):
+        super().__init__(model, sample_period, sigma_q, sigma_dq, angle_filter)
+        dt = self.sample_period
+        sd = np.broadcast_to(np.asarray(torque_rate, dtype=float), (3,)).copy()
+        su = np.broadcast_to(np.asarray(input_noise_nm, dtype=float), (3,)).copy()
+        if not np.all(np.isfinite(sd)) or np.any(sd <= 0):
+            raise ValueError(f"torque_rate = {torque_rate!r}: must be > 0 N m/sqrt(s)")
+        if not np.all(np.isfinite(su)) or np.any(su < 0):
+            raise ValueError(f"input_noise_nm = {input_noise_nm!r}: must be >= 0 N m")
+        self.torque_rate, self.input_noise_nm = sd, su
+        self.par = np.concatenate([(dt * su) ** 2, sd ** 2 * dt, self.sigma_dq ** 2, [INITIAL_TORQUE_SD_NM ** 2]])
+        self.reset()
+
+    def settings(self) -> dict:
+        return {"torque_rate": self.torque_rate.tolist(), "input_noise_nm": self.input_noise_nm.tolist(),
+                **super().settings()}
+
+    @property
+    def torque_variance(self) -> np.ndarray:
+        """Current posterior-predicted variance of the interaction-torque estimate per joint [(N m)^2]."""
+        return self.state[AF_SIZE + 12:AF_SIZE + 15].copy()
+
+
+def _factory(model, sample_period=1e-3, kf_torque_rate=DEFAULT_TORQUE_RATE, kf_input_noise_nm=DEFAULT_INPUT_NOISE_NM,
+             sigma_q=None, sigma_dq=None, angle_filter=True):
+    return MomentumKalmanFilter(model, sample_period, kf_torque_rate, kf_input_noise_nm, sigma_q, sigma_dq,
+                                angle_filter)
+
+
+register(MethodSpec(
+    name="KF", title="Kalman filter on the momentum dynamics, interaction torque as a random walk",
+    equations="docs/estimators.md#kf", factory=_factory, model="calibrated", convergence="exponential",
+    convergence_note="a steady-state Kalman filter of a detectable, stabilisable linear model: its error "
+                     "converges exponentially (Kalman 1960; Anderson and Moore, Optimal Filtering, ch. 4)",
+    color="tab:cyan"))

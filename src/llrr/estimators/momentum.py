@@ -1,0 +1,192 @@
+r"""What the momentum-based observers (GMO, KF, STO) share: the angle filter, the momentum
+terms, the sensor-noise settings and the object that runs a compiled kernel.
+
+The generalized momentum :math:`p = M(q)\dot q` obeys
+
+.. math:: \dot p = \tau_a + \tau_{int} - \beta(q, \dot q), \qquad \beta = G - C^T\dot q + F(\dot q)
+
+(:func:`llrr.model.momentum_terms_into`), which needs neither the joint acceleration nor the
+inverse of M: an observer of :math:`\tau_{int}` only compares the measured momentum with the
+integral of the known torques.
+
+**Angle filter** (input stage, on by default).  Under the paper's 40 dB the joint angle's noise
+(about 0.01 rad) moves the gravity term of :math:`\beta` by about 2 N m at the hip, sample to
+sample; the velocity's is 0.003 rad/s.  Per joint, a scalar Kalman filter estimates the angle from
+the measured angle (measurement noise :math:`\sigma_q^2`) and the integral of the measured velocity
+(trapezoid rule; process noise :math:`(T_s\sigma_{\dot q})^2` a sample), started at the first angle
+with variance :math:`\sigma_q^2`.  Its gain is kept at or above :math:`T_s/\tau_{max}`
+(``angle_tau_max_s``, 5 s) so that a biased velocity cannot make the angle drift away.  With an
+exact angle (``sigma_q = 0``) it passes the angle through.
+
+**Near zero velocity** (joints whose model has Coulomb friction, as for the NDO, docs/conventions.md): the
+Coulomb term of :math:`\beta` takes the sign of the velocity low-passed over 30 ms
+(:func:`llrr.model.observer_coulomb_into`), and a stuck joint's estimate is held within the +-F_c that the data
+allow (:func:`llrr.model.stiction_hold`); on release the observer's torque state continues from the held value.
+
+State of every momentum kernel (``st``): ``[q_hat(3), P_q(3), dq_prev(3), started, vf(3), vf_started,
+held(3), stuck(3), method state...]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..model import RobotModel, momentum_terms_into, observer_coulomb_into, stiction_hold
+from .results import EstimateResult
+
+__all__ = ["AF_SIZE", "MomentumEstimator", "momentum_output", "sensor_noise", "DEFAULT_SIGMA_Q", "DEFAULT_SIGMA_DQ"]
+
+AF_SIZE = 20
+#: default sensor noise when neither a calibration nor the user gives one: the paper's 40 dB on the
+#: squat (docs/estimators.md; ``llrr.estimators.sensor_noise`` measures it from a recording)
+DEFAULT_SIGMA_Q = 0.01  # rad
+DEFAULT_SIGMA_DQ = 0.003  # rad/s
+#: the angle filter never averages over longer than this [s]
+ANGLE_TAU_MAX_S = 5.0
+#: parameter vector of the angle filter: [sigma_q^2 (3), (Ts sigma_dq)^2 (3), k_min, on]
+AF_PAR = 8
+
+
+@njit(cache=True, nogil=True)
+def angle_filter_into(par, st, q, dq, dt, qh):
+    """The angle filter (module docstring); writes the filtered angle into ``qh``."""
+    if par[7] == 0.0:
+        for j in range(3):
+            qh[j] = q[j]
+        return
+    if st[9] == 0.0:
+        for j in range(3):
+            st[j] = q[j]
+            st[3 + j] = par[j]
+            st[6 + j] = dq[j]
+        st[9] = 1.0
+    else:
+        for j in range(3):
+            st[j] += 0.5 * dt * (dq[j] + st[6 + j])
+            st[3 + j] += par[3 + j]
+            st[6 + j] = dq[j]
+            r = par[j]
+            pj = st[3 + j]
+            k = pj / (pj + r) if pj + r > 0.0 else 1.0
+            if k < par[6]:
+                k = par[6]
+            st[j] += k * (q[j] - st[j])
+            st[3 + j] = (1.0 - k) * pj
+    for j in range(3):
+        qh[j] = st[j]
+
+
+@njit(cache=True, nogil=True)
+def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
+    """Angle filter, then ``M`` = M(q_hat), ``v[3:6] = p``, ``v[6:9] = tau_a - beta`` and
+    ``v[9:12] = q_hat`` (``v[0:3]`` is free scratch)."""
+    angle_filter_into(par, st, q, dq, dt, v[9:12])
+    momentum_terms_into(chi, jp, v[9:12], dq, M, v[3:6], v[6:9])
+    observer_coulomb_into(jp, dq, dt, st[10:14], v[6:9])
+    for j in range(3):
+        v[6 + j] = tau_a[j] - v[6 + j]
+
+
+@njit(cache=True, nogil=True)
+def momentum_output(jp, dq, st, out):
+    """The stiction output stage; returns the per-joint corrections made on release (the caller moves its
+    torque state by them)."""
+    return stiction_hold(jp, dq, st[14:20], out)
+
+
+@njit(cache=True, nogil=True)
+def momentum_variance_into(M, s_dq2, R):
+    """Variance of the measured momentum from the velocity noise, per joint:
+    ``R_j = sum_k M_jk^2 sigma_dq_k^2`` (the cross-covariances are not used)."""
+    for j in range(3):
+        R[j] = M[j, 0] ** 2 * s_dq2[0] + M[j, 1] ** 2 * s_dq2[1] + M[j, 2] ** 2 * s_dq2[2]
+
+
+def _sigma(name, v, default):
+    a = np.full(3, default, dtype=float) if v is None else np.broadcast_to(np.asarray(v, dtype=float), (3,)).copy()
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError(f"{name} = {v!r}: must be finite and >= 0")
+    return a
+
+
+def sensor_noise(recording) -> dict:
+    """Standard deviation of the white noise on q [rad] and dq [rad/s], per joint, measured from a
+    recording: the second difference of a smooth signal sampled at 1 kHz is almost only noise, and
+    for white noise ``var(x[k+1] - 2 x[k] + x[k-1]) = 6 sigma^2``; a robust (median absolute
+    deviation) spread, so that a few jumps do not count."""
+    out = {}
+    for name in ("q", "dq"):
+        x = getattr(recording, name)
+        if x is None or len(x) < 5:
+            out[name] = None
+            continue
+        d2 = np.diff(np.asarray(x, dtype=float), 2, axis=0)
+        mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+        out[name] = (1.4826 * mad / np.sqrt(6.0)).tolist()
+    return out
+
+
+def _signals(recording):
+    q = np.ascontiguousarray(recording.q, dtype=float)
+    if recording.dq is None:
+        raise ValueError("recording has no joint velocity dq; differentiate q when loading it (llrr.io.load_recording)")
+    return q, np.ascontiguousarray(recording.dq, dtype=float), np.ascontiguousarray(recording.tau_a, dtype=float)
+
+
+class MomentumEstimator:
+    """Base of the momentum observers: the model, the angle filter and the sensor noise, a compiled
+    ``_kernel`` (one sample) and ``_batch`` (a loop over the same kernel), so that ``run`` and
+    repeated ``step`` agree exactly.
+
+    Subclasses set ``method``, ``STATE`` (their own state size) and ``_kernel``/``_batch``, and build
+    ``self.par`` (their parameter vector) in ``__init__`` before calling :meth:`reset`.
+    """
+
+    method = "momentum"
+    STATE = 0
+
+    def __init__(self, model: RobotModel, sample_period: float = 1e-3, sigma_q=None, sigma_dq=None,
+                 angle_filter: bool = True):
+        from .estimators import _model, _period
+
+        self.model = _model(model)
+        self.chi, self._jp = self.model.kernel_arrays()
+        self.sample_period = _period(sample_period)
+        self.sigma_q = _sigma("sigma_q", sigma_q, DEFAULT_SIGMA_Q)
+        self.sigma_dq = _sigma("sigma_dq", sigma_dq, DEFAULT_SIGMA_DQ)
+        self.angle_filter = bool(angle_filter)
+        dt = self.sample_period
+        self.af = np.concatenate([self.sigma_q ** 2, (dt * self.sigma_dq) ** 2,
+                                  [dt / ANGLE_TAU_MAX_S, 1.0 if self.angle_filter else 0.0]])
+        self._v = np.zeros(12)
+        self._M = np.zeros((3, 3))
+
+    def settings(self) -> dict:
+        return {"sigma_q": self.sigma_q.tolist(), "sigma_dq": self.sigma_dq.tolist(),
+                "angle_filter": self.angle_filter}
+
+    def _initial_state(self) -> np.ndarray:
+        return np.zeros(AF_SIZE + self.STATE)
+
+    def reset(self) -> None:
+        self.state = self._initial_state()
+        self.estimate = np.zeros(3)
+
+    def step(self, q, dq, tau_a) -> np.ndarray:
+        """One sample; returns ``self.estimate`` (overwritten at the next step)."""
+        self._kernel(self.chi, self._jp, self.af, self.par, self.state, q, dq, tau_a, self.sample_period,
+                     self._M, self._v, self.estimate)
+        return self.estimate
+
+    def run(self, recording, calibration=None) -> EstimateResult:
+        from .estimators import _check_dt, valid_samples
+
+        q, dq, tau = _signals(recording)
+        _check_dt(recording, self.sample_period)
+        out = np.empty((q.shape[0], 3))
+        self._batch(self.chi, self._jp, self.af, self.par, self._initial_state(), q, dq, tau, self.sample_period,
+                    out)
+        return EstimateResult(self.method, np.asarray(recording.time), out,
+                              valid_samples(recording, out, self.model.saturation), self.chi.copy(),
+                              {"settings": self.settings()})

@@ -1,0 +1,169 @@
+"""The estimator registry: the one place that knows which methods exist.
+
+Every estimator module registers one :class:`MethodSpec` with :func:`register`; the
+CLI's ``--method``, :func:`make_estimator`, :class:`llrr.OnlineEstimator`, the study,
+the tables, the figures, the report and the benchmark all take their methods from
+here (:func:`names`).  Adding a method is its own module plus one line in
+:data:`_MODULES`.
+
+The interface every estimator implements (:class:`Estimator`):
+
+* ``step(q, dq, tau_a) -> estimate`` one sample (the same argument order everywhere);
+* ``run(recording, calibration=None) -> EstimateResult`` a whole log, from a fresh state,
+  agreeing exactly with repeated ``step`` calls;
+* ``reset()`` forget all samples;
+* attributes ``method`` (the registered name), ``model``, ``sample_period``, ``estimate``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Estimator", "MethodSpec", "register", "get", "names", "specs", "paper_names", "make_estimator",
+           "UnknownMethodError"]
+
+#: the modules that register the built-in methods, in display order (paper's four first)
+_MODULES = (
+    "llrr.estimators.estimators",  # ID, NDO, IID, INDO (the paper)
+    "llrr.estimators.gmo",  # GMO
+    "llrr.estimators.kf",  # KF
+    "llrr.estimators.sto",  # STO
+)
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    method: str
+    sample_period: float
+    estimate: np.ndarray
+
+    def step(self, q, dq, tau_a) -> np.ndarray: ...
+
+    def run(self, recording, calibration=None): ...
+
+    def reset(self) -> None: ...
+
+
+class UnknownMethodError(ValueError):
+    """A method name that is not registered (a user error)."""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """What the rest of llrr needs to know about one estimator.
+
+    Attributes
+    ----------
+    name : registered name (``--method``), upper case
+    title : one line for help texts and reports
+    equations : where its equations are (paper equations or docs/estimators.md)
+    factory : ``factory(model, sample_period=..., **options) -> Estimator``
+    model : which model it runs on: ``"nominal"`` (the nominal model, no calibration),
+        ``"two-phase"`` (calibrates online first, the paper's IID/INDO) or ``"calibrated"``
+        (built on a calibrated model, ``llrr calibrate``'s, with its identified friction)
+    convergence : ``"static"`` (no dynamics of its own), ``"exponential"`` or ``"finite-time"``
+        (analysis; requirement 12)
+    convergence_note : the theorem behind ``convergence``
+    paper : one of the paper's four methods (Tables 3-5 have published numbers for it)
+    streaming_method : the method whose kernel runs in the estimation phase (two-phase methods:
+        ID for IID, NDO for INDO; else the method itself)
+    color : colour in the figures
+    """
+
+    name: str
+    title: str
+    equations: str
+    factory: Callable
+    model: str = "nominal"
+    convergence: str = "exponential"
+    convergence_note: str = ""
+    paper: bool = False
+    streaming_method: str | None = None
+    color: str = "tab:gray"
+    options: tuple = field(default=(), compare=False)
+
+    def __post_init__(self):
+        if self.model not in ("nominal", "two-phase", "calibrated"):
+            raise ValueError(f"{self.name}: model = {self.model!r}")
+        if self.convergence not in ("static", "exponential", "finite-time"):
+            raise ValueError(f"{self.name}: convergence = {self.convergence!r}")
+        sig = inspect.signature(self.factory)
+        object.__setattr__(self, "options", tuple(p for p in sig.parameters if p not in ("model", "sample_period")))
+
+    @property
+    def needs_calibration(self) -> bool:
+        return self.model != "nominal"
+
+    @property
+    def stream_name(self) -> str:
+        return self.streaming_method or self.name
+
+
+_REGISTRY: dict[str, MethodSpec] = {}
+_loaded = False
+
+
+def register(spec: MethodSpec) -> MethodSpec:
+    """Add a method (called once by its module at import)."""
+    key = spec.name.upper()
+    if key != spec.name:
+        raise ValueError(f"method names are upper case: {spec.name!r}")
+    old = _REGISTRY.get(key)
+    if old is not None and old.factory is not spec.factory:
+        raise ValueError(f"method {key!r} is already registered")
+    _REGISTRY[key] = spec
+    return spec
+
+
+def _load():
+    global _loaded
+    if not _loaded:
+        _loaded = True
+        for m in _MODULES:
+            importlib.import_module(m)
+
+
+def specs() -> tuple[MethodSpec, ...]:
+    """Every registered method, in registration order."""
+    _load()
+    return tuple(_REGISTRY.values())
+
+
+def names() -> tuple[str, ...]:
+    return tuple(s.name for s in specs())
+
+
+def paper_names() -> tuple[str, ...]:
+    """The paper's methods (ID, NDO, IID, INDO): those with published numbers."""
+    return tuple(s.name for s in specs() if s.paper)
+
+
+def get(method: str) -> MethodSpec:
+    """The spec of ``method`` (case-insensitive); an unknown name is a :class:`UnknownMethodError`."""
+    _load()
+    key = str(method).upper()
+    if key not in _REGISTRY:
+        raise UnknownMethodError(f"method = {method!r}: allowed {', '.join(names())}")
+    return _REGISTRY[key]
+
+
+def make_estimator(method: str, model, sample_period: float = 1e-3, *, strict: bool = False, **options):
+    """Build a registered estimator by name on ``model``.
+
+    ``options`` are passed to the method's factory; options that the method does not take are ignored
+    (so that one settings dict can serve every method) unless ``strict``, where they are an error.
+    For two-phase methods ``model`` is the nominal model they calibrate; for ``"calibrated"`` methods it
+    should be a calibrated model (:func:`llrr.estimators.calibrated_model`).
+    """
+    spec = get(method)
+    unknown = sorted(set(options) - set(spec.options))
+    if unknown and strict:
+        raise ValueError(f"method {spec.name}: unknown option(s) {', '.join(unknown)}; it takes "
+                         f"{', '.join(spec.options) or 'none'}")
+    kw = {k: v for k, v in options.items() if k in spec.options}
+    return spec.factory(model, sample_period=sample_period, **kw)

@@ -1,0 +1,127 @@
+r"""STO: a super-twisting (second-order sliding-mode) momentum observer.
+
+Per joint, with the momentum error :math:`e = p - \hat p` and :math:`u = \tau_a - \beta` held over
+the sample (:mod:`llrr.estimators.momentum`):
+
+.. math::
+    \dot{\hat p} = u + k_1|e|^{1/2}\operatorname{sign}(e) + \hat\tau_{int},\qquad
+    \dot{\hat\tau}_{int} = k_2\operatorname{sign}(e)
+
+The error obeys :math:`\dot e = -k_1|e|^{1/2}\operatorname{sign} e + x_2`,
+:math:`\dot x_2 = -k_2\operatorname{sign} e + \dot\tau_{int}` with :math:`x_2 = \tau_{int} - \hat\tau_{int}`:
+the super-twisting algorithm with the perturbation :math:`\dot\tau_{int}`.  If
+:math:`|\dot\tau_{int}| \le L`, the gains
+
+.. math:: k_2 = 2L > L,\qquad k_1 = \sqrt{12L} \;\ge\; \sqrt{4L(k_2 + L)/(k_2 - L)}
+
+satisfy Levant's sufficient condition (Levant 1998, Automatica 34(3):379-384, the first-order robust
+exact differentiator, whose error system this is), and :math:`(e, x_2)` reach 0 in finite time:
+after that time the estimate equals the interaction torque exactly (in continuous time, without
+noise).  Moreno and Osorio (2012, IEEE TAC 57(4):1035-1040) give a strict quadratic-like Lyapunov
+function for the algorithm that proves this finite-time convergence and bounds its time.  Sampled
+at :math:`T_s` with noise, the error stays in a neighbourhood of order :math:`k_2T_s` and of the
+noise (docs/estimators.md).
+
+``bound`` is L [N m/s], the largest rate of change of the interaction torque (and of the model
+error) that the guarantee covers; default 50 N m/s, a 9.8 N m load applied over 0.2 s.
+Discretised by explicit Euler; the estimate starts at 0 with :math:`\hat p = p` at the first sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output
+from .registry import MethodSpec, register
+
+__all__ = ["SuperTwistingObserver", "DEFAULT_STO_BOUND", "sto_gains"]
+
+DEFAULT_STO_BOUND = 50.0  # N m / s
+
+
+def sto_gains(bound) -> tuple[np.ndarray, np.ndarray]:
+    """``(k1, k2)`` from the bound L on the disturbance's rate [N m/s]: k2 = 2 L, k1 = sqrt(12 L)."""
+    L = np.broadcast_to(np.asarray(bound, dtype=float), (3,)).copy()
+    if not np.all(np.isfinite(L)) or np.any(L <= 0):
+        raise ValueError(f"bound = {bound!r}: L must be > 0 N m/s")
+    return np.sqrt(12.0 * L), 2.0 * L
+
+
+def levant_condition(k1, k2, bound) -> bool:
+    """Levant's sufficient condition k2 > L and k1^2 >= 4 L (k2 + L) / (k2 - L), per joint."""
+    k1, k2, L = (np.broadcast_to(np.asarray(x, dtype=float), (3,)) for x in (k1, k2, bound))
+    return bool(np.all(k2 > L) and np.all(k1 ** 2 >= 4 * L * (k2 + L) / (k2 - L) * (1 - 1e-12)))
+
+
+@njit(cache=True, nogil=True)
+def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
+    """One sample of the STO; ``par`` = [k1 (3), k2 (3)]; ``st[AF_SIZE:]`` = [p_hat (3), tau_hat (3), started]."""
+    momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    o = AF_SIZE
+    if st[o + 6] == 0.0:
+        for j in range(3):
+            st[o + j] = v[3 + j]
+            st[o + 3 + j] = 0.0
+        st[o + 6] = 1.0
+    for j in range(3):
+        out[j] = st[o + 3 + j]
+    c0, c1, c2 = momentum_output(jp, dq, st, out)
+    st[o + 3] += c0
+    st[o + 4] += c1
+    st[o + 5] += c2
+    for j in range(3):
+        e = v[3 + j] - st[o + j]
+        sg = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+        d = st[o + 3 + j]
+        st[o + j] += dt * (v[6 + j] + par[j] * np.sqrt(abs(e)) * sg + d)
+        st[o + 3 + j] = d + dt * par[3 + j] * sg
+
+
+@njit(cache=True)
+def sto_batch(chi, jp, af, par, st, q, dq, tau_a, dt, out):
+    v = np.zeros(12)
+    M = np.zeros((3, 3))
+    for k in range(q.shape[0]):
+        sto_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
+
+
+class SuperTwistingObserver(MomentumEstimator):
+    """The STO on ``model`` (module docstring).
+
+    Parameters
+    ----------
+    model : RobotModel (a calibrated one, with its identified friction)
+    sample_period : float [s]
+    bound : float or (3,), L [N m/s]; the gains follow from it (:func:`sto_gains`)
+    sigma_q, sigma_dq, angle_filter : the angle filter
+    """
+
+    method = "STO"
+    STATE = 7
+    _kernel = staticmethod(sto_step)
+    _batch = staticmethod(sto_batch)
+
+    def __init__(self, model, sample_period: float = 1e-3, bound=DEFAULT_STO_BOUND, sigma_q=None, sigma_dq=None,
+                 angle_filter: bool = True):
+        super().__init__(model, sample_period, sigma_q, sigma_dq, angle_filter)
+        self.k1, self.k2 = sto_gains(bound)
+        self.bound = np.broadcast_to(np.asarray(bound, dtype=float), (3,)).copy()
+        self.par = np.concatenate([self.k1, self.k2])
+        self.reset()
+
+    def settings(self) -> dict:
+        return {"bound": self.bound.tolist(), "k1": self.k1.tolist(), "k2": self.k2.tolist(), **super().settings()}
+
+
+def _factory(model, sample_period=1e-3, sto_bound=DEFAULT_STO_BOUND, sigma_q=None, sigma_dq=None, angle_filter=True):
+    return SuperTwistingObserver(model, sample_period, sto_bound, sigma_q, sigma_dq, angle_filter)
+
+
+register(MethodSpec(
+    name="STO", title="super-twisting momentum observer (second-order sliding mode), on the calibrated model",
+    equations="docs/estimators.md#sto", factory=_factory, model="calibrated", convergence="finite-time",
+    convergence_note="finite-time convergence for |d tau_int/dt| <= L with k2 = 2L, k1 = sqrt(12L) (Levant's "
+                     "sufficient condition, Levant 1998; strict Lyapunov function: Moreno and Osorio 2012, "
+                     "IEEE TAC 57(4))",
+    color="tab:brown"))

@@ -1,0 +1,174 @@
+"""The registry and llrr's estimators beyond the paper: GMO, KF, STO and the biofeedback output."""
+
+import numpy as np
+import pytest
+
+import llrr
+from llrr.dynamics import coriolis_matrix, gravity, inertia_matrix
+from llrr.estimators import registry
+from llrr.estimators.momentum import sensor_noise
+from llrr.estimators.output import BiofeedbackFilter, group_delay_s
+from llrr.estimators.sto import levant_condition, sto_gains
+from llrr.model import momentum_terms_into
+from llrr.online import OnlineEstimator
+from llrr.simulation import load_scenario, simulate
+
+NEW = ("GMO", "KF", "STO")
+
+
+@pytest.fixture(scope="module")
+def clean_step():
+    """A noise-free leg press on the true model: tau_int steps (5 s on, 20 s off)."""
+    sc = load_scenario("leg_press").with_overrides(snr_db=None, uncertainty=0.0)
+    return sc.build(), simulate(sc)
+
+
+@pytest.fixture(scope="module")
+def noisy_squat():
+    sc = load_scenario("squat").with_overrides(duration=30.0)
+    return sc.build(), simulate(sc)
+
+
+def test_every_consumer_takes_its_methods_from_the_registry():
+    from llrr.cli import Method
+    from llrr.experiments.study import methods
+
+    names = registry.names()
+    assert set(NEW) <= set(names) and registry.paper_names() == ("ID", "IID", "NDO", "INDO")
+    assert [m.value for m in Method] == list(names)
+    assert methods() == names
+    with pytest.raises(registry.UnknownMethodError, match="allowed ID, IID"):
+        registry.get("nope")
+    with pytest.raises(ValueError, match="unknown option"):
+        registry.make_estimator("GMO", llrr.RobotModel(chi=np.ones(9), viscous=np.ones(3)), strict=True, Y=3.0)
+
+
+def test_momentum_terms_match_the_rigid_body_model():
+    """p = M dq and beta = G - C^T dq + F, against the independent matrix forms of llrr.dynamics."""
+    rng = np.random.default_rng(3)
+    b = load_scenario("squat").build()
+    model = b.true_model.replace(armature=(0.0, 0.2, 0.1), coulomb=(1.0, 0.5, 0.2), offset=(0.1, -0.2, 0.0))
+    chi, jp = model.kernel_arrays()
+    for _ in range(20):
+        q, dq = rng.uniform(-2, 2, 3), rng.uniform(-2, 2, 3)
+        M, p, beta = np.zeros((3, 3)), np.zeros(3), np.zeros(3)
+        momentum_terms_into(chi, jp, q, dq, M, p, beta)
+        Mr = inertia_matrix(chi, q) + np.diag(model.armature)
+        C = coriolis_matrix(chi, q, dq)
+        np.testing.assert_allclose(M, Mr, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(p, Mr @ dq, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(beta, gravity(chi, q) - C.T @ dq + model.friction(dq), rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("method", registry.names())
+def test_step_and_run_agree_exactly(method, noisy_squat):
+    b, rec = noisy_squat
+    part = rec.slice(0, 3000)
+    kw = {"calibration_duration": 1.0} if registry.get(method).model == "two-phase" else {}
+    e = registry.make_estimator(method, b.nominal_model, b.dt, **kw)
+    batch = e.run(part).tau_int_hat
+    e.reset()
+    stream = np.array([e.step(part.q[k], part.dq[k], part.tau_a[k]).copy() for k in range(part.n_samples)])
+    np.testing.assert_array_equal(np.nan_to_num(stream, nan=-1.0), np.nan_to_num(batch, nan=-1.0))
+
+
+@pytest.mark.parametrize("method", NEW)
+def test_exact_model_without_noise_converges_to_the_true_torque(method, clean_step):
+    """True model, no noise: after each step of tau_int the estimate settles on it."""
+    b, rec = clean_step
+    res = registry.make_estimator(method, b.true_model, b.dt, sigma_q=1e-6, sigma_dq=1e-6).run(rec)
+    t = rec.time
+    # the STO chatters by its discrete-time band k2 Ts around the value (docs/estimators.md)
+    tol = 0.05 if method != "STO" else 1.5 * res.internals["settings"]["k2"][0] * b.dt
+    for t0, t1 in ((3.0, 5.0), (7.0, 20.0), (22.0, 25.0)):  # away from the steps, after settling
+        s = (t >= t0) & (t < t1)
+        err = np.abs(res.tau_int_hat[s] - rec.tau_int[s]).max(axis=0)
+        assert np.all(err < tol), (method, t0, err)
+
+
+def test_gmo_error_is_a_first_order_lag(clean_step):
+    """r' = K (tau_int - r): after the 9.8 N m step the error decays as exp(-K t)."""
+    b, rec = clean_step
+    K = 20.0
+    res = registry.make_estimator("GMO", b.true_model, b.dt, gmo_gain=K, sigma_q=1e-6, sigma_dq=1e-6).run(rec)
+    t = rec.time
+    for tau_after in (0.05, 0.1, 0.15):
+        k = np.searchsorted(t, 5.0 + tau_after)
+        expected = 9.8 * np.exp(-K * (t[k] - 5.0))
+        err = rec.tau_int[k, 0] - res.tau_int_hat[k, 0]
+        assert err == pytest.approx(expected, rel=0.05, abs=0.05)
+
+
+def test_sto_gains_meet_levants_condition():
+    for L in (1.0, 50.0, 500.0):
+        k1, k2 = sto_gains(L)
+        assert levant_condition(k1, k2, L)
+        assert not levant_condition(k1 * 0.9, k2, L)
+    assert registry.get("STO").convergence == "finite-time"
+    assert all(registry.get(m).convergence != "finite-time" for m in registry.names() if m != "STO")
+
+
+def test_sto_reaches_the_constant_disturbance_in_finite_time(clean_step):
+    """Noise-free: the STO error is (numerically) zero some time after the step, not merely small."""
+    b, rec = clean_step
+    res = registry.make_estimator("STO", b.true_model, b.dt, sigma_q=0.0, sigma_dq=0.0).run(rec)
+    s = (rec.time >= 12.0) & (rec.time < 13.0)  # robot at rest, tau_int constant
+    err = np.abs(res.tau_int_hat[s, :2] - rec.tau_int[s, :2])
+    assert err.max() < 2 * res.internals["settings"]["k2"][0] * b.dt  # the discrete-time chattering band
+
+
+def test_kf_beats_the_paper_ndo_under_noise(noisy_squat):
+    b, rec = noisy_squat
+    ns = rec.metadata["noise_sigma"]
+    kf = registry.make_estimator("KF", b.true_model, b.dt, sigma_q=ns["q"], sigma_dq=ns["dq"]).run(rec)
+    ndo = registry.make_estimator("NDO", b.true_model, b.dt).run(rec)
+    e = lambda r: np.mean(np.abs(r.tau_int_hat[r.valid, :2] - rec.tau_int[r.valid, :2]), axis=0)
+    assert np.all(e(kf) < 0.2) and np.all(e(kf) < 0.3 * e(ndo))
+
+
+def test_sensor_noise_is_measured_from_a_recording(noisy_squat):
+    """The angle noise exactly; the velocity noise where it dominates the sample-to-sample jitter of the true
+    velocity (hip, knee: the closed loop feeds the angle noise back into the motion, which the ankle's
+    0.0003 rad/s cannot hide)."""
+    _, rec = noisy_squat
+    m = sensor_noise(rec)
+    np.testing.assert_allclose(m["q"], rec.metadata["noise_sigma"]["q"], rtol=0.05)
+    np.testing.assert_allclose(m["dq"][:2], rec.metadata["noise_sigma"]["dq"][:2], rtol=0.1)
+
+
+def test_biofeedback_filter_delay_nan_restart_and_step_run():
+    f = BiofeedbackFilter(1e-3, 2, 5.0)
+    assert f.delay_s == pytest.approx(np.sqrt(2) / (2 * np.pi * 5.0), rel=1e-3)
+    assert group_delay_s(2, 5.0, 1000.0) == pytest.approx(f.delay_s)
+    x = np.zeros((2000, 3))
+    x[1000:] = 9.8
+    ok = np.ones(2000, bool)
+    ok[500:510] = False
+    y = f.run(x, ok)
+    assert np.all(np.isnan(y[500:510])) and y[510, 0] == 0.0  # restarted in the steady state
+    assert y[999, 0] == pytest.approx(0.0) and y[-1, 0] == pytest.approx(9.8, abs=1e-6)
+    k50 = np.argmax(y[:, 0] >= 4.9)  # the step's midpoint crosses after about the group delay
+    assert abs((k50 - 1000) * 1e-3 - f.delay_s) < 0.015
+    f.reset()
+    z = np.array([f.step(x[k], ok[k]).copy() for k in range(2000)])
+    np.testing.assert_array_equal(np.nan_to_num(z, nan=-1), np.nan_to_num(y, nan=-1))
+    with pytest.raises(ValueError, match="cutoff"):
+        BiofeedbackFilter(1e-3, 2, 600.0)
+
+
+@pytest.mark.parametrize("method", registry.names())
+def test_online_estimator_runs_every_method_with_display_and_reason(method, noisy_squat):
+    b, rec = noisy_squat
+    o = OnlineEstimator(b.true_model, method=method)
+    ref = registry.make_estimator(registry.get(method).stream_name, b.true_model, b.dt)
+    n = 600
+    outs = []
+    for k in range(n):
+        e, v = o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+        outs.append(e.copy())
+        if k < 200:
+            assert not v and o.reason == "warm-up" and np.all(np.isnan(o.display))
+    assert o.valid and o.reason == "" and np.all(np.isfinite(o.display))
+    np.testing.assert_array_equal(np.array(outs), ref.run(rec.slice(0, n)).tau_int_hat)
+    e, v = o.step(rec.q[n], rec.dq[n] * np.nan, rec.tau_a[n], rec.time[n])
+    assert not v and o.reason.startswith("rejected")
