@@ -137,6 +137,7 @@ def test_sensor_noise_is_measured_from_a_recording(noisy_squat):
 
 
 def test_biofeedback_filter_delay_nan_restart_and_step_run():
+    assert BiofeedbackFilter().cutoff_hz == 8.0
     f = BiofeedbackFilter(1e-3, 2, 5.0)
     assert f.delay_s == pytest.approx(np.sqrt(2) / (2 * np.pi * 5.0), rel=1e-3)
     assert group_delay_s(2, 5.0, 1000.0) == pytest.approx(f.delay_s)

@@ -59,7 +59,7 @@ def test_reproduce_reports_the_batch_calibration_beside_the_papers(reproduced):
 @pytest.mark.slow
 def test_paper_ordering_holds(reproduced, ex):
     _, d = reproduced
-    m = d["exercises"][ex]
+    m = {k: v for k, v in d["exercises"][ex].items() if k in ("ID", "IID", "NDO", "INDO")}  # the paper's four
     for j in (0, 1):  # hip, knee
         assert m["INDO"]["MAE"][j] == min(m[k]["MAE"][j] for k in m)
         assert m["INDO"]["RMSE"][j] == min(m[k]["RMSE"][j] for k in m)
@@ -143,5 +143,48 @@ def test_benchmark_json_shape():
     assert r.exit_code == 0, r.output
     d = json.loads(r.output)
     assert d["closed_loop_samples_per_s"] > 0
-    assert set(d["estimators"]) == {"ID", "NDO", "IID", "INDO"}
+    from llrr.estimators.registry import names
+
+    assert set(d["estimators"]) == set(names()) == set(d["online_estimator"])
     assert all({"batch_samples_per_s", "step_us"} <= set(v) for v in d["estimators"].values())
+
+
+@pytest.mark.slow
+def test_beyond_the_paper_kf_meets_17_requirements_and_0p2_nm(reproduced):
+    """Issue 11 under the paper's conditions (seed 0): the KF meets 17 of 18 (not 12: it converges
+    exponentially) with MAE <= 0.2 N m at hip and knee in both exercises; the STO meets 12 by analysis."""
+    _, d = reproduced
+    kf = d["requirements"]["KF"]
+    assert [i for i, r in kf.items() if not r["passed"]] == ["12"]
+    for ex in ("squat", "leg_press"):
+        assert max(d["exercises"][ex]["KF"]["MAE"][:2]) <= 0.2
+    assert d["requirements"]["STO"]["12"]["passed"] and d["requirements"]["STO"]["12"]["value"] == "finite-time"
+    assert sum(r["passed"] for r in d["requirements"]["STO"].values()) >= 17
+
+
+@pytest.mark.slow
+def test_every_method_in_the_tables_with_the_paper_only_where_published(reproduced):
+    import pandas as pd
+
+    from llrr.estimators.registry import names
+
+    out, d = reproduced
+    t3 = pd.read_csv(out / "tables" / "table3.csv")
+    assert list(dict.fromkeys(t3.method)) == list(names())
+    assert t3[t3.method.isin(["GMO", "KF", "STO"])].paper.isna().all()
+    assert t3[t3.method == "INDO"].paper.notna().any()
+    t5 = pd.read_csv(out / "tables" / "table5.csv")
+    assert "KF ours" in t5 and "KF paper" not in t5 and "INDO paper" in t5
+    html = (out / "report.html").read_text()
+    assert "Beyond the paper" in html and "KF" in html
+
+
+@pytest.mark.slow
+def test_biofeedback_output_keeps_requirement_2_for_every_method(reproduced):
+    """The default display low-pass is chosen so that the displayed estimate's lag stays within 0.1 s."""
+    _, d = reproduced
+    assert set(d["display"]["delay_s"]) == set(d["requirements"])
+    for m, lag in d["display"]["delay_s"].items():
+        assert max(lag) <= 0.1, (m, lag)
+    for ex in ("squat", "leg_press"):  # the display never makes the low-noise KF worse by more than 10 %
+        assert max(d["display"]["exercises"][ex]["KF"]["MAE"][:2]) <= 1.1 * max(d["exercises"][ex]["KF"]["MAE"][:2])

@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from .dynamics import (
-    N_BASE, _chi, _mass_from_trig, _states, _trig, base_parameters, dynamics_terms_into, regressor, solve_spd3_into,
+    N_BASE, _chi, _coriolis_from_trig, _mass_from_trig, _states, _trig, base_parameters, dynamics_terms_into, regressor, solve_spd3_into,
 )
 from .parameters import Parameters, ParameterError
 
@@ -124,11 +124,28 @@ def joint_torque(jp, j, dqj):
 
 @njit(cache=True, nogil=True)
 def model_terms_into(chi, jp, q, dq, M, h):
-    """Whole-model ``M`` (rigid body + armature) into ``M`` and ``C + G + friction + offset`` into ``h``."""
-    dynamics_terms_into(chi, q, dq, M, h)
-    for j in range(3):
-        M[j, j] += jp[J_ARM + j]
-        h[j] += joint_torque(jp, j, dq[j])
+    """Whole-model ``M`` (rigid body + armature) into ``M`` and ``C + G + friction + offset`` into ``h``.
+
+    The body of :func:`llrr.dynamics.dynamics_terms_into` written out, with the joint terms
+    (:func:`joint_torque`) unrolled and the Coulomb tanh only when the model has Coulomb friction: this
+    is the innermost function of every 1 kHz loop, and each call layer and branch in it measured
+    about 40 % of its cost (docs/benchmarks.md).
+    """
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    _mass_from_trig(chi, c2, c3, c23, M)
+    _coriolis_from_trig(chi, s2, s3, s23, dq, h)
+    g3 = chi[8] * c123
+    g2 = chi[4] * c12 + g3
+    h[0] += chi[1] * c1 + g2 + jp[J_FV] * dq[0] + jp[J_OFF]
+    h[1] += g2 + jp[J_FV + 1] * dq[1] + jp[J_OFF + 1]
+    h[2] += g3 + jp[J_FV + 2] * dq[2] + jp[J_OFF + 2]
+    M[0, 0] += jp[J_ARM]
+    M[1, 1] += jp[J_ARM + 1]
+    M[2, 2] += jp[J_ARM + 2]
+    if jp[J_FC] != 0.0 or jp[J_FC + 1] != 0.0 or jp[J_FC + 2] != 0.0:
+        vs = jp[J_VS]
+        for j in range(3):
+            h[j] += jp[J_FC + j] * np.tanh(dq[j] / vs)
 
 
 @njit(cache=True, nogil=True)

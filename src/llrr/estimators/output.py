@@ -2,9 +2,10 @@
 
 A Butterworth low-pass of configurable order and cut-off (designed by :func:`scipy.signal.butter`
 as second-order sections), run sample by sample in compiled code.  Its delay at low frequencies
-(group delay at 0 Hz) is ``sum(1 / (omega_c * ...))``; for order 2 it is ``sqrt(2) / (2 pi f_c)``:
-45 ms at the default 5 Hz, so that an estimator with a lag of up to about 50 ms still meets
-requirement 2's 0.1 s after the filter (measured per method in the study: ``display`` metrics).
+(group delay at 0 Hz) for order 2 is ``sqrt(2) / (2 pi f_c)``: 28 ms at the default 8 Hz, so that
+every registered method still meets requirement 2's 0.1 s after the filter (the KF's own lag is
+55 ms at the hip; 5 Hz would give 0.104 s; measured per method in the study: ``display`` delay and
+metrics).
 
 A sample whose raw estimate is not valid (NaN, warm-up, beyond the physical bound) gives NaN and
 restarts the filter; the next valid sample starts it in the steady state of that sample (no
@@ -19,7 +20,7 @@ from numba import njit
 __all__ = ["BiofeedbackFilter", "DEFAULT_DISPLAY_ORDER", "DEFAULT_DISPLAY_CUTOFF_HZ", "group_delay_s"]
 
 DEFAULT_DISPLAY_ORDER = 2
-DEFAULT_DISPLAY_CUTOFF_HZ = 5.0
+DEFAULT_DISPLAY_CUTOFF_HZ = 8.0
 
 
 @njit(cache=True, nogil=True)
@@ -80,7 +81,7 @@ class BiofeedbackFilter:
     ----------
     sample_period : float [s]
     order : int, 1-8, default 2
-    cutoff_hz : float, default 5 Hz; ``None`` passes the estimate through (valid samples only)
+    cutoff_hz : float, default 8 Hz; ``None`` passes the estimate through (valid samples only)
     """
 
     def __init__(self, sample_period: float = 1e-3, order: int = DEFAULT_DISPLAY_ORDER,

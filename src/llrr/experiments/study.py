@@ -103,6 +103,7 @@ class StudyResult:
             "calibration_batch": None if self.calibration_batch is None else _calibration_dict(self.calibration_batch),
             "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()} for ex, ms in self.metrics.items()},
             "display": {"settings": {"order": self.config.display_order, "cutoff_hz": self.config.display_cutoff_hz},
+                        "delay_s": {m: ev.get("display_delay_s") for m, ev in self.evidence.items()},
                         "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()}
                                       for ex, ms in self.display_metrics.items()}},
             "methods": {m: {"title": method_spec(m).title, "model": method_spec(m).model,
