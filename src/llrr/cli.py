@@ -380,6 +380,39 @@ def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON o
         out_console.print_json(json.dumps(r))
 
 
+@app.command()
+def live(
+    replay: Optional[Path] = typer.Option(None, help="Play this recording (.csv or .parquet) in real time."),
+    speed: float = typer.Option(1.0, help="Replay speed (2 = twice as fast)."),
+    udp: Optional[str] = typer.Option(None, help="Receive the robot's samples on HOST:PORT (docs/live.md)."),
+    calibration: Optional[Path] = typer.Option(None, help="Calibration JSON from `llrr calibrate`."),
+    method: Method = typer.Option(Method.INDO, help="Estimator."),
+    height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),
+    mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
+    host: str = typer.Option("127.0.0.1", help="Address of the page; a non-local one needs --token."),
+    port: int = typer.Option(8000, help="Port of the page (0: any free port)."),
+    token: Optional[str] = typer.Option(None, help="Secret the page and the WebSocket require (?token=...)."),
+    log: Optional[Path] = typer.Option(None, help="Session log (.csv; default llrr-live-DATE-TIME.csv)."),
+    udp_source: Optional[str] = typer.Option(None, help="Accept UDP samples from this IP address only."),
+    rep_joint: str = typer.Option("knee", help="Joint whose angle counts repetitions: hip, knee or ankle."),
+    rep_threshold_deg: float = typer.Option(20.0, help="Excursion and return [deg] that make one repetition."),
+    angles: Angles = _ANGLES,
+    time_unit: Optional[TimeUnit] = _TIME_UNIT,
+):
+    """Live biofeedback page: the patient's interaction torque in a browser, from the robot (UDP) or a replay."""
+    from .live.server import LiveConfig, run_live
+
+    try:
+        cfg = LiveConfig(replay=replay, speed=speed, udp=udp, calibration=calibration, method=method.value,
+                         height=height, mass=mass, host=host, port=port, token=token, log=log, udp_source=udp_source,
+                         rep_joint=rep_joint, rep_threshold_deg=rep_threshold_deg,
+                         load_options={"angles": angles.value,
+                                       "time_unit": None if time_unit is None else time_unit.value})
+        run_live(cfg, warn=lambda w: console.print(w, highlight=False, markup=False))
+    except _user_errors() as exc:
+        _fail(exc)
+
+
 def _terminate(signum, frame):
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary files are removed, nothing half-written
 

@@ -1,0 +1,323 @@
+"""One live session: validate each sample, estimate, log, and keep what the page shows.
+
+No I/O framework here (the server feeds it datagrams and asks for snapshots), so it is tested directly.
+Every datagram is counted: accepted, or dropped under one reason (``DROP_REASONS``); nothing raises.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..io import MECHANICAL_RANGE_RAD, ROBOT_SATURATION
+from .feed import REJECTED, FeedSetup
+from .packet import PacketError, decode
+
+__all__ = ["Session", "DROP_REASONS", "band_status", "RepCounter"]
+
+#: why a datagram or a sample is not used, in the order the page lists them
+DROP_REASONS = ("size", "magic", "version", "flags", "non-finite", "duplicate", "reordered", "time not increasing",
+                "dq presence changed", "out of range", "foreign source", "session ended")
+#: a torque beyond the actuator limits by more than this fraction is not a measurement (as llrr.io refuses it)
+TORQUE_TOLERANCE = 0.05
+#: trace points per second sent to the page (the page shows the last 10 s)
+TRACE_HZ = 100.0
+TRACE_S = 10.0
+
+
+def band_status(value: float, target: float, tolerance: float) -> str:
+    """``"in"`` within ``target +- tolerance*|target|``, ``"near"`` within twice that, else ``"out"``."""
+    if not math.isfinite(value):
+        return "invalid"
+    half = tolerance * abs(target)
+    d = abs(value - target)
+    return "in" if d <= half else "near" if d <= 2.0 * half else "out"
+
+
+class RepCounter:
+    """Repetitions of one joint's angle: an excursion of more than ``threshold`` [rad] away from where the motion
+    started and back by ``threshold`` is one repetition (hysteresis: noise never counts)."""
+
+    def __init__(self, threshold: float = np.radians(20.0)):
+        self.threshold = float(threshold)
+        self.count = 0
+        self._ref = None
+        self._sign = 0.0
+        self._out = False
+        self._ext = 0.0
+
+    def update(self, x: float) -> int:
+        h = self.threshold
+        if self._sign == 0.0:
+            if self._ref is None:
+                self._ref = x
+            elif abs(x - self._ref) > h:
+                self._sign = 1.0 if x > self._ref else -1.0
+                self._out = True
+                self._ext = self._sign * x
+            return self.count
+        y = self._sign * x
+        if self._out:
+            if y > self._ext:
+                self._ext = y
+            elif y < self._ext - h:
+                self.count += 1
+                self._out = False
+                self._ext = y
+        else:
+            if y < self._ext:
+                self._ext = y
+            elif y > self._ext + h:
+                self._out = True
+                self._ext = y
+        return self.count
+
+
+def _num(x):
+    return None if not math.isfinite(x) else float(x)
+
+
+class Session:
+    """Validated samples -> estimator (:class:`llrr.live.feed.Feed`) -> log, band statistics, repetitions, trace.
+
+    Parameters
+    ----------
+    setup : FeedSetup from :func:`llrr.live.feed.build_feed`
+    log : SessionLog or None
+    rep_joint : 0, 1, 2 (hip, knee, ankle): the joint whose angle counts repetitions
+    rep_threshold : [rad]
+    stale_s : a session with no sample for this long is stale (the page greys out)
+    source : accept datagrams from this IP address only (None: any)
+    """
+
+    def __init__(self, setup: FeedSetup, log=None, *, rep_joint: int = 1, rep_threshold: float = np.radians(20.0),
+                 stale_s: float = 0.2, source: str | None = None, wall=time.time):
+        self.setup = setup
+        self.feed = setup.feed
+        self.log = log
+        self.rep_joint = int(rep_joint)
+        self.reps = RepCounter(rep_threshold)
+        self.stale_s = float(stale_s)
+        self.source = source
+        self.wall = wall
+        self.drops = dict.fromkeys(DROP_REASONS, 0)
+        self.received = 0
+        self.accepted = 0
+        self.n_valid = 0
+        self.lost = 0  # sequence numbers never received
+        self.estimator_rejected = 0
+        self.refused_clients = 0  # wrong or missing token
+        self.has_dq = None
+        self.last_seq = None
+        self.last_t = None
+        self.first_t = None
+        self.last_arrival = None
+        self.started_unix = wall()
+        self.ended = False
+        self.end_reason = ""
+        self.summary = None
+        self._q, self._dq, self._tau = np.zeros(3), np.zeros(3), np.zeros(3)
+        self._qlo = MECHANICAL_RANGE_RAD[:, 0].tolist()
+        self._qhi = MECHANICAL_RANGE_RAD[:, 1].tolist()
+        self._taumax = [s * (1.0 + TORQUE_TOLERANCE) for s in ROBOT_SATURATION]
+        nan = float("nan")
+        self.latest = {"seq": None, "t": nan, "value": [nan] * 3, "estimate": [nan] * 3, "valid": False,
+                       "reason": "no sample yet"}
+        self.bands = [None, None, None]  # (target [N m], tolerance fraction)
+        self._band_valid = [0, 0, 0]
+        self._band_in = [0, 0, 0]
+        self._sum = [0.0, 0.0, 0.0]
+        self._peak = [0.0, 0.0, 0.0]
+        self._trace = []  # (t, v1, v2, v3) with None where invalid
+        self._trace_base = 0  # absolute index of self._trace[0]
+        self._next_trace_t = -math.inf
+
+    # -- input -------------------------------------------------------------------------------------------------
+    def drop(self, reason: str, seq=None, nbytes: int = 0, arrival: float | None = None) -> None:
+        self.drops[reason] = self.drops.get(reason, 0) + 1
+        if self.log is not None and not self.log.closed:
+            self.log.dropped(self.wall() if arrival is None else arrival, reason, seq, nbytes)
+
+    def datagram(self, data: bytes, addr=None) -> None:
+        """One UDP datagram (never raises for any content)."""
+        arrival = self.wall()
+        self.received += 1
+        if self.source is not None and (addr is None or addr[0] != self.source):
+            return self.drop("foreign source", None, len(data), arrival)
+        try:
+            seq, has_dq, v = decode(data)
+        except PacketError as exc:
+            return self.drop(exc.reason, None, len(data), arrival)
+        self.sample(seq, v[0], v[1:4], v[4:7] if has_dq else None, v[7:10], arrival)
+
+    def sample(self, seq: int, t: float, q, dq, tau_a, arrival: float | None = None) -> bool:
+        """One sample (already decoded); returns whether it was accepted (a reason is counted if not)."""
+        if arrival is None:
+            arrival = self.wall()
+        if self.ended:
+            self.drop("session ended", seq, 0, arrival)
+            return False
+        if self.last_seq is not None:
+            if seq == self.last_seq:
+                self.drop("duplicate", seq, 0, arrival)
+                return False
+            if seq < self.last_seq:
+                self.drop("reordered", seq, 0, arrival)
+                return False
+        if not (math.isfinite(t) and all(map(math.isfinite, q)) and all(map(math.isfinite, tau_a))
+                and (dq is None or all(map(math.isfinite, dq)))):
+            self.drop("non-finite", seq, 0, arrival)
+            return False
+        if self.last_t is not None and not t > self.last_t:
+            self.drop("time not increasing", seq, 0, arrival)
+            return False
+        has_dq = dq is not None
+        if self.has_dq is not None and has_dq != self.has_dq:
+            self.drop("dq presence changed", seq, 0, arrival)
+            return False
+        lo, hi, tm = self._qlo, self._qhi, self._taumax
+        if not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1] and lo[2] <= q[2] <= hi[2]
+                and abs(tau_a[0]) <= tm[0] and abs(tau_a[1]) <= tm[1] and abs(tau_a[2]) <= tm[2]):
+            self.drop("out of range", seq, 0, arrival)
+            return False
+        if self.has_dq is None:
+            self.has_dq = has_dq
+            self.first_t = t
+            if self.log is not None:
+                self.log.start(has_dq)
+        if self.last_seq is not None and seq > self.last_seq + 1:
+            self.lost += seq - self.last_seq - 1
+        self.last_seq = seq
+        self.last_t = t
+        self.last_arrival = arrival
+        self.accepted += 1
+        qb, tb = self._q, self._tau
+        qb[0], qb[1], qb[2] = q[0], q[1], q[2]
+        tb[0], tb[1], tb[2] = tau_a[0], tau_a[1], tau_a[2]
+        if has_dq:
+            db = self._dq
+            db[0], db[1], db[2] = dq[0], dq[1], dq[2]
+            est, disp, valid, reason = self.feed.step(t, qb, db, tb)
+        else:
+            est, disp, valid, reason = self.feed.step(t, qb, None, tb)
+        if reason == REJECTED:
+            self.estimator_rejected += 1
+        e0, e1, e2 = float(est[0]), float(est[1]), float(est[2])
+        d0, d1, d2 = float(disp[0]), float(disp[1]), float(disp[2])
+        if self.log is not None:
+            if has_dq:
+                self.log.append((t, q[0], q[1], q[2], dq[0], dq[1], dq[2], tau_a[0], tau_a[1], tau_a[2], seq, arrival,
+                                 e0, e1, e2, d0, d1, d2, valid, reason))
+            else:
+                self.log.append((t, q[0], q[1], q[2], tau_a[0], tau_a[1], tau_a[2], seq, arrival,
+                                 e0, e1, e2, d0, d1, d2, valid, reason))
+        lt = self.latest
+        lt["seq"], lt["t"], lt["valid"], lt["reason"] = seq, t, valid, reason
+        lt["value"] = (d0, d1, d2)
+        lt["estimate"] = (e0, e1, e2)
+        self.reps.update(q[self.rep_joint])
+        if valid:
+            self.n_valid += 1
+            vals = (d0, d1, d2)
+            for j in range(3):
+                v = vals[j]
+                if v == v:  # a NaN display (a filter still settling) is not counted
+                    self._sum[j] += v
+                    if abs(v) > abs(self._peak[j]):
+                        self._peak[j] = v
+                    b = self.bands[j]
+                    if b is not None:
+                        self._band_valid[j] += 1
+                        if abs(v - b[0]) <= b[1] * abs(b[0]):
+                            self._band_in[j] += 1
+        if t >= self._next_trace_t:
+            self._next_trace_t = t + 1.0 / TRACE_HZ
+            if valid:
+                self._trace.append((t, _num(d0), _num(d1), _num(d2)))
+            else:
+                self._trace.append((t, None, None, None))
+            if len(self._trace) > 2 * TRACE_HZ * TRACE_S:
+                cut = int(TRACE_HZ * TRACE_S)
+                del self._trace[:cut]
+                self._trace_base += cut
+        return True
+
+    # -- the physiotherapist's settings ------------------------------------------------------------------------
+    def set_band(self, joint: int, target, tolerance) -> None:
+        """Band of ``joint`` (0-2): ``target`` [N m] +- ``tolerance`` (fraction, 0.1 = 10 %); None clears it.
+        The share of time in band restarts for that joint."""
+        joint = int(joint)
+        if not 0 <= joint < 3:
+            raise ValueError(f"joint = {joint}: 0 (hip), 1 (knee) or 2 (ankle)")
+        if target is None:
+            self.bands[joint] = None
+        else:
+            target, tolerance = float(target), float(tolerance)
+            if not (math.isfinite(target) and math.isfinite(tolerance) and 0.0 < tolerance <= 1.0):
+                raise ValueError(f"band {target} +- {tolerance}: a finite target and 0 < tolerance <= 1")
+            self.bands[joint] = (target, tolerance)
+        self._band_valid[joint] = 0
+        self._band_in[joint] = 0
+
+    # -- what the page shows -------------------------------------------------------------------------------------
+    def in_band_share(self):
+        return [None if b is None or n == 0 else i / n for b, n, i in zip(self.bands, self._band_valid, self._band_in)]
+
+    def age_s(self, now: float | None = None):
+        if self.last_arrival is None:
+            return None
+        return (self.wall() if now is None else now) - self.last_arrival
+
+    def stale(self, now: float | None = None) -> bool:
+        a = self.age_s(now)
+        return a is None or a > self.stale_s
+
+    def trace_since(self, cursor: int):
+        """Trace points after absolute index ``cursor`` (at most the last 10 s) and the new cursor."""
+        end = self._trace_base + len(self._trace)
+        start = max(cursor, end - int(TRACE_HZ * TRACE_S), self._trace_base)
+        return self._trace[start - self._trace_base:], end
+
+    def counts(self) -> dict:
+        return {"received": self.received, "accepted": self.accepted, "valid": self.n_valid, "lost": self.lost,
+                "estimator_rejected": self.estimator_rejected, "refused_clients": self.refused_clients,
+                "dropped": {k: v for k, v in self.drops.items() if v}}
+
+    def snapshot(self, now: float | None = None) -> dict:
+        now = self.wall() if now is None else now
+        lt = self.latest
+        age = self.age_s(now)
+        return {"type": "state", "seq": lt["seq"], "t": _num(lt["t"]),
+                "elapsed_s": None if self.first_t is None else _num(lt["t"] - self.first_t),
+                "value": [_num(x) for x in lt["value"]], "estimate": [_num(x) for x in lt["estimate"]],
+                "valid": lt["valid"], "reason": lt["reason"], "age_ms": None if age is None else 1e3 * age,
+                "stale": self.stale(now), "stale_ms": 1e3 * self.stale_s, "server_ms": 1e3 * now,
+                "reps": self.reps.count, "bands": [None if b is None else list(b) for b in self.bands],
+                "in_band": self.in_band_share(), "counts": self.counts(), "method": self.setup.method,
+                "ended": self.ended}
+
+    def end(self, reason: str = "ended on the page") -> dict:
+        """Finish: flush and close the log, write and return the summary (idempotent)."""
+        if self.ended:
+            return self.summary
+        self.ended = True
+        self.end_reason = reason
+        n = [max(self._band_valid[j], 0) for j in range(3)]
+        s = {"type": "summary", "reason": reason, "method": self.setup.method,
+             "started_unix_s": self.started_unix, "ended_unix_s": self.wall(),
+             "duration_s": None if self.first_t is None else float(self.last_t - self.first_t),
+             "samples": self.accepted, "valid_samples": self.n_valid,
+             "valid_share": None if not self.accepted else self.n_valid / self.accepted,
+             "repetitions": self.reps.count, "counts": self.counts(),
+             "joints": [{"joint": name, "mean_nm": None if not self.n_valid else self._sum[j] / self.n_valid,
+                         "peak_nm": self._peak[j] if self.n_valid else None,
+                         "band": None if self.bands[j] is None else list(self.bands[j]),
+                         "in_band_share": None if not n[j] else self._band_in[j] / n[j]}
+                        for j, name in enumerate(("hip", "knee", "ankle"))],
+             "log": None if self.log is None else str(self.log.path)}
+        self.summary = s
+        if self.log is not None:
+            self.log.close(summary=s)
+        return s

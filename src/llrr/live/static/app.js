@@ -1,0 +1,241 @@
+// llrr live: the page. Plain JavaScript + canvas, no library, nothing loaded from the network but this server.
+"use strict";
+(function () {
+  const NAMES = ["hip", "knee", "ankle"];
+  const COLORS = ["#2d5fa8", "#c2410c", "#7e22ce"];
+  const STALE_FRACTION = 0.75; // grey at 150 ms of silence when the server's limit is 200 ms: within 200 ms
+  const TRACE_S = 10;
+  const MAX_RECORDS = 200000;
+  const params = new URLSearchParams(location.search);
+  const token = params.get("token");
+  const wsUrl = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws" +
+    (token ? "?token=" + encodeURIComponent(token) : "");
+  // what a test (or a curious person in the console) can read
+  const llrr = window.llrr = { latency: [], greyAt: [], ungreyAt: [], messages: 0, state: null, summary: null,
+    stale: true, closeCode: null };
+
+  const $ = (id) => document.getElementById(id);
+  const joints = [];
+  const tpl = $("joint-tpl");
+  NAMES.forEach((name, j) => {
+    const el = tpl.content.firstElementChild.cloneNode(true);
+    el.id = "joint-" + name;
+    el.querySelector(".jname").textContent = name;
+    el.querySelector(".jname").style.color = COLORS[j];
+    const form = el.querySelector(".bandform");
+    form.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      const target = parseFloat(el.querySelector(".target").value);
+      const tol = parseFloat(el.querySelector(".tol").value);
+      if (!isFinite(target) || !isFinite(tol) || tol <= 0 || tol > 100) { return; }
+      send({ type: "band", joint: j, target: target, tolerance: tol / 100 });
+    });
+    el.querySelector(".clear").addEventListener("click", () => send({ type: "band", joint: j, target: null }));
+    $("joints").appendChild(el);
+    joints.push({ el: el, num: el.querySelector(".num"), reason: el.querySelector(".reason"),
+      fill: el.querySelector(".fill"), band: el.querySelector(".band"), share: el.querySelector(".share") });
+  });
+  $("end").addEventListener("click", () => send({ type: "end" }));
+
+  let ws = null;
+  let state = null;
+  let lastSeq = null;
+  let lastSampleLocal = null; // local Date.now() of the newest sample's arrival at the server (age-corrected)
+  let dirty = false;
+  let renderedSeq = null;
+  const trace = []; // [t, v_hip, v_knee, v_ankle] (null where invalid)
+
+  function send(obj) { if (ws && ws.readyState === 1) { ws.send(JSON.stringify(obj)); } }
+
+  function connect() {
+    ws = new WebSocket(wsUrl);
+    ws.onmessage = (ev) => {
+      const m = JSON.parse(ev.data);
+      llrr.messages += 1;
+      if (m.type === "state") { onState(m); } else if (m.type === "summary") { showSummary(m); }
+      else if (m.type === "error") { $("status").textContent = "refused: " + m.message; }
+    };
+    ws.onclose = (ev) => {
+      llrr.closeCode = ev.code;
+      if (ev.code === 1008) { $("status").textContent = "refused: wrong or missing token"; setStale(true); return; }
+      setStale(true);
+      if (!(state && state.ended)) { setTimeout(connect, 1000); }
+    };
+  }
+
+  function onState(m) {
+    state = llrr.state = m;
+    if (m.seq !== null && m.seq !== lastSeq) {
+      lastSeq = m.seq;
+      lastSampleLocal = Date.now() - (m.age_ms || 0);
+    }
+    for (const p of m.trace) { trace.push(p); }
+    if (trace.length) {
+      const tmin = trace[trace.length - 1][0] - TRACE_S;
+      let k = 0;
+      while (k < trace.length && trace[k][0] < tmin) { k += 1; }
+      if (k) { trace.splice(0, k); }
+    }
+    dirty = true;
+    checkStale();
+  }
+
+  function bandStatus(v, b) {
+    if (v === null || !isFinite(v)) { return "invalid"; }
+    const half = b[1] * Math.abs(b[0]);
+    const d = Math.abs(v - b[0]);
+    return d <= half ? "in" : d <= 2 * half ? "near" : "out";
+  }
+
+  function scaleFor(j) {
+    let s = 10;
+    for (const p of trace) { const v = p[j + 1]; if (v !== null && Math.abs(v) * 1.2 > s) { s = Math.abs(v) * 1.2; } }
+    const b = state && state.bands[j];
+    if (b) { s = Math.max(s, (Math.abs(b[0]) * (1 + 2 * b[1])) * 1.1); }
+    return s;
+  }
+
+  function setStale(stale) {
+    if (stale === llrr.stale) { return; }
+    llrr.stale = stale;
+    (stale ? llrr.greyAt : llrr.ungreyAt).push(Date.now());
+    document.body.classList.toggle("stale", stale);
+    dirty = true;
+  }
+
+  function checkStale() {
+    const limit = STALE_FRACTION * ((state && state.stale_ms) || 200);
+    const silent = lastSampleLocal === null || Date.now() - lastSampleLocal > limit;
+    setStale(!ws || ws.readyState !== 1 || silent || !state || state.stale);
+  }
+
+  function fmtTime(s) {
+    if (s === null || s === undefined) { return "–"; }
+    const m = Math.floor(s / 60);
+    const r = Math.floor(s - 60 * m);
+    return m + ":" + (r < 10 ? "0" : "") + r;
+  }
+
+  function render() {
+    const m = state;
+    if (!m) { return; }
+    const status = $("status");
+    if (m.ended) { status.textContent = "session ended"; }
+    else if (llrr.stale) {
+      status.textContent = m.seq === null ? "waiting for the robot" :
+        "no signal from the robot" + (lastSampleLocal ? " for " + ((Date.now() - lastSampleLocal) / 1000).toFixed(1) + " s" : "");
+    } else { status.textContent = m.valid ? "live" : "live (estimate not valid: " + m.reason + ")"; }
+    document.body.classList.toggle("ended", !!m.ended);
+    $("reps").textContent = m.reps;
+    $("elapsed").textContent = fmtTime(m.elapsed_s);
+    $("method").textContent = m.method;
+    const c = m.counts;
+    $("counts").textContent = c.accepted + " (" + c.valid + " valid)";
+    const parts = Object.entries(c.dropped).map(([k, v]) => k + " " + v);
+    if (c.lost) { parts.push("lost " + c.lost); }
+    if (c.estimator_rejected) { parts.push("rejected by the estimator " + c.estimator_rejected); }
+    if (c.refused_clients) { parts.push("refused clients " + c.refused_clients); }
+    const total = Object.values(c.dropped).reduce((a, b) => a + b, 0);
+    $("drops").textContent = total + (parts.length ? " (" + parts.join(", ") + ")" : "");
+    joints.forEach((J, j) => {
+      const v = m.value[j];
+      const b = m.bands[j];
+      const valid = m.valid && v !== null && !llrr.stale;
+      J.num.textContent = v === null ? "–" : v.toFixed(1);
+      J.num.dataset.seq = m.seq === null ? "" : String(m.seq);
+      J.num.dataset.value = v === null ? "" : String(v);
+      J.reason.textContent = llrr.stale ? (m.seq === null ? "no data yet" : "no signal") : (valid ? "" : m.reason);
+      const cls = !valid ? "invalid" : b ? bandStatus(v, b) : "nob";
+      J.el.className = "joint " + cls;
+      J.el.dataset.status = cls;
+      const s = scaleFor(j);
+      const x = v === null ? 0 : Math.max(-1, Math.min(1, v / s));
+      J.fill.style.left = (x >= 0 ? 50 : 50 + 50 * x) + "%";
+      J.fill.style.width = (50 * Math.abs(x)) + "%";
+      if (b) {
+        const lo = Math.max(-1, (b[0] - b[1] * Math.abs(b[0])) / s), hi = Math.min(1, (b[0] + b[1] * Math.abs(b[0])) / s);
+        J.band.style.display = "block";
+        J.band.style.left = (50 + 50 * lo) + "%";
+        J.band.style.width = (50 * (hi - lo)) + "%";
+      } else { J.band.style.display = "none"; }
+      const share = m.in_band[j];
+      J.share.textContent = b ? "band " + b[0].toFixed(1) + " N m ± " + Math.round(100 * b[1]) + " %" +
+        (share === null ? "" : ": in band " + Math.round(100 * share) + " % of the time") : "no band set";
+    });
+    drawTrace();
+  }
+
+  function drawTrace() {
+    const cv = $("trace");
+    const w = cv.clientWidth || cv.width, h = cv.clientHeight || cv.height;
+    if (cv.width !== w) { cv.width = w; }
+    if (cv.height !== h) { cv.height = h; }
+    const g = cv.getContext("2d");
+    g.clearRect(0, 0, w, h);
+    if (!trace.length) { return; }
+    const tEnd = trace[trace.length - 1][0], t0 = tEnd - TRACE_S;
+    let s = 10;
+    for (let j = 0; j < 3; j++) { s = Math.max(s, scaleFor(j)); }
+    const X = (t) => 50 + (w - 60) * (t - t0) / TRACE_S, Y = (v) => h / 2 - (h / 2 - 12) * v / s;
+    g.strokeStyle = "#bbb"; g.lineWidth = 1; g.beginPath(); g.moveTo(50, Y(0)); g.lineTo(w - 10, Y(0)); g.stroke();
+    g.fillStyle = "#555"; g.font = "14px sans-serif";
+    g.fillText(s.toFixed(0) + " N m", 2, 16); g.fillText("0", 30, Y(0) + 5); g.fillText("-" + s.toFixed(0), 2, h - 4);
+    g.fillText("last 10 s", w - 80, h - 6);
+    for (let j = 0; j < 3; j++) {
+      const b = state.bands[j];
+      if (b) {
+        g.fillStyle = "rgba(27,158,62,0.12)";
+        const y1 = Y(b[0] + b[1] * Math.abs(b[0])), y2 = Y(b[0] - b[1] * Math.abs(b[0]));
+        g.fillRect(50, y1, w - 60, y2 - y1);
+      }
+      g.strokeStyle = COLORS[j]; g.lineWidth = 2.5; g.beginPath();
+      let pen = false;
+      for (const p of trace) {
+        const v = p[j + 1];
+        if (v === null) { pen = false; continue; }
+        if (pen) { g.lineTo(X(p[0]), Y(v)); } else { g.moveTo(X(p[0]), Y(v)); pen = true; }
+      }
+      g.stroke();
+      g.fillStyle = COLORS[j]; g.fillText(NAMES[j], 60 + 70 * j, 16);
+    }
+  }
+
+  function showSummary(s) {
+    llrr.summary = s;
+    const el = $("summary");
+    const q = token ? "?token=" + encodeURIComponent(token) : "";
+    const f = (x, d) => (x === null || x === undefined) ? "–" : x.toFixed(d);
+    const pct = (x) => (x === null || x === undefined) ? "–" : Math.round(100 * x) + " %";
+    let rows = "";
+    for (const jt of s.joints) {
+      rows += "<tr><th>" + jt.joint + "</th><td>" + f(jt.mean_nm, 1) + "</td><td>" + f(jt.peak_nm, 1) + "</td><td>" +
+        (jt.band ? jt.band[0].toFixed(1) + " ± " + Math.round(100 * jt.band[1]) + " %" : "–") + "</td><td>" +
+        pct(jt.in_band_share) + "</td></tr>";
+    }
+    const dropped = Object.values(s.counts.dropped).reduce((a, b) => a + b, 0);
+    el.innerHTML = "<h2>Session summary</h2><p>" + fmtTime(s.duration_s) + " min:s, " + s.repetitions +
+      " repetitions, " + s.samples + " samples (" + pct(s.valid_share) + " valid), " + dropped + " dropped, " +
+      s.counts.lost + " lost; " + s.reason + ".</p>" +
+      "<table><tr><th>joint</th><th>mean [N m]</th><th>peak [N m]</th><th>band</th><th>in band</th></tr>" + rows +
+      "</table><p><a id=\"download\" href=\"/session.csv" + q + "\" download>Download the session (CSV)</a>" +
+      "<a href=\"/summary.json" + q + "\" download=\"summary.json\">summary (JSON)</a></p>";
+    el.hidden = false;
+    dirty = true;
+  }
+
+  function frame() {
+    checkStale();
+    if (dirty) {
+      dirty = false;
+      render();
+      if (state && state.seq !== null && state.seq !== renderedSeq) {
+        renderedSeq = state.seq;
+        if (llrr.latency.length < MAX_RECORDS) { llrr.latency.push([state.seq, Date.now()]); }
+      }
+    }
+    requestAnimationFrame(frame);
+  }
+  setInterval(() => { checkStale(); if (dirty && document.hidden) { dirty = false; render(); } }, 25);
+  connect();
+  requestAnimationFrame(frame);
+})();

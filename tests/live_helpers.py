@@ -1,0 +1,91 @@
+"""Start ``llrr live`` in a subprocess on free ports (127.0.0.1 only) and talk to it, always with timeouts."""
+
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
+
+
+class LiveServer:
+    def __init__(self, args, cwd, timeout=90.0):
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(SRC) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")
+        self.proc = subprocess.Popen([sys.executable, "-c", "from llrr.cli import main; main()", "live",
+                                      "--port", "0", *map(str, args)], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        self.lines = []
+        self._q = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+        self.url = self.udp = None
+        deadline = time.monotonic() + timeout
+        while self.udp is None or self.url is None:
+            left = deadline - time.monotonic()
+            if left <= 0 or self.proc.poll() is not None:
+                self.stop()
+                raise RuntimeError("llrr live did not start:\n" + "".join(self.lines))
+            try:
+                line = self._q.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                continue
+            m = re.search(r"page (http://\S+)", line)
+            if m:
+                self.url = m.group(1)
+            m = re.search(r"input (?:UDP (\S+);|replay)", line)
+            if m:
+                self.udp = m.group(1) or ""
+        m = re.match(r"http://([^/]+)/", self.url)
+        self.base = f"http://{m.group(1)}"
+        if self.udp:
+            h, _, p = self.udp.rpartition(":")
+            self.udp_addr = (h, int(p))
+
+    def _read(self):
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            self._q.put(line)
+
+    def stop(self, sig=signal.SIGINT, timeout=20.0):
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        return self.proc.returncode
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def ws_messages(url, n=1, timeout=10.0, until=None):
+    """Read WebSocket messages (JSON) from ``url`` until ``until(msg)`` or ``n`` messages; bounded in time."""
+    import asyncio
+    import json
+
+    import websockets
+
+    async def main():
+        out = []
+        async with websockets.connect(url, open_timeout=timeout, close_timeout=2) as ws:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                m = json.loads(await asyncio.wait_for(ws.recv(), timeout=max(0.01, end - time.monotonic())))
+                out.append(m)
+                if (until is not None and until(m)) or (until is None and len(out) >= n):
+                    return out
+        raise TimeoutError(f"no matching message in {timeout} s: last {out[-1] if out else None}")
+
+    return asyncio.run(main())
