@@ -1,0 +1,178 @@
+"""llrr live in a real headless browser (Debian's chromium through playwright): the page, the band colours,
+the repetitions, the summary, the latency from the UDP port to the page at 1 kHz, and the grey-out of a silent
+robot. Writes docs/img/live.png (the README's screenshot)."""
+
+import os
+import socket
+import statistics
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("uvicorn")
+pytest.importorskip("playwright")
+
+from llrr.live import packet  # noqa: E402
+from llrr.live.feed import build_feed  # noqa: E402
+from llrr.live.session import RepCounter  # noqa: E402
+from llrr.simulation import load_scenario, simulate  # noqa: E402
+from llrr.workflows import nominal_parameters  # noqa: E402
+
+from live_helpers import ROOT, LiveServer  # noqa: E402
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SCREENSHOT = ROOT / "docs" / "img" / "live.png"
+
+pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian's chromium is not installed")
+
+
+@pytest.fixture(scope="module")
+def squat(tmp_path_factory):
+    d = tmp_path_factory.mktemp("livebrowser")
+    rec = simulate(load_scenario("squat").model_copy(update={"duration_s": 24.0}))
+    rec.save(d / "squat.csv")
+    return d, rec
+
+
+@pytest.fixture
+def page(tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=CHROMIUM, args=ARGS,
+                                                    headless=True, viewport={"width": 1500, "height": 900},
+                                                    timeout=60_000)
+        try:
+            pg = ctx.new_page()
+            pg.set_default_timeout(20_000)
+            pg.llrr_errors = []
+            pg.on("console", lambda m: pg.llrr_errors.append(m.text) if m.type == "error" else None)
+            pg.on("pageerror", lambda e: pg.llrr_errors.append(str(e)))
+            pg.on("requestfailed", lambda r: pg.llrr_errors.append(f"request failed: {r.url}"))
+            yield pg
+        finally:
+            ctx.close()
+
+
+def _values(pg):
+    return pg.evaluate("""() => [...document.querySelectorAll('.joint')].map(j => ({
+        text: j.querySelector('.num').textContent, seq: j.querySelector('.num').dataset.seq,
+        status: j.dataset.status, border: getComputedStyle(j).borderTopColor}))""")
+
+
+@pytest.mark.slow
+def test_page_follows_a_replayed_squat(squat, page, tmp_path):
+    d, rec = squat
+    speed = 4.0
+    # what the page must show: the same feed, offline, over the same samples
+    p, subject = nominal_parameters(rec)
+    feed = build_feed("NDO", nominal=p, subject=subject, sample_period=rec.sample_period).feed
+    ref = np.empty((rec.n_samples, 3))
+    ok = np.zeros(rec.n_samples, bool)
+    for k in range(rec.n_samples):
+        _, disp, ok[k], _ = feed.step(rec.time[k], rec.q[k], rec.dq[k], rec.tau_a[k])
+        ref[k] = disp
+    reps = RepCounter(np.radians(20.0))
+    for x in rec.q[:, 1]:
+        reps.update(x)
+    assert reps.count >= 1
+    with LiveServer(["--replay", d / "squat.csv", "--speed", speed, "--method", "NDO", "--log", tmp_path / "s.csv"],
+                    cwd=tmp_path) as srv:
+        page.goto(srv.url)
+        page.wait_for_function("() => window.llrr && window.llrr.state && window.llrr.state.valid", timeout=20_000)
+        seen = []
+        for _ in range(12):
+            page.wait_for_timeout(150)
+            v = _values(page)
+            assert len({x["seq"] for x in v}) == 1  # one sample shown for the three joints
+            seq = int(v[0]["seq"])
+            if not ok[seq]:
+                continue
+            shown = [float(x["text"]) for x in v]
+            np.testing.assert_allclose(shown, ref[seq], atol=0.051, err_msg=f"sample {seq}")
+            seen.append((seq, shown))
+        assert len(seen) >= 8 and [s for s, _ in seen] == sorted(s for s, _ in seen)
+        assert len({tuple(x) for _, x in seen}) >= 6  # the values move with the squat
+        # the physiotherapist sets the hip's band below its torque: red
+        hip = page.locator("#joint-hip")
+        hip.locator(".target").fill("2")
+        hip.locator(".tol").fill("10")
+        hip.locator("button[type=submit]").click()
+        page.wait_for_function("() => document.querySelector('#joint-hip').dataset.status === 'out'", timeout=5_000)
+        assert _values(page)[0]["border"] == "rgb(214, 40, 40)"
+        assert float(_values(page)[0]["text"]) > 2.4
+        page.wait_for_timeout(400)
+        SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SCREENSHOT))
+        # the end of the replay: summary, repetitions, download
+        page.wait_for_function("() => window.llrr.summary !== null", timeout=(24.0 / speed + 15) * 1000)
+        assert page.locator("#summary").is_visible()
+        assert int(page.locator("#reps").text_content()) == reps.count
+        assert page.locator("#summary").text_content().count(f"{reps.count} repetitions") == 1
+        href = page.locator("#download").get_attribute("href")
+        r = page.request.get(srv.base + href)
+        assert r.status == 200 and r.text().count("\n") == rec.n_samples + 1
+        summary = page.evaluate("() => window.llrr.summary")
+        assert summary["samples"] == rec.n_samples and summary["repetitions"] == reps.count
+        assert summary["joints"][0]["in_band_share"] == 0.0  # the hip was never within 2 N m +- 10 %
+    assert page.llrr_errors == []
+    assert SCREENSHOT.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_latency_at_1khz_and_grey_when_the_robot_stops(squat, page, tmp_path):
+    d, rec = squat
+    seconds = 5.0
+    n = int(seconds * 1000)
+    with LiveServer(["--udp", "127.0.0.1:0", "--method", "NDO", "--height", "1.75", "--mass", "70",
+                     "--log", tmp_path / "s.csv"], cwd=tmp_path) as srv:
+        page.goto(srv.url)
+        page.wait_for_function("() => window.llrr && window.llrr.messages > 2")
+        assert page.evaluate("() => window.llrr.stale")  # nothing received yet: grey
+        sent = np.zeros(n)
+
+        def sender():
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            start = time.monotonic()
+            for k in range(n):
+                wait = start + 1e-3 * k - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                sent[k] = time.time() * 1e3  # the page stamps with Date.now(): the same clock
+                sock.sendto(packet.encode(k, rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k]), srv.udp_addr)
+
+        th = threading.Thread(target=sender, daemon=True)
+        th.start()
+        th.join(timeout=seconds + 10)
+        assert not th.is_alive()
+        last_send = sent[-1]
+        rate = (n - 1) / ((sent[-1] - sent[0]) / 1e3)
+        page.wait_for_timeout(600)
+        rec_pg = page.evaluate("() => window.llrr.latency")
+        grey = page.evaluate("() => window.llrr.greyAt")
+        ungrey = page.evaluate("() => window.llrr.ungreyAt")
+        state = page.evaluate("() => window.llrr.state")
+        assert state["counts"]["accepted"] == n and not state["counts"]["dropped"]
+    assert 950 <= rate <= 1050, rate
+    seqs = np.array([s for s, _ in rec_pg])
+    shown = np.array([t for _, t in rec_pg])
+    # each sample's latency: from its sendto to the first frame that shows it or a newer one
+    k = np.arange(1000, n)  # after the first second (the page settles)
+    first = np.searchsorted(seqs, k, side="left")
+    assert first.max() < len(seqs)
+    lat = shown[first] - sent[k]
+    med = float(np.median(lat))
+    print(f"latency UDP -> page at {rate:.0f} Hz: median {med:.1f} ms, 95th percentile "
+          f"{np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms over {lat.size} samples")
+    assert med <= 100.0, med
+    # grey while silent, and only then: at the start, and after the last sample within 200 ms
+    assert len(ungrey) == 1 and len(grey) == 1, (grey, ungrey)
+    assert ungrey[0] < sent[300]
+    assert 0 < grey[0] - last_send <= 200.0, grey[0] - last_send
+    assert page.llrr_errors == []
