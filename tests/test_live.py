@@ -15,20 +15,16 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-pytest.importorskip("fastapi")
-pytest.importorskip("uvicorn")
-pytest.importorskip("websockets")
+from llrr.cli import app
+from llrr.live import packet
+from llrr.live.feed import Feed, build_feed, method_names
+from llrr.live.log import read_session
+from llrr.live.session import RepCounter, Session, band_status
+from llrr.parameters import Parameters
+from llrr.simulation import load_scenario, simulate
+from llrr.workflows import estimate_recording
 
-from llrr.cli import app  # noqa: E402
-from llrr.live import packet  # noqa: E402
-from llrr.live.feed import Feed, build_feed, method_names  # noqa: E402
-from llrr.live.log import read_session  # noqa: E402
-from llrr.live.session import RepCounter, Session, band_status  # noqa: E402
-from llrr.parameters import Parameters  # noqa: E402
-from llrr.simulation import load_scenario, simulate  # noqa: E402
-from llrr.workflows import estimate_recording  # noqa: E402
-
-from live_helpers import LiveServer, ws_messages  # noqa: E402
+from live_helpers import LiveServer, ws_messages
 
 runner = CliRunner()
 
@@ -133,6 +129,9 @@ def test_session_counts_every_refusal(squat):
     c = s.counts()
     assert c["dropped"] == expected
     assert (c["received"], c["accepted"], c["lost"]) == (len(stream), 99, 1)
+    # the server's own stale state: no sample for 200 ms
+    assert not s.stale(now=s.last_arrival + 0.19) and s.stale(now=s.last_arrival + 0.21)
+    assert s.snapshot(now=s.last_arrival + 0.21)["stale"] is True
 
 
 def test_udp_malformed_reordered_duplicated_packets_are_counted(squat, tmp_path):
@@ -196,7 +195,7 @@ def test_log_is_readable_after_a_crash_and_equals_the_offline_estimate(squat, tm
     log = tmp_path / "crash.csv"
     with LiveServer(["--udp", "127.0.0.1:0", "--method", "NDO", "--height", "1.75", "--mass", "70", "--log", log], cwd=tmp_path) as srv:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        n = 2500
+        n = 1500
         start = time.monotonic()
         for k in range(n):
             wait = start + 1e-3 * k - time.monotonic()

@@ -12,17 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("fastapi")
-pytest.importorskip("uvicorn")
-pytest.importorskip("playwright")
+from llrr.live import packet
+from llrr.live.feed import build_feed
+from llrr.live.session import RepCounter
+from llrr.simulation import load_scenario, simulate
+from llrr.workflows import nominal_parameters
 
-from llrr.live import packet  # noqa: E402
-from llrr.live.feed import build_feed  # noqa: E402
-from llrr.live.session import RepCounter  # noqa: E402
-from llrr.simulation import load_scenario, simulate  # noqa: E402
-from llrr.workflows import nominal_parameters  # noqa: E402
-
-from live_helpers import ROOT, LiveServer  # noqa: E402
+from live_helpers import ROOT, LiveServer
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

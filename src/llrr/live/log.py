@@ -85,7 +85,7 @@ class SessionLog:
             for r in rows:  # floats as repr: the shortest text that reads back to the same double
                 w(",".join(map(repr, r[:-1])))
                 w(",")
-                w(r[-1])  # the reason: a plain string without commas
+                w(r[-1] or "ok")  # the reason: a plain string without commas; "ok" when valid
                 w("\n")
             os.write(self._fd, buf.getvalue().encode())
             self.n_written += n
@@ -134,4 +134,4 @@ def read_session(path):
     data = data[: end + 1] if end >= 0 else b""
     if not data:
         return pd.DataFrame()
-    return pd.read_csv(io.BytesIO(data), keep_default_na=True)
+    return pd.read_csv(io.BytesIO(data), dtype={"reason": str}, low_memory=False)
