@@ -52,42 +52,17 @@ def test_packet_round_trip_and_refusals():
         assert e.value.reason == reason
 
 
-class _NewStyle:
-    """The estimator interface of the refactored main: step(q, dq, tau_a, t), display, reason."""
-
-    sample_period = 1e-3
-
-    def __init__(self):
-        self.calls = []
-        self.display = np.full(3, np.nan)
-        self.reason = "warm-up"
-        self.n_rejected = 0
-
-    def step(self, q, dq, tau_a, t):
-        self.calls.append((tuple(q), dq if dq is None else tuple(dq), tuple(tau_a), t))
-        valid = t >= 0.25
-        self.display = np.array([t, t, t]) if valid else np.full(3, np.nan)
-        self.reason = "" if valid else "warm-up"
-        return np.array([1.0, 2.0, 3.0]), valid
-
-
-def test_feed_adapts_both_estimator_interfaces():
-    new = Feed(_NewStyle())
-    est, disp, valid, reason = new.step(0.1, [1, 2, 3], None, [4, 5, 6])
-    assert new.est.calls[-1] == ((1, 2, 3), None, (4, 5, 6), 0.1)
-    assert not valid and reason == "warm-up" and np.isnan(disp).all()
-    est, disp, valid, reason = new.step(0.3, [1, 2, 3], [0, 0, 0], [4, 5, 6])
-    assert valid and reason == "" and disp[0] == 0.3 and list(est) == [1.0, 2.0, 3.0]
-    # the current OnlineEstimator: step(t, q, tau_a, dq); reasons derived with its own rules
+def test_feed_steps_the_online_estimator_with_its_reasons():
     setup = build_feed("NDO", nominal=Parameters.table2())
     f = setup.feed
     z = np.zeros(3)
     assert f.step(0.0, z, z, z)[3] == "warm-up"
     assert f.step(0.0, z, z, z)[3] == "rejected sample"  # not newer
-    out = [f.step(k * 1e-3, z, z, z) for k in range(1, 300)]
+    out = [(e.copy(), d.copy(), v, r) for e, d, v, r in (f.step(k * 1e-3, z, z, z) for k in range(1, 300))]
     assert out[-1][2] and out[-1][3] == "" and out[100][3] == "warm-up"
+    assert np.isnan(out[100][1]).all() and np.isfinite(out[-1][1]).all()  # the display: NaN while invalid
     assert f.step(0.5, z, z, z)[3] == "warm-up"  # a gap restarts the observer
-    assert "INDO" in method_names() and setup.method == "NDO"
+    assert "INDO" in method_names() and "KF" in method_names() and setup.method == "NDO"
 
 
 def test_band_colours_and_repetitions():

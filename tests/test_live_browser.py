@@ -16,7 +16,7 @@ from llrr.live import packet
 from llrr.live.feed import build_feed
 from llrr.live.session import RepCounter
 from llrr.simulation import load_scenario, simulate
-from llrr.workflows import nominal_parameters
+from llrr.workflows import calibrate_recording, nominal_parameters
 
 from live_helpers import ROOT, LiveServer
 
@@ -30,9 +30,11 @@ pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian's c
 
 @pytest.fixture(scope="module")
 def squat(tmp_path_factory):
+    """A 24 s squat and the calibration of the same (simulated) patient, as a clinic would have them."""
     d = tmp_path_factory.mktemp("livebrowser")
     rec = simulate(load_scenario("squat").model_copy(update={"duration_s": 24.0}))
     rec.save(d / "squat.csv")
+    calibrate_recording(simulate(load_scenario("calibration"))).save(d / "cal.json")
     return d, rec
 
 
@@ -68,7 +70,8 @@ def test_page_follows_a_replayed_squat(squat, page, tmp_path):
     speed = 4.0
     # what the page must show: the same feed, offline, over the same samples
     p, subject = nominal_parameters(rec)
-    feed = build_feed("NDO", nominal=p, subject=subject, sample_period=rec.sample_period).feed
+    # the KF on the patient's calibration (docs/estimators.md): the number the page shows follows the truth
+    feed = build_feed("KF", calibration=d / "cal.json", nominal=p, subject=subject, sample_period=rec.sample_period).feed
     ref = np.empty((rec.n_samples, 3))
     ok = np.zeros(rec.n_samples, bool)
     for k in range(rec.n_samples):
@@ -78,7 +81,8 @@ def test_page_follows_a_replayed_squat(squat, page, tmp_path):
     for x in rec.q[:, 1]:
         reps.update(x)
     assert reps.count >= 1
-    with LiveServer(["--replay", d / "squat.csv", "--speed", speed, "--method", "NDO", "--log", tmp_path / "s.csv"],
+    with LiveServer(["--replay", d / "squat.csv", "--speed", speed, "--method", "KF", "--calibration", d / "cal.json",
+                     "--log", tmp_path / "s.csv"],
                     cwd=tmp_path) as srv:
         page.goto(srv.url)
         page.wait_for_function("() => window.llrr && window.llrr.state && window.llrr.state.valid", timeout=20_000)
@@ -92,6 +96,8 @@ def test_page_follows_a_replayed_squat(squat, page, tmp_path):
                 continue
             shown = [float(x["text"]) for x in v]
             np.testing.assert_allclose(shown, ref[seq], atol=0.051, err_msg=f"sample {seq}")
+            if rec.time[seq] > 6.0:  # after the 5 s step: within 1 N m of the patient's true torque
+                np.testing.assert_allclose(shown[:2], rec.tau_int[seq, :2], atol=1.0)
             seen.append((seq, shown))
         assert len(seen) >= 8 and [s for s, _ in seen] == sorted(s for s, _ in seen)
         assert len({tuple(x) for _, x in seen}) >= 6  # the values move with the squat

@@ -112,7 +112,7 @@ def _vec3(name, v, *, nonneg=True):
 # ----------------------------------------------------------------------------
 # compiled joint terms: the only place that reads the joint array's layout
 # ----------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def joint_torque(jp, j, dqj):
     """Friction + offset torque of joint ``j`` at velocity ``dqj`` [N m] (no armature)."""
     f = jp[J_FV + j] * dqj + jp[J_OFF + j]
@@ -122,7 +122,7 @@ def joint_torque(jp, j, dqj):
     return f
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def model_terms_into(chi, jp, q, dq, M, h):
     """Whole-model ``M`` (rigid body + armature) into ``M`` and ``C + G + friction + offset`` into ``h``.
 
@@ -148,7 +148,7 @@ def model_terms_into(chi, jp, q, dq, M, h):
             h[j] += jp[J_FC + j] * np.tanh(dq[j] / vs)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def momentum_terms_into(chi, jp, q, dq, M, p, beta):
     r"""Whole-model ``M`` (armature included), the generalized momentum ``p = M dq`` and its drift
     :math:`\beta = G - C^T\dot q + F(\dot q)`, so that :math:`\dot p = \tau_a + \tau_{int} - \beta`.
@@ -187,7 +187,7 @@ def momentum_terms_into(chi, jp, q, dq, M, p, beta):
     beta[2] = g3 - 0.5 * qd3q + joint_torque(jp, 2, w3)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def observer_coulomb_into(jp, dq, dt, vf, h):
     """Give the Coulomb term of ``h`` (from :func:`model_terms_into`) the sign of the filtered velocity.
 
@@ -207,7 +207,7 @@ def observer_coulomb_into(jp, dq, dt, vf, h):
             h[j] += fc * (np.tanh(vf[j] / vs) - np.tanh(dq[j] / vs))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def stiction_hold(jp, dq, st, out):
     """Observer output stage for joints that may be stuck (only joints whose model has Coulomb friction).
 
@@ -257,7 +257,7 @@ def stiction_hold(jp, dq, st, out):
     return c0, c1, c2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def model_forward_into(chi, jp, q, dq, tau, M, h, ddq):
     """ddq = M^-1 (tau - C - G - F(dq)) of the whole model (armature in M); ``M``, ``h`` scratch."""
     model_terms_into(chi, jp, q, dq, M, h)

@@ -13,8 +13,8 @@ INDO -> NDO, on the calibrated model):
 * an estimate that is not finite or beyond 1.5x the actuator limits is invalid;
 * :attr:`reason` says why an estimate is not valid; :attr:`display` is the biofeedback output
   (the estimate through :class:`llrr.estimators.BiofeedbackFilter`, NaN when not valid);
-* no array is allocated per sample: the checks are one compiled call, the estimator's step another,
-  the display filter a third, all writing into buffers owned by the objects.
+* no array is allocated per sample: three compiled calls (the checks of the sample, the estimator's
+  step, the checks of the estimate with the display filter) write into buffers owned by the objects.
 
 With clean, uniformly sampled data it returns exactly what the batch estimators return
 (same kernels, nominal sample period).
@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
-from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter
+from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter, sos_step
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
 
@@ -36,7 +36,8 @@ __all__ = ["OnlineEstimator"]
 # state: [t_last, have_last, q_last(3), valid_from_t]
 _ST = 6
 #: the reasons an estimate is not valid (:attr:`OnlineEstimator.reason`)
-REASONS = ("rejected sample (non-finite or not newer than the last)", "warm-up", "beyond the physical bound", "")
+#: (a rejected sample is non-finite, or not newer than the last accepted one)
+REASONS = ("rejected sample", "warm-up", "beyond the physical bound", "")
 
 
 @njit(cache=True, nogil=True)
@@ -71,6 +72,20 @@ def _online_check(dt, gap, warmup, st, t, q, tau_a, dq, has_dq, dqb):
     return 1
 
 
+@njit(cache=True, nogil=True)
+def _online_post(st, t, bound, e, sos, zi, fst, disp):
+    """After the estimator's step: 0 warm-up, 1 beyond the bound (or not finite), 2 valid; the display filter
+    steps with the verdict."""
+    if t < st[5]:
+        code = 0
+    elif abs(e[0]) <= bound[0] and abs(e[1]) <= bound[1] and abs(e[2]) <= bound[2]:
+        code = 2
+    else:  # a non-finite estimate, or one beyond the physical bound, is never valid
+        code = 1
+    sos_step(sos, zi, fst, e, code == 2, disp)
+    return code
+
+
 class OnlineEstimator:
     """Validated streaming interaction-torque estimator for any registered method.
 
@@ -102,7 +117,7 @@ class OnlineEstimator:
         self.sample_period = _period(sample_period)
         self.estimator = make_estimator(spec.stream_name, self.model, self.sample_period, strict=False, Y=Y,
                                         **options)
-        self._bound = (PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float)).tolist()
+        self._bound = PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float)
         self.display_filter = BiofeedbackFilter(self.sample_period, display_order, display_cutoff_hz)
         self.gap_factor = float(gap_factor)
         self.warmup_s = float(warmup_s)
@@ -141,29 +156,19 @@ class OnlineEstimator:
     def step(self, q, dq, tau_a, t: float):
         """Process one sample (``dq`` may be None: q is differenced); returns ``(estimate, valid)``."""
         has = dq is not None
-        code = _online_check(self.sample_period, self.gap_factor, self.warmup_s, self._st, float(t), q, tau_a,
+        code = _online_check(self.sample_period, self.gap_factor, self.warmup_s, self._st, t, q, tau_a,
                              dq if has else self._nodq, has, self._dqb)
-        if code == 0:
-            self.n_rejected += 1
-            self.valid = False
-            self.reason = REASONS[0]
-            self.display_filter.step(self.estimate, False)
-            return self.estimate, False
-        if code >= 2:
-            self.estimator.reset()
-            if code == 3:  # no velocity yet
+        if code != 1:
+            if code == 0 or code == 3:  # rejected, or restarted without a velocity yet
+                self.n_rejected += code == 0
                 self.valid = False
-                self.reason = REASONS[1]
+                self.reason = REASONS[0] if code == 0 else REASONS[1]
                 self.display_filter.step(self.estimate, False)
                 return self.estimate, False
+            self.estimator.reset()
         self.estimate = e = self.estimator.step(q, self._dqb, tau_a)
-        bd = self._bound
-        if t < self._st[5]:
-            ok, self.reason = False, REASONS[1]
-        elif abs(e[0]) <= bd[0] and abs(e[1]) <= bd[1] and abs(e[2]) <= bd[2]:
-            ok, self.reason = True, ""
-        else:  # a non-finite estimate, or one beyond the physical bound, is never valid
-            ok, self.reason = False, REASONS[2]
-        self.valid = ok
-        self.display_filter.step(e, ok)
-        return e, ok
+        f = self.display_filter
+        v = _online_post(self._st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
+        self.reason = REASONS[v + 1 if v < 2 else 3]
+        self.valid = v == 2
+        return e, self.valid

@@ -26,7 +26,7 @@ __all__ = ["GeneralizedMomentumObserver", "DEFAULT_GMO_GAIN"]
 DEFAULT_GMO_GAIN = 25.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def gmo_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     """One sample of the GMO; ``par`` = K_O (3); ``st[AF_SIZE:]`` = [s (3), started]."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)

@@ -30,7 +30,7 @@ PAIR_SIZE = 10
 NDO_SIZE = 13
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def biquad_step(coef, st, x, init):
     """Direct-form-II-transposed biquad ``y = H(z) x``; ``coef = [b0, b1, b2, a1, a2]``.
 
@@ -54,7 +54,7 @@ def biquad_step(coef, st, x, init):
     return y
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def accel_step(acc, dq, dt, coef, ddq):
     """Backward difference ``ddq = (dq_k - dq_{k-1}) / Ts``, optionally low-passed.
 
@@ -73,7 +73,7 @@ def accel_step(acc, dq, dt, coef, ddq):
         acc[j] = dq[j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def id_step(chi, jp, q, dq, tau_a, acc, dt, coef, M, h, ddq, out):
     r"""Inverse dynamics (eq. 2/21, consistent form, errata E6).
 
@@ -87,7 +87,7 @@ def id_step(chi, jp, q, dq, tau_a, acc, dt, coef, M, h, ddq, out):
         out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j] - tau_a[j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     r"""Nonlinear disturbance observer (eqs. 6-8 / 23, consistent form), implicit Euler.
 
@@ -148,7 +148,7 @@ def _chol9_solve(P, b, L, x):
         x[i] = s / L[i, i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def cal_step(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L, x, gram):
     r"""Online parameter estimation (Riani, eq. 17 corrected, errata E7/E8), information form.
 

@@ -43,7 +43,7 @@ INITIAL_TORQUE_SD_NM = 10.0
 R_MIN = 1e-12
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def kf_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     """One sample of the KF; ``par`` = [Q_p (3), Q_d (3), sigma_dq^2 (3), P_d0];
     ``st[AF_SIZE:]`` = [p_hat (3), d_hat (3), P00 (3), P01 (3), P11 (3), started]."""

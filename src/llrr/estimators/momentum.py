@@ -48,7 +48,7 @@ ANGLE_TAU_MAX_S = 5.0
 AF_PAR = 8
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def angle_filter_into(par, st, q, dq, dt, qh):
     """The angle filter (module docstring); writes the filtered angle into ``qh``."""
     if par[7] == 0.0:
@@ -77,7 +77,7 @@ def angle_filter_into(par, st, q, dq, dt, qh):
         qh[j] = st[j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
     """Angle filter, then ``M`` = M(q_hat), ``v[3:6] = p``, ``v[6:9] = tau_a - beta`` and
     ``v[9:12] = q_hat`` (``v[0:3]`` is free scratch)."""
@@ -88,14 +88,14 @@ def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
         v[6 + j] = tau_a[j] - v[6 + j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def momentum_output(jp, dq, st, out):
     """The stiction output stage; returns the per-joint corrections made on release (the caller moves its
     torque state by them)."""
     return stiction_hold(jp, dq, st[14:20], out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def momentum_variance_into(M, s_dq2, R):
     """Variance of the measured momentum from the velocity noise, per joint:
     ``R_j = sum_k M_jk^2 sigma_dq_k^2`` (the cross-covariances are not used)."""

@@ -54,7 +54,7 @@ def levant_condition(k1, k2, bound) -> bool:
     return bool(np.all(k2 > L) and np.all(k1 ** 2 >= 4 * L * (k2 + L) / (k2 - L) * (1 - 1e-12)))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     """One sample of the STO; ``par`` = [k1 (3), k2 (3)]; ``st[AF_SIZE:]`` = [p_hat (3), tau_hat (3), started]."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)

@@ -34,7 +34,7 @@ from .interaction import profile_eval_into
 from .trajectories import sos_eval_into
 
 __all__ = ["closed_loop_kernel", "sense_control_step", "actuator_step", "STATE_SIZE", "CONTROL_CTC",
-           "CONTROL_NONE"]
+           "CONTROL_NONE", "FIELDS", "pack_inputs"]
 
 #: carried state: q (3), dq (3), previous measured q (3), integral of e (3), applied torque (3), lag started
 STATE_SIZE = 16
@@ -43,58 +43,68 @@ CONTROL_NONE = 1
 
 
 
-@njit(cache=True, nogil=True)
-def sense_control_step(
-    k, dt, tr_off, tr_amp, tr_om, tr_ph, seg,
-    chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
-    noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
-    state, q, dq,
-    q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd,
-    M, cc, v,
-):
-    """Sensors and computed-torque control of sample k from the true state (q, dq); writes row k.
+#: the rows of the (11, n, 3) record the loop writes, in order
+FIELDS = ("q_true", "dq_true", "q_meas", "dq_meas", "tau_a", "tau_int", "qd", "dqd", "ddqd", "ddq_true",
+          "tau_applied")
+R_QT, R_DQT, R_QM, R_DQM, R_TAU, R_INT, R_QD, R_DQD, R_DDQD, R_DDQ, R_APP = range(11)
 
-    ``tau_a[k]`` receives the saturated command, ``tau_int[k]`` the interaction torque.
-    ``M``, ``cc``, ``v`` are scratch buffers.
+
+@njit(cache=True, nogil=True)
+def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
+                       scratch):
+    """Sensors and computed-torque control of sample k from the true state (q, dq); writes row k of ``rec``.
+
+    Packed arguments (each array argument of a per-sample call costs; measured 0.5 us a sample with one
+    array each, docs/benchmarks.md): ``traj`` (4, 3, K) the desired trajectory (offset in ``traj[0, :, 0]``,
+    amplitude, omega, phase); ``ctl`` (5, 3) saturation, kp, kd, ki, lag factor; ``noise`` (2, n, 3) the
+    standard-normal noise of q and dq; ``sens`` (4, 3) sigma_q, sigma_dq, quantisation, joint offset;
+    ``rec`` (11, n, 3) the record (order :data:`FIELDS`; ``tau_a`` gets the saturated command,
+    ``tau_int`` the interaction torque); ``scratch`` (6, 3): M (rows 0-2), C + G + F, v, free.
     """
     t = k * dt
-    sos_eval_into(tr_off, tr_amp, tr_om, tr_ph, t, qd[k], dqd[k], ddqd[k])
-    profile_eval_into(seg, t, tau_int[k])
+    qd = rec[R_QD, k]
+    dqd = rec[R_DQD, k]
+    ddqd = rec[R_DDQD, k]
+    sos_eval_into(traj[0, :, 0], traj[1], traj[2], traj[3], t, qd, dqd, ddqd)
+    profile_eval_into(seg, t, rec[R_INT, k])
     for j in range(3):
-        q_true[k, j] = q[j]
-        dq_true[k, j] = dq[j]
-        x = q[j] + sig_q[j] * noise_q[k, j]
-        if quant[j] > 0.0:
-            x = np.round(x / quant[j]) * quant[j]
-        q_meas[k, j] = x
+        rec[R_QT, k, j] = q[j]
+        rec[R_DQT, k, j] = dq[j]
+        x = q[j] + sens[0, j] * noise[0, k, j]
+        if sens[2, j] > 0.0:
+            x = np.round(x / sens[2, j]) * sens[2, j]
+        rec[R_QM, k, j] = x
     for j in range(3):
         if vel_mode == 0:
-            dq_meas[k, j] = dq[j] + sig_dq[j] * noise_dq[k, j]
+            rec[R_DQM, k, j] = dq[j] + sens[1, j] * noise[1, k, j]
         else:
-            dq_meas[k, j] = 0.0 if k == 0 else (q_meas[k, j] - state[6 + j]) / dt
-        state[6 + j] = q_meas[k, j]
-    qm = q_meas[k]
-    dqm = dq_meas[k]
+            rec[R_DQM, k, j] = 0.0 if k == 0 else (rec[R_QM, k, j] - state[6 + j]) / dt
+        state[6 + j] = rec[R_QM, k, j]
+    qm = rec[R_QM, k]
+    dqm = rec[R_DQM, k]
     if ctrl_mode == 0:
+        M = scratch[0:3]
+        cc = scratch[3]
+        v = scratch[4]
         for j in range(3):
-            e = qd[k, j] - qm[j]
-            de = dqd[k, j] - dqm[j]
+            e = qd[j] - qm[j]
+            de = dqd[j] - dqm[j]
             state[9 + j] += e * dt
-            v[j] = ddqd[k, j] + kp[j] * e + kd[j] * de + ki[j] * state[9 + j]
+            v[j] = ddqd[j] + ctl[1, j] * e + ctl[2, j] * de + ctl[3, j] * state[9 + j]
         model_terms_into(chi_c, jp_c, qm, dqm, M, cc)
         for j in range(3):
             uj = M[j, 0] * v[0] + M[j, 1] * v[1] + M[j, 2] * v[2] + cc[j]
-            if uj > sat[j]:
-                uj = sat[j]
-            elif uj < -sat[j]:
-                uj = -sat[j]
-            tau_a[k, j] = uj
+            if uj > ctl[0, j]:
+                uj = ctl[0, j]
+            elif uj < -ctl[0, j]:
+                uj = -ctl[0, j]
+            rec[R_TAU, k, j] = uj
     else:
         for j in range(3):
-            tau_a[k, j] = 0.0
+            rec[R_TAU, k, j] = 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def actuator_step(lag, state, u, tau_int, out):
     """Torque acting on the plant over the sample: first-order lag of the command plus tau_int.
 
@@ -110,7 +120,7 @@ def actuator_step(lag, state, u, tau_int, out):
         out[j] = state[12 + j] + tau_int[j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _solve3(A, b, x):
     """Solve a general 3x3 system by Cramer's rule."""
     d = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]) - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
@@ -123,7 +133,7 @@ def _solve3(A, b, x):
             + b[0] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])) / d
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
     """Plant acceleration with the joints in ``stuck`` held (ddq = 0) and Coulomb ``fc_dir`` on the others.
 
@@ -222,26 +232,21 @@ def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first,
 
 
 @njit(cache=True, nogil=True)
-def closed_loop_kernel(
-    k0, k1, dt, substeps,
-    tr_off, tr_amp, tr_om, tr_ph, seg,
-    chi_p, jp_p, fc_p, fs_p, v_stick, lag, chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
-    noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
-    state,
-    q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd, ddq_true, tau_applied,
-):
-    """Advance the loop over samples ``k0 <= k < k1`` writing row k of each output."""
+def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p, v_stick, chi_c, jp_c, ctl, ctrl_mode,
+                       noise, sens, vel_mode, state, rec):
+    """Advance the loop over samples ``k0 <= k < k1`` writing row k of the record ``rec`` (11, n, 3)
+    (packed arguments as :func:`sense_control_step`)."""
+    scratch = np.empty((6, 3))
     M = np.empty((3, 3))
     A = np.empty((3, 3))
     h = np.empty(3)
     tmp = np.empty(3)
-    v = np.empty(3)
-    cc = np.empty(3)
     q = np.empty(3)
     dq = np.empty(3)
     stuck = np.zeros(3, dtype=np.bool_)
     fc_dir = np.zeros(3)
     b = np.empty((11, 3))
+    lag = ctl[4]
     for j in range(3):
         q[j] = state[j]
         dq[j] = state[3 + j]
@@ -250,14 +255,13 @@ def closed_loop_kernel(
     k1v, k2v, k3v, k4v = b[2], b[3], b[4], b[5]
     hs = dt / substeps
     for k in range(k0, k1):
-        sense_control_step(k, dt, tr_off, tr_amp, tr_om, tr_ph, seg, chi_c, jp_c, sat, kp, kd, ki, ctrl_mode,
-                           noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode, state, q, dq,
-                           q_true, dq_true, q_meas, dq_meas, tau_a, tau_int, qd, dqd, ddqd, M, cc, v)
-        actuator_step(lag, state, tau_a[k], tau_int[k], tmp)
+        sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
+                           scratch)
+        actuator_step(lag, state, rec[R_TAU, k], rec[R_INT, k], tmp)
         for j in range(3):
-            tau_applied[k, j] = tmp[j] - tau_int[k, j]
+            rec[R_APP, k, j] = tmp[j] - rec[R_INT, k, j]
         if coulomb:
-            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, ddq_true[k],
+            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k],
                        M, h, A, stuck, fc_dir, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], b[9], b[10])
             continue
         # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant). It restates
@@ -267,7 +271,7 @@ def closed_loop_kernel(
             model_forward_into(chi_p, jp_p, q, dq, tmp, M, h, k1v)
             if s == 0:
                 for j in range(3):
-                    ddq_true[k, j] = k1v[j]
+                    rec[R_DDQ, k, j] = k1v[j]
             for j in range(3):
                 qs[j] = q[j] + 0.5 * hs * dq[j]
                 dqs[j] = dq[j] + 0.5 * hs * k1v[j]
@@ -288,3 +292,24 @@ def closed_loop_kernel(
     for j in range(3):
         state[j] = q[j]
         state[3 + j] = dq[j]
+
+
+def pack_inputs(b, noise_q, noise_dq, sig_q, sig_dq):
+    """The packed arrays of :func:`sense_control_step` for a built scenario ``b``:
+    ``(traj, ctl, noise, sens)``."""
+    from .simulate import plant_arrays
+
+    *_, lag = plant_arrays(b)
+    tr = b.trajectory
+    K = tr.amplitude.shape[1]
+    traj = np.zeros((4, 3, K))
+    traj[0, :, 0] = tr.offset
+    traj[1], traj[2], traj[3] = tr.amplitude, tr.omega, tr.phase
+    ones = np.ones(3)
+    ctl = np.ascontiguousarray([b.true_params.saturation, b.kp * ones, b.kd * ones, b.ki * ones, lag], dtype=float)
+    noise = np.ascontiguousarray(np.stack([np.asarray(noise_q, dtype=float), np.asarray(noise_dq, dtype=float)]))
+    from ..model import J_OFF
+
+    sens = np.ascontiguousarray([sig_q, sig_dq, np.full(3, b.quantisation),
+                                 b.true_model.kernel_arrays()[1][J_OFF:J_OFF + 3]], dtype=float)
+    return traj, ctl, noise, sens

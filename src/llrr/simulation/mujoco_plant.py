@@ -40,18 +40,15 @@ import numpy as np
 from numba import njit
 
 from ..dynamics import base_parameters
-from ..model import J_OFF, ModelError, RobotModel
+from ..model import ModelError, RobotModel
 from ..parameters import Parameters
-from .closed_loop import CONTROL_CTC, CONTROL_NONE, STATE_SIZE, actuator_step, sense_control_step
+from .closed_loop import CONTROL_CTC, CONTROL_NONE, FIELDS, STATE_SIZE, actuator_step, pack_inputs, sense_control_step
 from .scenario import BuiltScenario, PlantConfig
 
 __all__ = ["mjcf_from_model", "mujoco_model", "run_mujoco", "replay_torque", "mujoco_terms", "compare_plants"]
 
 JOINT_NAMES = ("hip", "knee", "ankle")
 BODY_NAMES = ("thigh", "shank", "foot")
-#: order of the (11, n, 3) record buffer (the fields of simulate._Buffers)
-FIELDS = ("q_true", "dq_true", "q_meas", "dq_meas", "tau_a", "tau_int", "qd", "dqd", "ddqd", "ddq_true",
-          "tau_applied")
 
 
 def _mujoco():
@@ -243,20 +240,16 @@ def _integrator(mujoco, m):
 
 
 @njit(cache=True, nogil=True)
-def _sample_inputs(k, dt, tr_off, tr_amp, tr_om, tr_ph, seg, chi_c, jp_c, ctl, ctrl_mode,
-                   noise_q, noise_dq, sens, vel_mode, state, q, dq, rec, scratch, ctrl, qfrc):
+def _sample_inputs(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec, scratch,
+                   ctrl, qfrc):
     """Row k of the loop up to the plant: sensors, control, lag; writes MuJoCo's ``ctrl`` and ``qfrc_applied``.
 
-    ``ctl`` rows: saturation, kp, kd, ki, lag factor; ``sens`` rows: sigma_q,
-    sigma_dq, quantisation, joint offset; ``rec`` the (11, n, 3) record
-    (order :data:`FIELDS`); ``scratch`` (6, 3).
+    Packed arrays as :func:`llrr.simulation.closed_loop.sense_control_step`; ``scratch`` (6, 3).
     """
     tau_int = rec[5]
     tmp = scratch[5]
-    sense_control_step(k, dt, tr_off, tr_amp, tr_om, tr_ph, seg, chi_c, jp_c, ctl[0], ctl[1], ctl[2], ctl[3],
-                       ctrl_mode, noise_q, noise_dq, sens[0], sens[1], sens[2], vel_mode, state, q, dq,
-                       rec[0], rec[1], rec[2], rec[3], rec[4], tau_int, rec[6], rec[7], rec[8],
-                       scratch[0:3], scratch[3], scratch[4])
+    sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
+                       scratch)
     actuator_step(ctl[4], state, rec[4][k], tau_int[k], tmp)
     for j in range(3):
         u = tmp[j] - tau_int[k, j]
@@ -284,7 +277,7 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
     held over the sample.  ``xml`` replaces the plant's MJCF (default
     :func:`mjcf_from_model` of ``b``).
     """
-    from .simulate import _Buffers, plant_arrays
+    from .simulate import _Buffers
 
     mujoco = _mujoco()
     pl = b.scenario.plant
@@ -296,18 +289,12 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
     if not np.isclose(m.opt.timestep * substeps, b.dt, rtol=1e-12, atol=0.0):
         raise ValueError(f"MJCF timestep {m.opt.timestep} x substeps {substeps} != sample period {b.dt}")
 
-    *_, lag = plant_arrays(b)
     chi_c, jp_c = b.nominal_model.kernel_arrays()
-    ones = np.ones(3)
-    ctl = np.ascontiguousarray([b.true_params.saturation, b.kp * ones, b.kd * ones, b.ki * ones, lag], dtype=float)
-    sens = np.ascontiguousarray([sig_q, sig_dq, np.full(3, b.quantisation),
-                                 b.true_model.kernel_arrays()[1][J_OFF:J_OFF + 3]], dtype=float)
+    traj, ctl, noise, sens = pack_inputs(b, noise_q, noise_dq, sig_q, sig_dq)
     ctrl_mode = CONTROL_CTC if b.scenario.controller.kind == "computed_torque" else CONTROL_NONE
     vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
     tr = b.trajectory
     seg = b.interaction.segments
-    noise_q = np.ascontiguousarray(noise_q, dtype=float)
-    noise_dq = np.ascontiguousarray(noise_dq, dtype=float)
 
     q0, _, _ = tr.evaluate([0.0])
     state = np.zeros(STATE_SIZE)
@@ -321,12 +308,11 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
     # mj_step = checks + mj_forward + integrator; calling the two directly records qacc at t_k
     forward, integrate = mujoco.mj_forward, _integrator(mujoco, m)
     dt = b.dt
-    off, amp, om, ph = tr.offset, tr.amplitude, tr.omega, tr.phase
     for k0 in range(0, n, chunk):
         k1 = min(n, k0 + chunk)
         for k in range(k0, k1):
-            _sample_inputs(k, dt, off, amp, om, ph, seg, chi_c, jp_c, ctl, ctrl_mode,
-                           noise_q, noise_dq, sens, vel_mode, state, q, dq, rec, scratch, ctrl, qfrc)
+            _sample_inputs(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
+                           scratch, ctrl, qfrc)
             forward(m, d)
             ddq[k] = qacc
             integrate(m, d)
@@ -339,10 +325,7 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
             progress(k1, n)
     state[:3] = q
     state[3:6] = dq
-    out = _Buffers(n)
-    for i, name in enumerate(FIELDS):
-        setattr(out, name, rec[i])
-    return out
+    return _Buffers(n, rec)
 
 
 def compare_plants(scenario, *, solref_friction=None, solimp_friction=None) -> dict:

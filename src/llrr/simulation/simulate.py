@@ -18,7 +18,7 @@ import numpy as np
 
 from .._version import __version__
 from ..dynamics import base_parameters
-from .closed_loop import CONTROL_CTC, CONTROL_NONE, STATE_SIZE, closed_loop_kernel
+from .closed_loop import CONTROL_CTC, CONTROL_NONE, FIELDS, STATE_SIZE, closed_loop_kernel, pack_inputs
 from .recording import Recording
 from .scenario import BuiltScenario, Scenario, ScenarioError
 
@@ -39,18 +39,12 @@ def measured_snr_db(clean: np.ndarray, noisy: np.ndarray) -> np.ndarray:
 
 
 class _Buffers:
-    def __init__(self, n):
-        self.q_true = np.empty((n, 3))
-        self.dq_true = np.empty((n, 3))
-        self.q_meas = np.empty((n, 3))
-        self.dq_meas = np.empty((n, 3))
-        self.tau_a = np.empty((n, 3))
-        self.tau_int = np.empty((n, 3))
-        self.qd = np.empty((n, 3))
-        self.dqd = np.empty((n, 3))
-        self.ddqd = np.empty((n, 3))
-        self.ddq_true = np.empty((n, 3))
-        self.tau_applied = np.empty((n, 3))
+    """The loop's record: one (11, n, 3) array (order ``closed_loop.FIELDS``) and a view per field."""
+
+    def __init__(self, n, rec=None):
+        self.rec = np.empty((len(FIELDS), n, 3)) if rec is None else rec
+        for i, name in enumerate(FIELDS):
+            setattr(self, name, self.rec[i])
 
 
 def plant_arrays(b: BuiltScenario):
@@ -70,28 +64,19 @@ def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_
         return run_mujoco(b, noise_q, noise_dq, sig_q, sig_dq, progress, chunk)
     n = b.n_samples
     out = _Buffers(n)
-    chi_p, jp_p, fc_p, fs_p, lag = plant_arrays(b)
+    chi_p, jp_p, fc_p, fs_p, _ = plant_arrays(b)
     chi_c, jp_c = b.nominal_model.kernel_arrays()
-    sat = np.ascontiguousarray(b.true_params.saturation)
+    traj, ctl, noise, sens = pack_inputs(b, noise_q, noise_dq, sig_q, sig_dq)
     ctrl = CONTROL_CTC if b.scenario.controller.kind == "computed_torque" else CONTROL_NONE
     q0, dq0, _ = b.trajectory.evaluate([0.0])
     state = np.zeros(STATE_SIZE)
     state[:3] = q0[0]  # the robot starts at rest at q_d(0)
-    ones = np.ones(3)
-    quant = np.full(3, b.quantisation)
     vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
-    tr = b.trajectory
     for k0 in range(0, n, chunk):
         k1 = min(n, k0 + chunk)
-        closed_loop_kernel(
-            k0, k1, b.dt, b.scenario.plant.substeps,
-            tr.offset, tr.amplitude, tr.omega, tr.phase, b.interaction.segments,
-            chi_p, jp_p, fc_p, fs_p, b.scenario.plant.stick_velocity, lag, chi_c, jp_c, sat, b.kp * ones, b.kd * ones, b.ki * ones, ctrl,
-            noise_q, noise_dq, sig_q, sig_dq, quant, vel_mode,
-            state,
-            out.q_true, out.dq_true, out.q_meas, out.dq_meas, out.tau_a, out.tau_int,
-            out.qd, out.dqd, out.ddqd, out.ddq_true, out.tau_applied,
-        )
+        closed_loop_kernel(k0, k1, b.dt, b.scenario.plant.substeps, traj, b.interaction.segments,
+                           chi_p, jp_p, fc_p, fs_p, b.scenario.plant.stick_velocity, chi_c, jp_c, ctl, ctrl,
+                           noise, sens, vel_mode, state, out.rec)
         if progress is not None:
             progress(k1, n)
     return out
