@@ -56,12 +56,12 @@ def test_feed_steps_the_online_estimator_with_its_reasons():
     setup = build_feed("NDO", nominal=Parameters.table2())
     f = setup.feed
     z = np.zeros(3)
-    assert f.step(0.0, z, z, z)[3] == "warm-up"
-    assert f.step(0.0, z, z, z)[3] == "rejected sample"  # not newer
-    out = [(e.copy(), d.copy(), v, r) for e, d, v, r in (f.step(k * 1e-3, z, z, z) for k in range(1, 300))]
+    assert f.step(z, z, z, 0.0)[3] == "warm-up"
+    assert f.step(z, z, z, 0.0)[3] == "rejected sample"  # not newer
+    out = [(e.copy(), d.copy(), v, r) for e, d, v, r in (f.step(z, z, z, k * 1e-3) for k in range(1, 300))]
     assert out[-1][2] and out[-1][3] == "" and out[100][3] == "warm-up"
     assert np.isnan(out[100][1]).all() and np.isfinite(out[-1][1]).all()  # the display: NaN while invalid
-    assert f.step(0.5, z, z, z)[3] == "warm-up"  # a gap restarts the observer
+    assert f.step(z, z, z, 0.5)[3] == "warm-up"  # a gap restarts the observer
     assert "INDO" in method_names() and "KF" in method_names() and setup.method == "NDO"
 
 

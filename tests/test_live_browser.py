@@ -75,7 +75,7 @@ def test_page_follows_a_replayed_squat(squat, page, tmp_path):
     ref = np.empty((rec.n_samples, 3))
     ok = np.zeros(rec.n_samples, bool)
     for k in range(rec.n_samples):
-        _, disp, ok[k], _ = feed.step(rec.time[k], rec.q[k], rec.dq[k], rec.tau_a[k])
+        _, disp, ok[k], _ = feed.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
         ref[k] = disp
     reps = RepCounter(np.radians(20.0))
     for x in rec.q[:, 1]:

@@ -1,4 +1,5 @@
-"""Interaction-torque estimators: ID, NDO, IID, INDO and the online calibrator."""
+"""Interaction-torque estimators (every registered method: llrr.estimators.registry), the calibrators and the
+biofeedback output stage."""
 
 from .estimators import (
     IID, INDO, PAPER_ALPHA, PAPER_K0, PAPER_X, DisturbanceObserver, InverseDynamicsEstimator, OnlineCalibrator,

@@ -29,7 +29,7 @@ def method_names() -> list[str]:
 
 
 class Feed:
-    """One streaming estimator behind a fixed interface: ``step(t, q, dq, tau_a) -> (estimate, display, valid,
+    """One streaming estimator behind a fixed interface: ``step(q, dq, tau_a, t) -> (estimate, display, valid,
     reason)``; ``dq`` may be None (differentiated from q)."""
 
     def __init__(self, estimator: OnlineEstimator):
@@ -41,7 +41,7 @@ class Feed:
     def n_rejected(self) -> int:
         return int(self.est.n_rejected)
 
-    def step(self, t: float, q, dq, tau_a):
+    def step(self, q, dq, tau_a, t: float):
         est = self.est
         estimate, valid = est.step(q, dq, tau_a, t)
         return estimate, est.display, bool(valid), est.reason
@@ -111,5 +111,5 @@ def build_feed(method: str, *, calibration=None, nominal: Parameters | None = No
             return OnlineEstimator.from_model(model, method=m, sample_period=dt)
     warm = Feed(make())  # compile (or load) the step before the first sample arrives: no 2 s stall then
     z = np.zeros(3)
-    warm.step(0.0, z, z, z)
+    warm.step(z, z, z, 0.0)
     return FeedSetup(Feed(make()), m, nominal, subject, robot, float(dt), warnings)

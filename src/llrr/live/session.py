@@ -199,9 +199,9 @@ class Session:
         if has_dq:
             db = self._dq
             db[0], db[1], db[2] = dq[0], dq[1], dq[2]
-            est, disp, valid, reason = self.feed.step(t, qb, db, tb)
+            est, disp, valid, reason = self.feed.step(qb, db, tb, t)
         else:
-            est, disp, valid, reason = self.feed.step(t, qb, None, tb)
+            est, disp, valid, reason = self.feed.step(qb, None, tb, t)
         if reason == REJECTED:
             self.estimator_rejected += 1
         e0, e1, e2 = float(est[0]), float(est[1]), float(est[2])
