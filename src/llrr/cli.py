@@ -380,6 +380,42 @@ def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON o
         out_console.print_json(json.dumps(r))
 
 
+@app.command()
+def population(
+    out: Path = typer.Option(Path("population"), help="Output folder (rows/, report.html, population.json)."),
+    config: Optional[Path] = typer.Option(None, help="Population TOML (default: llrr/scenarios/population.toml)."),
+    subjects: Optional[int] = typer.Option(None, help="Number of virtual subjects (default: the TOML's)."),
+    seed: Optional[int] = typer.Option(None, help="The study's seed (each subject's is spawned from it)."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Worker processes of the local cluster "
+                                                             "(default: the cores)."),
+    scheduler: Optional[str] = typer.Option(None, help="Address of an existing Dask scheduler, e.g. "
+                                                       "tcp://10.0.0.5:8786 (its workers need llrr)."),
+    resume: bool = typer.Option(False, help="Run only the subjects without rows in OUT."),
+    force: bool = typer.Option(False, help="Start OUT again although it holds a study."),
+    figure: Optional[Path] = typer.Option(None, help="Also write the report's overview figure (PNG) here."),
+):
+    """Every method on a seeded population of virtual subjects, on Dask; Parquet rows and an HTML report."""
+    try:
+        from .experiments import population as pop
+    except ImportError as exc:  # dask is an optional dependency
+        _fail(f"llrr population needs dask[distributed] (pip install 'llrr[population]'): {exc}")
+    try:
+        cfg = pop.load_population_config(config).with_overrides(subjects=subjects, seed=seed)
+        with _progress() as prog:
+            task = prog.add_task("subjects", total=cfg.subjects)
+            run = pop.run_population(
+                cfg, out, workers=workers, scheduler=scheduler, resume=resume, force=force, report=False,
+                progress=lambda done, total, failed: prog.update(
+                    task, completed=done, description=f"subjects ({failed} failed)" if failed else "subjects"))
+        from .experiments.population_report import write_report
+
+        report = write_report(out, figure=figure)
+    except (pop.PopulationError, *_user_errors(), OSError) as exc:
+        _fail(exc)
+    console.print(f"{len(run.run_now)} subjects run ({len(run.skipped)} already done, {len(run.failed)} failed) on "
+                  f"{run.workers} workers in {run.wall_s:.1f} s; wrote {out / 'rows'} and {report}")
+
+
 def _terminate(signum, frame):
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary files are removed, nothing half-written
 

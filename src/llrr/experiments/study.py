@@ -44,9 +44,18 @@ class StudyConfig(BaseModel):
     K0: float = Field(0.0212, gt=0.0, le=1e3)
     calibration_filter_hz: float | None = Field(2.0, gt=0.0, le=100.0)
     requirements: bool = True
+    # scenario fields (nested dicts, as in the TOML) applied to the study's scenarios before the overrides
+    # above, keyed "all", "calibration", "squat" or "leg_press" (population studies); None: the scenarios as is
+    scenario_overrides: dict[str, dict] | None = None
+    batch_calibration: bool = True  # also the batch calibration of the log, reported beside the paper's
 
     def scenario(self, name: str, seed_offset: int = 0, over: dict | None = None) -> Scenario:
         sc = load_scenario(name)
+        if self.scenario_overrides:
+            role = {self.calibration: "calibration", self.squat: "squat", self.leg_press: "leg_press"}.get(name)
+            for key in ("all", role):
+                if key in self.scenario_overrides:
+                    sc = _with_fields(sc, self.scenario_overrides[key], name)
         sc = sc.with_overrides(seed=self.seed + seed_offset, snr_db=self.snr_db, uncertainty=self.uncertainty,
                                height=self.height_m, mass=self.mass_kg)
         if over:
@@ -58,6 +67,14 @@ class StudyConfig(BaseModel):
                     d[k] = v
             sc = Scenario.from_dict(d, source=f"scenario {name!r}")
         return sc
+
+
+def _with_fields(sc: Scenario, over: dict, name: str) -> Scenario:
+    """``sc`` with the fields of ``over`` (a dict value updates that table's keys), validated again."""
+    d = sc.model_dump()
+    for k, v in over.items():
+        d[k] = {**d[k], **v} if isinstance(v, dict) and isinstance(d.get(k), dict) else v
+    return Scenario.from_dict(d, source=f"scenario {name!r}")
 
 
 @dataclass
@@ -208,7 +225,7 @@ def run_study(cfg: StudyConfig | None = None, progress: Callable[[str], None] | 
     R = _Runner(cfg, progress)
     R.progress("calibration (eq. 28, subject relaxed)")
     cal, cal_rec = R.calibrate()
-    cal_batch = R.calibrate_batch(cal_rec)
+    cal_batch = R.calibrate_batch(cal_rec) if cfg.batch_calibration else None
     recordings, estimates, metrics = {}, {}, {}
     for ex, name in (("squat", cfg.squat), ("leg_press", cfg.leg_press)):
         R.progress(f"{ex}: simulate and estimate")

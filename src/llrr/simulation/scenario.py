@@ -22,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..model import RobotModel
-from ..parameters import Parameters
+from ..parameters import ANTHROPOMETRY, Parameters
 from .interaction import TorqueProfile
 from .trajectories import RangeOfMotion, SumOfSines, eq28, exercise, sum_of_sines_deg
 
@@ -44,6 +44,24 @@ class SubjectConfig(_Model):
     height_m: float = Field(1.75, gt=0.5, lt=2.5)
     mass_kg: float = Field(75.0, gt=10.0, lt=250.0)
     allow_out_of_range: bool = False
+    # a person is not the table (population studies): the anthropometric segment mass and CoM fraction, and
+    # the link inertia, times these factors (thigh, shank, foot); (1, 1, 1) is the table
+    segment_mass_factor: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    segment_com_factor: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    segment_inertia_factor: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    @field_validator("segment_mass_factor", "segment_com_factor", "segment_inertia_factor")
+    @classmethod
+    def _factor_range(cls, v):
+        for i, x in enumerate(v):
+            if not 0.1 <= x <= 10.0:
+                raise ValueError(f"entry {i} ({('thigh', 'shank', 'foot')[i]}) = {x}: allowed range is [0.1, 10]")
+        return v
+
+    @property
+    def off_table(self) -> bool:
+        ones = (1.0, 1.0, 1.0)
+        return (self.segment_mass_factor, self.segment_com_factor, self.segment_inertia_factor) != (ones,) * 3
 
 
 class TrajectoryConfig(_Model):
@@ -161,6 +179,10 @@ class Scenario(_Model):
     backrest_deg: float = Field(90.0, ge=0.0, le=180.0)
     seed: int = Field(0, ge=0)
     uncertainty: float = Field(0.2, gt=-0.9, lt=2.0)
+    # sign/size of each BSIP's error in the nominal model (rows m, b, I; hip, knee, ankle), each in [-1, 1]:
+    # nominal = true x (1 + uncertainty x pattern); None: all +1 (eq. 30)
+    uncertainty_pattern: tuple[tuple[float, float, float], tuple[float, float, float],
+                               tuple[float, float, float]] | None = None
     subject: SubjectConfig = SubjectConfig()
     trajectory: TrajectoryConfig
     rom: RomConfig = RomConfig()
@@ -168,6 +190,22 @@ class Scenario(_Model):
     controller: ControllerConfig = ControllerConfig()
     sensors: SensorConfig = SensorConfig()
     plant: PlantConfig = PlantConfig()
+
+    @field_validator("uncertainty_pattern")
+    @classmethod
+    def _pattern_range(cls, v):
+        if v is not None:
+            for row in v:
+                for x in row:
+                    if not -1.0 <= x <= 1.0:
+                        raise ValueError(f"entry {x}: allowed range is [-1, 1]")
+        return v
+
+    @model_validator(mode="after")
+    def _off_table_needs_anthropometry(self):
+        if self.subject.off_table and self.subject.model != "anthropometric":
+            raise ValueError("subject.segment_*_factor: needs subject.model = 'anthropometric'")
+        return self
 
     # ---------------------------------------------------------------- loading
     @classmethod
@@ -215,13 +253,25 @@ class Scenario(_Model):
             p = Parameters.table2()
         else:
             p = Parameters.from_subject(s.height_m, s.mass_kg, allow_out_of_range=s.allow_out_of_range)
+            if s.off_table:
+                a = ANTHROPOMETRY
+                p = Parameters.from_subject(
+                    s.height_m, s.mass_kg, allow_out_of_range=s.allow_out_of_range,
+                    segment_masses=np.multiply(a["mass_fraction"], s.mass_kg) * np.asarray(s.segment_mass_factor),
+                    com_fractions=np.minimum(np.multiply(a["com_fraction"], s.segment_com_factor), 1.0))
+                p = p.replace(inertia=p.inertia * np.asarray(s.segment_inertia_factor))
         if self.plant.viscous_friction is not None:
             p = p.replace(viscous_friction=self.plant.viscous_friction)
         return p
 
     def nominal_parameters(self) -> Parameters:
         """The model the controller and the estimators start from (eq. 30 for u = 0.2)."""
-        return self.true_parameters().with_bsip_uncertainty(self.uncertainty)
+        if self.uncertainty_pattern is None:
+            return self.true_parameters().with_bsip_uncertainty(self.uncertainty)
+        p, e = self.true_parameters(), np.asarray(self.uncertainty_pattern, dtype=float)
+        u = float(self.uncertainty)
+        return p.replace(masses=p.masses * (1 + u * e[0]), com=p.com * (1 + u * e[1]),
+                         inertia=p.inertia * (1 + u * e[2]))
 
     def true_model(self) -> RobotModel:
         """The plant's :class:`RobotModel` (its Coulomb level is the kinetic one; the plant adds stiction)."""

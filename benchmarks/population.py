@@ -1,0 +1,67 @@
+"""Population study benchmark (docs/benchmarks.md, "Population studies").
+
+    python benchmarks/population.py single          # (a) one subject, every method: CPU s of one core
+    python benchmarks/population.py speedup [N]     # (c) N subjects (default 40) on 1 and on 2 workers
+    python benchmarks/population.py full [N]        # (b) N subjects (default 200) on 2 workers, wall time
+
+All with the default configuration (llrr/scenarios/population.toml: requirement experiments on, 3-repetition
+squat, 30 s calibration); ``--no-requirements`` measures the calibration, squat and leg press only.
+Prints one JSON object.
+"""
+
+import json
+import os
+import sys
+import tempfile
+import time
+
+from llrr.experiments import population as pop
+
+
+def _cfg(requirements: bool):
+    cfg = pop.load_population_config()
+    d = cfg.model_dump()
+    d["exercises"]["requirements"] = requirements
+    d["exercises"]["reference"] = False  # the report's single-subject comparison is not part of the cost
+    return pop.PopulationConfig.from_dict(d)
+
+
+def single(cfg, n: int = 3) -> dict:
+    pop.warm_up()
+    pop.run_subject(cfg, 0)  # warm-up: everything compiled or loaded
+    cpu = []
+    for i in range(1, n + 1):
+        t0 = time.process_time()
+        df = pop.run_subject(cfg, i)
+        cpu.append(time.process_time() - t0)
+        assert (df["status"] == "ok").all(), df["reason"].iloc[0]
+    return {"what": "run_subject (one subject, every method, metrics and checks), one process, after warm-up",
+            "methods": sorted(set(df["method"])), "cpu_s_per_subject": cpu,
+            "cpu_s_mean": sum(cpu) / len(cpu)}
+
+
+def sweep(cfg, n: int, workers: int) -> dict:
+    cfg = cfg.with_overrides(subjects=n)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        run = pop.run_population(cfg, os.path.join(d, "pop"), workers=workers, report=False)
+        wall = time.perf_counter() - t0
+    return {"subjects": n, "workers": workers, "wall_s_total": wall, "wall_s_sweep": run.wall_s,
+            "failed": len(run.failed)}
+
+
+if __name__ == "__main__":
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    cfg = _cfg("--no-requirements" not in sys.argv)
+    what = args[0] if args else "single"
+    out = {"requirements": cfg.exercises.requirements, "cores": os.cpu_count()}
+    if what == "single":
+        out["single"] = single(cfg)
+    elif what == "speedup":
+        n = int(args[1]) if len(args) > 1 else 40
+        one, two = sweep(cfg, n, 1), sweep(cfg, n, 2)
+        out.update({"one_worker": one, "two_workers": two, "speedup": one["wall_s_total"] / two["wall_s_total"]})
+    elif what == "full":
+        n = int(args[1]) if len(args) > 1 else 200
+        out["full"] = sweep(cfg, n, 2)
+    print(json.dumps(out, indent=1))

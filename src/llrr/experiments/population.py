@@ -1,0 +1,772 @@
+"""Population studies: every method on a seeded sample of virtual subjects, on Dask (docs/population.md).
+
+One subject = one :func:`llrr.experiments.study.run_study` (calibration, squat, leg press, every method,
+the metrics and the 18 requirement checks) with a true subject, nominal model, sensor SNR and robot
+friction drawn for it.  Subject ``i``'s draws come from ``numpy.random.SeedSequence(seed, spawn_key=(i,))``
+(= ``SeedSequence(seed).spawn(N)[i]`` for any ``N > i``): they depend on the study's seed and the subject's
+index only, so ``--subjects 8`` is a prefix of ``--subjects 16`` and the rows are the same for any number of
+workers, any scheduler and any order of completion.
+
+Each finished subject is written at once as ``OUT/rows/subject=NNNNN/part.parquet`` (temporary file, then
+``os.replace``): an interrupted run keeps every finished subject, and ``resume=True`` runs only the others.
+A subject whose study raises (a calibration refused, a scenario out of range) becomes rows with
+``status = "failed"`` and the reason; the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .._version import __version__
+from ..parameters import SUBJECT_HEIGHT_RANGE, SUBJECT_MAX_MASS
+from ..evaluation.metrics import METRIC_NAMES
+from ..evaluation.requirements import REQUIREMENTS
+from ..simulation.scenario import ScenarioError, _format_errors
+from .study import METHODS, StudyConfig, run_study
+
+__all__ = ["PopulationConfig", "PopulationError", "SubjectDraw", "draw_subject", "run_subject", "run_population",
+           "load_population_config", "read_rows", "completed_subjects", "summarize", "PopulationSummary",
+           "EXERCISES", "JOINTS"]
+
+EXERCISES = ("squat", "leg_press")
+JOINTS = ("hip", "knee", "ankle")
+#: Table 2's viscous friction [N m s/rad], which the drawn scale multiplies
+TABLE2_VISCOUS = (100.0, 100.0, 60.0)
+#: the smallest body mass the anthropometric model is used for [kg]
+MIN_MASS_KG = 30.0
+
+
+class PopulationError(ValueError):
+    """A population configuration or output folder cannot be used; the message names it."""
+
+
+def _methods(result=None) -> tuple[str, ...]:
+    """The methods of a study: those the StudyResult has (every registered one), else the study's list."""
+    if result is not None:
+        return tuple(result.metrics[EXERCISES[0]].keys())
+    return tuple(METHODS)
+
+
+# ------------------------------------------------------------------------------------------ configuration
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _ordered(v):
+    if not v[0] <= v[1]:
+        raise ValueError(f"lower end {v[0]} must not exceed upper end {v[1]}")
+    return v
+
+
+class SubjectRanges(_M):
+    """Who the subjects are: height and BMI uniform in the ranges, segments off the tables by the spreads."""
+
+    height_m: tuple[float, float] = (1.44, 1.85)
+    bmi: tuple[float, float] = (18.5, 24.8)
+    mass_spread: float = Field(0.10, ge=0.0, le=0.5)  # each segment's mass: table x (1 + U(-s, s))
+    com_spread: float = Field(0.05, ge=0.0, le=0.5)  # each segment's CoM fraction: table x (1 + U(-s, s))
+    inertia_spread: float = Field(0.10, ge=0.0, le=0.5)  # each link's inertia: rod rule x (1 + U(-s, s))
+
+    @field_validator("height_m")
+    @classmethod
+    def _height(cls, v):
+        lo, hi = SUBJECT_HEIGHT_RANGE
+        if not (lo <= v[0] and v[1] <= hi):
+            raise ValueError(f"the robot is built for {lo}-{hi} m")
+        return _ordered(v)
+
+    @field_validator("bmi")
+    @classmethod
+    def _bmi(cls, v):
+        if not (10.0 <= v[0] and v[1] <= 60.0):
+            raise ValueError("allowed range is [10, 60] kg/m^2")
+        return _ordered(v)
+
+    @model_validator(mode="after")
+    def _mass_within_limits(self):
+        heaviest = self.bmi[1] * self.height_m[1] ** 2
+        lightest = self.bmi[0] * self.height_m[0] ** 2
+        if heaviest > SUBJECT_MAX_MASS:
+            raise ValueError(f"bmi = {list(self.bmi)}: the heaviest subject ({self.bmi[1]} x {self.height_m[1]}^2 = "
+                             f"{heaviest:.1f} kg) exceeds the robot's {SUBJECT_MAX_MASS:g} kg; lower bmi[1] to "
+                             f"<= {SUBJECT_MAX_MASS / self.height_m[1] ** 2:.2f} or height_m[1]")
+        if lightest < MIN_MASS_KG:
+            raise ValueError(f"bmi = {list(self.bmi)}: the lightest subject ({lightest:.1f} kg) is below "
+                             f"{MIN_MASS_KG:g} kg")
+        return self
+
+
+class ModelRanges(_M):
+    """The nominal (controller and estimator) model: each BSIP off the truth by +-uncertainty, random sign."""
+
+    uncertainty: tuple[float, float] = (0.2, 0.2)
+
+    @field_validator("uncertainty")
+    @classmethod
+    def _u(cls, v):
+        if not (0.0 <= v[0] and v[1] <= 0.9):
+            raise ValueError("allowed range is [0, 0.9]")
+        return _ordered(v)
+
+
+class SensorRanges(_M):
+    snr_db: tuple[float, float] = (30.0, 50.0)  # on q and dq, uniform
+
+    @field_validator("snr_db")
+    @classmethod
+    def _snr(cls, v):
+        if not (0.0 <= v[0] and v[1] <= 200.0):
+            raise ValueError("allowed range is [0, 200] dB")
+        return _ordered(v)
+
+
+class RobotRanges(_M):
+    """The robot's friction, per joint independently: viscous (known to the estimators) and Coulomb (not)."""
+
+    viscous_scale: tuple[float, float] = (0.8, 1.2)  # x Table 2's (100, 100, 60) N m s/rad
+    coulomb_nm: tuple[float, float] = (0.0, 0.5)  # kinetic Coulomb friction [N m]
+
+    @field_validator("viscous_scale")
+    @classmethod
+    def _visc(cls, v):
+        if not (0.0 <= v[0] and v[1] <= 10.0):
+            raise ValueError("allowed range is [0, 10]")
+        return _ordered(v)
+
+    @field_validator("coulomb_nm")
+    @classmethod
+    def _coul(cls, v):
+        if not (0.0 <= v[0] and v[1] <= 100.0):
+            raise ValueError("allowed range is [0, 100] N m")
+        return _ordered(v)
+
+
+class ExerciseSettings(_M):
+    """Durations (the population's squat is shorter than the paper's 4 minutes; docs/population.md)."""
+
+    calibration_s: float = Field(30.0, ge=5.0, le=600.0)  # eq. 28, subject relaxed (paper: 30 s)
+    squat_repetitions: int = Field(3, ge=1, le=25)  # 12 s each (paper: 20); also requirements 5, 13
+    requirements: bool = True  # the experiments behind the 18 requirement checks
+    reference: bool = True  # also run `llrr reproduce`'s single subject for the report's comparison
+
+
+class PopulationConfig(_M):
+    """A population study (defaults: ``llrr/scenarios/population.toml``, docs/population.md)."""
+
+    subjects: int = Field(200, ge=1, le=100_000)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    subject: SubjectRanges = SubjectRanges()
+    model: ModelRanges = ModelRanges()
+    sensors: SensorRanges = SensorRanges()
+    robot: RobotRanges = RobotRanges()
+    exercises: ExerciseSettings = ExerciseSettings()
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "population configuration") -> "PopulationConfig":
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise PopulationError(_format_errors(exc, source)) from None
+
+    def with_overrides(self, *, subjects=None, seed=None) -> "PopulationConfig":
+        d = self.model_dump()
+        if subjects is not None:
+            d["subjects"] = subjects
+        if seed is not None:
+            d["seed"] = seed
+        return PopulationConfig.from_dict(d, source="command line")
+
+
+def load_population_config(path=None) -> PopulationConfig:
+    """The TOML at ``path``, or the defaults (``llrr/scenarios/population.toml``)."""
+    if path is None:
+        text = resources.files("llrr").joinpath("scenarios", "population.toml").read_text()
+        return PopulationConfig.from_dict(tomllib.loads(text), source="built-in population.toml")
+    from .._files import read_structured
+
+    data = read_structured(path, tomllib.loads, tomllib.TOMLDecodeError, PopulationError, "population", "TOML")
+    return PopulationConfig.from_dict(data, source=str(path))
+
+
+# ------------------------------------------------------------------------------------------ one subject
+@dataclass(frozen=True)
+class SubjectDraw:
+    """What was drawn for one subject (all from its own child seed)."""
+
+    index: int
+    height_m: float
+    mass_kg: float
+    bmi: float
+    segment_mass_factor: tuple
+    segment_com_factor: tuple
+    segment_inertia_factor: tuple
+    uncertainty: float
+    uncertainty_signs: tuple  # 9 signs, rows m, b, I
+    snr_db: float
+    viscous_friction: tuple
+    coulomb_nm: tuple
+    scenario_seed: int
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _seed_sequence(seed: int, index: int) -> np.random.SeedSequence:
+    """Subject ``index``'s seed: ``SeedSequence(seed).spawn(n)[index]`` for any n > index."""
+    return np.random.SeedSequence(seed, spawn_key=(index,))
+
+
+def draw_subject(cfg: PopulationConfig, index: int) -> SubjectDraw:
+    """Subject ``index``'s conditions; depends on ``cfg``'s ranges, its seed and ``index`` only."""
+    rng = np.random.default_rng(_seed_sequence(cfg.seed, index))
+    s, r = cfg.subject, cfg.robot
+    # fixed order of draws: the same seed and index give the same subject
+    height = float(rng.uniform(*s.height_m))
+    bmi = float(rng.uniform(*s.bmi))
+    fm = 1.0 + s.mass_spread * rng.uniform(-1.0, 1.0, 3)
+    fc = 1.0 + s.com_spread * rng.uniform(-1.0, 1.0, 3)
+    fi = 1.0 + s.inertia_spread * rng.uniform(-1.0, 1.0, 3)
+    u = float(rng.uniform(*cfg.model.uncertainty))
+    signs = np.where(rng.random(9) < 0.5, -1.0, 1.0)
+    snr = float(rng.uniform(*cfg.sensors.snr_db))
+    visc = np.asarray(TABLE2_VISCOUS) * rng.uniform(*r.viscous_scale, 3)
+    coul = rng.uniform(*r.coulomb_nm, 3)
+    scenario_seed = int(rng.integers(0, 2**31 - 2000))  # the scenarios' noise seeds (the study adds offsets)
+    t = lambda a: tuple(float(x) for x in a)  # noqa: E731
+    return SubjectDraw(index, height, bmi * height**2, bmi, t(fm), t(fc), t(fi), u, t(signs), snr, t(visc),
+                       t(coul), scenario_seed)
+
+
+def study_config(cfg: PopulationConfig, d: SubjectDraw) -> StudyConfig:
+    """The :class:`StudyConfig` of one subject (the study's own settings otherwise)."""
+    signs = d.uncertainty_signs
+    ex = cfg.exercises
+    return StudyConfig(
+        seed=d.scenario_seed, snr_db=d.snr_db, uncertainty=d.uncertainty, requirements=ex.requirements,
+        batch_calibration=False,  # not the paper's method, and not what the rows report
+        scenario_overrides={
+            "all": {
+                "uncertainty_pattern": [list(signs[0:3]), list(signs[3:6]), list(signs[6:9])],
+                "subject": {"model": "anthropometric", "height_m": d.height_m, "mass_kg": d.mass_kg,
+                            "segment_mass_factor": list(d.segment_mass_factor),
+                            "segment_com_factor": list(d.segment_com_factor),
+                            "segment_inertia_factor": list(d.segment_inertia_factor)},
+                "plant": {"viscous_friction": list(d.viscous_friction), "coulomb_nm": list(d.coulomb_nm)},
+            },
+            "calibration": {"duration_s": ex.calibration_s},
+            "squat": {"trajectory": {"repetitions": ex.squat_repetitions}},
+        },
+    )
+
+
+def _param_columns(d: SubjectDraw) -> dict:
+    """The drawn conditions and the true link parameters, as row columns."""
+    row = {"height_m": d.height_m, "mass_kg": d.mass_kg, "bmi": d.bmi, "uncertainty": d.uncertainty,
+           "snr_db": d.snr_db, "scenario_seed": d.scenario_seed}
+    for name, v in (("segment_mass_factor", d.segment_mass_factor), ("segment_com_factor", d.segment_com_factor),
+                    ("segment_inertia_factor", d.segment_inertia_factor), ("viscous_friction", d.viscous_friction),
+                    ("coulomb_nm", d.coulomb_nm)):
+        for j, x in zip(JOINTS, v):
+            row[f"{name}_{j}"] = x
+    for k, (p, j) in enumerate((p, j) for p in ("m", "b", "I") for j in JOINTS):
+        row[f"uncertainty_sign_{p}_{j}"] = d.uncertainty_signs[k]
+    return row
+
+
+def _true_params(cfg: PopulationConfig, d: SubjectDraw) -> dict:
+    try:
+        p = study_config(cfg, d).scenario("squat").true_parameters()
+    except (ScenarioError, ValueError):
+        return {}
+    return {f"true_{name}_{j}": float(v) for name, arr in (("mass", p.masses), ("com", p.com),
+                                                           ("inertia", p.inertia)) for j, v in zip(JOINTS, arr)}
+
+
+def _columns() -> list[tuple[str, str]]:
+    """Every row column and its Arrow type (the same for every subject, finished or failed)."""
+    cols = [("exercise", "string"), ("method", "string"), ("status", "string"), ("reason", "string")]
+    cols += [(k, "float64") for k in ("height_m", "mass_kg", "bmi", "uncertainty", "snr_db")]
+    cols += [("scenario_seed", "int64")]
+    for name in ("segment_mass_factor", "segment_com_factor", "segment_inertia_factor", "viscous_friction",
+                 "coulomb_nm"):
+        cols += [(f"{name}_{j}", "float64") for j in JOINTS]
+    cols += [(f"uncertainty_sign_{p}_{j}", "float64") for p in ("m", "b", "I") for j in JOINTS]
+    cols += [(f"true_{n}_{j}", "float64") for n in ("mass", "com", "inertia") for j in JOINTS]
+    cols += [("calibration_error_max", "float64")]
+    cols += [(f"{m}_{j}", "float64") for m in METRIC_NAMES for j in JOINTS]
+    for r in REQUIREMENTS:
+        for c, t in _req_value_columns(r):
+            cols.append((c, t))
+        cols += [(f"req{r.id:02d}_passed", "bool"), (f"req{r.id:02d}_note", "string")]
+    cols += [("requirements_passed", "int64")]
+    return cols
+
+
+def _req_value_columns(r) -> list[tuple[str, str]]:
+    if isinstance(r.threshold, tuple):
+        return [(f"req{r.id:02d}_value_{j}", "float64") for j in JOINTS[:2]]
+    if isinstance(r.threshold, (int, float)):
+        return [(f"req{r.id:02d}_value", "float64")]
+    return [(f"req{r.id:02d}_value", "string")]
+
+
+def _req_columns(r, res) -> dict:
+    out = {f"req{r.id:02d}_passed": bool(res.passed), f"req{r.id:02d}_note": res.note}
+    cols = _req_value_columns(r)
+    v = res.value
+    if len(cols) == 2:
+        vals = list(v) if isinstance(v, (list, tuple)) else [None, None]
+        for (c, _), x in zip(cols, vals):
+            out[c] = _num(x)
+    elif cols[0][1] == "float64":
+        out[cols[0][0]] = _num(v) if not isinstance(v, str) else None
+        if isinstance(v, str):
+            out[f"req{r.id:02d}_note"] = (res.note or v)
+    else:
+        out[cols[0][0]] = None if v is None else str(v)
+    return out
+
+
+def _num(x):
+    if x is None or isinstance(x, str):
+        return None
+    return float(x)
+
+
+def run_subject(cfg: PopulationConfig, index: int) -> "pd.DataFrame":  # noqa: F821
+    """The rows of subject ``index`` (one per exercise x method); never raises for a failed study."""
+    import pandas as pd
+
+    d = draw_subject(cfg, index)
+    base = {**_param_columns(d), **_true_params(cfg, d)}
+    rows = []
+    try:
+        res = run_study(study_config(cfg, d))
+    except Exception as exc:  # noqa: BLE001 - a failed subject is a row with its reason, not a crashed sweep
+        reason = f"{type(exc).__name__}: {exc}"
+        rows = [{**base, "exercise": ex, "method": m, "status": "failed", "reason": reason}
+                for ex in EXERCISES for m in _methods()]
+    else:
+        cal = res.calibration
+        cal_err = None if cal.relative_error is None else float(np.max(np.abs(cal.relative_error)))
+        for ex in EXERCISES:
+            for m in _methods(res):
+                row = {**base, "exercise": ex, "method": m, "status": "ok", "reason": "",
+                       "calibration_error_max": cal_err}
+                for name, vals in res.metrics[ex][m].to_dict().items():
+                    for j, v in zip(JOINTS, vals):
+                        row[f"{name}_{j}"] = _num(v)
+                if res.requirements:
+                    reqs = res.requirements[m]
+                    for r in REQUIREMENTS:
+                        row.update(_req_columns(r, reqs[r.id]))
+                    row["requirements_passed"] = int(sum(x.passed for x in reqs.values()))
+                rows.append(row)
+    return _frame(rows)
+
+
+def _frame(rows: list[dict]):
+    import pandas as pd
+
+    cols = _columns()
+    df = pd.DataFrame(rows).reindex(columns=[c for c, _ in cols])
+    for c, t in cols:
+        if t == "float64":
+            df[c] = df[c].astype("float64")
+        elif t == "int64":
+            df[c] = df[c].astype("Int64")
+        elif t == "bool":
+            df[c] = df[c].astype("boolean")
+        else:
+            df[c] = df[c].astype("string")
+    return df
+
+
+def _arrow_schema():
+    import pyarrow as pa
+
+    types = {"float64": pa.float64(), "int64": pa.int64(), "bool": pa.bool_(), "string": pa.string()}
+    return pa.schema([(c, types[t]) for c, t in _columns()])
+
+
+# ------------------------------------------------------------------------------------------ output folder
+ROWS = "rows"
+MANIFEST = "population.json"
+
+
+def _subject_dir(out: Path, index: int) -> Path:
+    return Path(out) / ROWS / f"subject={index:05d}"
+
+
+def write_subject(out, index: int, df) -> Path:
+    """Write one subject's rows atomically (temporary file, then ``os.replace``)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    folder = _subject_dir(out, index)
+    folder.mkdir(parents=True, exist_ok=True)
+    table = pa.Table.from_pandas(df, schema=_arrow_schema(), preserve_index=False)
+    fd, tmp = tempfile.mkstemp(prefix=".part.", suffix=".tmp", dir=folder)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, folder / "part.parquet")
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return folder / "part.parquet"
+
+
+def completed_subjects(out) -> set[int]:
+    """Indices of the subjects whose rows are on disk."""
+    root = Path(out) / ROWS
+    if not root.is_dir():
+        return set()
+    done = set()
+    for p in root.glob("subject=*/part.parquet"):
+        try:
+            done.add(int(p.parent.name.split("=", 1)[1]))
+        except ValueError:
+            continue
+    return done
+
+
+def read_rows(out):
+    """All rows of a population folder, sorted by (subject, exercise, method)."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = Path(out) / ROWS
+    parts = []
+    for i in sorted(completed_subjects(out)):
+        t = pq.read_table(_subject_dir(out, i) / "part.parquet", schema=_arrow_schema())
+        parts.append(t.add_column(0, "subject", pa.array(np.full(t.num_rows, i, dtype=np.int64))))
+    if not parts:
+        raise PopulationError(f"{root}: no subject rows")
+    df = pa.concat_tables(parts).to_pandas(types_mapper=_types_mapper)
+    return df.sort_values(["subject", "exercise", "method"], kind="mergesort").reset_index(drop=True)
+
+
+def _types_mapper(t):
+    import pandas as pd
+    import pyarrow as pa
+
+    return {pa.string(): pd.StringDtype(), pa.bool_(): pd.BooleanDtype(), pa.int64(): pd.Int64Dtype()}.get(t)
+
+
+def _manifest(cfg: PopulationConfig) -> dict:
+    return {"llrr_version": __version__, "config": cfg.model_dump(mode="json")}
+
+
+def _prepare_folder(out: Path, cfg: PopulationConfig, resume: bool, force: bool) -> None:
+    out = Path(out)
+    man = out / MANIFEST
+    if out.exists() and not out.is_dir():
+        raise PopulationError(f"{out}: is a file; give a folder for the population study")
+    if man.exists():
+        try:
+            old = json.loads(man.read_text())
+        except (OSError, ValueError) as exc:
+            raise PopulationError(f"{man}: unreadable ({exc})") from None
+        same = {k: v for k, v in old.get("config", {}).items() if k != "subjects"} == \
+            {k: v for k, v in _manifest(cfg)["config"].items() if k != "subjects"}
+        if resume and not same:
+            raise PopulationError(f"{out}: was started with another configuration ({man}); resume needs the same "
+                                  "ranges and seed (only --subjects may change)")
+        if not resume:
+            if not force:
+                raise PopulationError(f"{out}: holds a population study already; pass --resume to continue it "
+                                      "or --force to start it again")
+            import shutil
+
+            shutil.rmtree(out / ROWS, ignore_errors=True)
+            for f in ("reference.json", "report.html"):
+                (out / f).unlink(missing_ok=True)
+    elif out.is_dir() and any(out.iterdir()) and not force:
+        raise PopulationError(f"{out}: folder exists and is not a population study (no {MANIFEST}); choose "
+                              "another, empty it, or pass --force")
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_text(man, json.dumps(_manifest(cfg), indent=2))
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------ Dask
+def _numba_dispatchers():
+    from ..estimators import kernels
+    from ..simulation import closed_loop
+
+    out = {}
+    for mod in (closed_loop, kernels):
+        for name in dir(mod):
+            obj = getattr(mod, name)
+            if hasattr(obj, "stats") and hasattr(obj, "signatures"):
+                out[f"{mod.__name__}.{name}"] = obj
+    return out
+
+
+def numba_cache_report() -> dict:
+    """This process's numba cache: folder, and per kernel the signatures loaded from the cache / compiled."""
+    return {"cache_dir": os.environ.get("NUMBA_CACHE_DIR"),
+            "kernels": {k: {"cache_hits": int(sum(d.stats.cache_hits.values())),
+                            "cache_misses": int(sum(d.stats.cache_misses.values()))}
+                        for k, d in _numba_dispatchers().items()}}
+
+
+def warm_up() -> dict:
+    """Load (or, on a cold cache, compile once) the compiled kernels a subject uses, in this process."""
+    t0 = time.perf_counter()
+    from ..estimators import OnlineCalibrator, make_estimator
+    from ..model import RobotModel
+    from ..simulation import load_scenario, simulate
+
+    sc = load_scenario("calibration").with_overrides(duration=1.0)
+    rec = simulate(sc)
+    b = sc.build()
+    model = RobotModel.from_parameters(b.nominal_params).replace(viscous=b.true_params.viscous_friction)
+    cal = OnlineCalibrator(model, b.dt).run(rec)
+    for m in _methods():
+        e = make_estimator(m, model)
+        try:
+            e.run(rec, calibration=cal)
+        except TypeError:
+            e.run(rec)
+    return {"seconds": time.perf_counter() - t0, "pid": os.getpid(), **numba_cache_report()}
+
+
+try:  # dask is optional: the library without it still draws subjects and reads rows
+    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
+except ImportError:  # pragma: no cover
+    _WorkerPlugin = object
+
+
+class WarmUpPlugin(_WorkerPlugin):
+    """A Dask worker plugin: :func:`warm_up` once when a worker joins (not once per task)."""
+
+    name = "llrr-warm-up"
+
+    def setup(self, worker):
+        self.report = warm_up()
+
+    def teardown(self, worker):
+        pass
+
+
+@dataclass
+class PopulationRun:
+    """What :func:`run_population` did: the folder, the subjects run now and before, wall time, workers."""
+
+    out: Path
+    subjects: int
+    run_now: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+    failed: list = field(default_factory=list)
+    wall_s: float = 0.0
+    workers: int = 0
+    scheduler: str = ""
+
+    def to_dict(self) -> dict:
+        return {"out": str(self.out), "subjects": self.subjects, "run_now": self.run_now, "skipped": self.skipped,
+                "failed": self.failed, "wall_s": self.wall_s, "workers": self.workers, "scheduler": self.scheduler}
+
+
+def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, scheduler: str | None = None,
+                   resume: bool = False, force: bool = False, report: bool = True,
+                   progress: Callable[[int, int, int], None] | None = None, processes: bool = True
+                   ) -> PopulationRun:
+    """Run (or resume) a population study into the folder ``out``.
+
+    Parameters
+    ----------
+    workers : worker processes of the local cluster (default: the machine's cores); ignored with ``scheduler``.
+    scheduler : address of an existing Dask scheduler (``tcp://host:port``); its workers need llrr importable.
+    resume : run only the subjects without rows in ``out`` (same configuration; ``subjects`` may grow).
+    progress : ``progress(done, total, failed)`` after each subject written (and once at the start).
+    processes : local cluster of processes (default) or threads (for tests that patch the library).
+    """
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    out = Path(out)
+    _prepare_folder(out, cfg, resume, force)
+    done = completed_subjects(out) if resume else set()
+    todo = [i for i in range(cfg.subjects) if i not in done]
+    run = PopulationRun(out, cfg.subjects, skipped=sorted(i for i in done if i < cfg.subjects))
+    t0 = time.perf_counter()
+    n_done, n_failed = len(run.skipped), 0
+    if progress:
+        progress(n_done, cfg.subjects, 0)
+    need_reference = cfg.exercises.reference and not (out / "reference.json").exists()
+    cluster = None
+    if scheduler:
+        client = Client(scheduler, timeout="30s")
+    else:
+        n = workers or os.cpu_count() or 1
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, host="127.0.0.1",
+                               dashboard_address=None)
+        client = Client(cluster)
+    futures = []
+    try:
+        run.scheduler = client.scheduler.address
+        if todo or need_reference:
+            warm_up()  # compiles here once on a cold cache; the workers then load the same cache folder
+            client.register_plugin(WarmUpPlugin())
+        run.workers = len(client.scheduler_info().get("workers", {}))
+        if need_reference:
+            ref = client.submit(_reference_task, pure=False, key="llrr-reference")
+        subject_of = {}
+        for i in todo:
+            f = client.submit(run_subject, cfg, i, pure=False, key=f"llrr-subject-{i:05d}-{cfg.seed}")
+            subject_of[f.key] = i
+            futures.append(f)
+        for f in as_completed(futures):
+            i = subject_of[f.key]
+            try:
+                df = f.result()
+            except Exception as exc:  # noqa: BLE001 - a worker lost while running the subject
+                df = _failed_frame(cfg, i, f"worker failed: {type(exc).__name__}: {exc}")
+            write_subject(out, i, df)
+            run.run_now.append(i)
+            if (df["status"] == "failed").any():
+                run.failed.append(i)
+                n_failed += 1
+            n_done += 1
+            if progress:
+                progress(n_done, cfg.subjects, n_failed)
+        if need_reference:
+            _atomic_text(out / "reference.json", json.dumps(ref.result(), indent=1))
+    finally:
+        if futures:
+            client.cancel([f for f in futures if not f.done()])
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    run.wall_s = time.perf_counter() - t0
+    run.run_now.sort()
+    run.failed.sort()
+    if report:
+        from .population_report import write_report
+
+        write_report(out)
+    return run
+
+
+def _failed_frame(cfg, index, reason):
+    d = draw_subject(cfg, index)
+    base = _param_columns(d)
+    return _frame([{**base, "exercise": ex, "method": m, "status": "failed", "reason": reason}
+                   for ex in EXERCISES for m in _methods()])
+
+
+def _reference_task() -> dict:
+    """`llrr reproduce`'s study (the Table 2 subject, paper conditions): its metrics and verdicts."""
+    res = run_study(StudyConfig())
+    return {"config": res.config.model_dump(mode="json"),
+            "exercises": {ex: {m: jm.to_dict() for m, jm in ms.items()} for ex, ms in res.metrics.items()},
+            "requirements": {m: {str(i): r.to_dict() for i, r in rs.items()} for m, rs in res.requirements.items()}}
+
+
+# ------------------------------------------------------------------------------------------ summary
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k / n."""
+    from scipy.stats import norm
+
+    if n == 0:
+        return (math.nan, math.nan)
+    z = float(norm.ppf(0.5 + confidence / 2))
+    p = k / n
+    den = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass
+class PopulationSummary:
+    """Distribution of the metrics per method and the requirement pass rates with 95 % Wilson intervals."""
+
+    metrics: "pd.DataFrame"  # noqa: F821 - exercise, method, metric, joint, median, p05, p95, n
+    pass_rates: "pd.DataFrame"  # noqa: F821 - method, requirement, passed, n, rate, ci_low, ci_high
+    worst: "pd.DataFrame"  # noqa: F821 - the worst subjects per method (squat MAE at the knee)
+    n_subjects: int
+    n_failed: int
+    failures: "pd.DataFrame"  # noqa: F821 - subject, reason
+
+    def to_pandas(self):
+        return {"metrics": self.metrics, "pass_rates": self.pass_rates, "worst": self.worst,
+                "failures": self.failures}
+
+    def to_dict(self) -> dict:
+        return {"n_subjects": self.n_subjects, "n_failed": self.n_failed,
+                "metrics": self.metrics.to_dict(orient="records"),
+                "pass_rates": self.pass_rates.to_dict(orient="records"),
+                "worst": self.worst.to_dict(orient="records"),
+                "failures": self.failures.to_dict(orient="records")}
+
+
+def summarize(df, n_worst: int = 5) -> PopulationSummary:
+    """Summary of the rows of :func:`read_rows`."""
+    import pandas as pd
+
+    ok = df[df["status"] == "ok"]
+    recs = []
+    for (ex, m), g in ok.groupby(["exercise", "method"], sort=False):
+        for name in ("MAE", "R2"):
+            for j in JOINTS:
+                v = g[f"{name}_{j}"].dropna().to_numpy(dtype=float)
+                recs.append({"exercise": ex, "method": m, "metric": name, "joint": j, "n": int(v.size),
+                             "median": float(np.median(v)) if v.size else math.nan,
+                             "p05": float(np.percentile(v, 5)) if v.size else math.nan,
+                             "p95": float(np.percentile(v, 95)) if v.size else math.nan})
+    metrics = pd.DataFrame(recs, columns=["exercise", "method", "metric", "joint", "n", "median", "p05", "p95"])
+    pr = []
+    first = ok[ok["exercise"] == EXERCISES[0]]  # requirements are per subject x method: count each once
+    for m, g in first.groupby("method", sort=False):
+        for r in REQUIREMENTS:
+            col = g[f"req{r.id:02d}_passed"].dropna()
+            k, n = int(col.astype(bool).sum()), int(col.size)
+            lo, hi = wilson_interval(k, n)
+            pr.append({"method": m, "requirement": r.id, "title": r.title, "passed": k, "n": n,
+                       "rate": k / n if n else math.nan, "ci_low": lo, "ci_high": hi})
+    pass_rates = pd.DataFrame(pr, columns=["method", "requirement", "title", "passed", "n", "rate", "ci_low",
+                                           "ci_high"])
+    keep = ["subject", "method", "MAE_hip", "MAE_knee", "MAE_ankle", "R2_knee", "requirements_passed", "height_m",
+            "mass_kg", "bmi", "snr_db", "uncertainty", "coulomb_nm_hip", "coulomb_nm_knee",
+            "segment_mass_factor_hip", "segment_mass_factor_knee"]
+    sq = ok[ok["exercise"] == EXERCISES[0]]
+    worst = (sq.sort_values(["method", "MAE_knee", "subject"], ascending=[True, False, True])
+             .groupby("method", sort=False).head(n_worst)[[c for c in keep if c in sq.columns]]
+             .reset_index(drop=True))
+    failed = df[df["status"] == "failed"].drop_duplicates("subject")[["subject", "reason"]].reset_index(drop=True)
+    return PopulationSummary(metrics, pass_rates, worst, int(df["subject"].nunique()), int(len(failed)), failed)
+
+
+def reference_verdicts(out) -> dict | None:
+    """``{method: {req_id: passed}}`` of the single-subject reproduction, if it was run."""
+    p = Path(out) / "reference.json"
+    if not p.exists():
+        return None
+    ref = json.loads(p.read_text())
+    return {m: {int(i): bool(r["passed"]) for i, r in rs.items()} for m, rs in ref["requirements"].items()}
+
+
+def reference_metrics(out) -> dict | None:
+    p = Path(out) / "reference.json"
+    return json.loads(p.read_text())["exercises"] if p.exists() else None

@@ -1,0 +1,210 @@
+"""The population study's report: a self-contained HTML page (figures as base64 PNG, matplotlib Agg).
+
+Computing is in :mod:`llrr.experiments.population` (rows, :func:`~llrr.experiments.population.summarize`);
+this module only draws and writes.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .._version import __version__
+from ..evaluation.requirements import REQUIREMENTS
+from .population import (EXERCISES, JOINTS, MANIFEST, read_rows, reference_metrics, reference_verdicts,
+                         summarize)
+
+__all__ = ["write_report", "figure_overview", "render_html"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def _img(png: bytes, alt: str) -> str:
+    return f'<img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{html.escape(alt)}">'
+
+
+def figure_overview(df, summary):
+    """MAE per joint (median and 5-95 %), and the requirement pass rates with 95 % intervals."""
+    plt = _plt()
+    methods = list(dict.fromkeys(df["method"]))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    m = summary.metrics
+    for ax, ex in zip(axes[:2], EXERCISES):
+        for k, meth in enumerate(methods):
+            s = m[(m.exercise == ex) & (m.method == meth) & (m.metric == "MAE")].set_index("joint").reindex(JOINTS)
+            x = np.arange(3) + (k - (len(methods) - 1) / 2) * 0.18
+            med = s["median"].to_numpy(float)
+            err = np.vstack([med - s["p05"].to_numpy(float), s["p95"].to_numpy(float) - med])
+            ax.errorbar(x, med, yerr=err, fmt="o", capsize=3, label=meth)
+        ax.set_yscale("log")
+        ax.set_xticks(range(3), JOINTS)
+        ax.set_ylabel("MAE [N m] (median, 5-95 %)")
+        ax.set_title(f"{ex.replace('_', ' ')}: MAE across subjects")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    ax = axes[2]
+    pr = summary.pass_rates
+    for k, meth in enumerate(methods):
+        s = pr[pr.method == meth]
+        x = s["requirement"].to_numpy() + (k - (len(methods) - 1) / 2) * 0.18
+        rate = s["rate"].to_numpy(float)
+        err = np.vstack([rate - s["ci_low"].to_numpy(float), s["ci_high"].to_numpy(float) - rate])
+        ax.errorbar(x, rate, yerr=err, fmt="s", ms=3, capsize=2, label=meth)
+    ax.set_xticks(range(1, len(REQUIREMENTS) + 1))
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("requirement")
+    ax.set_ylabel("pass rate (95 % Wilson interval)")
+    ax.set_title(f"requirements met, {summary.n_subjects - summary.n_failed} subjects")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def figure_vs_anthropometry(df):
+    """Squat MAE at hip and knee against height and against mass, per method."""
+    plt = _plt()
+    ok = df[(df["status"] == "ok") & (df["exercise"] == EXERCISES[0])]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharey="row")
+    for r, j in enumerate(("hip", "knee")):
+        for c, (col, label) in enumerate((("height_m", "height [m]"), ("mass_kg", "mass [kg]"))):
+            ax = axes[r, c]
+            for meth, g in ok.groupby("method", sort=False):
+                ax.scatter(g[col], g[f"MAE_{j}"], s=10, label=meth, alpha=0.7)
+            ax.set_yscale("log")
+            ax.set_xlabel(label)
+            ax.set_ylabel(f"squat MAE {j} [N m]")
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _table(df, fmt=None) -> str:
+    fmt = fmt or {}
+
+    def cell(c, v):
+        if c in fmt:
+            return fmt[c](v)
+        if isinstance(v, float):
+            return "" if not np.isfinite(v) else f"{v:.3g}"
+        return str(v)
+
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(cell(c, v))}</td>" for c, v in zip(df.columns, row))
+                   + "</tr>" for row in df.itertuples(index=False))
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def render_html(out) -> tuple[str, bytes]:
+    """The report's HTML and the overview figure's PNG."""
+    import pandas as pd
+
+    out = Path(out)
+    df = read_rows(out)
+    s = summarize(df)
+    manifest = json.loads((out / MANIFEST).read_text())
+    cfg = manifest["config"]
+    overview = _png(figure_overview(df, s))
+    anthro = _png(figure_vs_anthropometry(df))
+    parts = [f"<h1>llrr population study</h1><p>llrr {html.escape(__version__)}; {s.n_subjects} subjects "
+             f"(seed {cfg['seed']}), {s.n_failed} failed.</p>"]
+    ex = cfg["exercises"]
+    parts.append(
+        "<h2>Conditions</h2><p>Per subject, drawn uniformly: height "
+        f"{cfg['subject']['height_m']} m, BMI {cfg['subject']['bmi']} kg/m<sup>2</sup>; each segment's mass, CoM "
+        f"and inertia off the tables by &plusmn;{cfg['subject']['mass_spread']:g}, "
+        f"&plusmn;{cfg['subject']['com_spread']:g}, &plusmn;{cfg['subject']['inertia_spread']:g}; nominal BSIPs "
+        f"off the truth by {cfg['model']['uncertainty']} with a random sign per parameter; SNR "
+        f"{cfg['sensors']['snr_db']} dB on q and dq; viscous friction {cfg['robot']['viscous_scale']} x Table 2, "
+        f"Coulomb friction {cfg['robot']['coulomb_nm']} N m per joint.</p>"
+        f"<p><b>Durations used:</b> calibration {ex['calibration_s']:g} s (eq. 28); squat "
+        f"{ex['squat_repetitions']} repetitions of 12 s = {12 * ex['squat_repetitions']:g} s (the paper and "
+        "<code>llrr reproduce</code>: 20 repetitions, 240 s), which also sets the squats of requirements 5 and 13; "
+        "leg press 25 s as in the paper; the other requirement experiments as in docs/requirements.md "
+        "(requirement 15 runs squats of 1 and 25 repetitions). Thresholds and checks are those of "
+        f"docs/requirements.md. Requirement experiments: {'run' if ex['requirements'] else 'not run'}.</p>")
+    parts.append("<h2>Overview</h2>" + _img(overview, "overview"))
+    m = s.metrics.copy()
+    m["median (5-95 %)"] = [f"{a:.3g} ({b:.3g} - {c:.3g})" for a, b, c in zip(m["median"], m["p05"], m["p95"])]
+    for ex_name in EXERCISES:
+        piv = (m[m.exercise == ex_name].pivot_table(index="method", columns=["metric", "joint"],
+                                                    values="median (5-95 %)", aggfunc="first", sort=False))
+        piv.columns = [f"{a} {b}" for a, b in piv.columns]
+        parts.append(f"<h2>{ex_name.replace('_', ' ')}: MAE [N m] and R2 per joint</h2>"
+                     + _table(piv.reset_index()))
+    ref = reference_verdicts(out)
+    pr = s.pass_rates.copy()
+    pr["rate (95 % CI)"] = [f"{r:.0%} ({lo:.0%} - {hi:.0%})" if np.isfinite(r) else "" for r, lo, hi in
+                            zip(pr["rate"], pr["ci_low"], pr["ci_high"])]
+    piv = pr.pivot_table(index=["requirement", "title"], columns="method", values="rate (95 % CI)",
+                         aggfunc="first", sort=False)
+    if ref is not None:
+        for meth in piv.columns.tolist():
+            if meth in ref:
+                piv[f"{meth}: reproduce"] = ["pass" if ref[meth].get(int(i)) else "fail" for i, _ in piv.index]
+    parts.append("<h2>Requirements: pass rate across subjects (95 % Wilson interval)</h2>"
+                 "<p>Beside each method, what the single-subject reproduction (<code>llrr reproduce</code>: the "
+                 "Table 2 subject, seed 0, 40 dB, +20 % BSIPs, 240 s squat) concludes for that requirement."
+                 + ("" if ref is not None else " <i>The reproduction was not run (exercises.reference = "
+                                                 "false).</i>") + "</p>" + _table(piv.reset_index()))
+    if ref is not None:
+        first = df[(df.status == "ok") & (df.exercise == EXERCISES[0])]
+        rows = []
+        for meth, g in first.groupby("method", sort=False):
+            n_ref = sum(ref.get(meth, {}).values())
+            v = g["requirements_passed"].dropna().to_numpy(float)
+            rows.append({"method": meth, "reproduce: requirements met": n_ref,
+                         "population: median": float(np.median(v)) if v.size else np.nan,
+                         "population: 5-95 %": f"{np.percentile(v, 5):.0f} - {np.percentile(v, 95):.0f}"
+                         if v.size else ""})
+        refm = reference_metrics(out)
+        for r in rows:
+            for j in ("hip", "knee"):
+                r[f"reproduce squat MAE {j}"] = refm["squat"][r["method"]]["MAE"][JOINTS.index(j)]
+        parts.append("<h2>One subject against the population</h2>" + _table(pd.DataFrame(rows)))
+    parts.append("<h2>MAE against height and mass (squat)</h2>" + _img(anthro, "MAE vs height and mass"))
+    parts.append("<h2>Worst subjects (squat MAE at the knee) with their parameters</h2>" + _table(s.worst))
+    if s.n_failed:
+        parts.append("<h2>Failed subjects</h2>" + _table(s.failures))
+    css = ("body{font-family:sans-serif;max-width:1400px;margin:auto}table{border-collapse:collapse;"
+           "font-size:12px;margin-bottom:1em}td,th{border:1px solid #ccc;padding:2px 6px}img{max-width:100%}")
+    page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>llrr population study</title>"
+            f"<style>{css}</style></head><body>{''.join(parts)}</body></html>")
+    return page, overview
+
+
+def write_report(out, figure=None) -> Path:
+    """Write ``out/report.html`` (and the overview PNG to ``figure`` if given)."""
+    import os
+    import tempfile
+
+    out = Path(out)
+    page, png = render_html(out)
+    path = out / "report.html"
+    fd, tmp = tempfile.mkstemp(prefix=".report.", dir=out)
+    with os.fdopen(fd, "w") as f:
+        f.write(page)
+    os.replace(tmp, path)
+    if figure is not None:
+        Path(figure).parent.mkdir(parents=True, exist_ok=True)
+        Path(figure).write_bytes(png)
+    return path
