@@ -686,11 +686,11 @@ def _reference_task() -> dict:
 # ------------------------------------------------------------------------------------------ summary
 def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion k / n."""
-    from scipy.stats import norm
+    from statistics import NormalDist
 
     if n == 0:
         return (math.nan, math.nan)
-    z = float(norm.ppf(0.5 + confidence / 2))
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
     p = k / n
     den = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / den
