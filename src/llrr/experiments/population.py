@@ -89,23 +89,21 @@ class SubjectRanges(_M):
 
     @field_validator("bmi")
     @classmethod
-    def _bmi(cls, v):
+    def _bmi(cls, v, info):
         if not (10.0 <= v[0] and v[1] <= 60.0):
             raise ValueError("allowed range is [10, 60] kg/m^2")
-        return _ordered(v)
-
-    @model_validator(mode="after")
-    def _mass_within_limits(self):
-        heaviest = self.bmi[1] * self.height_m[1] ** 2
-        lightest = self.bmi[0] * self.height_m[0] ** 2
-        if heaviest > SUBJECT_MAX_MASS:
-            raise ValueError(f"bmi = {list(self.bmi)}: the heaviest subject ({self.bmi[1]} x {self.height_m[1]}^2 = "
-                             f"{heaviest:.1f} kg) exceeds the robot's {SUBJECT_MAX_MASS:g} kg; lower bmi[1] to "
-                             f"<= {SUBJECT_MAX_MASS / self.height_m[1] ** 2:.2f} or height_m[1]")
-        if lightest < MIN_MASS_KG:
-            raise ValueError(f"bmi = {list(self.bmi)}: the lightest subject ({lightest:.1f} kg) is below "
-                             f"{MIN_MASS_KG:g} kg")
-        return self
+        v = _ordered(v)
+        h = info.data.get("height_m")
+        if h is not None:  # mass = bmi x height^2 must stay within the model's limits
+            heaviest, lightest = v[1] * h[1] ** 2, v[0] * h[0] ** 2
+            if heaviest > SUBJECT_MAX_MASS:
+                raise ValueError(f"the heaviest subject ({v[1]} x {h[1]}^2 = {heaviest:.1f} kg) exceeds the "
+                                 f"robot's {SUBJECT_MAX_MASS:g} kg; lower bmi[1] to <= "
+                                 f"{SUBJECT_MAX_MASS / h[1] ** 2:.2f} or height_m[1]")
+            if lightest < MIN_MASS_KG:
+                raise ValueError(f"the lightest subject ({v[0]} x {h[0]}^2 = {lightest:.1f} kg) is below "
+                                 f"{MIN_MASS_KG:g} kg")
+        return v
 
 
 class ModelRanges(_M):
@@ -695,7 +693,7 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     den = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    return (0.0 if k == 0 else max(0.0, centre - half), 1.0 if k == n else min(1.0, centre + half))
 
 
 @dataclass
