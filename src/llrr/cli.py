@@ -396,9 +396,11 @@ def population(
 ):
     """Every method on a seeded population of virtual subjects, on Dask; Parquet rows and an HTML report."""
     try:
-        from .experiments import population as pop
-    except ImportError as exc:  # dask is an optional dependency
+        import distributed  # noqa: F401 - an optional dependency
+    except ImportError as exc:
         _fail(f"llrr population needs dask[distributed] (pip install 'llrr[population]'): {exc}")
+    from .experiments import population as pop
+
     try:
         cfg = pop.load_population_config(config).with_overrides(subjects=subjects, seed=seed)
         with _progress() as prog:
