@@ -42,8 +42,9 @@ def _img(png: bytes, alt: str) -> str:
     return f'<img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{html.escape(alt)}">'
 
 
-def figure_overview(df, summary):
-    """MAE per joint (median and 5-95 %), and the requirement pass rates with 95 % intervals."""
+def figure_overview(df, summary, reference=None):
+    """MAE per joint (median and 5-95 %), and the requirement pass rates with 95 % intervals (with the
+    single-subject reproduction's verdicts, 1 = pass, 0 = fail, as crosses if ``reference`` is given)."""
     plt = _plt()
     methods = list(dict.fromkeys(df["method"]))
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
@@ -68,12 +69,16 @@ def figure_overview(df, summary):
         x = s["requirement"].to_numpy() + (k - (len(methods) - 1) / 2) * 0.18
         rate = s["rate"].to_numpy(float)
         err = np.vstack([rate - s["ci_low"].to_numpy(float), s["ci_high"].to_numpy(float) - rate])
-        ax.errorbar(x, rate, yerr=err, fmt="s", ms=3, capsize=2, label=meth)
+        line = ax.errorbar(x, rate, yerr=err, fmt="s", ms=3, capsize=2, label=meth)
+        if reference is not None and meth in reference:
+            ref = [float(reference[meth].get(int(i), np.nan)) for i in s["requirement"]]
+            ax.plot(x, ref, "x", ms=5, color=line[0].get_color(), alpha=0.8)
     ax.set_xticks(range(1, len(REQUIREMENTS) + 1))
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("requirement")
     ax.set_ylabel("pass rate (95 % Wilson interval)")
-    ax.set_title(f"requirements met, {summary.n_subjects - summary.n_failed} subjects")
+    ax.set_title(f"requirement pass rates, {summary.n_subjects - summary.n_failed} subjects"
+                 + ("\n(x: llrr reproduce, the Table 2 subject)" if reference is not None else ""), fontsize=10)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     return fig
@@ -123,7 +128,7 @@ def render_html(out) -> tuple[str, bytes]:
     s = summarize(df)
     manifest = json.loads((out / MANIFEST).read_text())
     cfg = manifest["config"]
-    overview = _png(figure_overview(df, s))
+    overview = _png(figure_overview(df, s, reference_verdicts(out)))
     anthro = _png(figure_vs_anthropometry(df))
     parts = [f"<h1>llrr population study</h1><p>llrr {html.escape(__version__)}; {s.n_subjects} subjects "
              f"(seed {cfg['seed']}), {s.n_failed} failed.</p>"]
