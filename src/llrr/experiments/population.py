@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .._version import __version__
 from ..parameters import SUBJECT_HEIGHT_RANGE, SUBJECT_MAX_MASS
@@ -345,8 +345,6 @@ def _num(x):
 
 def run_subject(cfg: PopulationConfig, index: int) -> "pd.DataFrame":  # noqa: F821
     """The rows of subject ``index`` (one per exercise x method); never raises for a failed study."""
-    import pandas as pd
-
     d = draw_subject(cfg, index)
     base = {**_param_columns(d), **_true_params(cfg, d)}
     rows = []
@@ -443,7 +441,6 @@ def completed_subjects(out) -> set[int]:
 
 def read_rows(out):
     """All rows of a population folder, sorted by (subject, exercise, method)."""
-    import pandas as pd
     import pyarrow as pa
     import pyarrow.parquet as pq
 
