@@ -224,9 +224,24 @@ def test_clipped_torque_fails_on_saturation(rec_table2):
         calibrate(dataclasses.replace(rec_table2, tau_a=tau))
 
 
+def test_start_up_saturation_is_skipped_not_refused(rec_table2):
+    """The controller's start-up transient at the limit (first 30 ms here): the fit starts 1 s after it, on the
+    same numbers as a log that starts there; the same samples later in the log are refused."""
+    nom = nominal_of(rec_table2)
+    tau = rec_table2.tau_a.copy()
+    tau[:30, 2] = nom.saturation[2]
+    cal = BatchCalibrator(nom).run(dataclasses.replace(rec_table2, tau_a=tau))
+    ref = BatchCalibrator(nom).run(rec_table2.slice(int(np.searchsorted(rec_table2.time, rec_table2.time[29] + 1.0))))
+    np.testing.assert_allclose(cal.chi_hat, ref.chi_hat, rtol=1e-12)
+    late = rec_table2.tau_a.copy()
+    late[5000:5030, 2] = nom.saturation[2]
+    with pytest.raises(CalibrationError, match=r"joint ankle: .* at the actuator limit"):
+        BatchCalibrator(nom).run(dataclasses.replace(rec_table2, tau_a=late))
+
+
 def test_torque_at_the_actuator_limit_fails(rec_table2):
     nom = nominal_of(rec_table2)
-    lim = 0.9 * np.abs(rec_table2.tau_a[:, 2]).max()
+    lim = 0.9 * np.abs(rec_table2.tau_a[rec_table2.time > 2.0, 2]).max()  # reached after the start-up
     nom = nom.replace(saturation=[nom.saturation[0], nom.saturation[1], lim])
     tau = rec_table2.tau_a.copy()
     tau[:, 2] = np.clip(tau[:, 2], -lim, lim)

@@ -88,7 +88,9 @@ joint parameters (which may be 0): 1 means the data added nothing to the prior.
 
 Loud failures (:class:`CalibrationError`, naming the joint or parameter)
 -----------------------------------------------------------------------
-* saturation: more than ``saturation_samples`` (3) samples at ``|tau_a| >= saturation (1 - 1e-6)``,
+* saturation: more than ``saturation_samples`` (3) samples at ``|tau_a| >= saturation (1 - 1e-6)``
+  (samples at the limit only within the first second, the controller's start-up transient, are not an
+  error: the fit then starts 1 s after the last of them),
   or more than ``max(10, 0.1 % of N)`` samples at exactly the column's extreme (a clipped signal);
 * residual: joint j's residual RMS above ``max(residual_factor x noise-explained, residual_relative
   x filtered torque RMS, residual_floor)`` = max(3 x, 1 %, 0.05 N m).  "Noise-explained" is the
@@ -125,6 +127,12 @@ _GROUPS = tuple(THETA_GROUPS)
 _UNIDENT = {THETA_NAMES.index(n) for n in UNIDENTIFIABLE}
 #: trigonometric angle combination of each chi column (indices into q): its noise shrink factor
 _CHI_ANGLES = ((), (0,), (), (1,), (0, 1), (), (2,), (1, 2), (0, 1, 2))
+
+
+#: saturation only within this start of a calibration log is the controller's start-up transient [s]
+START_UP_S = 1.0
+#: ... and the calibration then starts this long after the last saturated sample [s]
+START_UP_MARGIN_S = 1.0
 
 
 class CalibrationError(ValueError):
@@ -334,6 +342,19 @@ class BatchCalibrator:
             raise CalibrationError(f"recording too short: {n} samples, at least {need} (4 filter periods) needed")
         return q, dq, tau
 
+    def _start_up_saturation(self, tau, t) -> int:
+        """Samples to skip at the start of the log: when every sample at the actuator limit lies within the
+        first :data:`START_UP_S`, the log from :data:`START_UP_MARGIN_S` after the last of them (the
+        2 Hz filter's transient is over by then); else 0 (and the saturation check decides)."""
+        sat = self.nominal.saturation
+        at = np.any(np.abs(tau) >= np.asarray(sat) * (1 - 1e-6), axis=1)
+        if not at.any():
+            return 0
+        last = int(np.flatnonzero(at)[-1])
+        if t[last] - t[0] > START_UP_S:
+            return 0
+        return int(np.searchsorted(t, t[last] + START_UP_MARGIN_S))
+
     def _check_saturation(self, tau, t):
         sat = self.nominal.saturation
         n = tau.shape[0]
@@ -391,6 +412,11 @@ class BatchCalibrator:
         q, dq, tau = self._signals(recording)
         t = np.asarray(recording.time, dtype=float)
         meta = dict(getattr(recording, "metadata", {}) or {})
+        skip = self._start_up_saturation(tau, t)
+        if skip:  # the controller's start-up transient hit the limits: calibrate on what follows
+            recording = recording.slice(skip)
+            q, dq, tau, t = q[skip:], dq[skip:], tau[skip:], t[skip:]
+            self._signals(recording)  # still long enough
         self._check_saturation(tau, t)
         nom = self.nominal
         ts = self.sample_period

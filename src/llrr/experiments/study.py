@@ -65,9 +65,17 @@ class StudyConfig(BaseModel):
     display_cutoff_hz: float | None = Field(DEFAULT_DISPLAY_CUTOFF_HZ, gt=0.0, lt=500.0)
     #: options of the registered methods (e.g. {"gmo_gain": 25.0, "kf_torque_rate": 1.0}); see docs/estimators.md
     estimator_options: dict = Field(default_factory=dict)
+    # scenario fields (nested dicts, as in the TOML) applied to the study's scenarios before the overrides
+    # above, keyed "all", "calibration", "squat" or "leg_press" (population studies); None: the scenarios as is
+    scenario_overrides: dict[str, dict] | None = None
 
     def scenario(self, name: str, seed_offset: int = 0, over: dict | None = None) -> Scenario:
         sc = load_scenario(name)
+        if self.scenario_overrides:
+            role = {self.calibration: "calibration", self.squat: "squat", self.leg_press: "leg_press"}.get(name)
+            for key in ("all", role):
+                if key in self.scenario_overrides:
+                    sc = _with_fields(sc, self.scenario_overrides[key], name)
         sc = sc.with_overrides(seed=self.seed + seed_offset, snr_db=self.snr_db, uncertainty=self.uncertainty,
                                height=self.height_m, mass=self.mass_kg)
         if over:
@@ -79,6 +87,14 @@ class StudyConfig(BaseModel):
                     d[k] = v
             sc = Scenario.from_dict(d, source=f"scenario {name!r}")
         return sc
+
+
+def _with_fields(sc: Scenario, over: dict, name: str) -> Scenario:
+    """``sc`` with the fields of ``over`` (a dict value updates that table's keys), validated again."""
+    d = sc.model_dump()
+    for k, v in over.items():
+        d[k] = {**d[k], **v} if isinstance(v, dict) and isinstance(d.get(k), dict) else v
+    return Scenario.from_dict(d, source=f"scenario {name!r}")
 
 
 @dataclass
