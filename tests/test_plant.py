@@ -5,7 +5,7 @@ import pytest
 
 import llrr
 from llrr.simulation import Scenario, load_scenario, simulate
-from llrr.simulation.closed_loop import actuator_step, plant_step
+from llrr.simulation.closed_loop import PLANT_SCRATCH, actuator_step, plant_step
 
 P = llrr.Parameters.table2()
 Q = np.array([-0.4, -0.9, 1.3])
@@ -14,13 +14,10 @@ Q = np.array([-0.4, -0.9, 1.3])
 def _step(model, fc, fs, q, dq, tau, n=200, dt=1e-3, v_stick=1e-4):
     chi, jp = model.replace(coulomb=(0.0, 0.0, 0.0)).kernel_arrays()
     q, dq = q.copy(), dq.copy()
-    b = [np.empty(3) for _ in range(11)]
     ddq = np.empty(3)
-    M, A, h = np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
-    stuck, fc_dir = np.zeros(3, bool), np.zeros(3)
+    ws = np.zeros((PLANT_SCRATCH, 3))
     for _ in range(n):
-        plant_step(chi, jp, np.asarray(fc, float), np.asarray(fs, float), v_stick, 1, dt, q, dq, tau, ddq, M, h, A,
-                   stuck, fc_dir, *b)
+        plant_step(chi, jp, np.asarray(fc, float), np.asarray(fs, float), v_stick, 1, dt, q, dq, tau, ddq, ws)
     return q, dq, ddq
 
 

@@ -143,7 +143,7 @@ def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
     nst = 0
     for j in range(3):
         h[j] = tau[j] - h[j] - fc_dir[j]
-        if stuck[j]:
+        if stuck[j] != 0.0:
             nst += 1
     if nst == 0:
         solve_spd3_into(M, h, ddq)
@@ -152,7 +152,7 @@ def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
         for j in range(3):
             A[i, j] = M[i, j]
     for j in range(3):
-        if stuck[j]:
+        if stuck[j] != 0.0:
             for c in range(3):
                 A[j, c] = 0.0
             A[j, j] = 1.0
@@ -160,14 +160,14 @@ def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
     _solve3(A, h, ddq)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tau, stuck, fc_dir, M, h, A, ddq):
     """Decide per joint for this sample: stuck (held by static friction) or sliding, and the Coulomb sign."""
     for j in range(3):
-        stuck[j] = fs[j] > 0.0 and abs(dq[j]) < v_stick
-        fc_dir[j] = fc[j] * np.sign(dq[j]) if not stuck[j] else 0.0
+        stuck[j] = 1.0 if fs[j] > 0.0 and abs(dq[j]) < v_stick else 0.0
+        fc_dir[j] = fc[j] * np.sign(dq[j]) if stuck[j] == 0.0 else 0.0
     for _ in range(3):
-        if not (stuck[0] or stuck[1] or stuck[2]):
+        if not (stuck[0] != 0.0 or stuck[1] != 0.0 or stuck[2] != 0.0):
             return
         plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq)
         # torque static friction must supply on each stuck joint: tau - (C + G + F) - (M ddq)
@@ -176,7 +176,7 @@ def stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tau, stuck, fc_dir, M, h, A
         excess = 0.0
         fsign = 0.0
         for j in range(3):
-            if stuck[j]:
+            if stuck[j] != 0.0:
                 f = tau[j] - h[j] - (M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2])
                 if abs(f) - fs[j] > excess:
                     excess = abs(f) - fs[j]
@@ -184,14 +184,24 @@ def stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tau, stuck, fc_dir, M, h, A
                     fsign = np.sign(f)
         if worst < 0:
             return
-        stuck[worst] = False  # breaks away, sliding in the direction of the net torque
+        stuck[worst] = 0.0  # breaks away, sliding in the direction of the net torque
         fc_dir[worst] = fc[worst] * fsign
 
 
+#: rows of plant_step's scratch: M (0-2), A (3-5), h, stuck (1.0 or 0.0), fc_dir, qs, dqs, k1q, k1v, k2q, k2v,
+#: k3q, k3v, k4q, k4v, dq0
+PLANT_SCRATCH = 20
+
+
 @njit(cache=True, nogil=True)
-def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first,
-               M, h, A, stuck, fc_dir, qs, dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0):
-    """Advance the true plant over one sample (RK4 with ``substeps``) under the held torque ``tmp``."""
+def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws):
+    """Advance the true plant over one sample (RK4 with ``substeps``) under the held torque ``tmp``.
+
+    ``ws`` (PLANT_SCRATCH, 3) scratch (one array: each array argument of a per-sample call costs).
+    """
+    M, A, h, stuck, fc_dir = ws[0:3], ws[3:6], ws[6], ws[7], ws[8]
+    qs, dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0 = (ws[9], ws[10], ws[11], ws[12], ws[13], ws[14], ws[15],
+                                                           ws[16], ws[17], ws[18], ws[19])
     hs = dt / substeps
     coulomb = fc[0] > 0.0 or fc[1] > 0.0 or fc[2] > 0.0 or fs[0] > 0.0 or fs[1] > 0.0 or fs[2] > 0.0
     for s in range(substeps):
@@ -199,7 +209,7 @@ def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first,
             stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tmp, stuck, fc_dir, M, h, A, k1v)
             for j in range(3):
                 dq0[j] = dq[j]
-                if stuck[j]:
+                if stuck[j] != 0.0:
                     dq[j] = 0.0
         plant_accel(chi, jp, fc_dir, stuck, q, dq, tmp, M, h, A, k1v)
         if s == 0:
@@ -238,13 +248,11 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
     (packed arguments as :func:`sense_control_step`)."""
     scratch = np.empty((6, 3))
     M = np.empty((3, 3))
-    A = np.empty((3, 3))
     h = np.empty(3)
     tmp = np.empty(3)
     q = np.empty(3)
     dq = np.empty(3)
-    stuck = np.zeros(3, dtype=np.bool_)
-    fc_dir = np.zeros(3)
+    ws = np.zeros((PLANT_SCRATCH, 3))
     b = np.empty((11, 3))
     lag = ctl[4]
     for j in range(3):
@@ -261,8 +269,7 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
         for j in range(3):
             rec[R_APP, k, j] = tmp[j] - rec[R_INT, k, j]
         if coulomb:
-            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k],
-                       M, h, A, stuck, fc_dir, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], b[9], b[10])
+            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k], ws)
             continue
         # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant). It restates
         # plant_step's RK4 on purpose: routing it through plant_step measured 0.31 M samples/s against 0.47 M
