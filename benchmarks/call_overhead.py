@@ -7,11 +7,10 @@ compiled loop of 200,000 samples.
 Run:  python benchmarks/call_overhead.py
 """
 
-import time
-
 import numpy as np
 from numba import njit
 
+from llrr.benchmark import _best
 from llrr.simulation import load_scenario
 from llrr.simulation.interaction import profile_eval_into
 from llrr.simulation.trajectories import sos_eval_into
@@ -51,17 +50,10 @@ def main(n=200_000, repeat=5):
     out = [np.zeros((n, 3)) for _ in range(4)]
     x, X = np.zeros(3), np.zeros((n, 3))
 
-    def best(f):
-        f()
-        ts = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            f()
-            ts.append(time.perf_counter() - t0)
-        return 1e9 * min(ts) / n
-
-    wide = best(lambda: _loop_wide(n, b.dt, tr.offset, tr.amplitude, tr.omega, tr.phase, seg, x, X, *out))
-    narrow = best(lambda: _loop_narrow(n, b.dt, tr.offset, tr.amplitude, tr.omega, tr.phase, seg, *out))
+    wide = 1e9 / n * _best(lambda: _loop_wide(n, b.dt, tr.offset, tr.amplitude, tr.omega, tr.phase, seg, x, X, *out),
+                           repeat)
+    narrow = 1e9 / n * _best(lambda: _loop_narrow(n, b.dt, tr.offset, tr.amplitude, tr.omega, tr.phase, seg, *out),
+                             repeat)
     print(f"35 arguments (31 arrays): {wide:.0f} ns a call;  11 arguments (9 arrays): {narrow:.0f} ns a call")
 
 

@@ -112,22 +112,30 @@ def _mass_from_trig(chi, c2, c3, c23, M):
     M[2, 2] = chi[5]
 
 
-@njit(cache=True, nogil=True)
-def _coriolis_from_trig(chi, s2, s3, s23, dq, out):
-    r"""C = Mdot dq - 1/2 d/dq (dq^T M dq), equal to the Christoffel form A27-A29 (A30-A33)."""
+@njit(cache=True, nogil=True, inline="always")
+def _dM_coefficients(chi, s2, s3, s23):
+    """The non-zero entries of D2 = dM/dq2 (first row/column only) and D3 = dM/dq3:
+    ``(a11, a12, a13, b11, b12, b13, b22, b23)``."""
     x4 = chi[3]
     x7 = chi[6]
     x8 = chi[7]
-    # D2 = dM/dq2 (only the first row/column is non-zero)
-    a11 = -2.0 * x4 * s2 - 2.0 * x8 * s23
-    a12 = -x4 * s2 - x8 * s23
-    a13 = -x8 * s23
-    # D3 = dM/dq3
-    b11 = -2.0 * x7 * s3 - 2.0 * x8 * s23
-    b12 = -2.0 * x7 * s3 - x8 * s23
-    b13 = -x7 * s3 - x8 * s23
-    b22 = -2.0 * x7 * s3
-    b23 = -x7 * s3
+    return (-2.0 * x4 * s2 - 2.0 * x8 * s23, -x4 * s2 - x8 * s23, -x8 * s23,
+            -2.0 * x7 * s3 - 2.0 * x8 * s23, -2.0 * x7 * s3 - x8 * s23, -x7 * s3 - x8 * s23,
+            -2.0 * x7 * s3, -x7 * s3)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _kinetic_gradient(a11, a12, a13, b11, b12, b13, b22, b23, w1, w2, w3):
+    """``(d/dq2, d/dq3)`` of ``dq^T M dq`` from :func:`_dM_coefficients` (it does not depend on q1)."""
+    qd2q = a11 * w1 * w1 + 2.0 * a12 * w1 * w2 + 2.0 * a13 * w1 * w3
+    qd3q = b11 * w1 * w1 + b22 * w2 * w2 + 2.0 * b12 * w1 * w2 + 2.0 * b13 * w1 * w3 + 2.0 * b23 * w2 * w3
+    return qd2q, qd3q
+
+
+@njit(cache=True, nogil=True)
+def _coriolis_from_trig(chi, s2, s3, s23, dq, out):
+    r"""C = Mdot dq - 1/2 d/dq (dq^T M dq), equal to the Christoffel form A27-A29 (A30-A33)."""
+    a11, a12, a13, b11, b12, b13, b22, b23 = _dM_coefficients(chi, s2, s3, s23)
     w1 = dq[0]
     w2 = dq[1]
     w3 = dq[2]
@@ -137,8 +145,7 @@ def _coriolis_from_trig(chi, s2, s3, s23, dq, out):
     n13 = a13 * w2 + b13 * w3
     n22 = b22 * w3
     n23 = b23 * w3
-    qd2q = a11 * w1 * w1 + 2.0 * a12 * w1 * w2 + 2.0 * a13 * w1 * w3
-    qd3q = b11 * w1 * w1 + b22 * w2 * w2 + 2.0 * b12 * w1 * w2 + 2.0 * b13 * w1 * w3 + 2.0 * b23 * w2 * w3
+    qd2q, qd3q = _kinetic_gradient(a11, a12, a13, b11, b12, b13, b22, b23, w1, w2, w3)
     out[0] = n11 * w1 + n12 * w2 + n13 * w3
     out[1] = n12 * w1 + n22 * w2 + n23 * w3 - 0.5 * qd2q
     out[2] = n13 * w1 + n23 * w2 - 0.5 * qd3q

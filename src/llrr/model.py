@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from .dynamics import (
-    N_BASE, _chi, _coriolis_from_trig, _mass_from_trig, _states, _trig, base_parameters, dynamics_terms_into, regressor, solve_spd3_into,
+    N_BASE, _chi, _coriolis_from_trig, _dM_coefficients, _kinetic_gradient, _mass_from_trig, _states, _trig, base_parameters, dynamics_terms_into, regressor, solve_spd3_into,
 )
 from .parameters import Parameters, ParameterError
 
@@ -166,20 +166,9 @@ def momentum_terms_into(chi, jp, q, dq, M, p, beta):
     w3 = dq[2]
     for i in range(3):
         p[i] = M[i, 0] * w1 + M[i, 1] * w2 + M[i, 2] * w3
-    x4 = chi[3]
-    x7 = chi[6]
-    x8 = chi[7]
-    # dM/dq2 and dM/dq3 (the armature is constant): as in _coriolis_from_trig
-    a11 = -2.0 * x4 * s2 - 2.0 * x8 * s23
-    a12 = -x4 * s2 - x8 * s23
-    a13 = -x8 * s23
-    b11 = -2.0 * x7 * s3 - 2.0 * x8 * s23
-    b12 = -2.0 * x7 * s3 - x8 * s23
-    b13 = -x7 * s3 - x8 * s23
-    b22 = -2.0 * x7 * s3
-    b23 = -x7 * s3
-    qd2q = a11 * w1 * w1 + 2.0 * a12 * w1 * w2 + 2.0 * a13 * w1 * w3
-    qd3q = b11 * w1 * w1 + b22 * w2 * w2 + 2.0 * b12 * w1 * w2 + 2.0 * b13 * w1 * w3 + 2.0 * b23 * w2 * w3
+    # C^T dq = 1/2 d/dq (dq^T M dq) (the armature is constant)
+    a11, a12, a13, b11, b12, b13, b22, b23 = _dM_coefficients(chi, s2, s3, s23)
+    qd2q, qd3q = _kinetic_gradient(a11, a12, a13, b11, b12, b13, b22, b23, w1, w2, w3)
     g3 = chi[8] * c123
     g2 = chi[4] * c12 + g3
     beta[0] = chi[1] * c1 + g2 + joint_torque(jp, 0, w1)

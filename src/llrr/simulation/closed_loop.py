@@ -272,8 +272,8 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
             plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k], ws)
             continue
         # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant). It restates
-        # plant_step's RK4 on purpose: routing it through plant_step measured 0.31 M samples/s against 0.47 M
-        # (docs/benchmarks.md)
+        # plant_step's RK4 on purpose: with friction the plant costs 1.8x as much a sample (0.62 against 1.12 M
+        # samples/s, docs/benchmarks.md)
         for s in range(substeps):
             model_forward_into(chi_p, jp_p, q, dq, tmp, M, h, k1v)
             if s == 0:
