@@ -752,7 +752,13 @@ def summarize(df, n_worst: int = 5) -> PopulationSummary:
              .groupby("method", sort=False).head(n_worst)[[c for c in keep if c in sq.columns]]
              .reset_index(drop=True))
     failed = df[df["status"] == "failed"].drop_duplicates("subject")[["subject", "reason"]].reset_index(drop=True)
-    return PopulationSummary(metrics, pass_rates, worst, int(df["subject"].nunique()), int(len(failed)), failed)
+    order = {m: i for i, m in enumerate(_methods())}  # the registry's order (the paper's four first), not alphabetic
+
+    def by_method(t):
+        return t.sort_values("method", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
+
+    return PopulationSummary(by_method(metrics), by_method(pass_rates), by_method(worst), int(df["subject"].nunique()),
+                             int(len(failed)), failed)
 
 
 def reference_verdicts(out) -> dict | None:

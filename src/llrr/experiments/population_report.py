@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
+from ..estimators.registry import names as registry_names
 from ..evaluation.requirements import REQUIREMENTS
 from .population import (EXERCISES, JOINTS, MANIFEST, read_rows, reference_metrics, reference_verdicts,
                          summarize)
@@ -46,13 +47,15 @@ def figure_overview(df, summary, reference=None):
     """MAE per joint (median and 5-95 %), and the requirement pass rates with 95 % intervals (with the
     single-subject reproduction's verdicts, 1 = pass, 0 = fail, as crosses if ``reference`` is given)."""
     plt = _plt()
-    methods = list(dict.fromkeys(df["method"]))
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    present = set(df["method"])
+    methods = [m for m in registry_names() if m in present]  # the registry's order, the paper's four first
+    w = min(0.18, 0.8 / max(len(methods), 1))  # the offset between methods within a joint / requirement
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     m = summary.metrics
     for ax, ex in zip(axes[:2], EXERCISES):
         for k, meth in enumerate(methods):
             s = m[(m.exercise == ex) & (m.method == meth) & (m.metric == "MAE")].set_index("joint").reindex(JOINTS)
-            x = np.arange(3) + (k - (len(methods) - 1) / 2) * 0.18
+            x = np.arange(3) + (k - (len(methods) - 1) / 2) * w
             med = s["median"].to_numpy(float)
             err = np.vstack([med - s["p05"].to_numpy(float), s["p95"].to_numpy(float) - med])
             ax.errorbar(x, med, yerr=err, fmt="o", capsize=3, label=meth)
@@ -66,7 +69,7 @@ def figure_overview(df, summary, reference=None):
     pr = summary.pass_rates
     for k, meth in enumerate(methods):
         s = pr[pr.method == meth]
-        x = s["requirement"].to_numpy() + (k - (len(methods) - 1) / 2) * 0.18
+        x = s["requirement"].to_numpy() + (k - (len(methods) - 1) / 2) * w
         rate = s["rate"].to_numpy(float)
         err = np.vstack([rate - s["ci_low"].to_numpy(float), s["ci_high"].to_numpy(float) - rate])
         line = ax.errorbar(x, rate, yerr=err, fmt="s", ms=3, capsize=2, label=meth)
@@ -92,7 +95,8 @@ def figure_vs_anthropometry(df):
     for r, j in enumerate(("hip", "knee")):
         for c, (col, label) in enumerate((("height_m", "height [m]"), ("mass_kg", "mass [kg]"))):
             ax = axes[r, c]
-            for meth, g in ok.groupby("method", sort=False):
+            for meth in [m for m in registry_names() if m in set(ok["method"])]:
+                g = ok[ok["method"] == meth]
                 ax.scatter(g[col], g[f"MAE_{j}"], s=10, label=meth, alpha=0.7)
             ax.set_yscale("log")
             ax.set_xlabel(label)
