@@ -109,6 +109,7 @@ def test_session_counts_every_refusal(squat):
     assert s.snapshot(now=s.last_arrival + 0.21)["stale"] is True
 
 
+@pytest.mark.slow  # a real server process: in the full suite (CI), not in the quick subset
 def test_udp_malformed_reordered_duplicated_packets_are_counted(squat, tmp_path):
     d, rec = squat
     with LiveServer(["--udp", "127.0.0.1:0", "--method", "NDO", "--height", "1.75", "--mass", "70", "--log", tmp_path / "s.csv"], cwd=tmp_path) as srv:
@@ -139,6 +140,7 @@ def _get(url):
         return e.code, e.read()
 
 
+@pytest.mark.slow  # a real server process: in the full suite (CI), not in the quick subset
 def test_wrong_token_is_refused_and_counted(tmp_path):
     import websockets
 
@@ -160,6 +162,7 @@ def test_wrong_token_is_refused_and_counted(tmp_path):
         assert m["type"] == "state" and m["counts"]["refused_clients"] == 4
 
 
+@pytest.mark.slow  # a real server process: in the full suite (CI), not in the quick subset
 def test_log_is_readable_after_a_crash_and_equals_the_offline_estimate(squat, tmp_path):
     """kill -9 mid-session: the log holds every sample up to the last flush (<= 0.5 s before), and the offline
     `llrr estimate` path of those samples gives the logged estimates to 1e-9."""
