@@ -140,7 +140,10 @@ class MomentumEstimator:
     repeated ``step`` agree exactly.
 
     Subclasses set ``method``, ``STATE`` (their own state size) and ``_kernel``/``_batch``, and build
-    ``self.par`` (their parameter vector) in ``__init__`` before calling :meth:`reset`.
+    ``self.par`` (their parameter vector) in ``__init__`` before calling :meth:`reset`.  Each method's module
+    writes its own five-line batch loop: one generic loop taking the step kernel as an argument is not cached
+    by numba (a function-typed argument recompiles it in every process, measured), which would cost every
+    Dask worker and every ``llrr`` command a compilation.
     """
 
     method = "momentum"
