@@ -116,6 +116,7 @@ from scipy.signal import butter, csd, sosfiltfilt
 from ..dynamics import momentum_regressor
 from ..model import JOINTS, THETA_GROUPS, THETA_NAMES, UNIDENTIFIABLE, RobotModel
 from ..parameters import Parameters
+from .momentum import white_noise_sigma
 from .results import CalibrationResult
 
 __all__ = ["BatchCalibrator", "CalibrationError", "DEFAULT_IDENTIFY", "segment_map", "realizable",
@@ -161,15 +162,6 @@ def segment_map(lengths, gravity) -> np.ndarray:
     A[7, h3] = l1
     A[8, h3] = g
     return A
-
-
-def _hf_sigma(x: np.ndarray) -> np.ndarray:
-    """Per-column white-noise std from the robust spread of the second difference (smooth signals)."""
-    if x.shape[0] < 4:
-        return np.zeros(x.shape[1])
-    d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return 1.4826 * mad / np.sqrt(6.0)
 
 
 def _dilate(mask: np.ndarray, w: int) -> np.ndarray:
@@ -424,7 +416,7 @@ class BatchCalibrator:
         n = q.shape[0]
 
         # --- sensor noise from the high-frequency content
-        sig_q, sig_dq, sig_tau = _hf_sigma(q), _hf_sigma(dq), _hf_sigma(tau)
+        sig_q, sig_dq, sig_tau = white_noise_sigma(q), white_noise_sigma(dq), white_noise_sigma(tau)
 
         # --- regression rows, filtered (one pass over all columns + the torque)
         rows = self._columns(q, dq, vs)
@@ -604,11 +596,7 @@ class BatchCalibrator:
             "theta_unconstrained": th_ls.tolist(), "run_time_s": _time.perf_counter() - t_start,
         }
         keep_meta["batch_diagnostics"] = diag
-        from .estimators import _measured_noise
-
-        noise = _measured_noise(recording)
-        if noise is not None:
-            keep_meta["sensor_noise"] = noise
+        keep_meta["sensor_noise"] = {"sigma_q": sig_q.tolist(), "sigma_dq": sig_dq.tolist()}  # for the observers
         return CalibrationResult(
             chi_initial=nom.chi.copy(),
             chi_hat=model.chi.copy(),

@@ -35,7 +35,8 @@ from numba import njit
 from ..model import RobotModel, momentum_terms_into, observer_coulomb_into, stiction_hold
 from .results import EstimateResult
 
-__all__ = ["AF_SIZE", "MomentumEstimator", "momentum_output", "sensor_noise", "DEFAULT_SIGMA_Q", "DEFAULT_SIGMA_DQ"]
+__all__ = ["AF_SIZE", "MomentumEstimator", "momentum_output", "sensor_noise", "white_noise_sigma", "DEFAULT_SIGMA_Q",
+           "DEFAULT_SIGMA_DQ"]
 
 AF_SIZE = 20
 #: default sensor noise when neither a calibration nor the user gives one: the paper's 40 dB on the
@@ -110,20 +111,25 @@ def _sigma(name, v, default):
     return a
 
 
+def white_noise_sigma(x) -> np.ndarray:
+    """Per-column std of the white noise on smooth signals ``x`` (N, k) sampled fast: the second difference of
+    a smooth signal is almost only noise, and for white noise ``var(x[k+1] - 2 x[k] + x[k-1]) = 6 sigma^2``; a
+    robust (median absolute deviation) spread, so that a few jumps do not count."""
+    x = np.asarray(x, dtype=float)
+    if x.shape[0] < 4:
+        return np.zeros(x.shape[1])
+    d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return 1.4826 * mad / np.sqrt(6.0)
+
+
 def sensor_noise(recording) -> dict:
-    """Standard deviation of the white noise on q [rad] and dq [rad/s], per joint, measured from a
-    recording: the second difference of a smooth signal sampled at 1 kHz is almost only noise, and
-    for white noise ``var(x[k+1] - 2 x[k] + x[k-1]) = 6 sigma^2``; a robust (median absolute
-    deviation) spread, so that a few jumps do not count."""
+    """Standard deviation of the white noise on q [rad] and dq [rad/s], per joint, measured from a recording
+    (:func:`white_noise_sigma`); ``None`` for a missing channel or a log shorter than 5 samples."""
     out = {}
     for name in ("q", "dq"):
         x = getattr(recording, name)
-        if x is None or len(x) < 5:
-            out[name] = None
-            continue
-        d2 = np.diff(np.asarray(x, dtype=float), 2, axis=0)
-        mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-        out[name] = (1.4826 * mad / np.sqrt(6.0)).tolist()
+        out[name] = None if x is None or len(x) < 5 else white_noise_sigma(x).tolist()
     return out
 
 
