@@ -39,6 +39,14 @@ def test_every_consumer_takes_its_methods_from_the_registry():
     assert methods() == names
     with pytest.raises(registry.UnknownMethodError, match="allowed ID, IID"):
         registry.get("nope")
+    import inspect
+
+    model = llrr.RobotModel(chi=np.ones(9), viscous=np.ones(3))
+    for m in names:  # the one interface: step(q, dq, tau_a), run(recording, calibration=None), reset()
+        e = registry.make_estimator(m, model)
+        assert isinstance(e, registry.Estimator) and e.method == m
+        assert list(inspect.signature(e.step).parameters) == ["q", "dq", "tau_a"]
+        assert list(inspect.signature(e.run).parameters) == ["recording", "calibration"]
     with pytest.raises(ValueError, match="unknown option"):
         registry.make_estimator("GMO", llrr.RobotModel(chi=np.ones(9), viscous=np.ones(3)), strict=True, Y=3.0)
 

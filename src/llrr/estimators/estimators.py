@@ -189,7 +189,8 @@ class InverseDynamicsEstimator:
                 self._M, self._h, self.ddq, self.estimate)
         return self.estimate
 
-    def run(self, recording) -> EstimateResult:
+    def run(self, recording, calibration=None) -> EstimateResult:
+        """The whole log from a fresh state (``calibration``: the interface's; a nominal-model method ignores it)."""
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
         ddq = np.empty((n, 3))
@@ -241,7 +242,8 @@ class DisturbanceObserver:
                  self._M, self._h, self._r, self._w, self.estimate)
         return self.estimate
 
-    def run(self, recording) -> EstimateResult:
+    def run(self, recording, calibration=None) -> EstimateResult:
+        """The whole log from a fresh state (``calibration``: the interface's; a nominal-model method ignores it)."""
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
         ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(NDO_SIZE), self.sample_period, out)

@@ -189,6 +189,8 @@ class MomentumEstimator:
         return self.estimate
 
     def run(self, recording, calibration=None) -> EstimateResult:
+        """The whole log from a fresh state; ``calibration`` is the interface's: these observers are built on a
+        calibrated model (:func:`llrr.estimators.calibrated_model`) and take none here."""
         from .estimators import _check_dt, valid_samples
 
         q, dq, tau = _signals(recording)
