@@ -204,3 +204,35 @@ def test_properties_for_any_subject_in_range(height, mass, q, dq, ddq):
     Mdot = (llrr.inertia_matrix(chi, q + h * dq) - llrr.inertia_matrix(chi, q - h * dq)) / (2 * h)
     S = Mdot - 2 * llrr.coriolis_matrix(chi, q, dq)
     np.testing.assert_allclose(S, -S.T, atol=1e-5)
+
+
+@pytest.mark.parametrize("cond", [1.0, 1e2, 1e4, 1e8])
+def test_spd_solver_agrees_with_numpy_within_its_condition(cond, rng):
+    """The adjugate solve of the 1 kHz loops against LAPACK: relative error a few cond * eps."""
+    from llrr.dynamics import solve_spd3_into
+
+    worst = 0.0
+    for _ in range(200):
+        Q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+        lam = np.exp(rng.uniform(0.0, np.log(cond), 3)) * rng.uniform(0.1, 20.0)
+        lam[0], lam[1] = lam.min(), lam.min() * cond  # exactly this condition number
+        M = (Q * lam) @ Q.T
+        M = 0.5 * (M + M.T)
+        b = rng.standard_normal(3)
+        x = np.empty(3)
+        solve_spd3_into(M, b, x)
+        ref = np.linalg.solve(M, b)
+        worst = max(worst, np.linalg.norm(x - ref) / np.linalg.norm(ref))
+    assert worst <= 50 * cond * np.finfo(float).eps
+
+
+def test_sincos_step_agrees_with_the_library(rng):
+    """The Runge-Kutta stages' sin/cos of x + d from those of x, against numpy, for small and large steps."""
+    from llrr.dynamics import SINCOS_STEP_MAX, sincos_step
+
+    x = rng.uniform(-4.0, 4.0, 5000)
+    for scale in (1e-6, 1e-3, SINCOS_STEP_MAX, 1.0):  # the last beyond the series: the library again
+        d = rng.uniform(-scale, scale, x.size)
+        got = np.array([sincos_step(a, np.sin(a), np.cos(a), b) for a, b in zip(x, d)])
+        np.testing.assert_allclose(got[:, 0], np.sin(x + d), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got[:, 1], np.cos(x + d), rtol=0, atol=1e-15)

@@ -20,6 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._jit import loop_jit
+
 from .parameters import Parameters
 
 __all__ = [
@@ -36,6 +38,8 @@ __all__ = [
     "potential_energy",
     "momentum_regressor",
     "N_BASE",
+    "sincos_step",
+    "trig_from",
 ]
 
 #: number of base inertial parameters (eq. 15)
@@ -79,12 +83,36 @@ def base_parameters(p: Parameters) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def _trig(q):
     """(c1, c12, c123, c2, s2, c3, s3, c23, s23) from six sin/cos calls and the addition theorems."""
-    s1 = np.sin(q[0])
-    c1 = np.cos(q[0])
-    s2 = np.sin(q[1])
-    c2 = np.cos(q[1])
-    s3 = np.sin(q[2])
-    c3 = np.cos(q[2])
+    return trig_from(np.sin(q[0]), np.cos(q[0]), np.sin(q[1]), np.cos(q[1]), np.sin(q[2]), np.cos(q[2]))
+
+
+#: the largest angle step [rad] :func:`sincos_step` takes by its series (beyond it: sin and cos again)
+SINCOS_STEP_MAX = 0.1
+#: Taylor coefficients of sin d (d^3 ... d^9) and cos d (d^2 ... d^10)
+_S3, _S5, _S7, _S9 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
+_C2, _C4, _C6, _C8, _C10 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def sincos_step(x, s, c, d):
+    """``(sin(x + d), cos(x + d))`` from ``s = sin x``, ``c = cos x``: the addition theorem with the series
+    of sin d (to d^9) and cos d (to d^10), whose remainders are below 1e-18 for |d| <= SINCOS_STEP_MAX.
+
+    The plant's Runge-Kutta stages move each joint by ``h dq / 2`` or ``h dq`` (below 1e-2 rad at 1 kHz): a
+    few multiplications instead of a library ``sincos``, which took half of a closed-loop sample
+    (``perf``, docs/benchmarks.md).  Agrees with ``np.sin``/``np.cos`` of ``x + d`` to a few 1e-16
+    (``tests/test_dynamics.py``)."""
+    if not abs(d) <= SINCOS_STEP_MAX:
+        return np.sin(x + d), np.cos(x + d)
+    d2 = d * d
+    sd = d * (1.0 + d2 * (_S3 + d2 * (_S5 + d2 * (_S7 + d2 * _S9))))
+    cd = 1.0 + d2 * (_C2 + d2 * (_C4 + d2 * (_C6 + d2 * (_C8 + d2 * _C10))))
+    return s * cd + c * sd, c * cd - s * sd
+
+
+@njit(cache=True, nogil=True, inline="always")
+def trig_from(s1, c1, s2, c2, s3, c3):
+    """The 9-tuple of :func:`_trig` from the joints' sines and cosines."""
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2
     c23 = c2 * c3 - s2 * s3
@@ -245,15 +273,48 @@ def regressor_into(q, dq, ddq, W):
     W[2, 8] = c123
 
 
+#: :func:`solve_spd3_into` uses the adjugate while trace(M)^3 <= this x det(M)
+ADJUGATE_TRACE3_DET = 1e5
+
+
 @njit(cache=True, nogil=True)
 def solve_spd3_into(M, b, x):
-    """Solve ``M x = b`` for a symmetric positive definite 3x3 ``M`` (Cholesky)."""
-    l11 = np.sqrt(M[0, 0])
-    l21 = M[1, 0] / l11
-    l31 = M[2, 0] / l11
-    l22 = np.sqrt(M[1, 1] - l21 * l21)
-    l32 = (M[2, 1] - l31 * l21) / l22
-    l33 = np.sqrt(M[2, 2] - l31 * l31 - l32 * l32)
+    """Solve ``M x = b`` for a symmetric positive definite 3x3 ``M``: by its adjugate (one division) when
+    ``M`` is well conditioned, else by Cholesky.
+
+    The plant's four Runge-Kutta stages each solve one such system, one after the other: a Cholesky
+    factorisation's three square roots and six divisions are a serial chain of slow instructions there,
+    the adjugate's products are independent (the closed loop 1.2-1.3x faster, docs/benchmarks.md).  The
+    adjugate's error grows faster than cond(M) eps, so it is used only while ``trace^3 <= 1e5 det``
+    (then cond(M) <= trace^3 / (4 det) <= 2.5e4; the robot's M: trace^3 / det <= 4.3e3, cond <= 131).
+    ``tests/test_dynamics.py`` checks both against ``numpy.linalg.solve`` up to cond = 1e8.
+    """
+    a11 = M[0, 0]
+    a12 = M[0, 1]
+    a13 = M[0, 2]
+    a22 = M[1, 1]
+    a23 = M[1, 2]
+    a33 = M[2, 2]
+    c11 = a22 * a33 - a23 * a23
+    c12 = a13 * a23 - a12 * a33
+    c13 = a12 * a23 - a13 * a22
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    tr = a11 + a22 + a33
+    if tr * tr * tr <= ADJUGATE_TRACE3_DET * det:
+        c22 = a11 * a33 - a13 * a13
+        c23 = a12 * a13 - a11 * a23
+        c33 = a11 * a22 - a12 * a12
+        inv = 1.0 / det
+        x[0] = (c11 * b[0] + c12 * b[1] + c13 * b[2]) * inv
+        x[1] = (c12 * b[0] + c22 * b[1] + c23 * b[2]) * inv
+        x[2] = (c13 * b[0] + c23 * b[1] + c33 * b[2]) * inv
+        return
+    l11 = np.sqrt(a11)
+    l21 = a12 / l11
+    l31 = a13 / l11
+    l22 = np.sqrt(a22 - l21 * l21)
+    l32 = (a23 - l31 * l21) / l22
+    l33 = np.sqrt(a33 - l31 * l31 - l32 * l32)
     y1 = b[0] / l11
     y2 = (b[1] - l21 * y1) / l22
     y3 = (b[2] - l31 * y1 - l32 * y2) / l33
@@ -318,44 +379,40 @@ def momentum_regressor_into(q, dq, Wp, Wb, T, zero3):
 
 
 # ----------------------------------------------------------------------------
-# batch kernels (loops in compiled code)
+# batch kernels (loops in compiled code, no allocation: llrr._jit.loop_jit)
 # ----------------------------------------------------------------------------
-@njit(cache=True)
+@loop_jit
 def _mass_batch(chi, q, out):
     for k in range(q.shape[0]):
         mass_matrix_into(chi, q[k], out[k])
 
 
-@njit(cache=True)
+@loop_jit
 def _coriolis_batch(chi, q, dq, out):
     for k in range(q.shape[0]):
         coriolis_into(chi, q[k], dq[k], out[k])
 
 
-@njit(cache=True)
+@loop_jit
 def _gravity_batch(chi, q, out):
     for k in range(q.shape[0]):
         gravity_into(chi, q[k], out[k])
 
 
-@njit(cache=True)
+@loop_jit
 def _regressor_batch(q, dq, ddq, out):
     for k in range(q.shape[0]):
         regressor_into(q[k], dq[k], ddq[k], out[k])
 
 
-@njit(cache=True)
-def _momentum_batch(q, dq, Wp, Wb):
-    T = np.empty((3, 9))
-    z = np.zeros(3)
+@loop_jit
+def _momentum_batch(q, dq, Wp, Wb, T, z):
     for k in range(q.shape[0]):
         momentum_regressor_into(q[k], dq[k], Wp[k], Wb[k], T, z)
 
 
-@njit(cache=True)
-def _forward_batch(chi, fv, q, dq, tau, out):
-    M = np.empty((3, 3))
-    h = np.empty(3)
+@loop_jit
+def _forward_batch(chi, fv, q, dq, tau, M, h, out):
     for k in range(q.shape[0]):
         forward_dynamics_into(chi, fv, q[k], dq[k], tau[k], M, h, out[k])
 
@@ -429,7 +486,7 @@ def momentum_regressor(q, dq) -> tuple[np.ndarray, np.ndarray]:
     (q, dq), single = _states(q, dq, names=("q", "dq"))
     Wp = np.empty((q.shape[0], 3, N_BASE))
     Wb = np.empty((q.shape[0], 3, N_BASE))
-    _momentum_batch(q, dq, Wp, Wb)
+    _momentum_batch(q, dq, Wp, Wb, np.empty((3, N_BASE)), np.zeros(3))
     return (Wp[0], Wb[0]) if single else (Wp, Wb)
 
 
@@ -452,7 +509,7 @@ def forward_dynamics(chi, viscous_friction, q, dq, tau) -> np.ndarray:
         raise ValueError(f"viscous_friction: expected shape (3,), got {fv.shape}")
     (q, dq, tau), single = _states(q, dq, tau, names=("q", "dq", "tau"))
     out = np.empty_like(q)
-    _forward_batch(chi, fv, q, dq, tau, out)
+    _forward_batch(chi, fv, q, dq, tau, np.empty((3, 3)), np.empty(3), out)
     return out[0] if single else out
 
 

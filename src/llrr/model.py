@@ -32,8 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ._jit import loop_jit
 from .dynamics import (
-    N_BASE, _chi, _coriolis_from_trig, _dM_coefficients, _kinetic_gradient, _mass_from_trig, _states, _trig, base_parameters, dynamics_terms_into, regressor, solve_spd3_into,
+    N_BASE, _chi, _coriolis_from_trig, _dM_coefficients, _kinetic_gradient, _mass_from_trig, _states, _trig, base_parameters, trig_from, dynamics_terms_into, regressor, solve_spd3_into,
 )
 from .parameters import Parameters, ParameterError
 
@@ -44,6 +45,8 @@ __all__ = [
     "THETA_GROUPS",
     "IDENTIFIABLE_GROUPS",
     "model_terms_into",
+    "model_terms_trig_into",
+    "model_forward_trig_into",
     "joint_torque",
     "stiction_hold",
     "observer_coulomb_into",
@@ -131,7 +134,13 @@ def model_terms_into(chi, jp, q, dq, M, h):
     is the innermost function of every 1 kHz loop, and each call layer and branch in it measured
     about 40 % of its cost (docs/benchmarks.md).
     """
-    c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
+    model_terms_trig_into(chi, jp, _trig(q), dq, M, h)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def model_terms_trig_into(chi, jp, tr, dq, M, h):
+    """:func:`model_terms_into` at the angles whose trigonometry ``tr`` is (``llrr.dynamics.trig_from``)."""
+    c1, c12, c123, c2, s2, c3, s3, c23, s23 = tr
     _mass_from_trig(chi, c2, c3, c23, M)
     _coriolis_from_trig(chi, s2, s3, s23, dq, h)
     g3 = chi[8] * c123
@@ -249,13 +258,19 @@ def stiction_hold(jp, dq, st, out):
 @njit(cache=True, nogil=True, inline="always")
 def model_forward_into(chi, jp, q, dq, tau, M, h, ddq):
     """ddq = M^-1 (tau - C - G - F(dq)) of the whole model (armature in M); ``M``, ``h`` scratch."""
-    model_terms_into(chi, jp, q, dq, M, h)
+    model_forward_trig_into(chi, jp, _trig(q), dq, tau, M, h, ddq)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def model_forward_trig_into(chi, jp, tr, dq, tau, M, h, ddq):
+    """:func:`model_forward_into` at the angles whose trigonometry ``tr`` is (``llrr.dynamics.trig_from``)."""
+    model_terms_trig_into(chi, jp, tr, dq, M, h)
     for j in range(3):
         h[j] = tau[j] - h[j]
     solve_spd3_into(M, h, ddq)
 
 
-@njit(cache=True)
+@loop_jit
 def _joint_regressor_batch(jp, dq, ddq, out):
     """Columns 9..20 of Y (armature, viscous, Coulomb, offset) for each sample."""
     vs = jp[J_VS]
@@ -267,20 +282,16 @@ def _joint_regressor_batch(jp, dq, ddq, out):
             out[k, j, 18 + j] = 1.0
 
 
-@njit(cache=True)
-def _model_torque_batch(chi, jp, q, dq, ddq, out):
-    M = np.empty((3, 3))
-    h = np.empty(3)
+@loop_jit
+def _model_torque_batch(chi, jp, q, dq, ddq, M, h, out):
     for k in range(q.shape[0]):
         model_terms_into(chi, jp, q[k], dq[k], M, h)
         for j in range(3):
             out[k, j] = M[j, 0] * ddq[k, 0] + M[j, 1] * ddq[k, 1] + M[j, 2] * ddq[k, 2] + h[j]
 
 
-@njit(cache=True)
-def _model_mass_batch(chi, jp, q, out):
-    h = np.empty(3)
-    z = np.zeros(3)
+@loop_jit
+def _model_mass_batch(chi, jp, q, h, z, out):
     for k in range(q.shape[0]):
         model_terms_into(chi, jp, q[k], z, out[k], h)
 
@@ -399,7 +410,7 @@ class RobotModel:
         """Total joint torque ``tau_a + tau_int`` the model needs for the motion; (3,) or (N, 3)."""
         (q, dq, ddq), single = _states(q, dq, ddq, names=("q", "dq", "ddq"))
         out = np.empty_like(q)
-        _model_torque_batch(self.chi, self._joint, q, dq, ddq, out)
+        _model_torque_batch(self.chi, self._joint, q, dq, ddq, np.empty((3, 3)), np.empty(3), out)
         return out[0] if single else out
 
     def friction(self, dq) -> np.ndarray:
@@ -412,7 +423,7 @@ class RobotModel:
         """M(chi, q) + diag(armature); (3, 3) or (N, 3, 3)."""
         (q,), single = _states(q, names=("q",))
         out = np.empty((q.shape[0], 3, 3))
-        _model_mass_batch(self.chi, self._joint, q, out)
+        _model_mass_batch(self.chi, self._joint, q, np.empty(3), np.zeros(3), out)
         return out[0] if single else out
 
     def min_mass_eigenvalue(self, q) -> tuple[float, np.ndarray]:

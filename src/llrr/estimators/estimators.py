@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._jit import loop_jit
 from ..model import RobotModel
 from .kernels import (
     ACC_SIZE, CAL_SIZE, NDO_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
@@ -132,15 +133,28 @@ PHYSICAL_BOUND = 1.5
 def valid_samples(recording, tau_hat, saturation=None) -> np.ndarray:
     """Which estimates may be shown: finite, within the physical bound, measured (not interpolated), after
     the warm-up."""
-    t = np.asarray(recording.time, dtype=float)
-    ok = np.all(np.isfinite(tau_hat), axis=1) & (t >= t[0] + WARMUP_S)
-    if saturation is not None:
-        with np.errstate(invalid="ignore"):
-            ok &= np.all(np.abs(tau_hat) <= PHYSICAL_BOUND * np.asarray(saturation), axis=1)
+    t = np.ascontiguousarray(recording.time, dtype=float)
+    bound = np.full(3, np.inf) if saturation is None else PHYSICAL_BOUND * np.asarray(saturation, dtype=float)
     interp = getattr(recording, "interpolated", None)
-    if interp is not None:
-        ok &= ~np.asarray(interp, dtype=bool)
+    interp = np.zeros(0, dtype=np.bool_) if interp is None else np.asarray(interp, dtype=np.bool_)
+    ok = np.empty(t.shape[0], dtype=np.bool_)
+    _valid_into(t, np.ascontiguousarray(tau_hat, dtype=float), bound, WARMUP_S, interp, ok)
     return ok
+
+
+@loop_jit
+def _valid_into(t, tau_hat, bound, warmup, interp, ok):
+    """The rule of :func:`valid_samples` in one compiled pass (every method, every session checks it)."""
+    if t.shape[0] == 0:
+        return
+    start = t[0] + warmup
+    for k in range(t.shape[0]):
+        good = t[k] >= start and not (interp.shape[0] > 0 and interp[k])
+        for j in range(3):
+            x = tau_hat[k, j]
+            if not (np.isfinite(x) and abs(x) <= bound[j]):
+                good = False
+        ok[k] = good
 
 
 def _prepare(recording, dt):
@@ -194,7 +208,8 @@ class InverseDynamicsEstimator:
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
         ddq = np.empty((n, 3))
-        id_batch(self.chi, self._jp, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, out, ddq)
+        id_batch(self.chi, self._jp, q, dq, tau, np.zeros(ACC_SIZE), self.sample_period, self._lp, np.empty((3, 3)),
+                 np.empty(3), out, ddq)
         return EstimateResult(self.method, np.asarray(recording.time), out,
                               valid_samples(recording, out, self.model.saturation), self.chi.copy(), {"ddq": ddq})
 
@@ -246,7 +261,8 @@ class DisturbanceObserver:
         """The whole log from a fresh state (``calibration``: the interface's; a nominal-model method ignores it)."""
         q, dq, tau, out = _prepare(recording, self.sample_period)
         n = q.shape[0]
-        ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(NDO_SIZE), self.sample_period, out)
+        ndo_batch(self.chi, self._jp, self.Y, q, dq, tau, np.zeros(NDO_SIZE), self.sample_period, np.empty((3, 3)),
+                  np.empty(3), np.empty(3), np.empty(3), out)
         return EstimateResult(self.method, np.asarray(recording.time), out,
                               valid_samples(recording, out, self.model.saturation), self.chi.copy(),
                               {"Y": self.Y.copy()})
@@ -376,7 +392,8 @@ class OnlineCalibrator:
         every = max(1, self.history_every)
         hist = np.empty(((n + every - 1) // every, 9))
         cal_batch(state, self._jp, q, dq, tau, np.zeros(PAIR_SIZE), self.sample_period, self._lp,
-                  np.zeros(60), self.alpha, self._decay, self._p_min, self._midpoint, gram, hist, every)
+                  np.zeros(60), self.alpha, self._decay, self._p_min, self._midpoint, gram, hist, every,
+                  np.empty((3, 9)), np.empty(3), np.empty(12), np.empty(3), np.zeros((9, 9)), np.empty(9))
         if chi_true is None and recording.metadata.get("chi_true") is not None:
             chi_true = recording.metadata["chi_true"]
         t_hist = np.asarray(recording.time)[::every][: hist.shape[0]]

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output
 from .registry import MethodSpec, register
 
@@ -45,10 +47,8 @@ def gmo_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
         st[o + j] += dt * (v[6 + j] + out[j])
 
 
-@njit(cache=True)
-def gmo_batch(chi, jp, af, par, st, q, dq, tau_a, dt, out):
-    v = np.zeros(12)
-    M = np.zeros((3, 3))
+@loop_jit
+def gmo_batch(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     for k in range(q.shape[0]):
         gmo_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 from ..dynamics import regressor_into, solve_spd3_into
 from ..model import joint_torque, model_terms_into, observer_coulomb_into, stiction_hold
 
@@ -242,32 +244,24 @@ def cal_step(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, mi
 # ----------------------------------------------------------------------------
 # batch loops
 # ----------------------------------------------------------------------------
-@njit(cache=True)
-def id_batch(chi, jp, q, dq, tau_a, acc, dt, coef, out, ddq_out):
-    M = np.empty((3, 3))
-    h = np.empty(3)
+# The batch loops allocate nothing (their scratch comes from the caller) and are compiled without numba's
+# reference counting (llrr._jit.loop_jit): 3-4x faster, the same numbers.
+@loop_jit
+def id_batch(chi, jp, q, dq, tau_a, acc, dt, coef, M, h, out, ddq_out):
     for k in range(q.shape[0]):
         id_step(chi, jp, q[k], dq[k], tau_a[k], acc, dt, coef, M, h, ddq_out[k], out[k])
 
 
-@njit(cache=True)
-def ndo_batch(chi, jp, Y, q, dq, tau_a, z, dt, out):
-    M = np.empty((3, 3))
-    h = np.empty(3)
-    r = np.empty(3)
-    w = np.empty(3)
+@loop_jit
+def ndo_batch(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     for k in range(q.shape[0]):
         ndo_step(chi, jp, Y, q[k], dq[k], tau_a[k], z, dt, M, h, r, w, out[k])
 
 
-@njit(cache=True)
-def cal_batch(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, gram, chi_hist, every):
-    W = np.empty((3, 9))
-    ddq = np.empty(3)
-    r = np.empty(12)
-    g = np.empty(3)
-    L = np.zeros((9, 9))
-    x = np.empty(9)
+@loop_jit
+def cal_batch(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, gram, chi_hist, every,
+              W, ddq, r, g, L, x):
+    """``W`` (3, 9), ``ddq`` (3,), ``r`` (12,), ``g`` (3,), ``L`` (9, 9) zeros, ``x`` (9,): scratch."""
     for k in range(q.shape[0]):
         cal_step(cal, jp, q[k], dq[k], tau_a[k], pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L,
                  x, gram)

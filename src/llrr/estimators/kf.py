@@ -31,6 +31,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output, momentum_variance_into
 from .registry import MethodSpec, register
 
@@ -91,10 +93,8 @@ def kf_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
         st[o + 12 + j] = n11 + par[3 + j]
 
 
-@njit(cache=True)
-def kf_batch(chi, jp, af, par, st, q, dq, tau_a, dt, out):
-    v = np.zeros(12)
-    M = np.zeros((3, 3))
+@loop_jit
+def kf_batch(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     for k in range(q.shape[0]):
         kf_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
 

@@ -197,7 +197,7 @@ class MomentumEstimator:
         _check_dt(recording, self.sample_period)
         out = np.empty((q.shape[0], 3))
         self._batch(self.chi, self._jp, self.af, self.par, self._initial_state(), q, dq, tau, self.sample_period,
-                    out)
+                    np.zeros((3, 3)), np.zeros(12), out)
         return EstimateResult(self.method, np.asarray(recording.time), out,
                               valid_samples(recording, out, self.model.saturation), self.chi.copy(),
                               {"settings": self.settings()})

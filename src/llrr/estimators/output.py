@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 __all__ = ["BiofeedbackFilter", "DEFAULT_DISPLAY_ORDER", "DEFAULT_DISPLAY_CUTOFF_HZ", "group_delay_s"]
 
 DEFAULT_DISPLAY_ORDER = 2
@@ -59,7 +61,7 @@ def sos_step(sos, zi, st, x, ok, out):
         out[j] = y
 
 
-@njit(cache=True)
+@loop_jit
 def sos_batch(sos, zi, st, x, ok, out):
     for k in range(x.shape[0]):
         sos_step(sos, zi, st, x[k], ok[k], out[k])

@@ -32,6 +32,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output
 from .registry import MethodSpec, register
 
@@ -78,10 +80,8 @@ def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
         st[o + 3 + j] = d + dt * par[3 + j] * sg
 
 
-@njit(cache=True)
-def sto_batch(chi, jp, af, par, st, q, dq, tau_a, dt, out):
-    v = np.zeros(12)
-    M = np.zeros((3, 3))
+@loop_jit
+def sto_batch(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     for k in range(q.shape[0]):
         sto_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
 

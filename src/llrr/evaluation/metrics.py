@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._jit import loop_jit
+
 __all__ = ["JointMetrics", "compute_metrics", "METRIC_NAMES", "step_response", "model_torque_bias"]
 
 METRIC_NAMES = ("MAE", "MAPE", "RMSE", "RMSPE", "R2")
@@ -56,17 +58,19 @@ def compute_metrics(tau_hat, tau, valid=None, zero_tol: float = 1e-12) -> JointM
     tau = np.asarray(tau, dtype=float)
     if tau_hat.shape != tau.shape or tau.ndim != 2 or tau.shape[1] != 3:
         raise ValueError(f"tau_hat {tau_hat.shape} and tau {tau.shape} must both be (N, 3)")
-    if valid is not None:
-        valid = np.asarray(valid, dtype=bool)
-        tau_hat, tau = tau_hat[valid], tau[valid]
-    if tau.shape[0] == 0:
+    ok = np.ones(tau.shape[0], dtype=np.bool_) if valid is None else np.asarray(valid, dtype=np.bool_)
+    if ok.shape != (tau.shape[0],):
+        raise ValueError(f"valid {ok.shape} must be ({tau.shape[0]},)")
+    sums = np.zeros((9, 3))
+    n, finite = _metric_sums(np.ascontiguousarray(tau_hat), np.ascontiguousarray(tau), ok, sums)
+    if n == 0:
         raise ValueError("no valid samples to evaluate")
-    if not np.all(np.isfinite(tau_hat)):
+    if not finite:
         raise ValueError("tau_hat has NaN or infinite values in the evaluated samples")
-    e = tau_hat - tau
-    mae = np.abs(e).mean(axis=0)
-    rmse = np.sqrt((e**2).mean(axis=0))
-    norm = np.abs(tau).mean(axis=0)
+    abs_e, sq_e, abs_t, _, _, s_hh, s_tt, s_ht, _ = sums
+    mae = abs_e / n
+    rmse = np.sqrt(sq_e / n)
+    norm = abs_t / n
     out = {"MAE": [], "MAPE": [], "RMSE": [], "RMSPE": [], "R2": []}
     for j in range(3):
         out["MAE"].append(float(mae[j]))
@@ -77,12 +81,53 @@ def compute_metrics(tau_hat, tau, valid=None, zero_tol: float = 1e-12) -> JointM
         else:
             out["MAPE"].append(None)
             out["RMSPE"].append(None)
-        if np.std(tau[:, j]) > zero_tol and np.std(tau_hat[:, j]) > zero_tol:
-            r = np.corrcoef(tau_hat[:, j], tau[:, j])[0, 1]
-            out["R2"].append(_none_if_nan(r * r))
+        if np.sqrt(s_tt[j] / n) > zero_tol and np.sqrt(s_hh[j] / n) > zero_tol:  # both standard deviations
+            r2 = s_ht[j] * s_ht[j] / (s_hh[j] * s_tt[j])
+            out["R2"].append(_none_if_nan(min(r2, 1.0)))
         else:
             out["R2"].append(None)
-    return JointMetrics(**{k: tuple(v) for k, v in out.items()}, n_samples=int(tau.shape[0]))
+    return JointMetrics(**{k: tuple(v) for k, v in out.items()}, n_samples=int(n))
+
+
+@loop_jit
+def _metric_sums(th, t, ok, s):
+    """Sums over the ``ok`` samples into ``s`` (9, 3): |e|, e^2, |tau|, sum tau_hat, sum tau, and the
+    centred sums of tau_hat^2, tau^2, tau_hat tau (two passes: the means first, as numpy's std does).
+
+    One compiled pass instead of numpy's masked copies and per-joint reductions: the population study
+    computes these for every method, exercise and requirement experiment (docs/benchmarks.md).
+    Returns (number of samples, whether every evaluated tau_hat is finite)."""
+    n = 0
+    finite = True
+    for k in range(t.shape[0]):
+        if not ok[k]:
+            continue
+        n += 1
+        for j in range(3):
+            h = th[k, j]
+            if not np.isfinite(h):
+                finite = False
+            e = h - t[k, j]
+            s[0, j] += abs(e)
+            s[1, j] += e * e
+            s[2, j] += abs(t[k, j])
+            s[3, j] += h
+            s[4, j] += t[k, j]
+    if n == 0 or not finite:
+        return n, finite
+    for j in range(3):
+        s[8, j] = s[3, j] / n  # row 8: mean of tau_hat; the mean of tau is kept in s[4] below
+        s[4, j] = s[4, j] / n
+    for k in range(t.shape[0]):
+        if not ok[k]:
+            continue
+        for j in range(3):
+            a = th[k, j] - s[8, j]
+            b = t[k, j] - s[4, j]
+            s[5, j] += a * a
+            s[6, j] += b * b
+            s[7, j] += a * b
+    return n, finite
 
 
 @dataclass(frozen=True)
@@ -132,16 +177,7 @@ def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_
         raise ValueError("step_response needs at least 1 s before and some samples after the step")
     max_lag = int(round(max_lag_s / dt))
     xs = x[i0:i1] - x[i0:i1].mean()
-    best, lag = -np.inf, 0
-    for L in range(0, max_lag + 1):
-        if i1 + L > len(y):
-            break
-        ys = y[i0 + L:i1 + L]
-        ys = ys - ys.mean()
-        den = np.sqrt((ys * ys).sum() * (xs * xs).sum())
-        c = (ys * xs).sum() / den if den > 0 else -np.inf
-        if c > best:
-            best, lag = c, L
+    lag = _best_lag(np.ascontiguousarray(y), xs, i0, i1, max_lag)
     ys = _smooth(y, max(0, int(round(smooth_s / dt))))
     y0 = float(ys[i0:i_s].mean())
     y1 = float(ys[max(i_s, i1 - int(round(0.5 / dt))):i1].mean())
@@ -158,6 +194,37 @@ def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_
         settling = float((outside[-1] + 1) * dt)
     peak = float(np.max(np.sign(delta) * (win - y1)))
     return StepResponse(lag * dt, settling, float(100 * max(0.0, peak) / abs(delta)))
+
+
+@loop_jit
+def _best_lag(y, xs, i0, i1, max_lag):
+    """The shift L in [0, max_lag] maximising the correlation of y[i0 + L:i1 + L] with the centred ``xs``
+    (the first such L; 0 if none correlates).  Compiled: 500 shifts of a 3000-sample window."""
+    m = i1 - i0
+    sxx = 0.0
+    for i in range(m):
+        sxx += xs[i] * xs[i]
+    best = -np.inf
+    lag = 0
+    for L in range(max_lag + 1):
+        if i1 + L > y.shape[0]:
+            break
+        mean = 0.0
+        for i in range(m):
+            mean += y[i0 + L + i]
+        mean /= m
+        syy = 0.0
+        sxy = 0.0
+        for i in range(m):
+            d = y[i0 + L + i] - mean
+            syy += d * d
+            sxy += d * xs[i]
+        den = np.sqrt(syy * sxx)
+        c = sxy / den if den > 0 else -np.inf
+        if c > best:
+            best = c
+            lag = L
+    return lag
 
 
 def model_torque_bias(model_hat, model_true, q, dq, ddq, friction: bool = False) -> np.ndarray:

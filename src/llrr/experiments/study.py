@@ -29,6 +29,7 @@ from ..estimators.results import CalibrationResult
 from ..evaluation.metrics import compute_metrics, step_response
 from ..evaluation.requirements import evaluate_requirements
 from ..simulation import KG_TO_NM, Recording, Scenario, load_scenario, simulate
+from ..simulation.simulate import noise_free_key
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "METHODS", "methods"]
 
@@ -207,12 +208,28 @@ def _estimators(nominal: RobotModel, cfg: StudyConfig, cal: _Calibration | None,
 
 
 class _Runner:
-    """Caches calibrations per (nominal model, noise, seed)."""
+    """Caches calibrations per (nominal model, noise, seed), and what the simulations share: each
+    scenario's noise-free signal power (so that a session with noise runs its noise-free pass once for
+    all its seeds and SNRs) and the noise-free recordings themselves."""
 
     def __init__(self, cfg: StudyConfig, progress):
         self.cfg = cfg
         self.progress = progress or (lambda msg: None)
         self._cal = {}
+        self._power = {}  # noise_free_key -> signal_power
+        self._clean = {}  # (noise_free_key, seed) -> noise-free Recording
+
+    def simulate(self, sc: Scenario) -> Recording:
+        """``simulate(sc)``, with the noise-free pass shared (the same numbers)."""
+        key = noise_free_key(sc)
+        clean = sc.sensors.snr_db is None or not sc.sensors.noisy_channels
+        if clean and (key, sc.seed) in self._clean:
+            return self._clean[(key, sc.seed)]
+        rec = simulate(sc, signal_power=self._power.get(key))
+        self._power.setdefault(key, rec.metadata["signal_power"])
+        if clean:
+            self._clean[(key, sc.seed)] = rec
+        return rec
 
     def calibrate(self, uncertainty=None, snr_db=..., seed_offset=0) -> _Calibration:
         u = self.cfg.uncertainty if uncertainty is None else uncertainty
@@ -222,7 +239,7 @@ class _Runner:
             from ..estimators.batch_calibration import BatchCalibrator, CalibrationError
 
             sc = self.cfg.scenario(self.cfg.calibration, seed_offset).with_overrides(snr_db=snr, uncertainty=u)
-            rec = simulate(sc)
+            rec = self.simulate(sc)
             b = sc.build()
             cal = OnlineCalibrator(_estimator_model(b), b.dt, alpha=self.cfg.alpha, K0=self.cfg.K0,
                                    filter_hz=self.cfg.calibration_filter_hz).run(rec)
@@ -234,7 +251,7 @@ class _Runner:
         return self._cal[key]
 
     def estimate(self, sc: Scenario, cal: _Calibration, rec: Recording | None = None):
-        rec = simulate(sc) if rec is None else rec
+        rec = self.simulate(sc) if rec is None else rec
         b = sc.build()
         est = _estimators(_estimator_model(b), self.cfg, cal, rec)
         out = {}
@@ -288,6 +305,9 @@ def run_study(cfg: StudyConfig | None = None, progress: Callable[[str], None] | 
     """Run the whole study (see module docstring)."""
     cfg = cfg or StudyConfig()
     R = _Runner(cfg, progress)
+    if cfg.requirements:  # requirement 3 needs these noise-free sessions: first, so that the noisy ones share them
+        R.calibrate(snr_db=None)
+        R.simulate(cfg.scenario(cfg.leg_press).with_overrides(snr_db=None))
     R.progress("calibration (eq. 28, subject relaxed)")
     cals = R.calibrate()
     recordings, estimates, metrics, display = {}, {}, {}, {}

@@ -28,12 +28,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..dynamics import solve_spd3_into
-from ..model import model_forward_into, model_terms_into
+from .._jit import loop_jit
+from ..dynamics import sincos_step, solve_spd3_into, trig_from
+from ..model import model_forward_trig_into, model_terms_into, model_terms_trig_into
 from .interaction import profile_eval_into
 from .trajectories import sos_eval_into
 
-__all__ = ["closed_loop_kernel", "sense_control_step", "actuator_step", "STATE_SIZE", "CONTROL_CTC",
+__all__ = ["closed_loop_kernel", "LOOP_WORK", "sense_control_step", "actuator_step", "STATE_SIZE", "CONTROL_CTC",
            "CONTROL_NONE", "FIELDS", "pack_inputs"]
 
 #: carried state: q (3), dq (3), previous measured q (3), integral of e (3), applied torque (3), lag started
@@ -134,12 +135,13 @@ def _solve3(A, b, x):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
-    """Plant acceleration with the joints in ``stuck`` held (ddq = 0) and Coulomb ``fc_dir`` on the others.
+def plant_accel(chi, jp, fc_dir, stuck, tr, dq, tau, M, h, A, ddq):
+    """Plant acceleration with the joints in ``stuck`` held (ddq = 0) and Coulomb ``fc_dir`` on the others,
+    at the angles whose trigonometry is ``tr`` (``llrr.dynamics.trig_from``).
 
     ``fc_dir[j]`` is the signed Coulomb torque of a sliding joint (fixed over the sample).
     """
-    model_terms_into(chi, jp, q, dq, M, h)
+    model_terms_trig_into(chi, jp, tr, dq, M, h)
     nst = 0
     for j in range(3):
         h[j] = tau[j] - h[j] - fc_dir[j]
@@ -161,17 +163,18 @@ def plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tau, stuck, fc_dir, M, h, A, ddq):
-    """Decide per joint for this sample: stuck (held by static friction) or sliding, and the Coulomb sign."""
+def stick_slip_mode(chi, jp, fc, fs, v_stick, tr, dq, tau, stuck, fc_dir, M, h, A, ddq):
+    """Decide per joint for this sample: stuck (held by static friction) or sliding, and the Coulomb sign
+    (``tr``: the trigonometry of the sample's angles)."""
     for j in range(3):
         stuck[j] = 1.0 if fs[j] > 0.0 and abs(dq[j]) < v_stick else 0.0
         fc_dir[j] = fc[j] * np.sign(dq[j]) if stuck[j] == 0.0 else 0.0
     for _ in range(3):
         if not (stuck[0] != 0.0 or stuck[1] != 0.0 or stuck[2] != 0.0):
             return
-        plant_accel(chi, jp, fc_dir, stuck, q, dq, tau, M, h, A, ddq)
+        plant_accel(chi, jp, fc_dir, stuck, tr, dq, tau, M, h, A, ddq)
         # torque static friction must supply on each stuck joint: tau - (C + G + F) - (M ddq)
-        model_terms_into(chi, jp, q, dq, M, h)
+        model_terms_trig_into(chi, jp, tr, dq, M, h)
         worst = -1
         excess = 0.0
         fsign = 0.0
@@ -188,48 +191,68 @@ def stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tau, stuck, fc_dir, M, h, A
         fc_dir[worst] = fc[worst] * fsign
 
 
-#: rows of plant_step's scratch: M (0-2), A (3-5), h, stuck (1.0 or 0.0), fc_dir, qs, dqs, k1q, k1v, k2q, k2v,
-#: k3q, k3v, k4q, k4v, dq0
-PLANT_SCRATCH = 20
+@njit(cache=True, nogil=True, inline="always")
+def _exact_trig(q, sq, cq):
+    """sin and cos of the joint angles ``q`` into ``sq``, ``cq``; their ``trig_from`` tuple."""
+    for j in range(3):
+        sq[j] = np.sin(q[j])
+        cq[j] = np.cos(q[j])
+    return trig_from(sq[0], cq[0], sq[1], cq[1], sq[2], cq[2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
+def _stage_trig(q, sq, cq, f, v, ss, cs):
+    """The trigonometry at the Runge-Kutta stage ``q + f v`` from that of ``q`` (``llrr.dynamics.sincos_step``)."""
+    for j in range(3):
+        ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], f * v[j])
+    return trig_from(ss[0], cs[0], ss[1], cs[1], ss[2], cs[2])
+
+
+#: rows of plant_step's scratch: M (0-2), A (3-5), h, stuck (1.0 or 0.0), fc_dir, (free), dqs, k1q, k1v, k2q,
+#: k2v, k3q, k3v, k4q, k4v, dq0, sin q, cos q, sin and cos at a stage
+PLANT_SCRATCH = 24
+
+
+@njit(cache=True, nogil=True, inline="always")
 def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws):
     """Advance the true plant over one sample (RK4 with ``substeps``) under the held torque ``tmp``.
 
-    ``ws`` (PLANT_SCRATCH, 3) scratch (one array: each array argument of a per-sample call costs).
+    ``ws`` (PLANT_SCRATCH, 3) scratch.  Each stage's trigonometry comes from that of the sample's angles
+    (:func:`_stage_trig`).
     """
     M, A, h, stuck, fc_dir = ws[0:3], ws[3:6], ws[6], ws[7], ws[8]
-    qs, dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0 = (ws[9], ws[10], ws[11], ws[12], ws[13], ws[14], ws[15],
-                                                           ws[16], ws[17], ws[18], ws[19])
+    dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0 = (ws[10], ws[11], ws[12], ws[13], ws[14], ws[15], ws[16],
+                                                        ws[17], ws[18], ws[19])
+    sq, cq, ss, cs = ws[20], ws[21], ws[22], ws[23]
     hs = dt / substeps
     coulomb = fc[0] > 0.0 or fc[1] > 0.0 or fc[2] > 0.0 or fs[0] > 0.0 or fs[1] > 0.0 or fs[2] > 0.0
     for s in range(substeps):
+        tr = _exact_trig(q, sq, cq)
         if coulomb:
-            stick_slip_mode(chi, jp, fc, fs, v_stick, q, dq, tmp, stuck, fc_dir, M, h, A, k1v)
+            stick_slip_mode(chi, jp, fc, fs, v_stick, tr, dq, tmp, stuck, fc_dir, M, h, A, k1v)
             for j in range(3):
                 dq0[j] = dq[j]
                 if stuck[j] != 0.0:
                     dq[j] = 0.0
-        plant_accel(chi, jp, fc_dir, stuck, q, dq, tmp, M, h, A, k1v)
+        plant_accel(chi, jp, fc_dir, stuck, tr, dq, tmp, M, h, A, k1v)
         if s == 0:
             for j in range(3):
                 ddq_first[j] = k1v[j]
         for j in range(3):
             k1q[j] = dq[j]
-            qs[j] = q[j] + 0.5 * hs * k1q[j]
             dqs[j] = dq[j] + 0.5 * hs * k1v[j]
-        plant_accel(chi, jp, fc_dir, stuck, qs, dqs, tmp, M, h, A, k2v)
+        tr = _stage_trig(q, sq, cq, 0.5 * hs, k1q, ss, cs)
+        plant_accel(chi, jp, fc_dir, stuck, tr, dqs, tmp, M, h, A, k2v)
         for j in range(3):
             k2q[j] = dqs[j]
-            qs[j] = q[j] + 0.5 * hs * k2q[j]
             dqs[j] = dq[j] + 0.5 * hs * k2v[j]
-        plant_accel(chi, jp, fc_dir, stuck, qs, dqs, tmp, M, h, A, k3v)
+        tr = _stage_trig(q, sq, cq, 0.5 * hs, k2q, ss, cs)
+        plant_accel(chi, jp, fc_dir, stuck, tr, dqs, tmp, M, h, A, k3v)
         for j in range(3):
             k3q[j] = dqs[j]
-            qs[j] = q[j] + hs * k3q[j]
             dqs[j] = dq[j] + hs * k3v[j]
-        plant_accel(chi, jp, fc_dir, stuck, qs, dqs, tmp, M, h, A, k4v)
+        tr = _stage_trig(q, sq, cq, hs, k3q, ss, cs)
+        plant_accel(chi, jp, fc_dir, stuck, tr, dqs, tmp, M, h, A, k4v)
         for j in range(3):
             k4q[j] = dqs[j]
             q[j] += hs / 6.0 * (k1q[j] + 2.0 * k2q[j] + 2.0 * k3q[j] + k4q[j])
@@ -241,26 +264,32 @@ def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws
                     dq[j] = 0.0
 
 
-@njit(cache=True, nogil=True)
+#: rows of the closed loop's scratch (``work``): controller (6), M (3), h, tmp, q, dq, plant (PLANT_SCRATCH),
+#: the smooth plant's stages (11)
+LOOP_WORK = 6 + 3 + 4 + PLANT_SCRATCH + 11
+
+
+@loop_jit
 def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p, v_stick, chi_c, jp_c, ctl, ctrl_mode,
-                       noise, sens, vel_mode, state, rec):
+                       noise, sens, vel_mode, state, rec, work):
     """Advance the loop over samples ``k0 <= k < k1`` writing row k of the record ``rec`` (11, n, 3)
-    (packed arguments as :func:`sense_control_step`)."""
-    scratch = np.empty((6, 3))
-    M = np.empty((3, 3))
-    h = np.empty(3)
-    tmp = np.empty(3)
-    q = np.empty(3)
-    dq = np.empty(3)
-    ws = np.zeros((PLANT_SCRATCH, 3))
-    b = np.empty((11, 3))
+    (packed arguments as :func:`sense_control_step`); ``work`` (LOOP_WORK, 3) zeros, the loop's scratch
+    (the loop allocates nothing: ``llrr._jit.loop_jit``)."""
+    scratch = work[0:6]
+    M = work[6:9]
+    h = work[9]
+    tmp = work[10]
+    q = work[11]
+    dq = work[12]
+    ws = work[13:13 + PLANT_SCRATCH]
+    b = work[13 + PLANT_SCRATCH:LOOP_WORK]
     lag = ctl[4]
     for j in range(3):
         q[j] = state[j]
         dq[j] = state[3 + j]
     coulomb = fc_p[0] > 0.0 or fc_p[1] > 0.0 or fc_p[2] > 0.0 or fs_p[0] > 0.0 or fs_p[1] > 0.0 or fs_p[2] > 0.0
-    qs, dqs = b[0], b[1]
-    k1v, k2v, k3v, k4v = b[2], b[3], b[4], b[5]
+    sq, cq, k1v, k2v, k3v, k4v, k2q, k3q, ss, cs, dqs = (b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8],
+                                                        b[9], b[10])
     hs = dt / substeps
     for k in range(k0, k1):
         sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
@@ -272,29 +301,28 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
             plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k], ws)
             continue
         # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant). It restates
-        # plant_step's RK4 on purpose: with friction the plant costs 1.8x as much a sample (0.62 against 1.12 M
-        # samples/s, docs/benchmarks.md)
+        # plant_step's RK4 on purpose: without the stick-slip bookkeeping a sample costs less
+        # (docs/benchmarks.md)
         for s in range(substeps):
-            model_forward_into(chi_p, jp_p, q, dq, tmp, M, h, k1v)
+            tr = _exact_trig(q, sq, cq)
+            model_forward_trig_into(chi_p, jp_p, tr, dq, tmp, M, h, k1v)
             if s == 0:
                 for j in range(3):
                     rec[R_DDQ, k, j] = k1v[j]
             for j in range(3):
-                qs[j] = q[j] + 0.5 * hs * dq[j]
-                dqs[j] = dq[j] + 0.5 * hs * k1v[j]
-            model_forward_into(chi_p, jp_p, qs, dqs, tmp, M, h, k2v)
+                k2q[j] = dq[j] + 0.5 * hs * k1v[j]
+            tr = _stage_trig(q, sq, cq, 0.5 * hs, dq, ss, cs)
+            model_forward_trig_into(chi_p, jp_p, tr, k2q, tmp, M, h, k2v)
             for j in range(3):
-                b[6, j] = dqs[j]
-                qs[j] = q[j] + 0.5 * hs * dqs[j]
-                dqs[j] = dq[j] + 0.5 * hs * k2v[j]
-            model_forward_into(chi_p, jp_p, qs, dqs, tmp, M, h, k3v)
+                k3q[j] = dq[j] + 0.5 * hs * k2v[j]
+            tr = _stage_trig(q, sq, cq, 0.5 * hs, k2q, ss, cs)
+            model_forward_trig_into(chi_p, jp_p, tr, k3q, tmp, M, h, k3v)
             for j in range(3):
-                b[7, j] = dqs[j]
-                qs[j] = q[j] + hs * dqs[j]
                 dqs[j] = dq[j] + hs * k3v[j]
-            model_forward_into(chi_p, jp_p, qs, dqs, tmp, M, h, k4v)
+            tr = _stage_trig(q, sq, cq, hs, k3q, ss, cs)
+            model_forward_trig_into(chi_p, jp_p, tr, dqs, tmp, M, h, k4v)
             for j in range(3):
-                q[j] += hs / 6.0 * (dq[j] + 2.0 * b[6, j] + 2.0 * b[7, j] + dqs[j])
+                q[j] += hs / 6.0 * (dq[j] + 2.0 * k2q[j] + 2.0 * k3q[j] + dqs[j])
                 dq[j] += hs / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j])
     for j in range(3):
         state[j] = q[j]

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 __all__ = ["TorqueProfile", "KG_TO_NM", "paper_step"]
 
 #: the paper's conversion of a physiotherapist's "kg" into joint torque [N m / kg]
@@ -47,7 +49,7 @@ def profile_eval_into(seg, t, out):
             out[j] += seg[i, 4] * np.sin(2.0 * np.pi * seg[i, 5] * (t - t0) + seg[i, 6])
 
 
-@njit(cache=True)
+@loop_jit
 def _profile_batch(seg, t, out):
     for i in range(t.shape[0]):
         profile_eval_into(seg, t[i], out[i])

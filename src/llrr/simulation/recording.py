@@ -14,6 +14,7 @@ import json
 import os
 import tempfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -86,9 +87,9 @@ class Recording:
     def n_samples(self) -> int:
         return int(self.time.shape[0])
 
-    @property
+    @cached_property
     def sample_period(self) -> float:
-        """Median sample period [s]."""
+        """Median sample period [s] (computed once: every estimator checks it)."""
         return float(np.median(np.diff(self.time))) if self.n_samples > 1 else float("nan")
 
     @property

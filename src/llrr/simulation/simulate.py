@@ -12,22 +12,27 @@ actuator torque afterwards.  All noise comes from one
 
 from __future__ import annotations
 
+import json
 from typing import Callable
 
 import numpy as np
 
 from .._version import __version__
 from ..dynamics import base_parameters
-from .closed_loop import CONTROL_CTC, CONTROL_NONE, FIELDS, STATE_SIZE, closed_loop_kernel, pack_inputs
+from .closed_loop import CONTROL_CTC, CONTROL_NONE, FIELDS, LOOP_WORK, STATE_SIZE, closed_loop_kernel, pack_inputs
 from .recording import Recording
 from .scenario import BuiltScenario, Scenario, ScenarioError
 
-__all__ = ["simulate", "noise_sigma", "measured_snr_db"]
+__all__ = ["simulate", "noise_sigma", "measured_snr_db", "noise_free_key"]
 
 
 def noise_sigma(x: np.ndarray, snr_db: float) -> np.ndarray:
     """Per-channel noise std for a signal ``x`` (N, 3) at ``snr_db``: sqrt(mean(x^2) / 10^(SNR/10))."""
-    return np.sqrt(np.mean(np.asarray(x) ** 2, axis=0) / 10.0 ** (snr_db / 10.0))
+    return _sigma(np.mean(np.asarray(x) ** 2, axis=0), snr_db)
+
+
+def _sigma(power, snr_db: float) -> np.ndarray:
+    return np.sqrt(power / 10.0 ** (snr_db / 10.0))
 
 
 def measured_snr_db(clean: np.ndarray, noisy: np.ndarray) -> np.ndarray:
@@ -36,6 +41,17 @@ def measured_snr_db(clean: np.ndarray, noisy: np.ndarray) -> np.ndarray:
     p_n = np.mean((noisy - clean) ** 2, axis=0)
     with np.errstate(divide="ignore"):
         return 10 * np.log10(p_s / p_n)
+
+
+def noise_free_key(scenario: Scenario) -> str:
+    """What a scenario's noise-free run depends on: all of it but the noise (``seed``, ``sensors.snr_db``).
+
+    Two scenarios with the same key have the same ``metadata["signal_power"]`` (:func:`simulate`).
+    """
+    d = scenario.model_dump(mode="json")
+    d["seed"] = 0
+    d["sensors"] = {**d["sensors"], "snr_db": None, "noisy_channels": []}
+    return json.dumps(d, sort_keys=True)
 
 
 class _Buffers:
@@ -72,11 +88,12 @@ def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_
     state = np.zeros(STATE_SIZE)
     state[:3] = q0[0]  # the robot starts at rest at q_d(0)
     vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
+    work = np.zeros((LOOP_WORK, 3))
     for k0 in range(0, n, chunk):
         k1 = min(n, k0 + chunk)
         closed_loop_kernel(k0, k1, b.dt, b.scenario.plant.substeps, traj, b.interaction.segments,
                            chi_p, jp_p, fc_p, fs_p, b.scenario.plant.stick_velocity, chi_c, jp_c, ctl, ctrl,
-                           noise, sens, vel_mode, state, out.rec)
+                           noise, sens, vel_mode, state, out.rec, work)
         if progress is not None:
             progress(k1, n)
     return out
@@ -96,7 +113,8 @@ def memory_needed(n_samples: int) -> int:
 
 
 def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int], None] | None = None,
-             check_rom: bool | None = None, max_memory_gb: float = MAX_MEMORY_GB) -> Recording:
+             check_rom: bool | None = None, max_memory_gb: float = MAX_MEMORY_GB,
+             signal_power: dict | None = None) -> Recording:
     """Simulate ``scenario``; the same seed gives the same numbers.
 
     Parameters
@@ -107,6 +125,10 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     check_rom : bool, optional
         Reject a desired trajectory that leaves the scenario's ROM (default:
         ``scenario.rom.enforce``).
+    signal_power : dict, optional
+        ``{"q": (3,), "dq": (3,)}``: the mean squares of the noise-free q and dq of this scenario, which set
+        the noise (``metadata["signal_power"]`` of an earlier run of the same scenario, with or without
+        noise, any seed).  Given, the noise-free pass is not run again: the same numbers at half the cost.
     """
     b = scenario.build() if isinstance(scenario, Scenario) else scenario
     sc = b.scenario
@@ -134,13 +156,20 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     noise_q, noise_dq, noise_tau = draw("q"), draw("dq"), draw("tau_a")
     sig_q = zeros3.copy()
     sig_dq = zeros3.copy()
+    power = None
     if noise_q is not None or noise_dq is not None:
         # noise-free pass: the signal power that awgn(..., 'measured') would use
-        clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None)
+        if signal_power is None:
+            clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None)
+            power = {"q": np.mean(clean.q_true ** 2, axis=0), "dq": np.mean(clean.dq_true ** 2, axis=0)}
+        else:
+            power = {k: np.asarray(signal_power[k], dtype=float) for k in ("q", "dq")}
+            if any(v.shape != (3,) or not np.all(np.isfinite(v) & (v >= 0)) for v in power.values()):
+                raise ValueError(f"signal_power = {signal_power!r}: expected q and dq, 3 mean squares >= 0 each")
         if noise_q is not None:
-            sig_q = noise_sigma(clean.q_true, snr)
+            sig_q = _sigma(power["q"], snr)
         if noise_dq is not None:
-            sig_dq = noise_sigma(clean.dq_true, snr)
+            sig_dq = _sigma(power["dq"], snr)
     out = _run(b, np.zeros((n, 3)) if noise_q is None else noise_q,
                np.zeros((n, 3)) if noise_dq is None else noise_dq, sig_q, sig_dq, progress)
     tau_meas = out.tau_a.copy()
@@ -149,6 +178,8 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         sig_tau = noise_sigma(out.tau_a, snr)
         tau_meas += sig_tau * noise_tau
 
+    if power is None:  # no noise acted on the loop: this run is the noise-free one
+        power = {"q": np.mean(out.q_true ** 2, axis=0), "dq": np.mean(out.dq_true ** 2, axis=0)}
     err = np.abs(out.q_true - out.qd).max(axis=0)
     meta = {
         "max_tracking_error_rad": err.tolist(),
@@ -166,6 +197,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         "true_model": b.true_model.to_dict(),
         "chi_nominal": base_parameters(b.nominal_params).tolist(),
         "noise_sigma": {"q": sig_q.tolist(), "dq": sig_dq.tolist(), "tau_a": sig_tau.tolist()},
+        "signal_power": {k: v.tolist() for k, v in power.items()},  # mean squares of the noise-free q, dq
     }
     return Recording(
         time=t,

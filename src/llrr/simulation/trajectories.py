@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 __all__ = [
     "SumOfSines",
     "RangeOfMotion",
@@ -57,7 +59,7 @@ def sos_eval_into(offset, amp, omega, phase, t, q, dq, ddq):
         ddq[j] = acc
 
 
-@njit(cache=True)
+@loop_jit
 def _sos_batch(offset, amp, omega, phase, t, q, dq, ddq):
     for i in range(t.shape[0]):
         sos_eval_into(offset, amp, omega, phase, t[i], q[i], dq[i], ddq[i])
