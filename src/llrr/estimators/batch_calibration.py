@@ -725,27 +725,27 @@ class BatchCalibrator:
         se = np.sqrt(np.diag(cov))
         Hs = H * np.outer(se, se)
         L = np.linalg.cholesky(0.5 * (Hs + Hs.T) + 1e-12 * np.eye(nf))
-        z = cp.Variable(nf)  # theta = th_ls + se * z
-        theta = th_ls + cp.multiply(se, z)
-        cons = [theta[k] >= 0 for k in nonneg]
+        prob, z, par = _conic_problem(nf, tuple(nonneg), tuple(sorted(chi_pos.items())),
+                                      None if C is None else C.shape[0])
+        # theta = th_ls + se * z; every chi_i = c_i + d_i z_k (d_i = 0 for a chi that is not fitted)
+        par["L"].value = L
+        par["th"].value = th_ls
+        par["se"].value = se
+        chi0 = self.nominal.chi
+        c = np.array([th_ls[chi_pos[i]] if i in chi_pos else float(chi0[i]) for i in range(9)])
+        d = np.array([se[chi_pos[i]] if i in chi_pos else 0.0 for i in range(9)])
         if chi_pos:
-            chi0 = self.nominal.chi
-            chi = [theta[chi_pos[i]] if i in chi_pos else float(chi0[i]) for i in range(9)]
             if C is not None:
                 Cs = C * se
                 nrm = np.linalg.norm(Cs, axis=1)
-                cons.append((Cs / nrm[:, None]) @ z == -(C @ th_ls) / nrm)
+                par["A"].value = Cs / nrm[:, None]
+                par["rhs"].value = -(C @ th_ls) / nrm
             l1, l2 = lengths
             g = self.gravity
-            m_scale = max(abs(float(self.nominal.chi[3])) / (l1 * l2), 1e-3)
-            u = cp.Variable(2)  # m2, m3 in units of m_scale
-            m2, m3 = m_scale * u[0], m_scale * u[1]
-            J2 = chi[2] - chi[5] - l2 ** 2 * m3
-            cons += [u >= 0,
-                     cp.SOC(chi[5] + m3, cp.hstack([2 * chi[8] / g, chi[5] - m3])),
-                     cp.SOC(J2 + m2, cp.hstack([2 * (chi[4] / g - l2 * m3), J2 - m2])),
-                     chi[0] - chi[2] - l1 ** 2 * (m2 + m3) >= 0]
-        prob = cp.Problem(cp.Minimize(cp.sum_squares(L.T @ z)), cons)
+            m_scale = max(abs(float(chi0[3])) / (l1 * l2), 1e-3)  # m2, m3 in units of m_scale
+            par["c"].value, par["d"].value = c, d
+            par["c_g"].value, par["d_g"].value = c / g, d / g
+            par["m"].value = m_scale * np.array([1.0, l2, l2 ** 2, l1 ** 2])
         status = None
         for solver in (cp.CLARABEL, None):
             try:
@@ -762,6 +762,49 @@ class BatchCalibrator:
         for k in nonneg:
             th[k] = max(th[k], 0.0)
         return th
+
+
+_CONIC = {}
+
+
+def _conic_problem(nf, nonneg, chi_pos, n_eq):
+    """The projection's conic problem for one structure (size, bounded parameters, fitted chi, equalities),
+    built once per process with cvxpy Parameters (DPP): a calibration then only sets the numbers, and cvxpy
+    skips the compilation that took most of each projection's time (the population study projects four
+    times a subject).  Returns ``(problem, z, parameters)``; see ``_project_conic`` for what they hold."""
+    key = (nf, nonneg, chi_pos, n_eq)
+    if key in _CONIC:
+        return _CONIC[key]
+    import cvxpy as cp
+
+    z = cp.Variable(nf)
+    par = {"L": cp.Parameter((nf, nf)), "th": cp.Parameter(nf), "se": cp.Parameter(nf, nonneg=True)}
+    theta = par["th"] + cp.multiply(par["se"], z)
+    cons = [theta[k] >= 0 for k in nonneg]
+    pos = dict(chi_pos)
+    if pos:
+        for name in ("c", "d", "c_g", "d_g"):
+            par[name] = cp.Parameter(9)
+        par["m"] = cp.Parameter(4, nonneg=True)  # m_scale x (1, l2, l2^2, l1^2)
+        if n_eq is not None:
+            par["A"], par["rhs"] = cp.Parameter((n_eq, nf)), cp.Parameter(n_eq)
+            cons.append(par["A"] @ z == par["rhs"])
+
+        def chi(i, scaled=False):  # chi_i (or chi_i / g) as an affine expression of z
+            c, d = (par["c_g"], par["d_g"]) if scaled else (par["c"], par["d"])
+            return c[i] + d[i] * z[pos[i]] if i in pos else c[i]
+
+        u = cp.Variable(2)  # m2, m3 in units of m_scale
+        m = par["m"]
+        m2, m3 = m[0] * u[0], m[0] * u[1]
+        J2 = chi(2) - chi(5) - m[2] * u[1]
+        cons += [u >= 0,
+                 cp.SOC(chi(5) + m3, cp.hstack([2 * chi(8, True), chi(5) - m3])),
+                 cp.SOC(J2 + m2, cp.hstack([2 * (chi(4, True) - m[1] * u[1]), J2 - m2])),
+                 chi(0) - chi(2) - m[3] * (u[0] + u[1]) >= 0]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(par["L"].T @ z)), cons)
+    _CONIC[key] = (prob, z, par)
+    return _CONIC[key]
 
 
 def realizability_equalities(lengths, gravity) -> np.ndarray:

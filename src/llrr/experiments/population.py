@@ -528,6 +528,13 @@ def numba_cache_report() -> dict:
                         for k, d in _numba_dispatchers().items()}}
 
 
+#: the local cluster's worker environment (Dask config ``distributed.nanny.pre-spawn-environ``): Dask sets
+#: ``MALLOC_TRIM_THRESHOLD_``, which also fixes glibc's mmap threshold at 128 KiB, so that every array of a
+#: simulation is mapped and unmapped, its pages faulted in again each time: 14 % of a subject's time
+#: (docs/benchmarks.md).  Arrays below 256 MiB come from the heap again; Dask's trimming stays.
+WORKER_ENVIRONMENT = {"distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(256 * 2**20)}
+
+
 def warm_up() -> dict:
     """Load (or, on a cold cache, compile once) the compiled kernels a subject uses, in this process."""
     t0 = time.perf_counter()
@@ -535,7 +542,9 @@ def warm_up() -> dict:
     from ..model import RobotModel
     from ..simulation import load_scenario, simulate
 
-    sc = load_scenario("calibration").with_overrides(duration=1.0)
+    from ..estimators.batch_calibration import BatchCalibrator, CalibrationError
+
+    sc = load_scenario("calibration").with_overrides(duration=3.0)
     rec = simulate(sc)
     b = sc.build()
     model = RobotModel.from_parameters(b.nominal_params).replace(viscous=b.true_params.viscous_friction)
@@ -546,6 +555,12 @@ def warm_up() -> dict:
             e.run(rec, calibration=cal)
         except TypeError:
             e.run(rec)
+    try:  # also builds the batch calibration's conic problem (cvxpy) once
+        BatchCalibrator(model, b.dt).run(rec)
+    except (CalibrationError, ImportError):
+        pass
+    import pandas  # noqa: F401  (the first subject would otherwise pay the imports)
+    import pyarrow  # noqa: F401
     return {"seconds": time.perf_counter() - t0, "pid": os.getpid(), **numba_cache_report()}
 
 
@@ -599,6 +614,7 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
     progress : ``progress(done, total, failed)`` after each subject written (and once at the start).
     processes : local cluster of processes (default) or threads (for tests that patch the library).
     """
+    import dask
     from dask.distributed import Client, LocalCluster, as_completed
 
     out = Path(out)
@@ -616,8 +632,9 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
         client = Client(scheduler, timeout="30s")
     else:
         n = workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, host="127.0.0.1",
-                               dashboard_address=None)
+        with dask.config.set(WORKER_ENVIRONMENT):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, host="127.0.0.1",
+                                   dashboard_address=None)
         client = Client(cluster)
     futures = []
     try:

@@ -32,9 +32,9 @@ from .._jit import loop_jit
 from ..dynamics import sincos_step, solve_spd3_into, trig_from
 from ..model import model_forward_trig_into, model_terms_into, model_terms_trig_into
 from .interaction import profile_eval_into
-from .trajectories import sos_eval_into
+from .trajectories import sos_fill
 
-__all__ = ["closed_loop_kernel", "LOOP_WORK", "sense_control_step", "actuator_step", "STATE_SIZE", "CONTROL_CTC",
+__all__ = ["closed_loop_kernel", "LOOP_WORK", "fill_desired", "sense_control_step", "actuator_step", "STATE_SIZE", "CONTROL_CTC",
            "CONTROL_NONE", "FIELDS", "pack_inputs"]
 
 #: carried state: q (3), dq (3), previous measured q (3), integral of e (3), applied torque (3), lag started
@@ -53,7 +53,8 @@ R_QT, R_DQT, R_QM, R_DQM, R_TAU, R_INT, R_QD, R_DQD, R_DDQD, R_DDQ, R_APP = rang
 @njit(cache=True, nogil=True)
 def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
                        scratch):
-    """Sensors and computed-torque control of sample k from the true state (q, dq); writes row k of ``rec``.
+    """Sensors and computed-torque control of sample k from the true state (q, dq); writes row k of ``rec``,
+    whose desired-trajectory rows (``qd``, ``dqd``, ``ddqd``) :func:`fill_desired` has filled.
 
     Packed arguments (each array argument of a per-sample call costs; measured 0.5 us a sample with one
     array each, docs/benchmarks.md): ``traj`` (4, 3, K) the desired trajectory (offset in ``traj[0, :, 0]``,
@@ -66,7 +67,6 @@ def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sen
     qd = rec[R_QD, k]
     dqd = rec[R_DQD, k]
     ddqd = rec[R_DDQD, k]
-    sos_eval_into(traj[0, :, 0], traj[1], traj[2], traj[3], t, qd, dqd, ddqd)
     profile_eval_into(seg, t, rec[R_INT, k])
     for j in range(3):
         rec[R_QT, k, j] = q[j]
@@ -327,6 +327,13 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
     for j in range(3):
         state[j] = q[j]
         state[3 + j] = dq[j]
+
+
+def fill_desired(traj, dt, rec) -> None:
+    """The desired trajectory of every sample into the ``qd``, ``dqd``, ``ddqd`` rows of the record ``rec``
+    (``llrr.simulation.trajectories.sos_fill``); ``traj`` packed as :func:`pack_inputs` packs it."""
+    sos_fill(traj[0, :, 0].copy(), traj[1], traj[2], traj[3], dt, rec[R_QD], rec[R_DQD], rec[R_DDQD],
+             np.empty((3,) + traj.shape[1:]))
 
 
 def pack_inputs(b, noise_q, noise_dq, sig_q, sig_dq):

@@ -42,7 +42,8 @@ from numba import njit
 from ..dynamics import base_parameters
 from ..model import ModelError, RobotModel
 from ..parameters import Parameters
-from .closed_loop import CONTROL_CTC, CONTROL_NONE, FIELDS, STATE_SIZE, actuator_step, pack_inputs, sense_control_step
+from .closed_loop import (CONTROL_CTC, CONTROL_NONE, FIELDS, STATE_SIZE, actuator_step, fill_desired, pack_inputs,
+                          sense_control_step)
 from .scenario import BuiltScenario, PlantConfig
 
 __all__ = ["mjcf_from_model", "mujoco_model", "run_mujoco", "replay_torque", "mujoco_terms", "compare_plants"]
@@ -302,6 +303,7 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
     d.qpos[:] = q0[0]
     d.qvel[:] = 0.0
     rec = np.empty((len(FIELDS), n, 3))
+    fill_desired(traj, b.dt, rec)
     scratch = np.empty((6, 3))
     q, dq, ctrl, qfrc, qacc = d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.qacc
     ddq = rec[FIELDS.index("ddq_true")]

@@ -19,7 +19,8 @@ import numpy as np
 
 from .._version import __version__
 from ..dynamics import base_parameters
-from .closed_loop import CONTROL_CTC, CONTROL_NONE, FIELDS, LOOP_WORK, STATE_SIZE, closed_loop_kernel, pack_inputs
+from .closed_loop import (CONTROL_CTC, CONTROL_NONE, FIELDS, LOOP_WORK, STATE_SIZE, closed_loop_kernel,
+                          fill_desired, pack_inputs)
 from .recording import Recording
 from .scenario import BuiltScenario, Scenario, ScenarioError
 
@@ -88,6 +89,7 @@ def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_
     state = np.zeros(STATE_SIZE)
     state[:3] = q0[0]  # the robot starts at rest at q_d(0)
     vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
+    fill_desired(traj, b.dt, out.rec)
     work = np.zeros((LOOP_WORK, 3))
     for k0 in range(0, n, chunk):
         k1 = min(n, k0 + chunk)
@@ -141,9 +143,10 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     t = np.arange(n) * b.dt
     if check_rom is None:
         check_rom = sc.rom.enforce
-    if check_rom:
-        qd, _, _ = b.trajectory.evaluate(t)
-        b.rom.check(qd, b.backrest, t)
+
+    def rom(run):  # the desired trajectory the loop evaluated, checked after the first pass (same values)
+        if check_rom:
+            b.rom.check(run.qd, b.backrest, t)
 
     rng = np.random.default_rng(sc.seed)
     snr = sc.sensors.snr_db
@@ -161,6 +164,8 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         # noise-free pass: the signal power that awgn(..., 'measured') would use
         if signal_power is None:
             clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None)
+            rom(clean)
+            check_rom = False
             power = {"q": np.mean(clean.q_true ** 2, axis=0), "dq": np.mean(clean.dq_true ** 2, axis=0)}
         else:
             power = {k: np.asarray(signal_power[k], dtype=float) for k in ("q", "dq")}
@@ -172,6 +177,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
             sig_dq = _sigma(power["dq"], snr)
     out = _run(b, np.zeros((n, 3)) if noise_q is None else noise_q,
                np.zeros((n, 3)) if noise_dq is None else noise_dq, sig_q, sig_dq, progress)
+    rom(out)
     tau_meas = out.tau_a.copy()
     sig_tau = zeros3.copy()
     if noise_tau is not None:

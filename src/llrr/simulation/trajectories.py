@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from .._jit import loop_jit
+from ..dynamics import SINCOS_STEP_MAX, sincos_step
 
 __all__ = [
     "SumOfSines",
@@ -57,6 +58,46 @@ def sos_eval_into(offset, amp, omega, phase, t, q, dq, ddq):
         q[j] = a
         dq[j] = v
         ddq[j] = acc
+
+
+@loop_jit
+def sos_fill(offset, amp, omega, phase, dt, q, dq, ddq, seed):
+    """q_d, dq_d, ddq_d at t_k = k dt into row k of the (n, 3) ``q``, ``dq``, ``ddq``: :func:`sos_eval_into`
+    with each sine stepped from an exact one (:func:`llrr.dynamics.sincos_step`; an exact sin and cos again
+    whenever a phase has moved by ``SINCOS_STEP_MAX``), the same values to a few 1e-16.
+
+    The closed loop fills the desired trajectory with it before it runs: at 1 kHz a phase moves by
+    ``w Ts``, and the library's sin/cos were a quarter of a sample's cost.  ``seed`` (3, 3, K) scratch.
+    """
+    K = amp.shape[1]
+    for j in range(3):
+        for i in range(K):
+            seed[0, j, i] = np.nan
+    for k in range(q.shape[0]):
+        t = k * dt
+        for j in range(3):
+            a = offset[j]
+            v = 0.0
+            acc = 0.0
+            for i in range(K):
+                w = omega[j, i]
+                arg = w * t + phase[j, i]
+                d = arg - seed[0, j, i]
+                if abs(d) <= SINCOS_STEP_MAX:
+                    sn, cn = sincos_step(seed[0, j, i], seed[1, j, i], seed[2, j, i], d)
+                else:  # the first sample, or the phase moved too far: exact, and the next seed
+                    sn = np.sin(arg)
+                    cn = np.cos(arg)
+                    seed[0, j, i] = arg
+                    seed[1, j, i] = sn
+                    seed[2, j, i] = cn
+                A = amp[j, i]
+                a += A * sn
+                v += A * w * cn
+                acc -= A * w * w * sn
+            q[k, j] = a
+            dq[k, j] = v
+            ddq[k, j] = acc
 
 
 @loop_jit
