@@ -49,7 +49,10 @@ __all__ = [
     "model_forward_trig_into",
     "joint_torque",
     "stiction_hold",
-    "observer_coulomb_into",
+    "coulomb_sign_filter",
+    "joint_torque_vc",
+    "model_terms_vc_into",
+    "momentum_terms_vc_into",
     "ModelError",
 ]
 
@@ -118,10 +121,17 @@ def _vec3(name, v, *, nonneg=True):
 @njit(cache=True, nogil=True, inline="always")
 def joint_torque(jp, j, dqj):
     """Friction + offset torque of joint ``j`` at velocity ``dqj`` [N m] (no armature)."""
+    return joint_torque_vc(jp, j, dqj, dqj)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def joint_torque_vc(jp, j, dqj, vcj):
+    """:func:`joint_torque` with the Coulomb term at the velocity ``vcj`` (an observer's filtered velocity,
+    :func:`coulomb_sign_filter`) and the viscous term at ``dqj``."""
     f = jp[J_FV + j] * dqj + jp[J_OFF + j]
     fc = jp[J_FC + j]
     if fc != 0.0:  # the paper's model has none: skip the tanh in the 1 kHz loops
-        f += fc * np.tanh(dqj / jp[J_VS])
+        f += fc * np.tanh(vcj / jp[J_VS])
     return f
 
 
@@ -134,12 +144,24 @@ def model_terms_into(chi, jp, q, dq, M, h):
     is the innermost function of every 1 kHz loop, and each call layer and branch in it measured
     about 40 % of its cost (docs/benchmarks.md).
     """
-    model_terms_trig_into(chi, jp, _trig(q), dq, M, h)
+    model_terms_trig_vc_into(chi, jp, _trig(q), dq, dq, M, h)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def model_terms_vc_into(chi, jp, q, dq, vc, M, h):
+    """:func:`model_terms_into` with the Coulomb term at the velocity ``vc`` (:func:`joint_torque_vc`)."""
+    model_terms_trig_vc_into(chi, jp, _trig(q), dq, vc, M, h)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def model_terms_trig_into(chi, jp, tr, dq, M, h):
     """:func:`model_terms_into` at the angles whose trigonometry ``tr`` is (``llrr.dynamics.trig_from``)."""
+    model_terms_trig_vc_into(chi, jp, tr, dq, dq, M, h)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def model_terms_trig_vc_into(chi, jp, tr, dq, vc, M, h):
+    """:func:`model_terms_trig_into` with the Coulomb term at the velocity ``vc``."""
     c1, c12, c123, c2, s2, c3, s3, c23, s23 = tr
     _mass_from_trig(chi, c2, c3, c23, M)
     _coriolis_from_trig(chi, s2, s3, s23, dq, h)
@@ -154,17 +176,24 @@ def model_terms_trig_into(chi, jp, tr, dq, M, h):
     if jp[J_FC] != 0.0 or jp[J_FC + 1] != 0.0 or jp[J_FC + 2] != 0.0:
         vs = jp[J_VS]
         for j in range(3):
-            h[j] += jp[J_FC + j] * np.tanh(dq[j] / vs)
+            h[j] += jp[J_FC + j] * np.tanh(vc[j] / vs)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def momentum_terms_into(chi, jp, q, dq, M, p, beta):
+    """:func:`momentum_terms_vc_into` with the Coulomb term at ``dq``."""
+    momentum_terms_vc_into(chi, jp, q, dq, dq, M, p, beta)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def momentum_terms_vc_into(chi, jp, q, dq, vc, M, p, beta):
     r"""Whole-model ``M`` (armature included), the generalized momentum ``p = M dq`` and its drift
     :math:`\beta = G - C^T\dot q + F(\dot q)`, so that :math:`\dot p = \tau_a + \tau_{int} - \beta`.
 
     From :math:`\dot M = C + C^T` and :math:`C\dot q = \dot M\dot q - \tfrac12\partial_q(\dot q^TM\dot q)`
     (:func:`llrr.dynamics._coriolis_from_trig`): :math:`C^T\dot q = \tfrac12\partial_q(\dot q^TM\dot q)`,
     which for this chain has no hip component.  One evaluation of the trigonometry, no regressor.
+    The Coulomb term of F is taken at ``vc`` (:func:`joint_torque_vc`).
     """
     c1, c12, c123, c2, s2, c3, s3, c23, s23 = _trig(q)
     _mass_from_trig(chi, c2, c3, c23, M)
@@ -180,17 +209,17 @@ def momentum_terms_into(chi, jp, q, dq, M, p, beta):
     qd2q, qd3q = _kinetic_gradient(a11, a12, a13, b11, b12, b13, b22, b23, w1, w2, w3)
     g3 = chi[8] * c123
     g2 = chi[4] * c12 + g3
-    beta[0] = chi[1] * c1 + g2 + joint_torque(jp, 0, w1)
-    beta[1] = g2 - 0.5 * qd2q + joint_torque(jp, 1, w2)
-    beta[2] = g3 - 0.5 * qd3q + joint_torque(jp, 2, w3)
+    beta[0] = chi[1] * c1 + g2 + joint_torque_vc(jp, 0, w1, vc[0])
+    beta[1] = g2 - 0.5 * qd2q + joint_torque_vc(jp, 1, w2, vc[1])
+    beta[2] = g3 - 0.5 * qd3q + joint_torque_vc(jp, 2, w3, vc[2])
 
 
 @njit(cache=True, nogil=True, inline="always")
-def observer_coulomb_into(jp, dq, dt, vf, h):
-    """Give the Coulomb term of ``h`` (from :func:`model_terms_into`) the sign of the filtered velocity.
-
-    ``vf`` = [filtered velocity (3), started]; first-order low-pass with the model's
-    ``coulomb_sign_filter_s``, started at the first velocity seen.
+def coulomb_sign_filter(jp, dq, dt, vf):
+    """The velocity whose sign an observer's Coulomb term takes: ``vf`` = [filtered velocity (3), started],
+    a first-order low-pass of ``dq`` with the model's ``coulomb_sign_filter_s``, started at the first
+    velocity seen.  The observers evaluate their model with the Coulomb term at ``vf[0:3]``
+    (:func:`model_terms_vc_into`, :func:`momentum_terms_vc_into`).
     """
     if vf[3] == 0.0:
         for j in range(3):
@@ -199,10 +228,6 @@ def observer_coulomb_into(jp, dq, dt, vf, h):
     a = dt / (jp[J_TF] + dt)
     for j in range(3):
         vf[j] += a * (dq[j] - vf[j])
-        fc = jp[J_FC + j]
-        if fc > 0.0:
-            vs = jp[J_VS]
-            h[j] += fc * (np.tanh(vf[j] / vs) - np.tanh(dq[j] / vs))
 
 
 @njit(cache=True, nogil=True, inline="always")

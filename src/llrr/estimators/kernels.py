@@ -23,7 +23,7 @@ from numba import njit
 from .._jit import loop_jit
 
 from ..dynamics import regressor_into, solve_spd3_into
-from ..model import joint_torque, model_terms_into, observer_coulomb_into, stiction_hold
+from ..model import coulomb_sign_filter, joint_torque, model_terms_into, model_terms_vc_into, stiction_hold
 
 ACC_SIZE = 10
 RAW = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
@@ -106,8 +106,8 @@ def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     if z[12] == 0.0:  # (re)start: the estimate starts at 0, not at Y dq
         for j in range(3):
             z[j] = -(Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2])
-    model_terms_into(chi, jp, q, dq, M, h)
-    observer_coulomb_into(jp, dq, dt, z[9:13], h)
+    coulomb_sign_filter(jp, dq, dt, z[9:13])
+    model_terms_vc_into(chi, jp, q, dq, z[9:12], M, h)  # Coulomb at the filtered velocity
     for j in range(3):
         p = Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2]
         out[j] = p

@@ -5,7 +5,7 @@ The generalized momentum :math:`p = M(q)\dot q` obeys
 
 .. math:: \dot p = \tau_a + \tau_{int} - \beta(q, \dot q), \qquad \beta = G - C^T\dot q + F(\dot q)
 
-(:func:`llrr.model.momentum_terms_into`), which needs neither the joint acceleration nor the
+(:func:`llrr.model.momentum_terms_vc_into`), which needs neither the joint acceleration nor the
 inverse of M: an observer of :math:`\tau_{int}` only compares the measured momentum with the
 integral of the known torques.
 
@@ -20,7 +20,7 @@ exact angle (``sigma_q = 0``) it passes the angle through.
 
 **Near zero velocity** (joints whose model has Coulomb friction, as for the NDO, docs/conventions.md): the
 Coulomb term of :math:`\beta` takes the sign of the velocity low-passed over 30 ms
-(:func:`llrr.model.observer_coulomb_into`), and a stuck joint's estimate is held within the +-F_c that the data
+(:func:`llrr.model.coulomb_sign_filter`), and a stuck joint's estimate is held within the +-F_c that the data
 allow (:func:`llrr.model.stiction_hold`); on release the observer's torque state continues from the held value.
 
 State of every momentum kernel (``st``): ``[q_hat(3), P_q(3), dq_prev(3), started, vf(3), vf_started,
@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..model import RobotModel, momentum_terms_into, observer_coulomb_into, stiction_hold
+from ..model import RobotModel, coulomb_sign_filter, momentum_terms_vc_into, stiction_hold
 from .results import EstimateResult
 
 __all__ = ["AF_SIZE", "MomentumEstimator", "momentum_output", "sensor_noise", "white_noise_sigma", "DEFAULT_SIGMA_Q",
@@ -83,8 +83,8 @@ def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
     """Angle filter, then ``M`` = M(q_hat), ``v[3:6] = p``, ``v[6:9] = tau_a - beta`` and
     ``v[9:12] = q_hat`` (``v[0:3]`` is free scratch)."""
     angle_filter_into(par, st, q, dq, dt, v[9:12])
-    momentum_terms_into(chi, jp, v[9:12], dq, M, v[3:6], v[6:9])
-    observer_coulomb_into(jp, dq, dt, st[10:14], v[6:9])
+    coulomb_sign_filter(jp, dq, dt, st[10:14])
+    momentum_terms_vc_into(chi, jp, v[9:12], dq, st[10:13], M, v[3:6], v[6:9])  # Coulomb at the filtered dq
     for j in range(3):
         v[6 + j] = tau_a[j] - v[6 + j]
 
