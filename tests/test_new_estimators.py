@@ -46,7 +46,10 @@ def test_every_consumer_takes_its_methods_from_the_registry():
         e = registry.make_estimator(m, model)
         assert isinstance(e, registry.Estimator) and e.method == m
         assert list(inspect.signature(e.step).parameters) == ["q", "dq", "tau_a"]
-        assert list(inspect.signature(e.run).parameters) == ["recording", "calibration"]
+        run = inspect.signature(e.run).parameters
+        assert list(run)[:2] == ["recording", "calibration"] and run["calibration"].default is None
+        # anything beyond is an optional keyword (the momentum observers' shared ``inputs``)
+        assert all(p.kind is p.KEYWORD_ONLY and p.default is None for p in list(run.values())[2:])
     with pytest.raises(ValueError, match="unknown option"):
         registry.make_estimator("GMO", llrr.RobotModel(chi=np.ones(9), viscous=np.ones(3)), strict=True, Y=3.0)
 
@@ -68,16 +71,47 @@ def test_momentum_terms_match_the_rigid_body_model():
         np.testing.assert_allclose(beta, gravity(chi, q) - C.T @ dq + model.friction(dq), rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("coulomb", [False, True], ids=["smooth", "coulomb"])
 @pytest.mark.parametrize("method", registry.names())
-def test_step_and_run_agree_exactly(method, noisy_squat):
+def test_step_and_run_agree_exactly(method, coulomb, noisy_squat):
+    """Also with Coulomb friction in the model: its filtered-velocity sign and the stiction hold."""
     b, rec = noisy_squat
     part = rec.slice(0, 3000)
     kw = {"calibration_duration": 1.0} if registry.get(method).model == "two-phase" else {}
-    e = registry.make_estimator(method, b.nominal_model, b.dt, **kw)
+    model = b.nominal_model.replace(coulomb=(0.3, 0.2, 0.1)) if coulomb else b.nominal_model
+    e = registry.make_estimator(method, model, b.dt, **kw)
     batch = e.run(part).tau_int_hat
     e.reset()
     stream = np.array([e.step(part.q[k], part.dq[k], part.tau_a[k]).copy() for k in range(part.n_samples)])
     np.testing.assert_array_equal(np.nan_to_num(stream, nan=-1.0), np.nan_to_num(batch, nan=-1.0))
+
+
+def test_run_all_computes_the_shared_input_stage_once_with_the_same_numbers(noisy_squat, monkeypatch):
+    from llrr.estimators.momentum import MomentumEstimator
+
+    b, rec = noisy_squat
+    part = rec.slice(0, 4000)
+    model = b.nominal_model.replace(coulomb=(0.3, 0.2, 0.1))
+
+    def make():
+        return {m: registry.make_estimator(m, model, b.dt, **({"calibration_duration": 1.0} if
+                                                                registry.get(m).model == "two-phase" else {}))
+                for m in registry.names()}
+
+    alone = {m: e.run(part).tau_int_hat for m, e in make().items()}
+    calls = []
+    inputs = MomentumEstimator.inputs
+    monkeypatch.setattr(MomentumEstimator, "inputs", lambda self, r: calls.append(self.method) or inputs(self, r))
+    together = registry.run_all(make(), part)
+    assert len(calls) == 1  # GMO, KF and STO on one model: one input stage
+    assert set(together) == set(alone)
+    for m in alone:
+        np.testing.assert_array_equal(together[m].tau_int_hat, alone[m], err_msg=m)
+    other = make()
+    other["KF"] = registry.make_estimator("KF", model, b.dt, sigma_q=0.02)  # another angle filter: its own
+    calls.clear()
+    registry.run_all(other, part)
+    assert len(calls) == 2
 
 
 @pytest.mark.parametrize("method", NEW)

@@ -18,7 +18,7 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output
+from .momentum import AF_SIZE, MomentumEstimator, load_input, momentum_input_into, momentum_output
 from .registry import MethodSpec, register
 
 __all__ = ["GeneralizedMomentumObserver", "DEFAULT_GMO_GAIN"]
@@ -32,6 +32,12 @@ DEFAULT_GMO_GAIN = 25.0
 def gmo_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     """One sample of the GMO; ``par`` = K_O (3); ``st[AF_SIZE:]`` = [s (3), started]."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    gmo_update(jp, par, st, dq, dt, M, v, out)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def gmo_update(jp, par, st, dq, dt, M, v, out):
+    """:func:`gmo_step` after the input stage (``M``, ``v`` from ``momentum_input_into``)."""
     o = AF_SIZE
     if st[o + 3] == 0.0:
         for j in range(3):
@@ -48,9 +54,11 @@ def gmo_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
 
 
 @loop_jit
-def gmo_batch(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
-    for k in range(q.shape[0]):
-        gmo_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
+def gmo_batch(jp, par, st, dq, dt, X, M, v, out):
+    """:func:`gmo_update` over the input stage of every sample (``momentum.momentum_inputs``)."""
+    for k in range(dq.shape[0]):
+        load_input(X, k, M, v)
+        gmo_update(jp, par, st, dq[k], dt, M, v, out[k])
 
 
 class GeneralizedMomentumObserver(MomentumEstimator):

@@ -33,7 +33,8 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output, momentum_variance_into
+from .momentum import (AF_SIZE, MomentumEstimator, load_input, momentum_input_into, momentum_output,
+                       momentum_variance_into)
 from .registry import MethodSpec, register
 
 __all__ = ["MomentumKalmanFilter", "DEFAULT_TORQUE_RATE", "DEFAULT_INPUT_NOISE_NM"]
@@ -50,6 +51,12 @@ def kf_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     """One sample of the KF; ``par`` = [Q_p (3), Q_d (3), sigma_dq^2 (3), P_d0];
     ``st[AF_SIZE:]`` = [p_hat (3), d_hat (3), P00 (3), P01 (3), P11 (3), started]."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    kf_update(jp, par, st, dq, dt, M, v, out)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def kf_update(jp, par, st, dq, dt, M, v, out):
+    """:func:`kf_step` after the input stage (``M``, ``v`` from ``momentum_input_into``)."""
     o = AF_SIZE
     momentum_variance_into(M, par[6:9], v[0:3])
     if st[o + 15] == 0.0:
@@ -94,9 +101,11 @@ def kf_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
 
 
 @loop_jit
-def kf_batch(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
-    for k in range(q.shape[0]):
-        kf_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
+def kf_batch(jp, par, st, dq, dt, X, M, v, out):
+    """:func:`kf_update` over the input stage of every sample (``momentum.momentum_inputs``)."""
+    for k in range(dq.shape[0]):
+        load_input(X, k, M, v)
+        kf_update(jp, par, st, dq[k], dt, M, v, out[k])
 
 
 class MomentumKalmanFilter(MomentumEstimator):

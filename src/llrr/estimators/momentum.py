@@ -32,6 +32,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import loop_jit
+
 from ..model import RobotModel, coulomb_sign_filter, momentum_terms_vc_into, stiction_hold
 from .results import EstimateResult
 
@@ -89,6 +91,32 @@ def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
         v[6 + j] = tau_a[j] - v[6 + j]
 
 
+#: values the input stage gives each sample: M (9) and v (12), :func:`momentum_input_into`
+INPUT_SIZE = 21
+
+
+@loop_jit
+def momentum_inputs_batch(chi, jp, par, st, q, dq, tau_a, dt, M, v, X):
+    """:func:`momentum_input_into` for every sample, into ``X`` (n, INPUT_SIZE): M row-major, then v."""
+    for k in range(q.shape[0]):
+        momentum_input_into(chi, jp, par, st, q[k], dq[k], tau_a[k], dt, M, v)
+        for i in range(3):
+            for j in range(3):
+                X[k, 3 * i + j] = M[i, j]
+        for i in range(12):
+            X[k, 9 + i] = v[i]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def load_input(X, k, M, v):
+    """Sample k's input stage (:func:`momentum_inputs_batch`) into the scratch ``M``, ``v``."""
+    for i in range(3):
+        for j in range(3):
+            M[i, j] = X[k, 3 * i + j]
+    for i in range(12):
+        v[i] = X[k, 9 + i]
+
+
 @njit(cache=True, nogil=True, inline="always")
 def momentum_output(jp, dq, st, out):
     """The stiction output stage; returns the per-joint corrections made on release (the caller moves its
@@ -142,8 +170,11 @@ def _signals(recording):
 
 class MomentumEstimator:
     """Base of the momentum observers: the model, the angle filter and the sensor noise, a compiled
-    ``_kernel`` (one sample) and ``_batch`` (a loop over the same kernel), so that ``run`` and
-    repeated ``step`` agree exactly.
+    ``_kernel`` (one sample: the input stage :func:`momentum_input_into`, then the method's update) and
+    ``_batch`` (the same update over the input stage of every sample, :meth:`inputs`), so that ``run`` and
+    repeated ``step`` agree exactly.  The input stage is most of an observer's cost and depends only on the
+    model, the sensor noise and the log: observers with the same :meth:`input_key` share it
+    (:func:`llrr.estimators.registry.run_all`).
 
     Subclasses set ``method``, ``STATE`` (their own state size) and ``_kernel``/``_batch``, and build
     ``self.par`` (their parameter vector) in ``__init__`` before calling :meth:`reset`.  Each method's module
@@ -188,16 +219,33 @@ class MomentumEstimator:
                      self._M, self._v, self.estimate)
         return self.estimate
 
-    def run(self, recording, calibration=None) -> EstimateResult:
+    def input_key(self) -> tuple:
+        """What the input stage depends on besides the log: observers with the same key (GMO, KF and STO on
+        one calibrated model) compute the same inputs, which :func:`llrr.estimators.registry.run_all` shares."""
+        return ("momentum", self.chi.tobytes(), self._jp.tobytes(), self.af.tobytes(), self.sample_period)
+
+    def inputs(self, recording) -> np.ndarray:
+        """The input stage of every sample of ``recording`` (n, INPUT_SIZE), from a fresh state."""
+        q, dq, tau = _signals(recording)
+        X = np.empty((q.shape[0], INPUT_SIZE))
+        momentum_inputs_batch(self.chi, self._jp, self.af, self._initial_state(), q, dq, tau, self.sample_period,
+                              np.zeros((3, 3)), np.zeros(12), X)
+        return X
+
+    def run(self, recording, calibration=None, *, inputs: np.ndarray | None = None) -> EstimateResult:
         """The whole log from a fresh state; ``calibration`` is the interface's: these observers are built on a
-        calibrated model (:func:`llrr.estimators.calibrated_model`) and take none here."""
+        calibrated model (:func:`llrr.estimators.calibrated_model`) and take none here.  ``inputs``:
+        :meth:`inputs` of this log from an observer with the same :meth:`input_key` (else computed here)."""
         from .estimators import _check_dt, valid_samples
 
         q, dq, tau = _signals(recording)
         _check_dt(recording, self.sample_period)
+        X = self.inputs(recording) if inputs is None else inputs
+        if X.shape != (q.shape[0], INPUT_SIZE):
+            raise ValueError(f"inputs {X.shape}: expected ({q.shape[0]}, {INPUT_SIZE}) for this recording")
         out = np.empty((q.shape[0], 3))
-        self._batch(self.chi, self._jp, self.af, self.par, self._initial_state(), q, dq, tau, self.sample_period,
-                    np.zeros((3, 3)), np.zeros(12), out)
+        self._batch(self._jp, self.par, self._initial_state(), dq, self.sample_period, X, np.zeros((3, 3)),
+                    np.zeros(12), out)
         return EstimateResult(self.method, np.asarray(recording.time), out,
                               valid_samples(recording, out, self.model.saturation), self.chi.copy(),
                               {"settings": self.settings()})

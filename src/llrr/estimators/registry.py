@@ -25,7 +25,7 @@ from typing import Callable, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = ["Estimator", "MethodSpec", "register", "get", "names", "specs", "paper_names", "make_estimator",
-           "UnknownMethodError"]
+           "run_all", "UnknownMethodError"]
 
 #: the modules that register the built-in methods, in display order (paper's four first)
 _MODULES = (
@@ -167,3 +167,21 @@ def make_estimator(method: str, model, sample_period: float = 1e-3, *, strict: b
                          f"{', '.join(spec.options) or 'none'}")
     kw = {k: v for k, v in options.items() if k in spec.options}
     return spec.factory(model, sample_period=sample_period, **kw)
+
+
+def run_all(estimators: dict, recording, calibration=None) -> dict:
+    """``{name: estimator.run(recording, calibration)}`` for several estimators of one log, with the stages
+    they have in common computed once: estimators with the same ``input_key()`` (the momentum observers on
+    one model and sensor noise) share their ``inputs(recording)``.  The same numbers as running each alone
+    (``tests/test_new_estimators.py``)."""
+    shared = {}
+    out = {}
+    for name, est in estimators.items():
+        key = est.input_key() if hasattr(est, "input_key") else None
+        if key is None:
+            out[name] = est.run(recording, calibration)
+            continue
+        if key not in shared:
+            shared[key] = est.inputs(recording)
+        out[name] = est.run(recording, calibration, inputs=shared[key])
+    return out

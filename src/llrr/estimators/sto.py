@@ -34,7 +34,7 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import AF_SIZE, MomentumEstimator, momentum_input_into, momentum_output
+from .momentum import AF_SIZE, MomentumEstimator, load_input, momentum_input_into, momentum_output
 from .registry import MethodSpec, register
 
 __all__ = ["SuperTwistingObserver", "DEFAULT_STO_BOUND", "sto_gains"]
@@ -60,6 +60,12 @@ def levant_condition(k1, k2, bound) -> bool:
 def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
     """One sample of the STO; ``par`` = [k1 (3), k2 (3)]; ``st[AF_SIZE:]`` = [p_hat (3), tau_hat (3), started]."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    sto_update(jp, par, st, dq, dt, M, v, out)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def sto_update(jp, par, st, dq, dt, M, v, out):
+    """:func:`sto_step` after the input stage (``M``, ``v`` from ``momentum_input_into``)."""
     o = AF_SIZE
     if st[o + 6] == 0.0:
         for j in range(3):
@@ -81,9 +87,11 @@ def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
 
 
 @loop_jit
-def sto_batch(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
-    for k in range(q.shape[0]):
-        sto_step(chi, jp, af, par, st, q[k], dq[k], tau_a[k], dt, M, v, out[k])
+def sto_batch(jp, par, st, dq, dt, X, M, v, out):
+    """:func:`sto_update` over the input stage of every sample (``momentum.momentum_inputs``)."""
+    for k in range(dq.shape[0]):
+        load_input(X, k, M, v)
+        sto_update(jp, par, st, dq[k], dt, M, v, out[k])
 
 
 class SuperTwistingObserver(MomentumEstimator):

@@ -142,11 +142,15 @@ class StepResponse:
         return {"delay_s": self.delay_s, "settling_time_s": self.settling_time_s, "overshoot_pct": self.overshoot_pct}
 
 
-def _smooth(y, w):
+def _smooth(y, w, pad_lo=None, pad_hi=None):
+    """Centred moving average of half-width ``w`` with the edge values repeated beyond the ends; with
+    ``pad_lo``/``pad_hi`` (the part of ``w`` that lies beyond each end of ``y``) only the outputs whose
+    windows overlap ``y`` by ``w - pad`` samples are returned."""
     if w <= 0:
         return y
+    lo, hi = (w, w) if pad_lo is None else (pad_lo, pad_hi)
     kernel = np.ones(2 * w + 1) / (2 * w + 1)
-    return np.convolve(np.pad(y, w, mode="edge"), kernel, mode="valid")
+    return np.convolve(np.pad(y, (lo, hi), mode="edge"), kernel, mode="valid")
 
 
 def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_lag_s: float = 0.5,
@@ -178,7 +182,11 @@ def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_
     max_lag = int(round(max_lag_s / dt))
     xs = x[i0:i1] - x[i0:i1].mean()
     lag = _best_lag(np.ascontiguousarray(y), xs, i0, i1, max_lag)
-    ys = _smooth(y, max(0, int(round(smooth_s / dt))))
+    w = max(0, int(round(smooth_s / dt)))
+    # the smoothed estimate on [i0, i1) only: it needs y[i0 - w:i1 + w], and the edge padding only there
+    lo, hi = max(0, i0 - w), min(len(y), i1 + w)
+    ys = np.full(len(y), np.nan)
+    ys[i0:i1] = _smooth(y[lo:hi], w, pad_lo=w - (i0 - lo), pad_hi=w - (hi - i1))
     y0 = float(ys[i0:i_s].mean())
     y1 = float(ys[max(i_s, i1 - int(round(0.5 / dt))):i1].mean())
     delta = y1 - y0

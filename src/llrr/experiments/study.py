@@ -24,7 +24,7 @@ from ..model import RobotModel
 from ..estimators import EstimateResult, OnlineCalibrator
 from ..estimators.estimators import calibrated_model
 from ..estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter
-from ..estimators.registry import get as method_spec, make_estimator, names as method_names
+from ..estimators.registry import get as method_spec, make_estimator, names as method_names, run_all
 from ..estimators.results import CalibrationResult
 from ..evaluation.metrics import compute_metrics, step_response
 from ..evaluation.requirements import evaluate_requirements
@@ -254,10 +254,7 @@ class _Runner:
         rec = self.simulate(sc) if rec is None else rec
         b = sc.build()
         est = _estimators(_estimator_model(b), self.cfg, cal, rec)
-        out = {}
-        for m, e in est.items():
-            out[m] = e.run(rec, calibration=cal.online) if method_spec(m).model == "two-phase" else e.run(rec)
-        return rec, out
+        return rec, run_all(est, rec, calibration=cal.online)  # the paper's calibration for IID and INDO
 
 
 def _estimator_model(b) -> RobotModel:
