@@ -1,16 +1,19 @@
 """Population study benchmark (docs/benchmarks.md, "Population studies").
 
-    python benchmarks/population.py single          # (a) one subject, every method: CPU s of one core
+    python benchmarks/population.py single [N]      # (a) N subjects (default 10), every method: CPU s of one core each
     python benchmarks/population.py speedup [N]     # (c) N subjects (default 40) on 1 and on 2 workers
     python benchmarks/population.py full [N]        # (b) N subjects (default 200) on 2 workers, wall time
 
 All with the default configuration (llrr/scenarios/population.toml: requirement experiments on, 3-repetition
 squat, 30 s calibration); ``--no-requirements`` measures the calibration, squat and leg press only.
+(a) runs on a one-worker cluster made as ``llrr population`` makes its own (``population.local_cluster``: the
+same worker environment and warm-up) and times each subject inside the worker (``time.process_time``).
 Prints one JSON object.
 """
 
 import json
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -26,18 +29,26 @@ def _cfg(requirements: bool):
     return pop.PopulationConfig.from_dict(d)
 
 
-def single(cfg, n: int = 3) -> dict:
-    pop.warm_up()
-    pop.run_subject(cfg, 0)  # warm-up: everything compiled or loaded
-    cpu = []
-    for i in range(1, n + 1):
-        t0 = time.process_time()
-        df = pop.run_subject(cfg, i)
-        cpu.append(time.process_time() - t0)
-        assert (df["status"] == "ok").all(), df["reason"].iloc[0]
-    return {"what": "run_subject (one subject, every method, metrics and checks), one process, after warm-up",
-            "methods": sorted(set(df["method"])), "cpu_s_per_subject": cpu,
-            "cpu_s_mean": sum(cpu) / len(cpu)}
+def _timed_subject(cfg, i):
+    t0 = time.process_time()
+    df = pop.run_subject(cfg, i)
+    cpu = time.process_time() - t0
+    assert (df["status"] == "ok").all(), df["reason"].iloc[0]
+    return cpu, sorted(set(df["method"]))
+
+
+def single(cfg, n: int = 10) -> dict:
+    from dask.distributed import Client
+
+    with pop.local_cluster(1) as cluster, Client(cluster) as client:
+        client.register_plugin(pop.WarmUpPlugin())
+        client.submit(_timed_subject, cfg, 0, pure=False).result()  # warm-up: everything loaded once
+        res = [client.submit(_timed_subject, cfg, i, pure=False).result() for i in range(1, n + 1)]
+    cpu = [c for c, _ in res]
+    return {"what": "run_subject (one subject, every method, metrics and checks) in a worker of "
+                    "population.local_cluster(1), after warm-up; subjects 1..N",
+            "methods": res[0][1], "cpu_s_per_subject": [round(c, 3) for c in cpu],
+            "cpu_s_mean": statistics.mean(cpu), "cpu_s_median": statistics.median(cpu), "cpu_s_max": max(cpu)}
 
 
 def sweep(cfg, n: int, workers: int) -> dict:
@@ -56,7 +67,7 @@ if __name__ == "__main__":
     what = args[0] if args else "single"
     out = {"requirements": cfg.exercises.requirements, "cores": os.cpu_count()}
     if what == "single":
-        out["single"] = single(cfg)
+        out["single"] = single(cfg, int(args[1]) if len(args) > 1 else 10)
     elif what == "speedup":
         n = int(args[1]) if len(args) > 1 else 40
         one, two = sweep(cfg, n, 1), sweep(cfg, n, 2)

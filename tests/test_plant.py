@@ -17,7 +17,8 @@ def _step(model, fc, fs, q, dq, tau, n=200, dt=1e-3, v_stick=1e-4):
     ddq = np.empty(3)
     ws = np.zeros((PLANT_SCRATCH, 3))
     for _ in range(n):
-        plant_step(chi, jp, np.asarray(fc, float), np.asarray(fs, float), v_stick, 1, dt, q, dq, tau, ddq, ws)
+        plant_step(chi, jp, np.asarray(fc, float), np.asarray(fs, float), v_stick, 1, dt, q, dq, tau, ddq, ws,
+                   False)
     return q, dq, ddq
 
 

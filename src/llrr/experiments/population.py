@@ -37,7 +37,7 @@ from ..simulation.scenario import ScenarioError, _format_errors
 from .study import StudyConfig, methods, run_study
 
 __all__ = ["PopulationConfig", "PopulationError", "SubjectDraw", "draw_subject", "run_subject", "run_population",
-           "load_population_config", "read_rows", "completed_subjects", "summarize", "PopulationSummary",
+           "load_population_config", "read_rows", "local_cluster", "completed_subjects", "summarize", "PopulationSummary",
            "EXERCISES", "JOINTS"]
 
 EXERCISES = ("squat", "leg_press")
@@ -528,11 +528,24 @@ def numba_cache_report() -> dict:
                         for k, d in _numba_dispatchers().items()}}
 
 
-#: the local cluster's worker environment (Dask config ``distributed.nanny.pre-spawn-environ``): Dask sets
-#: ``MALLOC_TRIM_THRESHOLD_``, which also fixes glibc's mmap threshold at 128 KiB, so that every array of a
-#: simulation is mapped and unmapped, its pages faulted in again each time: 14 % of a subject's time
-#: (docs/benchmarks.md).  Arrays below 256 MiB come from the heap again; Dask's trimming stays.
-WORKER_ENVIRONMENT = {"distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(256 * 2**20)}
+#: the local cluster's worker settings (Dask config).  Dask's ``distributed.nanny.pre-spawn-environ`` sets
+#: ``MALLOC_TRIM_THRESHOLD_``, which also fixes glibc's mmap threshold at 128 KiB: every array of a simulation
+#: is then mapped and unmapped, its pages faulted in again each time, 14 % of a subject's time
+#: (docs/benchmarks.md); arrays below 256 MiB come from the heap again (Dask's trimming stays).  Dask's
+#: statistical profiler samples the running task every 10 ms; the sweep does not use it.
+WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": str(256 * 2**20),
+                 "distributed.worker.profile.enabled": False}
+
+
+def local_cluster(workers: int, processes: bool = True):
+    """The local Dask cluster of :func:`run_population`: ``workers`` single-threaded worker processes on
+    127.0.0.1 with :data:`WORKER_CONFIG`, no dashboard."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set(WORKER_CONFIG):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, host="127.0.0.1",
+                            dashboard_address=None)
 
 
 def warm_up() -> dict:
@@ -614,8 +627,7 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
     progress : ``progress(done, total, failed)`` after each subject written (and once at the start).
     processes : local cluster of processes (default) or threads (for tests that patch the library).
     """
-    import dask
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, as_completed
 
     out = Path(out)
     _prepare_folder(out, cfg, resume, force)
@@ -631,10 +643,7 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
     if scheduler:
         client = Client(scheduler, timeout="30s")
     else:
-        n = workers or os.cpu_count() or 1
-        with dask.config.set(WORKER_ENVIRONMENT):
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, host="127.0.0.1",
-                                   dashboard_address=None)
+        cluster = local_cluster(workers or os.cpu_count() or 1, processes=processes)
         client = Client(cluster)
     futures = []
     try:

@@ -30,7 +30,7 @@ from numba import njit
 
 from .._jit import loop_jit
 from ..dynamics import sincos_step, solve_spd3_into, trig_from
-from ..model import model_forward_trig_into, model_terms_into, model_terms_trig_into
+from ..model import model_forward_trig_into, model_terms_trig_into
 from .interaction import profile_eval_into
 from .trajectories import sos_fill
 
@@ -61,14 +61,20 @@ def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sen
     amplitude, omega, phase); ``ctl`` (5, 3) saturation, kp, kd, ki, lag factor; ``noise`` (2, n, 3) the
     standard-normal noise of q and dq; ``sens`` (4, 3) sigma_q, sigma_dq, quantisation, joint offset;
     ``rec`` (11, n, 3) the record (order :data:`FIELDS`; ``tau_a`` gets the saturated command,
-    ``tau_int`` the interaction torque); ``scratch`` (6, 3): M (rows 0-2), C + G + F, v, free.
+    ``tau_int`` the interaction torque); ``scratch`` (8, 3): M (rows 0-2), C + G + F, v, free, and
+    sin q, cos q of the true angles (rows 6, 7: the plant's first stage reuses them; the controller's model
+    at the measured angles steps from them, ``llrr.dynamics.sincos_step``).
     """
     t = k * dt
     qd = rec[R_QD, k]
     dqd = rec[R_DQD, k]
     ddqd = rec[R_DDQD, k]
+    sq = scratch[6]
+    cq = scratch[7]
     profile_eval_into(seg, t, rec[R_INT, k])
     for j in range(3):
+        sq[j] = np.sin(q[j])
+        cq[j] = np.cos(q[j])
         rec[R_QT, k, j] = q[j]
         rec[R_DQT, k, j] = dq[j]
         x = q[j] + sens[0, j] * noise[0, k, j]
@@ -92,7 +98,10 @@ def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sen
             de = dqd[j] - dqm[j]
             state[9 + j] += e * dt
             v[j] = ddqd[j] + ctl[1, j] * e + ctl[2, j] * de + ctl[3, j] * state[9 + j]
-        model_terms_into(chi_c, jp_c, qm, dqm, M, cc)
+        s0, c0 = sincos_step(q[0], sq[0], cq[0], qm[0] - q[0])
+        s1, c1 = sincos_step(q[1], sq[1], cq[1], qm[1] - q[1])
+        s2, c2 = sincos_step(q[2], sq[2], cq[2], qm[2] - q[2])
+        model_terms_trig_into(chi_c, jp_c, trig_from(s0, c0, s1, c1, s2, c2), dqm, M, cc)
         for j in range(3):
             uj = M[j, 0] * v[0] + M[j, 1] * v[1] + M[j, 2] * v[2] + cc[j]
             if uj > ctl[0, j]:
@@ -214,11 +223,11 @@ PLANT_SCRATCH = 24
 
 
 @njit(cache=True, nogil=True, inline="always")
-def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws):
+def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws, trig_ready):
     """Advance the true plant over one sample (RK4 with ``substeps``) under the held torque ``tmp``.
 
     ``ws`` (PLANT_SCRATCH, 3) scratch.  Each stage's trigonometry comes from that of the sample's angles
-    (:func:`_stage_trig`).
+    (:func:`_stage_trig`); with ``trig_ready`` the caller has put sin q and cos q in rows 20 and 21.
     """
     M, A, h, stuck, fc_dir = ws[0:3], ws[3:6], ws[6], ws[7], ws[8]
     dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0 = (ws[10], ws[11], ws[12], ws[13], ws[14], ws[15], ws[16],
@@ -227,7 +236,10 @@ def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws
     hs = dt / substeps
     coulomb = fc[0] > 0.0 or fc[1] > 0.0 or fc[2] > 0.0 or fs[0] > 0.0 or fs[1] > 0.0 or fs[2] > 0.0
     for s in range(substeps):
-        tr = _exact_trig(q, sq, cq)
+        if s == 0 and trig_ready:
+            tr = trig_from(sq[0], cq[0], sq[1], cq[1], sq[2], cq[2])
+        else:
+            tr = _exact_trig(q, sq, cq)
         if coulomb:
             stick_slip_mode(chi, jp, fc, fs, v_stick, tr, dq, tmp, stuck, fc_dir, M, h, A, k1v)
             for j in range(3):
@@ -264,9 +276,9 @@ def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws
                     dq[j] = 0.0
 
 
-#: rows of the closed loop's scratch (``work``): controller (6), M (3), h, tmp, q, dq, plant (PLANT_SCRATCH),
+#: rows of the closed loop's scratch (``work``): controller (8), M (3), h, tmp, q, dq, plant (PLANT_SCRATCH),
 #: the smooth plant's stages (11)
-LOOP_WORK = 6 + 3 + 4 + PLANT_SCRATCH + 11
+LOOP_WORK = 8 + 3 + 4 + PLANT_SCRATCH + 11
 
 
 @loop_jit
@@ -275,14 +287,14 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
     """Advance the loop over samples ``k0 <= k < k1`` writing row k of the record ``rec`` (11, n, 3)
     (packed arguments as :func:`sense_control_step`); ``work`` (LOOP_WORK, 3) zeros, the loop's scratch
     (the loop allocates nothing: ``llrr._jit.loop_jit``)."""
-    scratch = work[0:6]
-    M = work[6:9]
-    h = work[9]
-    tmp = work[10]
-    q = work[11]
-    dq = work[12]
-    ws = work[13:13 + PLANT_SCRATCH]
-    b = work[13 + PLANT_SCRATCH:LOOP_WORK]
+    scratch = work[0:8]
+    M = work[8:11]
+    h = work[11]
+    tmp = work[12]
+    q = work[13]
+    dq = work[14]
+    ws = work[15:15 + PLANT_SCRATCH]
+    b = work[15 + PLANT_SCRATCH:LOOP_WORK]
     lag = ctl[4]
     for j in range(3):
         q[j] = state[j]
@@ -298,13 +310,22 @@ def closed_loop_kernel(k0, k1, dt, substeps, traj, seg, chi_p, jp_p, fc_p, fs_p,
         for j in range(3):
             rec[R_APP, k, j] = tmp[j] - rec[R_INT, k, j]
         if coulomb:
-            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k], ws)
+            for j in range(3):
+                ws[20, j] = scratch[6, j]
+                ws[21, j] = scratch[7, j]
+            plant_step(chi_p, jp_p, fc_p, fs_p, v_stick, substeps, dt, q, dq, tmp, rec[R_DDQ, k], ws, True)
             continue
         # no dry friction: plain RK4 of the smooth model (the hot path of the paper's plant). It restates
         # plant_step's RK4 on purpose: without the stick-slip bookkeeping a sample costs less
         # (docs/benchmarks.md)
         for s in range(substeps):
-            tr = _exact_trig(q, sq, cq)
+            if s == 0:  # sin q, cos q of this sample: from sense_control_step
+                for j in range(3):
+                    sq[j] = scratch[6, j]
+                    cq[j] = scratch[7, j]
+                tr = trig_from(sq[0], cq[0], sq[1], cq[1], sq[2], cq[2])
+            else:
+                tr = _exact_trig(q, sq, cq)
             model_forward_trig_into(chi_p, jp_p, tr, dq, tmp, M, h, k1v)
             if s == 0:
                 for j in range(3):

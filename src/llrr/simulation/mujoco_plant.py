@@ -245,7 +245,7 @@ def _sample_inputs(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, v
                    ctrl, qfrc):
     """Row k of the loop up to the plant: sensors, control, lag; writes MuJoCo's ``ctrl`` and ``qfrc_applied``.
 
-    Packed arrays as :func:`llrr.simulation.closed_loop.sense_control_step`; ``scratch`` (6, 3).
+    Packed arrays as :func:`llrr.simulation.closed_loop.sense_control_step`; ``scratch`` (8, 3).
     """
     tau_int = rec[5]
     tmp = scratch[5]
@@ -304,7 +304,7 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
     d.qvel[:] = 0.0
     rec = np.empty((len(FIELDS), n, 3))
     fill_desired(traj, b.dt, rec)
-    scratch = np.empty((6, 3))
+    scratch = np.empty((8, 3))
     q, dq, ctrl, qfrc, qacc = d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.qacc
     ddq = rec[FIELDS.index("ddq_true")]
     # mj_step = checks + mj_forward + integrator; calling the two directly records qacc at t_k
