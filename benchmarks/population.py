@@ -30,11 +30,11 @@ def _cfg(requirements: bool):
 
 
 def _timed_subject(cfg, i):
-    t0 = time.process_time()
+    t0, th0 = time.process_time(), time.thread_time()
     df = pop.run_subject(cfg, i)
-    cpu = time.process_time() - t0
+    cpu, thread = time.process_time() - t0, time.thread_time() - th0
     assert (df["status"] == "ok").all(), df["reason"].iloc[0]
-    return cpu, sorted(set(df["method"]))
+    return cpu, sorted(set(df["method"])), thread
 
 
 def single(cfg, n: int = 10) -> dict:
@@ -44,11 +44,14 @@ def single(cfg, n: int = 10) -> dict:
         client.register_plugin(pop.WarmUpPlugin())
         client.submit(_timed_subject, cfg, 0, pure=False).result()  # warm-up: everything loaded once
         res = [client.submit(_timed_subject, cfg, i, pure=False).result() for i in range(1, n + 1)]
-    cpu = [c for c, _ in res]
+    cpu = [c for c, _, _ in res]
+    thread = [t for _, _, t in res]
     return {"what": "run_subject (one subject, every method, metrics and checks) in a worker of "
-                    "population.local_cluster(1), after warm-up; subjects 1..N",
+                    "population.local_cluster(1), after warm-up; subjects 1..N; cpu_s: the worker process "
+                    "(Dask's own threads included), thread_s: the task's thread alone",
             "methods": res[0][1], "cpu_s_per_subject": [round(c, 3) for c in cpu],
-            "cpu_s_mean": statistics.mean(cpu), "cpu_s_median": statistics.median(cpu), "cpu_s_max": max(cpu)}
+            "cpu_s_mean": statistics.mean(cpu), "cpu_s_median": statistics.median(cpu), "cpu_s_max": max(cpu),
+            "thread_s_per_subject": [round(t, 3) for t in thread], "thread_s_mean": statistics.mean(thread)}
 
 
 def sweep(cfg, n: int, workers: int) -> dict:

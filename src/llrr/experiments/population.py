@@ -584,12 +584,19 @@ except ImportError:  # pragma: no cover
 
 
 class WarmUpPlugin(_WorkerPlugin):
-    """A Dask worker plugin: :func:`warm_up` once when a worker joins (not once per task)."""
+    """A Dask worker plugin: :func:`warm_up` once when a worker joins (not once per task), then
+    ``gc.freeze()``: the worker's and the libraries' long-lived objects (Dask's, numba's dispatchers, pandas,
+    cvxpy) leave the cyclic collector's generations, which every full collection would otherwise traverse
+    again while a subject runs (docs/benchmarks.md)."""
 
     name = "llrr-warm-up"
 
     def setup(self, worker):
+        import gc
+
         self.report = warm_up()
+        gc.collect()
+        gc.freeze()
 
     def teardown(self, worker):
         pass
