@@ -6,8 +6,10 @@
 
 All with the default configuration (llrr/scenarios/population.toml: requirement experiments on, 3-repetition
 squat, 30 s calibration); ``--no-requirements`` measures the calibration, squat and leg press only.
-(a) runs on a one-worker cluster made as ``llrr population`` makes its own (``population.local_cluster``: the
-same worker environment and warm-up) and times each subject inside the worker (``time.process_time``).
+(a) times subjects 1..N in this process (``time.process_time``, one thread: the subject's cost on one core), then
+again inside the worker of a one-worker cluster made as ``llrr population`` makes its own
+(``population.local_cluster``: the same worker settings and warm-up; the worker's process time includes Dask's
+own threads, ``thread_s`` is the task's thread alone).
 Prints one JSON object.
 """
 
@@ -38,6 +40,18 @@ def _timed_subject(cfg, i):
 
 
 def single(cfg, n: int = 10) -> dict:
+    """Subjects 1..N timed in this process (the subject's cost on one core) and in a one-worker cluster."""
+    pop.warm_up()
+    _timed_subject(cfg, 0)  # warm-up: everything loaded once
+    here = [_timed_subject(cfg, i)[0] for i in range(1, n + 1)]
+    out = {"in_process": {"what": "run_subject in this process (one thread), after warm-up; subjects 1..N",
+                          "cpu_s_per_subject": [round(c, 3) for c in here], "cpu_s_mean": statistics.mean(here),
+                          "cpu_s_median": statistics.median(here), "cpu_s_max": max(here)}}
+    out["in_worker"] = _in_worker(cfg, n)
+    return out
+
+
+def _in_worker(cfg, n: int) -> dict:
     from dask.distributed import Client
 
     with pop.local_cluster(1) as cluster, Client(cluster) as client:
