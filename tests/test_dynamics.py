@@ -236,3 +236,14 @@ def test_sincos_step_agrees_with_the_library(rng):
         got = np.array([sincos_step(a, np.sin(a), np.cos(a), b) for a, b in zip(x, d)])
         np.testing.assert_allclose(got[:, 0], np.sin(x + d), rtol=0, atol=1e-15)
         np.testing.assert_allclose(got[:, 1], np.cos(x + d), rtol=0, atol=1e-15)
+
+
+def test_spd_solver_gives_nan_for_a_matrix_that_is_not_positive_definite():
+    """A non-physical model's M (two negative eigenvalues, det > 0) is not solved: NaN, which marks the
+    estimate invalid, as the Cholesky factorisation always did."""
+    from llrr.dynamics import solve_spd3_into
+
+    x = np.empty(3)
+    for M in (np.diag([-1.0, -1.0, 5.0]), np.diag([2.0, -1.0, -1.0]), -np.eye(3)):
+        solve_spd3_into(M, np.ones(3), x)
+        assert not np.all(np.isfinite(x)), M

@@ -300,10 +300,12 @@ def solve_spd3_into(M, b, x):
     c13 = a12 * a23 - a13 * a22
     det = a11 * c11 + a12 * c12 + a13 * c13
     tr = a11 + a22 + a33
-    if tr * tr * tr <= ADJUGATE_TRACE3_DET * det:
+    c33 = a11 * a22 - a12 * a12
+    # positive leading minors (Sylvester: M is SPD) and well conditioned; otherwise Cholesky, which gives NaN
+    # for a matrix that is not SPD (a non-physical model), as the callers expect
+    if a11 > 0.0 and c33 > 0.0 and det > 0.0 and tr * tr * tr <= ADJUGATE_TRACE3_DET * det:
         c22 = a11 * a33 - a13 * a13
         c23 = a12 * a13 - a11 * a23
-        c33 = a11 * a22 - a12 * a12
         inv = 1.0 / det
         x[0] = (c11 * b[0] + c12 * b[1] + c13 * b[2]) * inv
         x[1] = (c12 * b[0] + c22 * b[1] + c23 * b[2]) * inv

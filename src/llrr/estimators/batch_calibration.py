@@ -108,6 +108,7 @@ Loud failures (:class:`CalibrationError`, naming the joint or parameter)
 
 from __future__ import annotations
 
+import threading
 import time as _time
 
 import numpy as np
@@ -725,8 +726,12 @@ class BatchCalibrator:
         se = np.sqrt(np.diag(cov))
         Hs = H * np.outer(se, se)
         L = np.linalg.cholesky(0.5 * (Hs + Hs.T) + 1e-12 * np.eye(nf))
-        prob, z, par = _conic_problem(nf, tuple(nonneg), tuple(sorted(chi_pos.items())),
-                                      None if C is None else C.shape[0])
+        prob, z, par, lock = _conic_problem(nf, tuple(nonneg), tuple(sorted(chi_pos.items())),
+                                            None if C is None else C.shape[0])
+        with lock:  # one problem object per structure: its numbers are set and solved by one thread at a time
+            return self._solve_conic(cp, prob, z, par, th_ls, se, L, chi_pos, nonneg, lengths, C)
+
+    def _solve_conic(self, cp, prob, z, par, th_ls, se, L, chi_pos, nonneg, lengths, C):
         # theta = th_ls + se * z; every chi_i = c_i + d_i z_k (d_i = 0 for a chi that is not fitted)
         par["L"].value = L
         par["th"].value = th_ls
@@ -765,16 +770,23 @@ class BatchCalibrator:
 
 
 _CONIC = {}
+_CONIC_LOCK = threading.Lock()
 
 
 def _conic_problem(nf, nonneg, chi_pos, n_eq):
     """The projection's conic problem for one structure (size, bounded parameters, fitted chi, equalities),
     built once per process with cvxpy Parameters (DPP): a calibration then only sets the numbers, and cvxpy
     skips the compilation that took most of each projection's time (the population study projects four
-    times a subject).  Returns ``(problem, z, parameters)``; see ``_project_conic`` for what they hold."""
+    times a subject).  Returns ``(problem, z, parameters, lock)``; see ``_project_conic`` for what they hold
+    (the lock serialises the threads that set and solve the one problem object)."""
     key = (nf, nonneg, chi_pos, n_eq)
-    if key in _CONIC:
+    with _CONIC_LOCK:
+        if key not in _CONIC:
+            _CONIC[key] = (*_build_conic(nf, nonneg, chi_pos, n_eq), threading.Lock())
         return _CONIC[key]
+
+
+def _build_conic(nf, nonneg, chi_pos, n_eq):
     import cvxpy as cp
 
     z = cp.Variable(nf)
@@ -803,8 +815,7 @@ def _conic_problem(nf, nonneg, chi_pos, n_eq):
                  cp.SOC(J2 + m2, cp.hstack([2 * (chi(4, True) - m[1] * u[1]), J2 - m2])),
                  chi(0) - chi(2) - m[3] * (u[0] + u[1]) >= 0]
     prob = cp.Problem(cp.Minimize(cp.sum_squares(par["L"].T @ z)), cons)
-    _CONIC[key] = (prob, z, par)
-    return _CONIC[key]
+    return prob, z, par
 
 
 def realizability_equalities(lengths, gravity) -> np.ndarray:

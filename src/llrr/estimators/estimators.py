@@ -105,11 +105,19 @@ def butterworth2(cutoff_hz, dt, name="cutoff_hz") -> np.ndarray:
 
 
 def _signals(recording):
+    """q, dq, tau_a of a recording as contiguous (N, 3) float arrays of one length (the compiled loops do not
+    check their indices, so a log whose channels differ in length is refused here)."""
     q = np.ascontiguousarray(recording.q, dtype=float)
     dq = recording.dq
     if dq is None:
         raise ValueError("recording has no joint velocity dq; differentiate q when loading it (llrr.io.load_recording)")
-    return q, np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(recording.tau_a, dtype=float)
+    dq = np.ascontiguousarray(dq, dtype=float)
+    tau = np.ascontiguousarray(recording.tau_a, dtype=float)
+    n = np.asarray(recording.time).shape[0]
+    for name, x in (("q", q), ("dq", dq), ("tau_a", tau)):
+        if x.shape != (n, 3):
+            raise ValueError(f"recording {name} has shape {x.shape}; expected ({n}, 3) like its {n} time stamps")
+    return q, dq, tau
 
 
 def _check_dt(recording, dt):
@@ -134,11 +142,17 @@ def valid_samples(recording, tau_hat, saturation=None) -> np.ndarray:
     """Which estimates may be shown: finite, within the physical bound, measured (not interpolated), after
     the warm-up."""
     t = np.ascontiguousarray(recording.time, dtype=float)
-    bound = np.full(3, np.inf) if saturation is None else PHYSICAL_BOUND * np.asarray(saturation, dtype=float)
+    n = t.shape[0]
+    bound = np.full(3, np.inf) if saturation is None else \
+        np.broadcast_to(PHYSICAL_BOUND * np.asarray(saturation, dtype=float), (3,)).copy()
     interp = getattr(recording, "interpolated", None)
-    interp = np.zeros(0, dtype=np.bool_) if interp is None else np.asarray(interp, dtype=np.bool_)
-    ok = np.empty(t.shape[0], dtype=np.bool_)
-    _valid_into(t, np.ascontiguousarray(tau_hat, dtype=float), bound, WARMUP_S, interp, ok)
+    interp = np.zeros(0, dtype=np.bool_) if interp is None else np.ascontiguousarray(interp, dtype=np.bool_)
+    tau_hat = np.ascontiguousarray(tau_hat, dtype=float)
+    if tau_hat.shape != (n, 3) or interp.shape not in ((0,), (n,)):
+        raise ValueError(f"tau_hat {tau_hat.shape} and interpolated {interp.shape} must be ({n}, 3) and ({n},) "
+                         f"like the {n} time stamps")
+    ok = np.empty(n, dtype=np.bool_)
+    _valid_into(t, tau_hat, bound, WARMUP_S, interp, ok)
     return ok
 
 

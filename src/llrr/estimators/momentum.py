@@ -162,10 +162,9 @@ def sensor_noise(recording) -> dict:
 
 
 def _signals(recording):
-    q = np.ascontiguousarray(recording.q, dtype=float)
-    if recording.dq is None:
-        raise ValueError("recording has no joint velocity dq; differentiate q when loading it (llrr.io.load_recording)")
-    return q, np.ascontiguousarray(recording.dq, dtype=float), np.ascontiguousarray(recording.tau_a, dtype=float)
+    from .estimators import _signals as checked  # one rule for every estimator: (N, 3) channels of one length
+
+    return checked(recording)
 
 
 class MomentumEstimator:

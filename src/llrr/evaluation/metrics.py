@@ -173,6 +173,8 @@ def step_response(t, estimate, truth, t_step: float, window_s: float = 2.0, max_
     t = np.asarray(t, dtype=float)
     y = np.asarray(estimate, dtype=float)
     x = np.asarray(truth, dtype=float)
+    if not (t.ndim == y.ndim == x.ndim == 1 and t.shape == y.shape == x.shape):
+        raise ValueError(f"t {t.shape}, estimate {y.shape} and truth {x.shape} must be 1-D of one length")
     dt = float(np.median(np.diff(t)))
     i0 = int(np.searchsorted(t, t_step - 1.0))
     i_s = int(np.searchsorted(t, t_step))

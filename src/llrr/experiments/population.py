@@ -591,12 +591,16 @@ class WarmUpPlugin(_WorkerPlugin):
 
     name = "llrr-warm-up"
 
+    def __init__(self, freeze: bool = True):
+        self.freeze = freeze  # False for a cluster of threads in the caller's own process
+
     def setup(self, worker):
         import gc
 
         self.report = warm_up()
-        gc.collect()
-        gc.freeze()
+        if self.freeze:
+            gc.collect()
+            gc.freeze()
 
     def teardown(self, worker):
         pass
@@ -657,7 +661,7 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
         run.scheduler = client.scheduler.address
         if todo or need_reference:
             warm_up()  # compiles here once on a cold cache; the workers then load the same cache folder
-            client.register_plugin(WarmUpPlugin())
+            client.register_plugin(WarmUpPlugin(freeze=processes or bool(scheduler)))
         run.workers = len(client.scheduler_info().get("workers", {}))
         if need_reference:
             ref = client.submit(_reference_task, pure=False, key="llrr-reference")

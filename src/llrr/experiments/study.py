@@ -217,18 +217,19 @@ class _Runner:
         self.progress = progress or (lambda msg: None)
         self._cal = {}
         self._power = {}  # noise_free_key -> signal_power
-        self._clean = {}  # (noise_free_key, seed) -> noise-free Recording
+        self._clean = {}  # the whole scenario (JSON) -> its noise-free Recording
 
     def simulate(self, sc: Scenario) -> Recording:
         """``simulate(sc)``, with the noise-free pass shared (the same numbers)."""
         key = noise_free_key(sc)
         clean = sc.sensors.snr_db is None or not sc.sensors.noisy_channels
-        if clean and (key, sc.seed) in self._clean:
-            return self._clean[(key, sc.seed)]
+        whole = sc.model_dump_json() if clean else None  # a recording's metadata names its own scenario
+        if clean and whole in self._clean:
+            return self._clean[whole]
         rec = simulate(sc, signal_power=self._power.get(key))
         self._power.setdefault(key, rec.metadata["signal_power"])
         if clean:
-            self._clean[(key, sc.seed)] = rec
+            self._clean[whole] = rec
         return rec
 
     def calibrate(self, uncertainty=None, snr_db=..., seed_offset=0) -> _Calibration:

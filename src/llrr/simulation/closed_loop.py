@@ -65,6 +65,8 @@ def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sen
     sin q, cos q of the true angles (rows 6, 7: the plant's first stage reuses them; the controller's model
     at the measured angles steps from them, ``llrr.dynamics.sincos_step``).
     """
+    if scratch.shape[0] < 8:
+        raise ValueError("sense_control_step: scratch must have 8 rows (rows 6, 7: sin q, cos q)")
     t = k * dt
     qd = rec[R_QD, k]
     dqd = rec[R_DQD, k]
@@ -229,6 +231,8 @@ def plant_step(chi, jp, fc, fs, v_stick, substeps, dt, q, dq, tmp, ddq_first, ws
     ``ws`` (PLANT_SCRATCH, 3) scratch.  Each stage's trigonometry comes from that of the sample's angles
     (:func:`_stage_trig`); with ``trig_ready`` the caller has put sin q and cos q in rows 20 and 21.
     """
+    if ws.shape[0] < PLANT_SCRATCH:
+        raise ValueError("plant_step: ws must have PLANT_SCRATCH (24) rows")
     M, A, h, stuck, fc_dir = ws[0:3], ws[3:6], ws[6], ws[7], ws[8]
     dqs, k1q, k1v, k2q, k2v, k3q, k3v, k4q, k4v, dq0 = (ws[10], ws[11], ws[12], ws[13], ws[14], ws[15], ws[16],
                                                         ws[17], ws[18], ws[19])

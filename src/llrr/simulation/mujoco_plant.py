@@ -268,14 +268,15 @@ def _check_plant(pl: PlantConfig) -> None:
 
 def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
                progress: Callable[[int, int], None] | None = None, chunk: int = 50_000, *,
-               xml: str | None = None):
+               xml: str | None = None, desired: Callable | None = None):
     """The closed loop of ``closed_loop_kernel`` with MuJoCo as the plant; returns ``simulate._Buffers``.
 
     Same arguments as ``simulate._run``: standard-normal noise (n, 3) and the
     sigmas.  Row k of each record is the state at t_k before sample k's
     torque acts; ``ddq_true[k]`` is MuJoCo's ``qacc`` at t_k (the first stage
     of the first RK4 substep), ``tau_applied[k]`` the lagged actuator torque
-    held over the sample.  ``xml`` replaces the plant's MJCF (default
+    held over the sample.  ``desired(qd)``, if given, sees the desired trajectory before the loop.
+    ``xml`` replaces the plant's MJCF (default
     :func:`mjcf_from_model` of ``b``).
     """
     from .simulate import _Buffers
@@ -304,6 +305,8 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
     d.qvel[:] = 0.0
     rec = np.empty((len(FIELDS), n, 3))
     fill_desired(traj, b.dt, rec)
+    if desired is not None:  # simulate's ROM check, before the loop
+        desired(rec[FIELDS.index("qd")])
     scratch = np.empty((8, 3))
     q, dq, ctrl, qfrc, qacc = d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.qacc
     ddq = rec[FIELDS.index("ddq_true")]

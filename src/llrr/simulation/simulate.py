@@ -75,10 +75,12 @@ def plant_arrays(b: BuiltScenario):
     return chi_p, jp, fc, fs, lag
 
 
-def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_000) -> _Buffers:
+def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_000, desired=None) -> _Buffers:
+    """One pass of the closed loop; ``desired(qd)``, if given, sees the desired trajectory before the loop runs
+    (the ROM check: a refused trajectory costs no simulation)."""
     if b.scenario.plant.engine == "mujoco":  # optional dependency: imported only when asked for
         from .mujoco_plant import run_mujoco
-        return run_mujoco(b, noise_q, noise_dq, sig_q, sig_dq, progress, chunk)
+        return run_mujoco(b, noise_q, noise_dq, sig_q, sig_dq, progress, chunk, desired=desired)
     n = b.n_samples
     out = _Buffers(n)
     chi_p, jp_p, fc_p, fs_p, _ = plant_arrays(b)
@@ -90,6 +92,8 @@ def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_
     state[:3] = q0[0]  # the robot starts at rest at q_d(0)
     vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
     fill_desired(traj, b.dt, out.rec)
+    if desired is not None:
+        desired(out.qd)
     work = np.zeros((LOOP_WORK, 3))
     for k0 in range(0, n, chunk):
         k1 = min(n, k0 + chunk)
@@ -144,9 +148,9 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     if check_rom is None:
         check_rom = sc.rom.enforce
 
-    def rom(run):  # the desired trajectory the loop evaluated, checked after the first pass (same values)
+    def rom(qd):  # the desired trajectory the loop is about to follow, checked before the first pass
         if check_rom:
-            b.rom.check(run.qd, b.backrest, t)
+            b.rom.check(qd, b.backrest, t)
 
     rng = np.random.default_rng(sc.seed)
     snr = sc.sensors.snr_db
@@ -163,8 +167,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     if noise_q is not None or noise_dq is not None:
         # noise-free pass: the signal power that awgn(..., 'measured') would use
         if signal_power is None:
-            clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None)
-            rom(clean)
+            clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None, desired=rom)
             check_rom = False
             power = {"q": np.mean(clean.q_true ** 2, axis=0), "dq": np.mean(clean.dq_true ** 2, axis=0)}
         else:
@@ -176,8 +179,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
         if noise_dq is not None:
             sig_dq = _sigma(power["dq"], snr)
     out = _run(b, np.zeros((n, 3)) if noise_q is None else noise_q,
-               np.zeros((n, 3)) if noise_dq is None else noise_dq, sig_q, sig_dq, progress)
-    rom(out)
+               np.zeros((n, 3)) if noise_dq is None else noise_dq, sig_q, sig_dq, progress, desired=rom)
     tau_meas = out.tau_a.copy()
     sig_tau = zeros3.copy()
     if noise_tau is not None:
