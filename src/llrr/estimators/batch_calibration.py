@@ -510,7 +510,7 @@ class BatchCalibrator:
         theta_ls_full[fit] = th_ls
         res_rms = np.array([np.sqrt(np.mean(r_ls[keep[:, j], j] ** 2)) for j in range(3)])
         noise_expl, noise_enc, noise_tau = self._noise_explained(q, dq, theta_ls_full, vs, sig_q, sig_dq, sig_tau,
-                                                                 dec, keep)
+                                                                 dec, keep, rows @ theta_ls_full)
         allowed = np.maximum.reduce([self.residual_factor * noise_expl, self.residual_relative * tau_rms,
                                      np.full(3, self.residual_floor)])
         for j in np.argsort(-(res_rms / allowed)):
@@ -652,15 +652,18 @@ class BatchCalibrator:
                 meat += term if j == k else term + term.T
         return 0.5 * (meat + meat.T)
 
-    def _noise_explained(self, q, dq, theta, vs, sig_q, sig_dq, sig_tau, dec, keep):
+    def _noise_explained(self, q, dq, theta, vs, sig_q, sig_dq, sig_tau, dec, keep, clean=None):
         """RMS per joint of the filtered, decimated residual that white sensor noise of the measured
-        levels makes: ``(total, encoders (q, dq) through the model, torque channel)``."""
+        levels makes: ``(total, encoders (q, dq) through the model, torque channel)``; ``clean``: the model
+        torque rows at the measured q, dq (``_columns(q, dq) @ theta``, which the fit has), else computed."""
         rng = np.random.default_rng(0)  # deterministic: the same log gives the same limits
         n = q.shape[0]
         nq = rng.standard_normal((n, 3)) * sig_q
         ndq = rng.standard_normal((n, 3)) * sig_dq
         nt = rng.standard_normal((n - 1, 3)) * sig_tau
-        enc = self._torque_rows(q + nq, dq + ndq, theta, vs) - self._torque_rows(q, dq, theta, vs)
+        if clean is None:
+            clean = self._torque_rows(q, dq, theta, vs)
+        enc = self._torque_rows(q + nq, dq + ndq, theta, vs) - clean
         d = self._filter(np.hstack([enc, nt]))[dec]
         rms = lambda x: np.array([np.sqrt(np.mean(x[keep[:, j], j] ** 2)) for j in range(3)])  # noqa: E731
         e, t = rms(d[:, :3]), rms(d[:, 3:])

@@ -219,14 +219,15 @@ class _Runner:
         self._power = {}  # noise_free_key -> signal_power
         self._clean = {}  # the whole scenario (JSON) -> its noise-free Recording
 
-    def simulate(self, sc: Scenario) -> Recording:
-        """``simulate(sc)``, with the noise-free pass shared (the same numbers)."""
+    def simulate(self, sc: Scenario, built=None) -> Recording:
+        """``simulate(sc)`` (``built``: ``sc.build()`` if the caller has it), with the noise-free pass shared
+        (the same numbers)."""
         key = noise_free_key(sc)
         clean = sc.sensors.snr_db is None or not sc.sensors.noisy_channels
         whole = sc.model_dump_json() if clean else None  # a recording's metadata names its own scenario
         if clean and whole in self._clean:
             return self._clean[whole]
-        rec = simulate(sc, signal_power=self._power.get(key))
+        rec = simulate(sc if built is None else built, signal_power=self._power.get(key))
         self._power.setdefault(key, rec.metadata["signal_power"])
         if clean:
             self._clean[whole] = rec
@@ -240,8 +241,8 @@ class _Runner:
             from ..estimators.batch_calibration import BatchCalibrator, CalibrationError
 
             sc = self.cfg.scenario(self.cfg.calibration, seed_offset).with_overrides(snr_db=snr, uncertainty=u)
-            rec = self.simulate(sc)
             b = sc.build()
+            rec = self.simulate(sc, b)
             cal = OnlineCalibrator(_estimator_model(b), b.dt, alpha=self.cfg.alpha, K0=self.cfg.K0,
                                    filter_hz=self.cfg.calibration_filter_hz).run(rec)
             try:
@@ -252,8 +253,8 @@ class _Runner:
         return self._cal[key]
 
     def estimate(self, sc: Scenario, cal: _Calibration, rec: Recording | None = None):
-        rec = self.simulate(sc) if rec is None else rec
         b = sc.build()
+        rec = self.simulate(sc, b) if rec is None else rec
         est = _estimators(_estimator_model(b), self.cfg, cal, rec)
         return rec, run_all(est, rec, calibration=cal.online)  # the paper's calibration for IID and INDO
 
