@@ -24,16 +24,16 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Callable
+from typing import Annotated, Callable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from .._version import __version__
 from ..parameters import SUBJECT_HEIGHT_RANGE, SUBJECT_MAX_MASS
 from ..evaluation.metrics import METRIC_NAMES
 from ..evaluation.requirements import REQUIREMENTS
-from ..simulation.scenario import ScenarioError, _format_errors
+from ..simulation.scenario import ScenarioError, validated
 from .study import StudyConfig, methods, run_study
 
 __all__ = ["PopulationConfig", "PopulationError", "SubjectDraw", "draw_subject", "run_subject", "run_population",
@@ -104,49 +104,32 @@ class SubjectRanges(_M):
         return v
 
 
+def _range(lo: float, hi: float, unit: str = ""):
+    """A ``[low, high]`` pair within ``[lo, hi]``, low <= high (the validation of every drawn range)."""
+
+    def check(v):
+        if not (lo <= v[0] and v[1] <= hi):
+            raise ValueError(f"allowed range is [{lo:g}, {hi:g}]{' ' + unit if unit else ''}")
+        return _ordered(v)
+
+    return Annotated[tuple[float, float], AfterValidator(check)]
+
+
 class ModelRanges(_M):
     """The nominal (controller and estimator) model: each BSIP off the truth by +-uncertainty, random sign."""
 
-    uncertainty: tuple[float, float] = (0.2, 0.2)
-
-    @field_validator("uncertainty")
-    @classmethod
-    def _u(cls, v):
-        if not (0.0 <= v[0] and v[1] <= 0.9):
-            raise ValueError("allowed range is [0, 0.9]")
-        return _ordered(v)
+    uncertainty: _range(0.0, 0.9) = (0.2, 0.2)
 
 
 class SensorRanges(_M):
-    snr_db: tuple[float, float] = (30.0, 50.0)  # on q and dq, uniform
-
-    @field_validator("snr_db")
-    @classmethod
-    def _snr(cls, v):
-        if not (0.0 <= v[0] and v[1] <= 200.0):
-            raise ValueError("allowed range is [0, 200] dB")
-        return _ordered(v)
+    snr_db: _range(0.0, 200.0, "dB") = (30.0, 50.0)  # on q and dq, uniform
 
 
 class RobotRanges(_M):
     """The robot's friction, per joint independently: viscous (known to the estimators) and Coulomb (not)."""
 
-    viscous_scale: tuple[float, float] = (0.8, 1.2)  # x Table 2's (100, 100, 60) N m s/rad
-    coulomb_nm: tuple[float, float] = (0.0, 0.5)  # kinetic Coulomb friction [N m]
-
-    @field_validator("viscous_scale")
-    @classmethod
-    def _visc(cls, v):
-        if not (0.0 <= v[0] and v[1] <= 10.0):
-            raise ValueError("allowed range is [0, 10]")
-        return _ordered(v)
-
-    @field_validator("coulomb_nm")
-    @classmethod
-    def _coul(cls, v):
-        if not (0.0 <= v[0] and v[1] <= 100.0):
-            raise ValueError("allowed range is [0, 100] N m")
-        return _ordered(v)
+    viscous_scale: _range(0.0, 10.0) = (0.8, 1.2)  # x Table 2's (100, 100, 60) N m s/rad
+    coulomb_nm: _range(0.0, 100.0, "N m") = (0.0, 0.5)  # kinetic Coulomb friction [N m]
 
 
 class ExerciseSettings(_M):
@@ -171,10 +154,7 @@ class PopulationConfig(_M):
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "population configuration") -> "PopulationConfig":
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            raise PopulationError(_format_errors(exc, source)) from None
+        return validated(cls, data, source, PopulationError)
 
     def with_overrides(self, *, subjects=None, seed=None) -> "PopulationConfig":
         d = self.model_dump()

@@ -210,10 +210,7 @@ class Scenario(_Model):
     # ---------------------------------------------------------------- loading
     @classmethod
     def from_dict(cls, data: dict, source: str = "scenario") -> "Scenario":
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            raise ScenarioError(_format_errors(exc, source)) from None
+        return validated(cls, data, source, ScenarioError)
 
     @classmethod
     def from_toml(cls, path) -> "Scenario":
@@ -358,6 +355,14 @@ class BuiltScenario:
     kd: float  # [1/s]
     ki: float  # [1/s^3]
     quantisation: float  # encoder step [rad], 0 = none
+
+
+def validated(cls, data: dict, source: str, error: type[Exception]):
+    """``cls.model_validate(data)``, a pydantic error turned into ``error`` naming ``source`` and every field."""
+    try:
+        return cls.model_validate(data)
+    except ValidationError as exc:
+        raise error(_format_errors(exc, source)) from None
 
 
 def _format_errors(exc: ValidationError, source: str) -> str:
