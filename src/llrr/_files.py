@@ -24,6 +24,11 @@ def read_structured(path, parse, decode_error: type[Exception], error: type[Exce
         text = path.read_text()
     except FileNotFoundError:
         raise error(f"{path}: no such {kind} file") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not valid {fmt} (not UTF-8 text: byte {exc.start} is {exc.object[exc.start]:#04x})") \
+            from None
+    except OSError as exc:  # a folder, no permission
+        raise error(f"{path}: cannot read the {kind} file ({exc.strerror or exc})") from None
     try:
         return parse(text)
     except (decode_error, ValueError) as exc:  # ValueError: e.g. an integer literal too long to convert

@@ -70,7 +70,7 @@ def _user_errors():
     from .simulation import ScenarioError, TrajectoryError
 
     return (ScenarioError, TrajectoryError, ParameterError, CalibrationFileError, RecordingError, InfeasibleLMIError,
-            FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, ValueError)
+            FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, ValueError, OSError)
 
 
 def check_output(*a, **kw):
@@ -80,6 +80,8 @@ def check_output(*a, **kw):
 
 
 def _fail(exc) -> None:
+    if isinstance(exc, OSError) and exc.strerror:  # the file and the reason, on one line (e.g. a full disk)
+        exc = f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
     console.print(f"error: {exc}", highlight=False, markup=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
@@ -123,6 +125,7 @@ def simulate(
 
     try:
         check_output(out, inputs=[config], suffixes=(".csv", ".parquet"), kind="recording")
+        check_output(out.with_name(out.name + ".json"), inputs=[config], kind="recording's sidecar")
         sc = Scenario.from_toml(config) if config else load_scenario(exercise.value)
         sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass,
                                plant=None if plant is None else {"engine": plant.value},
@@ -157,27 +160,34 @@ def reproduce(
     force: bool = typer.Option(False, help="Replace an existing output folder that is not an llrr output."),
 ):
     """Run the paper's whole study and write results.json, tables, figures and report.html."""
-    from .experiments.report import write_outputs
-    from .experiments.study import run_study
+    from .experiments import report, study
 
-    from ._outputs import check_output_folder, output_folder
+    from ._outputs import check_output_folder, folder_lock, output_folder
 
     try:
-        check_output_folder(out, force=force)
         cfg = _study_config(config, seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height_m=height,
                             mass_kg=mass, requirements=requirements)
-        stages = 9 if cfg.requirements else 3
-        with _progress() as prog:
-            task = prog.add_task("reproducing", total=stages)
+        # llrr's names in the folder: this run's, and (for a folder without a manifest) every name llrr writes
+        names = {"force": force, "kind": "reproduce", "writes": report.output_names(cfg.requirements),
+                 "legacy": report.output_names(True)}
+        check_output_folder(out, **names)  # at once: nothing runs for an output that cannot be written
+        with folder_lock(out) as lock:  # one run at a time in a folder
+            if lock.previous is not None:
+                console.print(f"note: {out}: took over the stale lock of a run that ended without releasing it "
+                              f"({lock.previous_text()})", highlight=False, markup=False)
+            check_output_folder(out, **names)
+            stages = 9 if cfg.requirements else 3
+            with _progress() as prog:
+                task = prog.add_task("reproducing", total=stages)
 
-            def step(msg):
-                prog.update(task, advance=1, description=msg)
+                def step(msg):
+                    prog.update(task, advance=1, description=msg)
 
-            result = run_study(cfg, progress=step)
-            prog.update(task, description="writing tables, figures and report")
-            with output_folder(out, force=force) as tmp:  # the folder holds one whole run, or the old one
-                write_outputs(result, tmp)
-            paths = {"results": out / "results.json", "report": out / "report.html"}
+                result = study.run_study(cfg, progress=step)
+                prog.update(task, description="writing tables, figures and report")
+                with output_folder(out, **names) as tmp:  # the folder holds one whole run, or the old one
+                    report.write_outputs(result, tmp)
+        paths = {"results": out / "results.json", "report": out / "report.html"}
     except _user_errors() as exc:
         _fail(exc)
     _print_summary(result)
@@ -197,15 +207,20 @@ def _study_config(path, **overrides):
     data = {}
     if path is not None:
         data = read_structured(path, tomllib.loads, tomllib.TOMLDecodeError, ScenarioError, "study", "TOML").get("study", {})
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path}: study = {data!r}: expected a [study] table")
     for k, v in overrides.items():
         if v is not None and v is not ...:
             data[k] = v
         elif k == "snr_db" and v is None:
             data[k] = None
     try:
-        return StudyConfig(**data)
+        cfg = StudyConfig(**data)
     except ValidationError as exc:
         raise ScenarioError(_format_errors(exc, str(path or "study configuration"))) from None
+    for name in (cfg.calibration, cfg.squat, cfg.leg_press):  # its scenarios and their overrides, before the run
+        cfg.scenario(name)
+    return cfg
 
 
 def _print_summary(result):
@@ -225,34 +240,44 @@ def _print_summary(result):
 @app.command()
 def design(
     out: Optional[Path] = typer.Option(None, help="Save the design as JSON."),
-    seed: int = typer.Option(0, help="GA seed."),
+    seed: int = typer.Option(0, min=0, max=2**32 - 1, help="GA seed."),
     n_gen: int = typer.Option(30, min=1, help="GA generations."),
     pop_size: int = typer.Option(60, min=4, help="GA population."),
     scenario_out: Optional[Path] = typer.Option(None, help="Also write a calibration scenario TOML that follows "
                                                            "the GA trajectory (normal ROM) for `llrr simulate`."),
 ):
     """LMI gains with certificates and the GA-optimised excitation trajectory."""
-    from .experiments.design_report import excitation_scenario, run_design, scenario_toml
+    from ._outputs import transaction
+    from .design import ExcitationError
+    from .experiments import design_report
 
     try:
+        outputs = {}  # path -> text, written together after the GA
         if out:
             check_output(out, suffixes=(".json",), kind="design file")
         if scenario_out:
-            check_output(scenario_out, suffixes=(".toml",), kind="scenario")
-        d = run_design(seed=seed, n_gen=n_gen, pop_size=pop_size)
+            check_output(scenario_out, others=[(out, "design file")] if out else [], suffixes=(".toml",),
+                         kind="scenario")
+        try:
+            d = design_report.run_design(seed=seed, n_gen=n_gen, pop_size=pop_size)
+        except ExcitationError as exc:
+            raise ValueError(f"{exc}: raise --n-gen (now {n_gen}) or --pop-size (now {pop_size})") from None
+        except ImportError as exc:  # cvxpy or pymoo
+            raise ValueError(f"llrr design needs its optional dependencies ({exc})") from None
+        if out:
+            outputs[Path(out)] = json.dumps(d, indent=1)
+        if scenario_out:
+            sc = design_report.excitation_scenario(d["excitation"]["normal_rom_0.2Hz"])
+            outputs[Path(scenario_out)] = design_report.scenario_toml(sc)
+        out_console.print_json(json.dumps(d))
+        with transaction(*outputs) as tmps:  # both files or neither
+            for tmp, text in zip(tmps, outputs.values()):
+                tmp.write_text(text)
     except _user_errors() as exc:
         _fail(exc)
-    out_console.print_json(json.dumps(d))
     if out:
-        from .simulation.recording import atomic_write
-
-        atomic_write(Path(out), lambda tmp: tmp.write_text(json.dumps(d, indent=1)))
         console.print(f"wrote {out}")
     if scenario_out:
-        from .simulation.recording import atomic_write
-
-        text = scenario_toml(excitation_scenario(d["excitation"]["normal_rom_0.2Hz"]))
-        atomic_write(Path(scenario_out), lambda tmp: tmp.write_text(text))
         console.print(f"wrote {scenario_out} (use: llrr simulate --exercise calibration --config {scenario_out})")
 
 
@@ -377,7 +402,7 @@ def estimate(
 
 @app.command()
 def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON object only."),
-              repeat: int = typer.Option(5, min=1, help="Repetitions (best is reported).")):
+              repeat: int = typer.Option(5, min=1, max=100, help="Repetitions (best is reported).")):
     """Throughput of the closed loop and of the estimators (after compilation)."""
     from .benchmark import run_benchmark
 
@@ -427,13 +452,16 @@ def population(
     config: Optional[Path] = typer.Option(None, help="Population TOML (default: llrr/scenarios/population.toml)."),
     subjects: Optional[int] = typer.Option(None, help="Number of virtual subjects (default: the TOML's)."),
     seed: Optional[int] = typer.Option(None, help="The study's seed (each subject's is spawned from it)."),
-    workers: Optional[int] = typer.Option(None, min=1, help="Worker processes of the local cluster "
-                                                             "(default: the cores)."),
+    workers: Optional[int] = typer.Option(None, help="Worker processes of the local cluster (default: the cores; "
+                                                      "at most 2 per core)."),
     scheduler: Optional[str] = typer.Option(None, help="Address of an existing Dask scheduler, e.g. "
                                                        "tcp://10.0.0.5:8786 (its workers need llrr)."),
     resume: bool = typer.Option(False, help="Run only the subjects without rows in OUT."),
     force: bool = typer.Option(False, help="Start OUT again although it holds a study."),
     figure: Optional[Path] = typer.Option(None, help="Also write the report's overview figure (PNG) here."),
+    connect_timeout: float = typer.Option(30.0, help="Seconds the --scheduler may take to answer."),
+    worker_timeout: float = typer.Option(60.0, help="Seconds to wait for a first Dask worker (and that a running "
+                                                    "sweep may go without one)."),
 ):
     """Every method on a seeded population of virtual subjects, on Dask; Parquet rows and an HTML report."""
     try:
@@ -443,20 +471,21 @@ def population(
     from .experiments import population as pop
 
     try:
+        pop.check_run_options(workers, connect_timeout, worker_timeout)
         cfg = pop.load_population_config(config).with_overrides(subjects=subjects, seed=seed)
         with _progress() as prog:
             task = prog.add_task("subjects", total=cfg.subjects)
             run = pop.run_population(
-                cfg, out, workers=workers, scheduler=scheduler, resume=resume, force=force, report=False,
+                cfg, out, workers=workers, scheduler=scheduler, resume=resume, force=force, figure=figure,
+                inputs=[config], connect_timeout_s=connect_timeout, worker_timeout_s=worker_timeout,
+                warn=lambda w: console.print(w, highlight=False, markup=False),
                 progress=lambda done, total, failed: prog.update(
                     task, completed=done, description=f"subjects ({failed} failed)" if failed else "subjects"))
-        from .experiments.population_report import write_report
-
-        report = write_report(out, figure=figure)
-    except (pop.PopulationError, *_user_errors(), OSError) as exc:
+    except (pop.PopulationError, *_user_errors()) as exc:
         _fail(exc)
     console.print(f"{len(run.run_now)} subjects run ({len(run.skipped)} already done, {len(run.failed)} failed) on "
-                  f"{run.workers} workers in {run.wall_s:.1f} s; wrote {out / 'rows'} and {report}")
+                  f"{run.workers} workers in {run.wall_s:.1f} s; wrote {out / 'rows'} and {run.report}"
+                  + (f" and {figure}" if figure else ""))
 
 
 def _terminate(signum, frame):

@@ -1,13 +1,15 @@
 """Design tools: LMI gains (cvxpy) and the GA excitation trajectory (pymoo)."""
 
-from .excitation import ExcitationProblem, ExcitationResult, optimise_excitation, stacked_condition_number
+from .excitation import (
+    ExcitationError, ExcitationProblem, ExcitationResult, optimise_excitation, stacked_condition_number,
+)
 from .lmi import (
     CalibrationDesign, Certificate, InfeasibleLMIError, ObserverDesign, calibration_lmi, inertia_norm_bound,
     mdot_norm_bound, observer_lmi,
 )
 
 __all__ = [
-    "ExcitationProblem", "ExcitationResult", "optimise_excitation", "stacked_condition_number", "CalibrationDesign",
+    "ExcitationError", "ExcitationProblem", "ExcitationResult", "optimise_excitation", "stacked_condition_number", "CalibrationDesign",
     "Certificate", "InfeasibleLMIError", "ObserverDesign", "calibration_lmi", "inertia_norm_bound", "mdot_norm_bound",
     "observer_lmi",
 ]

@@ -19,7 +19,16 @@ import numpy as np
 from ..dynamics import regressor
 from ..simulation.trajectories import EQ28_Q0_DEG, RangeOfMotion, SumOfSines, anatomical_angles, eq28
 
-__all__ = ["ExcitationProblem", "ExcitationResult", "optimise_excitation", "stacked_condition_number"]
+__all__ = ["ExcitationProblem", "ExcitationResult", "ExcitationError", "optimise_excitation",
+           "stacked_condition_number"]
+
+
+class ExcitationError(ValueError):
+    """The GA found no candidate that meets the constraints (more generations or a larger population may)."""
+
+    def __init__(self, message: str, n_gen: int, pop_size: int):
+        super().__init__(message)
+        self.n_gen, self.pop_size = n_gen, pop_size
 
 
 def stacked_condition_number(traj: SumOfSines, duration: float | None = None, rate_hz: float = 20.0) -> float:
@@ -131,7 +140,9 @@ def optimise_excitation(problem: ExcitationProblem | None = None, *, seed: int =
     res = minimize(problem.pymoo_problem(), GA(pop_size=pop_size, eliminate_duplicates=True),
                    get_termination("n_gen", n_gen), seed=seed, verbose=False)
     if res.X is None:
-        raise RuntimeError("GA found no trajectory inside the ROM; widen the ROM or lower the amplitudes")
+        raise ExcitationError(f"GA found no trajectory inside the ROM in {n_gen} generation(s) of {pop_size} "
+                              "candidates; run more generations or a larger population (or widen the ROM)",
+                              n_gen, pop_size)
     x = np.asarray(res.X, dtype=float)
     f, viol = problem.evaluate(x)
     k28 = {u: stacked_condition_number(eq28(u, problem.duration), rate_hz=problem.rate_hz) for u in ("hz", "rad_s")}

@@ -29,6 +29,8 @@ from typing import Annotated, Callable
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
+from .._files import new_file_mode
+from .._outputs import OutputError, check_output, folder_lock, lock_path, transaction
 from .._version import __version__
 from ..parameters import SUBJECT_HEIGHT_RANGE, SUBJECT_MAX_MASS
 from ..evaluation.metrics import METRIC_NAMES
@@ -37,8 +39,8 @@ from ..simulation.scenario import ScenarioError, validated
 from .study import StudyConfig, methods, run_study
 
 __all__ = ["PopulationConfig", "PopulationError", "SubjectDraw", "draw_subject", "run_subject", "run_population",
-           "load_population_config", "read_rows", "local_cluster", "completed_subjects", "summarize", "PopulationSummary",
-           "EXERCISES", "JOINTS"]
+           "load_population_config", "read_rows", "read_manifest", "local_cluster", "completed_subjects", "summarize",
+           "PopulationSummary", "check_population_folder", "check_run_options", "check_figure", "EXERCISES", "JOINTS"]
 
 EXERCISES = ("squat", "leg_press")
 JOINTS = ("hip", "knee", "ankle")
@@ -400,6 +402,7 @@ def write_subject(out, index: int, df) -> Path:
     os.close(fd)
     try:
         pq.write_table(table, tmp)
+        os.chmod(tmp, new_file_mode(folder / "part.parquet"))  # the user's umask, not mkstemp's 0600
         os.replace(tmp, folder / "part.parquet")
     finally:
         if os.path.exists(tmp):
@@ -421,20 +424,50 @@ def completed_subjects(out) -> set[int]:
     return done
 
 
-def read_rows(out):
-    """All rows of a population folder, sorted by (subject, exercise, method)."""
+def read_rows(out, check: bool = True):
+    """All rows of a population folder, sorted by (subject, exercise, method).
+
+    With ``check`` (and a manifest), every subject's drawn conditions must be those its index gives under the
+    manifest's configuration: rows of two studies (another seed or ranges) are never read as one.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    root = Path(out) / ROWS
+    out = Path(out)
+    root = out / ROWS
     parts = []
     for i in sorted(completed_subjects(out)):
-        t = pq.read_table(_subject_dir(out, i) / "part.parquet", schema=_arrow_schema())
+        path = _subject_dir(out, i) / "part.parquet"
+        try:
+            t = pq.read_table(path, schema=_arrow_schema())
+        except (OSError, ValueError, pa.ArrowException) as exc:
+            raise PopulationError(f"{path}: not readable as a subject's rows ({exc})") from None
         parts.append(t.add_column(0, "subject", pa.array(np.full(t.num_rows, i, dtype=np.int64))))
     if not parts:
         raise PopulationError(f"{root}: no subject rows")
     df = pa.concat_tables(parts).to_pandas(types_mapper=_types_mapper)
-    return df.sort_values(["subject", "exercise", "method"], kind="mergesort").reset_index(drop=True)
+    df = df.sort_values(["subject", "exercise", "method"], kind="mergesort").reset_index(drop=True)
+    if check and (out / MANIFEST).exists():
+        _check_draws(out, df, read_manifest(out))
+    return df
+
+
+#: the drawn conditions a subject's rows must match (exactly: the same draws give the same doubles)
+_DRAWN = ("height_m", "mass_kg", "snr_db", "uncertainty", "scenario_seed")
+
+
+def _check_draws(out: Path, df, cfg: "PopulationConfig") -> None:
+    first = df.drop_duplicates("subject")
+    for row in first.itertuples(index=False):
+        d = draw_subject(cfg, int(row.subject))
+        got = {k: getattr(row, k) for k in _DRAWN}
+        want = {k: getattr(d, k) for k in _DRAWN}
+        if any(got[k] != want[k] for k in _DRAWN) or len(df[df.subject == row.subject]) != \
+                len(EXERCISES) * len(_methods()):
+            raise PopulationError(
+                f"{_subject_dir(out, int(row.subject))}: drawn with another configuration or seed than "
+                f"{out / MANIFEST} (height {got['height_m']} m, not {want['height_m']} m): the folder mixes two "
+                "studies; start it again with --force, or into another folder")
 
 
 def _types_mapper(t):
@@ -448,42 +481,142 @@ def _manifest(cfg: PopulationConfig) -> dict:
     return {"llrr_version": __version__, "config": cfg.model_dump(mode="json")}
 
 
-def _prepare_folder(out: Path, cfg: PopulationConfig, resume: bool, force: bool) -> None:
+class _Manifest(BaseModel):
+    """``population.json``: llrr's version and the study's configuration (validated like a TOML)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+    llrr_version: str
+    config: PopulationConfig
+
+
+def read_manifest(out) -> PopulationConfig:
+    """The configuration of the population folder ``out`` (its ``population.json``)."""
+    from pydantic import ValidationError
+
+    man = Path(out) / MANIFEST
+    try:
+        return _Manifest.model_validate_json(man.read_bytes()).config
+    except OSError as exc:
+        raise PopulationError(f"{man}: unreadable ({exc.strerror or exc})") from None
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first.get("loc", ())) or "the file"
+        raise PopulationError(f"{man}: not an llrr population manifest ({where}: {first.get('msg')})") from None
+
+
+#: what llrr writes in a population folder besides the manifest (the rows are ROWS/subject=NNNNN/part.parquet)
+_OWN_FILES = ("reference.json", "report.html")
+
+
+def _own_entries(out: Path) -> list[Path]:
+    """llrr's files in ``out``: the rows, reference and report, and temporary files a killed run left."""
+    found = [out / f for f in _OWN_FILES if (out / f).is_file()]
+    found += sorted((out / ROWS).glob("subject=*/part.parquet")) + sorted((out / ROWS).glob("subject=*/.part.*.tmp"))
+    for prefix in (f".{MANIFEST}.", ".reference.json.", ".report."):
+        found += sorted(p for p in out.glob(prefix + "*") if p.is_file())
+    return found
+
+
+def check_population_folder(out, cfg: PopulationConfig, resume: bool, force: bool) -> None:
+    """Refuse, before any work and without writing, an output folder the run could not use or would spoil."""
     out = Path(out)
     man = out / MANIFEST
     if out.exists() and not out.is_dir():
         raise PopulationError(f"{out}: is a file; give a folder for the population study")
-    if man.exists():
-        try:
-            old = json.loads(man.read_text())
-        except (OSError, ValueError) as exc:
-            raise PopulationError(f"{man}: unreadable ({exc})") from None
-        same = {k: v for k, v in old.get("config", {}).items() if k != "subjects"} == \
-            {k: v for k, v in _manifest(cfg)["config"].items() if k != "subjects"}
+    if man.exists() or man.is_symlink():
+        old = read_manifest(out)
+        same = {k: v for k, v in old.model_dump().items() if k != "subjects"} == \
+            {k: v for k, v in cfg.model_dump().items() if k != "subjects"}
         if resume and not same:
             raise PopulationError(f"{out}: was started with another configuration ({man}); resume needs the same "
                                   "ranges and seed (only --subjects may change)")
-        if not resume:
-            if not force:
-                raise PopulationError(f"{out}: holds a population study already; pass --resume to continue it "
-                                      "or --force to start it again")
-            import shutil
+        if not resume and not force:
+            raise PopulationError(f"{out}: holds a population study already; pass --resume to continue it "
+                                  "or --force to start it again")
+    elif out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise PopulationError(f"{out}: folder exists and is not a population study (no {MANIFEST}); choose "
+                                  "another, empty it, or pass --force to write into it (its files are kept)")
+        clash = [str(p.relative_to(out)) for p in _own_entries(out)]
+        clash += [str(p.relative_to(out)) for p in (out / ROWS, out / MANIFEST) if p.exists() and not p.is_dir()]
+        if clash:
+            shown = ", ".join(clash[:5]) + (f" and {len(clash) - 5} more" if len(clash) > 5 else "")
+            raise PopulationError(f"{out}: is not an llrr population folder (no {MANIFEST}), and a run would "
+                                  f"overwrite {shown}; move them away or choose another folder")
+    try:
+        check_output(out / MANIFEST, kind="population manifest")
+    except OutputError as exc:
+        raise PopulationError(str(exc)) from None
 
-            shutil.rmtree(out / ROWS, ignore_errors=True)
-            for f in ("reference.json", "report.html"):
-                (out / f).unlink(missing_ok=True)
-    elif out.is_dir() and any(out.iterdir()) and not force:
-        raise PopulationError(f"{out}: folder exists and is not a population study (no {MANIFEST}); choose "
-                              "another, empty it, or pass --force")
+
+def _prepare_folder(out: Path, cfg: PopulationConfig, resume: bool, force: bool) -> None:
+    """Check the folder, then (with ``force``) remove an earlier study's own files, and write the manifest."""
+    out = Path(out)
+    check_population_folder(out, cfg, resume, force)
+    if (out / MANIFEST).exists() and not resume:  # --force: only llrr's files go, the user's stay
+        for p in _own_entries(out):
+            p.unlink()
+        for d in sorted((out / ROWS).glob("subject=*")):
+            with _ignore(OSError):
+                d.rmdir()  # empty now, unless the user put a file there
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_text(man, json.dumps(_manifest(cfg), indent=2))
+    _atomic_text(out / MANIFEST, json.dumps(_manifest(cfg), indent=2))
+
+
+def _ignore(*exc):
+    import contextlib
+
+    return contextlib.suppress(*exc)
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    """Write ``path`` whole (temporary file, then ``os.replace``), with the user's umask."""
+    with transaction(path) as (tmp,):
+        tmp.write_text(text)
+
+
+def check_figure(out, figure, inputs=()) -> Path | None:
+    """The overview figure's path, refused if it would overwrite an input or another output of the run."""
+    if figure is None:
+        return None
+    out = Path(out)
+    others = [(out / MANIFEST, "manifest"), (out / "report.html", "report"), (out / "reference.json", "reference"),
+              (out / ROWS, "rows folder", "folder"), (lock_path(out), "lock file")]
+    try:
+        return check_output(figure, inputs=inputs, others=others, suffixes=(".png",), kind="figure")
+    except OutputError as exc:
+        raise PopulationError(str(exc)) from None
+
+
+# ------------------------------------------------------------------------------------------ run options
+#: local workers per core allowed: the kernels are single-threaded, more workers only contend and take memory
+MAX_WORKERS_PER_CORE = 2
+DEFAULT_CONNECT_TIMEOUT_S = 30.0
+DEFAULT_WORKER_TIMEOUT_S = 60.0
+MAX_TIMEOUT_S = 86400.0
+#: how often a running sweep checks that its cluster still has a worker [s]
+_POLL_S = 2.0
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def check_run_options(workers=None, connect_timeout_s=DEFAULT_CONNECT_TIMEOUT_S,
+                      worker_timeout_s=DEFAULT_WORKER_TIMEOUT_S) -> None:
+    """Refuse a number of workers or a timeout outside its range (before any work)."""
+    if workers is not None:
+        hi = MAX_WORKERS_PER_CORE * cores()
+        if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= hi:
+            raise PopulationError(f"--workers {workers}: allowed 1 to {hi} ({MAX_WORKERS_PER_CORE} per core of the "
+                                  f"{cores()} this machine gives llrr; more only contend for them)")
+    for name, v in (("--connect-timeout", connect_timeout_s), ("--worker-timeout", worker_timeout_s)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= MAX_TIMEOUT_S):
+            raise PopulationError(f"{name} {v}: must be between 0 (exclusive) and {MAX_TIMEOUT_S:g} s")
 
 
 # ------------------------------------------------------------------------------------------ Dask
@@ -523,9 +656,9 @@ def local_cluster(workers: int, processes: bool = True):
     import dask
     from dask.distributed import LocalCluster
 
-    with dask.config.set(WORKER_CONFIG):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, host="127.0.0.1",
-                            dashboard_address=None)
+    with dask.config.set(WORKER_CONFIG):  # (threads talk in-process: no address to bind)
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=None,
+                            **({"host": "127.0.0.1"} if processes else {}))
 
 
 def warm_up() -> dict:
@@ -598,87 +731,196 @@ class PopulationRun:
     wall_s: float = 0.0
     workers: int = 0
     scheduler: str = ""
+    report: Path | None = None
 
     def to_dict(self) -> dict:
         return {"out": str(self.out), "subjects": self.subjects, "run_now": self.run_now, "skipped": self.skipped,
-                "failed": self.failed, "wall_s": self.wall_s, "workers": self.workers, "scheduler": self.scheduler}
+                "failed": self.failed, "wall_s": self.wall_s, "workers": self.workers, "scheduler": self.scheduler,
+                "report": None if self.report is None else str(self.report)}
 
 
-def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, scheduler: str | None = None,
-                   resume: bool = False, force: bool = False, report: bool = True,
-                   progress: Callable[[int, int, int], None] | None = None, processes: bool = True
-                   ) -> PopulationRun:
-    """Run (or resume) a population study into the folder ``out``.
+def _probe_scheduler(address: str, timeout_s: float) -> None:
+    """Ask ``address`` who it is, within ``timeout_s``: a server that accepts but does not speak Dask's
+    protocol would otherwise hang ``Client()`` for good (its handshake has no timeout)."""
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
 
-    Parameters
-    ----------
-    workers : worker processes of the local cluster (default: the machine's cores); ignored with ``scheduler``.
-    scheduler : address of an existing Dask scheduler (``tcp://host:port``); its workers need llrr importable.
-    resume : run only the subjects without rows in ``out`` (same configuration; ``subjects`` may grow).
-    progress : ``progress(done, total, failed)`` after each subject written (and once at the start).
-    processes : local cluster of processes (default) or threads (for tests that patch the library).
-    """
-    from dask.distributed import Client, as_completed
+    from distributed.comm import connect
+    from distributed.security import Security
 
-    out = Path(out)
-    _prepare_folder(out, cfg, resume, force)
-    done = completed_subjects(out) if resume else set()
-    todo = [i for i in range(cfg.subjects) if i not in done]
-    run = PopulationRun(out, cfg.subjects, skipped=sorted(i for i in done if i < cfg.subjects))
-    t0 = time.perf_counter()
-    n_done, n_failed = len(run.skipped), 0
-    if progress:
-        progress(n_done, cfg.subjects, 0)
-    need_reference = cfg.exercises.reference and not (out / "reference.json").exists()
+    async def identity():
+        comm = await asyncio.wait_for(connect(address, timeout=timeout_s,
+                                              **Security().get_connection_args("client")), timeout_s)
+        try:
+            await asyncio.wait_for(comm.write({"op": "identity", "reply": True}), timeout_s)
+            return await asyncio.wait_for(comm.read(), timeout_s)
+        finally:
+            comm.abort()
+
+    try:  # in a thread of its own: the caller may already run an event loop
+        with ThreadPoolExecutor(1) as ex:
+            reply = ex.submit(asyncio.run, identity()).result()
+    except (TimeoutError, asyncio.TimeoutError):
+        raise PopulationError(f"{address}: no Dask scheduler answered within {timeout_s:g} s; check the address "
+                              "(is a Dask scheduler listening there?) or raise --connect-timeout") from None
+    except Exception as exc:  # noqa: BLE001 - a wrong address, refused connection, TLS mismatch, garbage
+        raise PopulationError(f"{address}: cannot talk to a Dask scheduler ({type(exc).__name__}: {exc})") from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
+        raise PopulationError(f"{address}: answered, but is not a Dask scheduler (it says {kind!r})")
+
+
+def _connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s):
+    """(client, cluster or None) with at least one worker, or :class:`PopulationError` within the timeouts."""
+    from dask.distributed import Client
+
     cluster = None
     if scheduler:
-        client = Client(scheduler, timeout="30s")
+        _probe_scheduler(scheduler, connect_timeout_s)
+        try:
+            client = Client(scheduler, timeout=f"{connect_timeout_s}s")
+        except (OSError, TimeoutError) as exc:
+            raise PopulationError(f"{scheduler}: cannot connect to the Dask scheduler ({exc})") from None
+        where = scheduler
     else:
-        cluster = local_cluster(workers or os.cpu_count() or 1, processes=processes)
-        client = Client(cluster)
-    futures = []
+        n = workers or cores()
+        try:
+            cluster = local_cluster(n, processes=processes)
+            client = Client(cluster)
+        except Exception as exc:  # noqa: BLE001 - no ports, no processes, no memory
+            if cluster is not None:
+                cluster.close()
+            raise PopulationError(f"cannot start a local Dask cluster of {n} workers "
+                                  f"({type(exc).__name__}: {exc})") from None
+        where = "the local Dask cluster"
     try:
-        run.scheduler = client.scheduler.address
-        if todo or need_reference:
-            warm_up()  # compiles here once on a cold cache; the workers then load the same cache folder
-            client.register_plugin(WarmUpPlugin(freeze=processes or bool(scheduler)))
-        run.workers = len(client.scheduler_info().get("workers", {}))
-        if need_reference:
-            ref = client.submit(_reference_task, pure=False, key="llrr-reference")
-        subject_of = {}
-        for i in todo:
-            f = client.submit(run_subject, cfg, i, pure=False, key=f"llrr-subject-{i:05d}-{cfg.seed}")
-            subject_of[f.key] = i
-            futures.append(f)
-        for f in as_completed(futures):
-            i = subject_of[f.key]
-            try:
-                df = f.result()
-            except Exception as exc:  # noqa: BLE001 - a worker lost while running the subject
-                df = _failed_frame(cfg, i, f"worker failed: {type(exc).__name__}: {exc}")
-            write_subject(out, i, df)
-            run.run_now.append(i)
-            if (df["status"] == "failed").any():
-                run.failed.append(i)
-                n_failed += 1
-            n_done += 1
-            if progress:
-                progress(n_done, cfg.subjects, n_failed)
-        if need_reference:
-            _atomic_text(out / "reference.json", json.dumps(ref.result(), indent=1))
-    finally:
-        if futures:
-            client.cancel([f for f in futures if not f.done()])
+        client.wait_for_workers(1, timeout=worker_timeout_s)
+    except (TimeoutError, OSError) as exc:
         client.close()
         if cluster is not None:
             cluster.close()
-    run.wall_s = time.perf_counter() - t0
-    run.run_now.sort()
-    run.failed.sort()
-    if report:
-        from .population_report import write_report
+        if not isinstance(exc, TimeoutError):  # (TimeoutError is an OSError)
+            raise PopulationError(f"{where}: lost while waiting for workers ({exc})") from None
+        raise PopulationError(f"{where}: no Dask worker joined within {worker_timeout_s:g} s; start workers "
+                              f"(dask worker {scheduler or 'ADDRESS'}) or raise --worker-timeout") from None
+    return client, cluster
 
-        write_report(out)
+
+def _n_workers(client) -> int:
+    return len(client.scheduler_info(n_workers=-1).get("workers", {}))
+
+
+def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, scheduler: str | None = None,
+                   resume: bool = False, force: bool = False, report: bool = True, figure=None, inputs=(),
+                   progress: Callable[[int, int, int], None] | None = None, processes: bool = True,
+                   connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+                   worker_timeout_s: float = DEFAULT_WORKER_TIMEOUT_S, warn: Callable[[str], None] | None = None
+                   ) -> PopulationRun:
+    """Run (or resume) a population study into the folder ``out``.
+
+    Every option and output path is checked before any work; the folder is then locked for this run
+    (:func:`llrr._outputs.folder_lock`: a second run on it is refused, naming this one), the cluster is reached
+    within the timeouts, and only then is anything written.
+
+    Parameters
+    ----------
+    workers : worker processes of the local cluster (default: the machine's cores, at most
+        ``MAX_WORKERS_PER_CORE`` per core); ignored with ``scheduler``.
+    scheduler : address of an existing Dask scheduler (``tcp://host:port``); its workers need llrr importable.
+    resume : run only the subjects without rows in ``out`` (same configuration; ``subjects`` may grow).
+    report, figure : write ``out/report.html`` (and the overview PNG at ``figure``) at the end.
+    inputs : files the run read (the configuration), which ``figure`` must not overwrite.
+    progress : ``progress(done, total, failed)`` after each subject written (and once at the start).
+    processes : local cluster of processes (default) or threads (for tests that patch the library).
+    connect_timeout_s : how long the scheduler may take to answer [s].
+    worker_timeout_s : how long to wait for a first worker, and how long a running sweep may have none [s].
+    warn : called with a note (a lock of a killed run taken over).
+    """
+    from dask.distributed import wait
+
+    out = Path(out)
+    check_run_options(workers, connect_timeout_s, worker_timeout_s)
+    figure = check_figure(out, figure, inputs) if report else None
+    check_population_folder(out, cfg, resume, force)  # at once, before waiting for anything
+    with folder_lock(out) as lock:
+        if lock.previous is not None and warn is not None:
+            warn(f"note: {out}: took over the stale lock of a run that ended without releasing it "
+                 f"({lock.previous_text()}); its finished subjects are kept (--resume continues them)")
+        check_population_folder(out, cfg, resume, force)  # again, now that no other run can change it
+        done = completed_subjects(out) if resume else set()
+        todo = [i for i in range(cfg.subjects) if i not in done]
+        need_reference = cfg.exercises.reference and not (resume and (out / "reference.json").exists())
+        run = PopulationRun(out, cfg.subjects, skipped=sorted(i for i in done if i < cfg.subjects))
+        t0 = time.perf_counter()
+        client, cluster = _connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s)
+        futures = []
+        try:
+            run.scheduler = client.scheduler.address
+            if todo or need_reference:
+                warm_up()  # compiles here once on a cold cache; the workers then load the same cache folder
+                client.register_plugin(WarmUpPlugin(freeze=processes or bool(scheduler)))
+            run.workers = _n_workers(client)
+            _prepare_folder(out, cfg, resume, force)  # the first write: the cluster is there
+            n_done, n_failed = len(run.skipped), 0
+            if progress:
+                progress(n_done, cfg.subjects, 0)
+            if need_reference:
+                ref = client.submit(_reference_task, pure=False, key="llrr-reference")
+            subject_of = {}
+            for i in todo:
+                f = client.submit(run_subject, cfg, i, pure=False, key=f"llrr-subject-{i:05d}-{cfg.seed}")
+                subject_of[f.key] = i
+                futures.append(f)
+            pending, idle_since = set(futures), None
+            while pending:
+                try:
+                    finished, pending = wait(pending, timeout=_POLL_S, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    finished = set()
+                if not finished:  # a sweep without workers waits for ever: bounded like the start
+                    if _n_workers(client) > 0:
+                        idle_since = None
+                    elif idle_since is None:
+                        idle_since = time.monotonic()
+                    elif time.monotonic() - idle_since > worker_timeout_s:
+                        raise PopulationError(
+                            f"{run.scheduler}: no Dask worker for {worker_timeout_s:g} s, {len(pending)} subjects "
+                            f"left; the {n_done} finished ones are in {out} (continue with --resume)")
+                    continue
+                for f in sorted(finished, key=lambda f: subject_of[f.key]):
+                    i = subject_of[f.key]
+                    if f.status == "error":  # the subject's task raised (e.g. its worker was lost)
+                        exc = f.exception()
+                        df = _failed_frame(cfg, i, f"worker failed: {type(exc).__name__}: {exc}")
+                    elif f.status == "finished":
+                        df = f.result()
+                    else:  # cancelled: the scheduler went away; not the subject's failure
+                        raise PopulationError(
+                            f"{run.scheduler}: subject {i}'s task was {f.status} (scheduler lost?); the {n_done} "
+                            f"finished subjects are in {out} (continue with --resume)")
+                    write_subject(out, i, df)
+                    run.run_now.append(i)
+                    if (df["status"] == "failed").any():
+                        run.failed.append(i)
+                        n_failed += 1
+                    n_done += 1
+                    if progress:
+                        progress(n_done, cfg.subjects, n_failed)
+            if need_reference:
+                _atomic_text(out / "reference.json", json.dumps(ref.result(), indent=1))
+        finally:
+            if futures:
+                client.cancel([f for f in futures if not f.done()])
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        run.wall_s = time.perf_counter() - t0
+        run.run_now.sort()
+        run.failed.sort()
+        if report:
+            from .population_report import write_report
+
+            run.report = write_report(out, figure=figure)
     return run
 
 

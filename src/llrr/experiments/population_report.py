@@ -9,7 +9,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +16,9 @@ import numpy as np
 from .._version import __version__
 from ..estimators.registry import names as registry_names
 from ..evaluation.requirements import REQUIREMENTS
-from .population import (EXERCISES, JOINTS, MANIFEST, read_rows, reference_metrics, reference_verdicts,
-                         summarize)
+from .._outputs import transaction
+from .population import (EXERCISES, JOINTS, check_figure, read_manifest, read_rows, reference_metrics,
+                         reference_verdicts, summarize)
 
 __all__ = ["write_report", "figure_overview", "render_html"]
 
@@ -130,8 +130,7 @@ def render_html(out) -> tuple[str, bytes]:
     out = Path(out)
     df = read_rows(out)
     s = summarize(df)
-    manifest = json.loads((out / MANIFEST).read_text())
-    cfg = manifest["config"]
+    cfg = read_manifest(out).model_dump(mode="json")
     overview = _png(figure_overview(df, s, reference_verdicts(out)))
     anthro = _png(figure_vs_anthropometry(df))
     parts = [f"<h1>llrr population study</h1><p>llrr {html.escape(__version__)}; {s.n_subjects} subjects "
@@ -201,19 +200,15 @@ def render_html(out) -> tuple[str, bytes]:
     return page, overview
 
 
-def write_report(out, figure=None) -> Path:
-    """Write ``out/report.html`` (and the overview PNG to ``figure`` if given)."""
-    import os
-    import tempfile
-
+def write_report(out, figure=None, inputs=()) -> Path:
+    """Write ``out/report.html`` (and the overview PNG to ``figure`` if given), both whole or neither, with the
+    user's umask; ``figure`` may not be an input or another of the run's outputs."""
     out = Path(out)
+    figure = check_figure(out, figure, inputs)
     page, png = render_html(out)
     path = out / "report.html"
-    fd, tmp = tempfile.mkstemp(prefix=".report.", dir=out)
-    with os.fdopen(fd, "w") as f:
-        f.write(page)
-    os.replace(tmp, path)
-    if figure is not None:
-        Path(figure).parent.mkdir(parents=True, exist_ok=True)
-        Path(figure).write_bytes(png)
+    with transaction(path, *([figure] if figure is not None else [])) as tmps:
+        tmps[0].write_text(page)
+        if figure is not None:
+            tmps[1].write_bytes(png)
     return path

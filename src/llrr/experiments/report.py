@@ -16,7 +16,24 @@ from .figures import save_all_figures
 from .study import StudyResult
 from .tables import format_cell, table3, table4, table5, table_display, to_markdown
 
-__all__ = ["write_outputs", "render_html"]
+__all__ = ["write_outputs", "render_html", "output_names", "MANIFEST"]
+
+from .._outputs import MANIFEST  # noqa: E402 - the folder's list of llrr's own files (llrr._outputs.output_folder)
+
+TABLE_NAMES = ("table3", "table4", "display", "table5")
+#: the figures of :func:`llrr.experiments.figures.save_all_figures`
+FIGURE_FILES = ("figure4_calibration.png", "figure6_squat_dynamics.png", "figure7_squat_estimates.png",
+                "figure9_leg_press_dynamics.png", "figure10_leg_press_estimates.png")
+
+
+def output_names(requirements: bool = True) -> list[str]:
+    """The files :func:`write_outputs` writes, relative to the folder (Table 5 only with the requirements).
+
+    Known before the run, so that a user's file at one of these names is refused before the study runs.
+    """
+    tables = [t for t in TABLE_NAMES if requirements or t != "table5"]
+    return (["results.json", "report.html"] + [f"tables/{t}.{e}" for t in tables for e in ("csv", "md")]
+            + [f"figures/{f}" for f in FIGURE_FILES])
 
 
 def _write_text(path: Path, text: str):

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .._version import __version__
 from ..model import RobotModel
@@ -66,6 +66,18 @@ class StudyConfig(BaseModel):
     display_cutoff_hz: float | None = Field(DEFAULT_DISPLAY_CUTOFF_HZ, gt=0.0, lt=500.0)
     #: options of the registered methods (e.g. {"gmo_gain": 25.0, "kf_torque_rate": 1.0}); see docs/estimators.md
     estimator_options: dict = Field(default_factory=dict)
+
+    @field_validator("estimator_options")
+    @classmethod
+    def _known_options(cls, v):  # a misspelt option would otherwise be ignored: the run without it
+        from ..estimators.registry import specs
+
+        known = sorted({o for s in specs() for o in s.options})
+        unknown = sorted(set(v) - set(known))
+        if unknown:
+            raise ValueError(f"{', '.join(map(str, unknown))}: no registered method takes it; the options are "
+                             f"{', '.join(known)}")
+        return v
     # scenario fields (nested dicts, as in the TOML) applied to the study's scenarios before the overrides
     # above, keyed "all", "calibration", "squat" or "leg_press" (population studies); None: the scenarios as is
     scenario_overrides: dict[str, dict] | None = None
