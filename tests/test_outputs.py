@@ -398,6 +398,7 @@ def scheduler_without_workers():
         _kill(p)
 
 
+@pytest.mark.slow
 def test_a_second_population_run_is_refused_while_the_first_runs_and_a_killed_one_is_taken_over(
         tmp_path, scheduler_without_workers):
     cfg = tmp_path / "p.toml"
@@ -419,6 +420,34 @@ def test_a_second_population_run_is_refused_while_the_first_runs_and_a_killed_on
     finally:
         _kill(first)
     assert not _lock_file(out).exists()
+
+
+def _stale_lock(out: Path):
+    """The lock file a killed run leaves (its record; the kernel released the lock itself)."""
+    _lock_file(out).write_text(json.dumps({"llrr_lock": 1, "pid": 999999, "host": socket.gethostname(),
+                                           "started": "2026-12-18 10:00:00 +0000", "command": "llrr reproduce"}))
+
+
+@pytest.mark.parametrize("died", ["while writing", "between the renames"])
+def test_a_killed_reproduce_is_cleaned_up_by_the_next_run(tmp_path, monkeypatch, died):
+    out = tmp_path / "results"
+    _fake_outputs(monkeypatch, "first")
+    assert runner.invoke(app, ["reproduce", "--out", str(out)]).exit_code == 0
+    (out / "notes.txt").write_text("my notes")
+    if died == "while writing":  # its temporary folder, half written
+        (tmp_path / ".results.k1ll3d_x").mkdir()
+        (tmp_path / ".results.k1ll3d_x" / "results.json").write_text("{")
+    else:  # the earlier run renamed away, the new one not yet in place
+        out.rename(tmp_path / ".results.old.k1ll3d_x")
+    _stale_lock(out)
+    _fake_outputs(monkeypatch, "second")
+    r = runner.invoke(app, ["reproduce", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.split())
+    assert "took over the stale lock" in text and "PID 999999" in text
+    assert (out / "notes.txt").read_text() == "my notes"  # the user's file, carried over from the earlier run
+    assert json.loads((out / "results.json").read_text()) == {"run": "second"}
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # nothing left beside it
 
 
 def test_lock_is_exclusive_and_released(tmp_path):
@@ -496,6 +525,7 @@ def test_a_scheduler_that_accepts_but_does_not_speak_dask_is_exit_2_within_the_t
         server.close()
 
 
+@pytest.mark.slow
 def test_a_scheduler_with_no_workers_is_exit_2_and_leaves_nothing_that_blocks_the_next_run(
         tmp_path, scheduler_without_workers):
     cfg = tmp_path / "p.toml"
@@ -508,6 +538,34 @@ def test_a_scheduler_with_no_workers_is_exit_2_and_leaves_nothing_that_blocks_th
         _refused(r, rf"{re.escape(scheduler_without_workers)}: no Dask worker joined within 2 s.*--worker-timeout")
         assert time.monotonic() - t0 < 60
         assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_whose_workers_all_leave_stops_after_the_worker_timeout_keeping_its_rows(
+        tmp_path, scheduler_without_workers):
+    from dask.distributed import Client
+
+    from llrr.experiments import population as pop
+
+    worker = subprocess.Popen([str(DASK), "worker", scheduler_without_workers, "--host", "127.0.0.1", "--nworkers",
+                               "1", "--nthreads", "1", "--no-dashboard"], env=_env(), stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        with Client(scheduler_without_workers, timeout="10s") as c:
+            c.wait_for_workers(1, timeout=60)
+        cfg = tmp_path / "p.toml"
+        cfg.write_text(SHORT_POPULATION.replace("subjects = 2", "subjects = 30"))
+        out = tmp_path / "pop"
+        run = _cli_proc("population", "--config", cfg, "--out", out, "--scheduler", scheduler_without_workers,
+                        "--worker-timeout", "4")
+        _wait_for(lambda: len(pop.completed_subjects(out)) >= 1, 120, "no subject finished")
+        os.killpg(worker.pid, signal.SIGKILL)  # every worker gone in the middle of the sweep
+        r = _finish(run, 90)
+        _refused(r, r"no Dask worker for 4 s, \d+ subjects left; the \d+ finished ones are in .*--resume")
+        rows = pop.read_rows(out)
+        assert 1 <= rows.subject.nunique() < 30 and (rows.status == "ok").all()  # none recorded as failed
+    finally:
+        _kill(worker)
 
 
 @pytest.mark.parametrize("workers", ["100000", "0", "-3"])

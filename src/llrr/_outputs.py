@@ -32,7 +32,7 @@ from pathlib import Path
 from ._files import new_file_mode
 
 __all__ = ["OutputError", "check_output", "check_output_folder", "transaction", "output_folder", "folder_lock",
-           "FolderLock", "lock_path", "MANIFEST"]
+           "FolderLock", "lock_path", "recover_output_folder", "MANIFEST"]
 
 
 class OutputError(ValueError):
@@ -252,6 +252,8 @@ def check_output_folder(out, *, force: bool = False, kind: str = "reproduce", wr
         raise OutputError(f"{out}: is a file; give a folder for the outputs")
     if real.parent == real:
         raise OutputError(f"{out}: cannot replace the root folder; give a folder for the outputs")
+    if real.is_dir() and os.path.ismount(real):
+        raise OutputError(f"{out}: is a mount point, which a run cannot replace whole; give a folder inside it")
     if _current_folder_inside(real):
         raise OutputError(f"{out}: is the current folder (or holds it), which a run replaces whole; run it from "
                           f"outside, e.g. cd {real.parent} && llrr ... --out {real.name}")
@@ -325,6 +327,40 @@ def output_folder(out, *, force: bool = False, kind: str = "reproduce", writes=(
             shutil.rmtree(tmp, ignore_errors=True)
         if old is not None and old.exists():
             shutil.rmtree(old, ignore_errors=True)
+
+
+#: the names :func:`tempfile.mkdtemp` gives output_folder's temporary folders: ``.NAME.`` or ``.NAME.old.`` + 8
+_TMP_CHARS = frozenset("abcdefghijklmnopqrstuvwxyz0123456789_")
+
+
+def recover_output_folder(out) -> list[str]:
+    """After taking over the lock of a killed run: clean up what :func:`output_folder` left beside ``out``.
+
+    A killed run can leave its temporary folder (an incomplete run: removed) and, if it died between the two
+    renames of the swap, the earlier run renamed away while ``out`` is missing (renamed back). Returns notes.
+    """
+    real = Path(os.path.realpath(out))
+    notes = []
+    if not real.parent.is_dir():
+        return notes
+    tmps, olds = [], []
+    for p in real.parent.iterdir():
+        rest = p.name[len(real.name) + 2:] if p.name.startswith(f".{real.name}.") else None
+        if rest is None or not p.is_dir() or p.is_symlink():
+            continue
+        if rest.startswith("old.") and len(rest) == 12 and set(rest[4:]) <= _TMP_CHARS:
+            olds.append(p)
+        elif len(rest) == 8 and set(rest) <= _TMP_CHARS:
+            tmps.append(p)
+    if not real.exists() and olds:
+        keep = max(olds, key=lambda p: p.stat().st_mtime)
+        os.replace(keep, real)
+        olds.remove(keep)
+        notes.append(f"{out}: put back the earlier run, which the killed run had moved to {keep.name}")
+    for p in tmps + olds:
+        shutil.rmtree(p, ignore_errors=True)
+        notes.append(f"{out}: removed {p.name}, left by the killed run")
+    return notes
 
 
 # ------------------------------------------------------------------------------------------ one run per folder

@@ -162,7 +162,7 @@ def reproduce(
     """Run the paper's whole study and write results.json, tables, figures and report.html."""
     from .experiments import report, study
 
-    from ._outputs import check_output_folder, folder_lock, output_folder
+    from ._outputs import check_output_folder, folder_lock, output_folder, recover_output_folder
 
     try:
         cfg = _study_config(config, seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height_m=height,
@@ -175,6 +175,8 @@ def reproduce(
             if lock.previous is not None:
                 console.print(f"note: {out}: took over the stale lock of a run that ended without releasing it "
                               f"({lock.previous_text()})", highlight=False, markup=False)
+                for note in recover_output_folder(out):
+                    console.print(f"note: {note}", highlight=False, markup=False)
             check_output_folder(out, **names)
             stages = 9 if cfg.requirements else 3
             with _progress() as prog:
@@ -261,7 +263,9 @@ def design(
         try:
             d = design_report.run_design(seed=seed, n_gen=n_gen, pop_size=pop_size)
         except ExcitationError as exc:
-            raise ValueError(f"{exc}: raise --n-gen (now {n_gen}) or --pop-size (now {pop_size})") from None
+            raise ValueError(f"GA found no trajectory inside the ROM in {exc.n_gen} generation(s) of {exc.pop_size} "
+                             f"candidates; raise --n-gen (now {n_gen}, default 30) or --pop-size (now {pop_size}, "
+                             "default 60)") from None
         except ImportError as exc:  # cvxpy or pymoo
             raise ValueError(f"llrr design needs its optional dependencies ({exc})") from None
         if out:

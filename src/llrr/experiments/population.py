@@ -462,8 +462,7 @@ def _check_draws(out: Path, df, cfg: "PopulationConfig") -> None:
         d = draw_subject(cfg, int(row.subject))
         got = {k: getattr(row, k) for k in _DRAWN}
         want = {k: getattr(d, k) for k in _DRAWN}
-        if any(got[k] != want[k] for k in _DRAWN) or len(df[df.subject == row.subject]) != \
-                len(EXERCISES) * len(_methods()):
+        if any(got[k] != want[k] for k in _DRAWN):
             raise PopulationError(
                 f"{_subject_dir(out, int(row.subject))}: drawn with another configuration or seed than "
                 f"{out / MANIFEST} (height {got['height_m']} m, not {want['height_m']} m): the folder mixes two "
@@ -843,9 +842,13 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
     figure = check_figure(out, figure, inputs) if report else None
     check_population_folder(out, cfg, resume, force)  # at once, before waiting for anything
     with folder_lock(out) as lock:
-        if lock.previous is not None and warn is not None:
-            warn(f"note: {out}: took over the stale lock of a run that ended without releasing it "
-                 f"({lock.previous_text()}); its finished subjects are kept (--resume continues them)")
+        if lock.previous is not None:  # a killed run: its temporary files go, its finished subjects stay
+            for p in (_own_entries(out) if out.is_dir() else []):
+                if p.name.startswith("."):
+                    p.unlink()
+            if warn is not None:
+                warn(f"note: {out}: took over the stale lock of a run that ended without releasing it "
+                     f"({lock.previous_text()}); its finished subjects are kept (--resume continues them)")
         check_population_folder(out, cfg, resume, force)  # again, now that no other run can change it
         done = completed_subjects(out) if resume else set()
         todo = [i for i in range(cfg.subjects) if i not in done]
