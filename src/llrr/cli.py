@@ -157,7 +157,8 @@ def reproduce(
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] (default: Table 2)."),
     requirements: Optional[bool] = typer.Option(None, "--requirements/--no-requirements",
                                                 help="Run the experiments behind Table 5 (default: yes)."),
-    force: bool = typer.Option(False, help="Replace an existing output folder that is not an llrr output."),
+    force: bool = typer.Option(False, help="Write into an existing folder that is not an llrr output (its files "
+                                           "are kept; one at a name llrr writes is refused)."),
 ):
     """Run the paper's whole study and write results.json, tables, figures and report.html."""
     from .experiments import report, study

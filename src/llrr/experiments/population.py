@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 import time
 import tomllib
@@ -507,12 +508,18 @@ def read_manifest(out) -> PopulationConfig:
 _OWN_FILES = ("reference.json", "report.html")
 
 
+#: the temporary files llrr writes in a population folder (``tempfile``'s 8 random characters): a killed run's
+_TMP_NAME = re.compile(r"\.(population\.json|reference\.json|report\.html)\.[a-z0-9_]{8}(\.json|\.html)?"
+                       r"|\.report\.[a-z0-9_]{8}")
+_TMP_PART = re.compile(r"\.part\.[a-z0-9_]{8}\.tmp")
+
+
 def _own_entries(out: Path) -> list[Path]:
     """llrr's files in ``out``: the rows, reference and report, and temporary files a killed run left."""
     found = [out / f for f in _OWN_FILES if (out / f).is_file()]
-    found += sorted((out / ROWS).glob("subject=*/part.parquet")) + sorted((out / ROWS).glob("subject=*/.part.*.tmp"))
-    for prefix in (f".{MANIFEST}.", ".reference.json.", ".report."):
-        found += sorted(p for p in out.glob(prefix + "*") if p.is_file())
+    found += sorted((out / ROWS).glob("subject=*/part.parquet"))
+    found += sorted(p for p in (out / ROWS).glob("subject=*/.part.*.tmp") if _TMP_PART.fullmatch(p.name))
+    found += sorted(p for p in out.glob(".*") if p.is_file() and _TMP_NAME.fullmatch(p.name))
     return found
 
 
@@ -806,7 +813,7 @@ def _connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s)
 
 
 def _n_workers(client) -> int:
-    return len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    return len(client.scheduler_info().get("workers", {}))
 
 
 def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, scheduler: str | None = None,
