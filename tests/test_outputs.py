@@ -481,6 +481,30 @@ def test_lock_never_writes_through_a_symlink_or_over_a_foreign_file(tmp_path):
     assert _lock_file(tmp_path / "p").read_text() == "not a lock of llrr's"
 
 
+@pytest.mark.skipif(os.geteuid() != 0 or not __import__("shutil").which("setpriv"),
+                    reason="needs root to run the second attempt as another user")
+def test_another_users_run_is_named_too():
+    """The lock file of another user's run cannot be opened for writing: its holder is still named."""
+    import shutil
+    import tempfile
+
+    from llrr._outputs import folder_lock
+
+    shared = Path(tempfile.mkdtemp(prefix="llrr-shared-"))  # not under pytest's 0700 folder
+    try:
+        shared.chmod(0o777)
+        code = ("import sys\nfrom llrr._outputs import folder_lock\ntry:\n    with folder_lock(sys.argv[1]): "
+                "print('locked')\nexcept Exception as e: print(e)")
+        env = dict(_env(), HOME=str(shared), XDG_CACHE_HOME=str(shared), NUMBA_CACHE_DIR=str(shared))
+        with folder_lock(shared / "o") as lock:
+            lock.path.chmod(0o644)
+            r = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable,
+                                "-c", code, str(shared / "o")], capture_output=True, text=True, env=env, timeout=120)
+        assert f"in use by another llrr run (PID {os.getpid()}" in r.stdout, r.stdout + r.stderr[-2000:]
+    finally:
+        shutil.rmtree(shared, ignore_errors=True)
+
+
 # ------------------------------------------------------------------------------ case 12: bounded waits
 class _SilentServer:
     """Accepts TCP connections on 127.0.0.1 and never says anything."""

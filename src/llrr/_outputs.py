@@ -413,6 +413,27 @@ def _read_record(fd: int) -> tuple[dict | None, bool]:
     return (rec, True) if isinstance(rec, dict) and rec.get("llrr_lock") == 1 else (None, False)
 
 
+def _refuse_if_held(out: Path, path: Path) -> None:
+    """Raise the "in use" error if ``path`` (opened read-only: flock needs no write access) is locked."""
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            rec, _ = _read_record(fd)
+            raise OutputError(f"{out}: in use by another llrr run ({_holder(rec)}); wait for it to end or stop it, "
+                              "then try again") from None
+        except OSError:
+            return
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def folder_lock(out):
     """Hold the output folder ``out`` for one run: ``fcntl.flock`` on :func:`lock_path`.
@@ -434,6 +455,8 @@ def folder_lock(out):
         try:
             fd = os.open(path, flags, 0o666)
         except OSError as exc:
+            if exc.errno == errno.EACCES:  # another user's lock file: name its holder if it holds it
+                _refuse_if_held(out, path)
             why = "a symbolic link" if exc.errno == errno.ELOOP else (exc.strerror or str(exc))
             raise OutputError(f"{out}: cannot open its lock file {path} ({why}); remove it if no llrr run "
                               "uses the folder") from None
