@@ -41,6 +41,20 @@ class Feed:
     def n_rejected(self) -> int:
         return int(self.est.n_rejected)
 
+    @property
+    def max_time(self) -> float:
+        """Largest |time| [s] the estimator accepts (its float resolution must stay finer than 1 % of a period)."""
+        return float(self.est.max_time)
+
+    @property
+    def notice(self) -> str:
+        """What is wrong with the sender's rate against the estimator's period ("" when nothing)."""
+        return self.est.notice
+
+    def restart(self) -> None:
+        """The controller restarted its clock: the next sample restarts the estimator (with its warm-up)."""
+        self.est.restart()
+
     def step(self, q, dq, tau_a, t: float):
         est = self.est
         estimate, valid = est.step(q, dq, tau_a, t)

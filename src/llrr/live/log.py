@@ -5,6 +5,12 @@ last flush and, at worst, nothing of the next: :func:`read_session` reads it bac
 which a crash of the machine, not of the process, can leave).  The columns ``time, q1..q3, [dq1..dq3,]
 tau_a1..tau_a3`` and the JSON sidecar ``<log>.json`` make it a recording ``llrr estimate`` reads
 (docs/recordings.md); the estimate columns are what the page showed (docs/live.md).
+
+The log and its companions (``<log>.json``, ``<log>.dropped.csv``, ``<log>.summary.json``) are new files: a
+session never writes into an earlier one's, nor through a symbolic link.  Both CSV files are opened when the
+session starts (a later shortage of file descriptors cannot stop them) and every write error is kept, not
+raised: :attr:`SessionLog.error` says what fails (the page and the terminal show it), the rows wait (up to
+:data:`MAX_PENDING_ROWS`) for the next flush, and a write cut short is truncated back to the last whole line.
 """
 
 from __future__ import annotations
@@ -16,19 +22,31 @@ from pathlib import Path
 
 from .._outputs import OutputError, check_output, transaction
 
-__all__ = ["SessionLog", "read_session", "check_log_path", "DROPPED_COLUMNS"]
+__all__ = ["SessionLog", "read_session", "check_log_path", "companion_paths", "DROPPED_COLUMNS"]
 
 DROPPED_COLUMNS = ["arrival_unix_s", "reason", "seq", "bytes"]
 #: at most this many refused datagrams are written to ``<log>.dropped.csv`` (all are counted)
 MAX_DROPPED_ROWS = 100_000
+#: rows kept in memory while the log cannot be written (2 minutes at 1 kHz); older ones are then given up
+MAX_PENDING_ROWS = 120_000
+_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+
+
+def companion_paths(path: Path) -> dict:
+    """The files a session log ``path`` comes with: sidecar, refused datagrams, summary."""
+    return {"sidecar": path.with_name(path.name + ".json"), "dropped": path.with_name(path.stem + ".dropped.csv"),
+            "summary": path.with_name(path.stem + ".summary.json")}
 
 
 def check_log_path(path) -> Path:
-    """A new .csv log: never overwrite an earlier session (it is patient data)."""
+    """A new .csv log whose companions are new too: never overwrite or extend an earlier session (it is patient
+    data), never write through a symbolic link (also a dangling one)."""
     path = check_output(path, suffixes=(".csv",), kind="session log")
-    for p in (path, path.with_name(path.name + ".json")):
-        if p.exists():
-            raise OutputError(f"{p}: exists; a session log is never overwritten, choose another name")
+    for p in (path, *companion_paths(path).values()):
+        if os.path.lexists(p):
+            what = "is a symbolic link" if os.path.islink(p) else "exists"
+            raise OutputError(f"{p}: {what}; a session log and its companion files (.csv.json, .dropped.csv, "
+                              ".summary.json) are never overwritten, choose another name")
     return path
 
 
@@ -38,24 +56,111 @@ def sample_columns(has_dq: bool) -> list[str]:
                    "display3", "valid", "reason"]
 
 
+def _open_new(path: Path) -> int:
+    try:
+        return os.open(path, _FLAGS, 0o666)  # umask applies
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot create it ({exc.strerror or exc})") from None
+
+
+class _Out:
+    """One append-only file: the bytes written so far (always whole lines) and the first error."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path, self.fd = path, fd
+        self.size = 0  # bytes on disk, a whole number of lines
+        self.error = ""
+        self.n_errors = 0
+        self.closed = False
+
+    def write(self, data: bytes) -> bool:
+        """Append ``data`` whole, or nothing (a write cut short is truncated back); False and ``error`` on failure."""
+        view = memoryview(data)
+        done = 0
+        try:
+            while done < len(data):
+                done += os.write(self.fd, view[done:])
+        except OSError as exc:
+            self.n_errors += 1
+            self.error = self.error or f"{self.path}: cannot write ({exc.strerror or exc})"
+            if done:
+                try:
+                    os.ftruncate(self.fd, self.size)
+                except OSError:
+                    pass
+            return False
+        self.size += done
+        return True
+
+    def sync(self) -> None:
+        if self.closed:
+            return
+        try:
+            os.fsync(self.fd)
+        except OSError as exc:
+            if self.closed:  # closed by the session's end while a flusher's sync ran in its thread
+                return
+            self.n_errors += 1
+            self.error = self.error or f"{self.path}: cannot sync ({exc.strerror or exc})"
+
+    def close(self) -> None:
+        self.closed = True
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+
+
 class SessionLog:
     """Append-only CSV of the session (``rows`` are tuples in :func:`sample_columns` order)."""
 
     def __init__(self, path, sidecar: dict):
         self.path = check_log_path(path)
-        self.dropped_path = self.path.with_name(self.path.stem + ".dropped.csv")
+        c = companion_paths(self.path)
+        self.dropped_path = c["dropped"]
+        self.sidecar_path = c["sidecar"]
         self.sidecar = dict(sidecar)
-        with transaction(self.path.with_name(self.path.name + ".json")) as (tmp,):
-            tmp.write_text(json.dumps(self.sidecar, indent=2))
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o666)  # umask applies
-        self._dfd = None
+        created = []
+        try:
+            with transaction(self.sidecar_path) as (tmp,):
+                tmp.write_text(json.dumps(self.sidecar, indent=2))
+            created.append(self.sidecar_path)
+            self._log = _Out(self.path, _open_new(self.path))
+            created.append(self.path)
+            self._drop = _Out(self.dropped_path, _open_new(self.dropped_path))
+            created.append(self.dropped_path)
+        except BaseException:
+            if len(created) == 2:
+                os.close(self._log.fd)
+            for p in created:  # whole or not at all
+                try:
+                    os.unlink(p)
+                except OSError:
+                    pass
+            raise
+        self._drop.write((",".join(DROPPED_COLUMNS) + "\n").encode())
         self._rows: list = []
         self._dropped: list = []
         self.n_dropped_rows = 0
+        self.n_given_up = 0  # rows never written (the log failed for longer than MAX_PENDING_ROWS)
         self.header_written = False
         self._header = None
         self.n_written = 0
         self.closed = False
+        self.summary_error = ""
+
+    @property
+    def error(self) -> str:
+        """What fails ("" when every write succeeded)."""
+        e = [x.error for x in (self._log, self._drop) if x.error] + ([self.summary_error] if self.summary_error else [])
+        if self.n_given_up:
+            e.append(f"{self.n_given_up} rows could not be kept")
+        return "; ".join(e)
+
+    @property
+    def size(self) -> int:
+        """Bytes of the log on disk: whole lines only (what ``/session.csv`` serves)."""
+        return self._log.size
 
     def start(self, has_dq: bool) -> None:
         """The header, once the first sample says whether dq is measured."""
@@ -71,57 +176,65 @@ class SessionLog:
             self.n_dropped_rows += 1
 
     def flush(self, sync: bool = True) -> int:
-        """Write what is buffered as whole lines; returns the number of sample rows written."""
+        """Write what is buffered as whole lines; returns the number of sample rows written (0 if the write
+        failed: the rows stay for the next flush, and :attr:`error` says why)."""
         if self.closed:
             return 0
         n = len(self._rows)
+        written = 0
         if n or self._header:
             buf = io.StringIO()
             if self._header:
                 buf.write(self._header)
-                self._header = None
-            rows, self._rows = self._rows, []
             w = buf.write
-            for r in rows:  # floats as repr: the shortest text that reads back to the same double
+            for r in self._rows:  # floats as repr: the shortest text that reads back to the same double
                 w(",".join(map(repr, r[:-1])))
                 w(",")
                 w(r[-1] or "ok")  # the reason: a plain string without commas; "ok" when valid
                 w("\n")
-            os.write(self._fd, buf.getvalue().encode())
-            self.n_written += n
+            if self._log.write(buf.getvalue().encode()):
+                self._header = None
+                self._rows = []
+                self.n_written += n
+                written = n
+            elif n > MAX_PENDING_ROWS:
+                cut = n - MAX_PENDING_ROWS
+                del self._rows[:cut]
+                self.n_given_up += cut
         if self._dropped:
-            if self._dfd is None:
-                self._dfd = os.open(self.dropped_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
-                os.write(self._dfd, (",".join(DROPPED_COLUMNS) + "\n").encode())
-            rows, self._dropped = self._dropped, []
-            os.write(self._dfd, "".join(f"{a!r},{r},{s},{b}\n" for a, r, s, b in rows).encode())
+            if self._drop.write("".join(f"{a!r},{r},{s},{b}\n" for a, r, s, b in self._dropped).encode()):
+                self._dropped = []
+            elif len(self._dropped) > MAX_PENDING_ROWS:
+                del self._dropped[:len(self._dropped) - MAX_PENDING_ROWS]
         if sync:
             self.sync()
-        return n
+        return written
 
     def sync(self) -> None:
-        for fd in (self._fd, self._dfd):
-            if fd is not None:
-                try:
-                    os.fsync(fd)
-                except OSError:
-                    pass
+        self._log.sync()
+        self._drop.sync()
 
     def close(self, summary: dict | None = None) -> None:
+        """Flush, close, write the summary; never raises (a failure is in :attr:`error`)."""
         if self.closed:
             return
         self.flush()
-        os.close(self._fd)
-        if self._dfd is not None:
-            os.close(self._dfd)
+        self._log.close()
+        self._drop.close()
         self.closed = True
         if summary is not None:
-            with transaction(self.summary_path) as (tmp,):
-                tmp.write_text(json.dumps(summary, indent=2))
+            p = companion_paths(self.path)["summary"]
+            try:
+                if os.path.lexists(p):
+                    raise OutputError(f"{p}: appeared during the session; the summary is not written over it")
+                with transaction(p) as (tmp,):
+                    tmp.write_text(json.dumps(summary, indent=2, allow_nan=False))
+            except (OSError, ValueError) as exc:
+                self.summary_error = f"summary not written: {exc}"
 
     @property
     def summary_path(self) -> Path:
-        return self.path.with_name(self.path.stem + ".summary.json")
+        return companion_paths(self.path)["summary"]
 
 
 def read_session(path):

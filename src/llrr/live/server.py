@@ -2,10 +2,15 @@
 
 One asyncio loop does everything: UDP datagrams go straight into :meth:`Session.datagram`; each WebSocket
 client gets a snapshot (latest values, counts, new trace points) at ``SEND_HZ``, never one message per sample;
-the log is flushed every ``FLUSH_S``.
+the log is flushed every ``FLUSH_S`` by a supervised task (an error is reported, never the end of the flushes).
+
+Every HTTP and WebSocket request is checked for its ``Host`` (this server's own names and port only: no DNS
+rebinding) and, from a browser, its ``Origin`` and ``Sec-Fetch-Site`` (no page of another origin reads or
+controls the session), with or without ``--token``.
 """
 
 import asyncio
+import hashlib
 import hmac
 import ipaddress
 import json
@@ -16,17 +21,34 @@ import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
 from .session import Session
 
-__all__ = ["LiveConfig", "LiveError", "parse_endpoint", "is_loopback", "create_app", "run_live", "SEND_HZ"]
+__all__ = ["LiveConfig", "LiveError", "parse_endpoint", "is_loopback", "create_app", "run_live", "SEND_HZ",
+           "HostCheck", "cookie_name", "page_url"]
 
 SEND_HZ = 30.0
 FLUSH_S = 0.5
-COOKIE = "llrr_token"
 JOINTS = {"hip": 0, "knee": 1, "ankle": 2}
+
+
+def cookie_name(port: int) -> str:
+    """The token's cookie, one per port (a browser sends a host's cookies to all of its ports)."""
+    return f"llrr_token_{int(port)}"
+
+
+def _cookie_value(token: str, port: int) -> str:
+    """What the cookie holds: a digest of the token and the port (no special characters, not the token)."""
+    return hmac.new(token.encode(), f"llrr live {int(port)}".encode(), hashlib.sha256).hexdigest()
+
+
+def page_url(host: str, port: int, token: str | None) -> str:
+    """The address ``llrr live`` prints (the token URL-encoded)."""
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{int(port)}/" + (f"?token={quote(token, safe='')}" if token else "")
 
 
 class LiveError(ValueError):
@@ -91,7 +113,10 @@ class LiveConfig:
             raise LiveError(f"--host {self.host}: a non-local address serves patient data to the network; "
                             "it needs --token SECRET (the page and the WebSocket check it)")
         if self.udp is not None:
-            parse_endpoint(self.udp)
+            uh, _ = parse_endpoint(self.udp)
+            if not is_loopback(uh) and self.udp_source is None:
+                raise LiveError(f"--udp {self.udp}: a non-local address takes samples from any host on the network "
+                                "(one datagram can disturb the patient's biofeedback); add --udp-source ROBOT_IP")
         if self.rep_joint not in JOINTS:
             raise LiveError(f"--rep-joint {self.rep_joint!r}: allowed {', '.join(JOINTS)}")
         if not (math.isfinite(self.rep_threshold_deg) and 1.0 <= self.rep_threshold_deg <= 180.0):
@@ -139,12 +164,96 @@ def prepare(cfg: LiveConfig):
     return setup, rec, log_path, side
 
 
-def open_session(cfg: LiveConfig, setup, log_path, sidecar) -> Session:
+def open_session(cfg: LiveConfig, setup, log_path, sidecar, warn=None) -> Session:
     from .log import SessionLog
 
     log = SessionLog(log_path, sidecar)
     return Session(setup, log, rep_joint=JOINTS[cfg.rep_joint], rep_threshold=math.radians(cfg.rep_threshold_deg),
-                   source=cfg.udp_source)
+                   source=cfg.udp_source, warn=warn)
+
+
+class HostCheck:
+    """Which ``Host`` (and ``Origin``) a request may name: this server's port, and its own names.
+
+    Bound to a loopback address: ``localhost``, the loopback addresses and ``--host``.  Bound elsewhere
+    (``--token`` required): also any IP address and the machine's host names.  A name an attacker's DNS can
+    point here (``attacker.example``: DNS rebinding) is never one of them.
+    """
+
+    def __init__(self, host: str, port: int):
+        self.port = int(port)
+        self.loopback = is_loopback(host)
+        names = {"localhost", host.lower().rstrip(".")}
+        if not self.loopback:
+            for n in (socket.gethostname(), socket.getfqdn()):
+                if n:
+                    names |= {n.lower().rstrip("."), n.lower().split(".")[0], n.lower().split(".")[0] + ".local"}
+        self.names = names
+
+    def name_ok(self, name: str) -> bool:
+        name = name.lower().rstrip(".")
+        if name in self.names:
+            return True
+        try:
+            ip = ipaddress.ip_address(name)
+        except ValueError:
+            return False
+        return ip.is_loopback or not self.loopback
+
+    def host_ok(self, value: str) -> bool:
+        """``Host`` header ``name[:port]`` (``[v6]:port``)."""
+        value = value.strip()
+        if value.startswith("["):
+            end = value.find("]")
+            if end < 0:
+                return False
+            name, rest = value[1:end], value[end + 1:]
+        else:
+            name, _, port = value.partition(":")
+            rest = ":" + port if _ else ""
+        if rest:
+            if not rest.startswith(":") or not rest[1:].isdigit():
+                return False
+            port = int(rest[1:])
+        else:
+            port = 80
+        return port == self.port and bool(name) and self.name_ok(name)
+
+    def origin_ok(self, value: str) -> bool:
+        """``Origin`` header: ``http://`` and an allowed host (``null``, other schemes: no)."""
+        return value.startswith("http://") and "/" not in value[7:] and self.host_ok(value[7:])
+
+
+def _guard(app, check: HostCheck, session: Session):
+    """ASGI wrapper: refuse a request whose Host is not this server's (421), or that a page of another origin
+    sent (403; a WebSocket handshake gets 403 too); each refusal is counted as a refused client."""
+    from starlette.responses import PlainTextResponse
+
+    async def guarded(scope, receive, send):
+        if scope["type"] in ("http", "websocket"):
+            h = {}
+            for k, v in scope.get("headers") or ():
+                h.setdefault(k, v.decode("latin-1"))
+            host, origin = h.get(b"host", ""), h.get(b"origin")
+            site, mode = h.get(b"sec-fetch-site"), h.get(b"sec-fetch-mode")
+            bad = None
+            if not check.host_ok(host):
+                bad = (421, f"421: Host {host!r} is not this server; open the address llrr live printed\n")
+            elif origin is not None and not check.origin_ok(origin):
+                bad = (403, f"403: a page of another origin ({origin}) may not use this session\n")
+            elif site in ("cross-site", "same-site") and mode != "navigate":
+                bad = (403, "403: a request from another site may not use this session\n")
+            if bad is not None:
+                session.refused_clients += 1
+                if scope["type"] == "http":
+                    await PlainTextResponse(bad[1], status_code=bad[0])(scope, receive, send)
+                else:
+                    await receive()  # websocket.connect
+                    await send({"type": "websocket.close", "code": 1008})
+                return
+        await app(scope, receive, send)
+
+    return guarded
 
 
 # -- the web application ------------------------------------------------------------------------------------------
@@ -152,21 +261,29 @@ def _static(name: str) -> bytes:
     return resources.files("llrr.live").joinpath("static", name).read_bytes()
 
 
-def create_app(session: Session, token: str | None = None, send_hz: float = SEND_HZ):
-    """The FastAPI application: ``/`` (the page), ``/static/*``, ``/ws``, ``/session.csv``, ``/summary.json``."""
+def create_app(session: Session, token: str | None = None, send_hz: float = SEND_HZ, *, host: str = "127.0.0.1",
+               port: int = 8000):
+    """The ASGI application: ``/`` (the page), ``/static/*``, ``/ws``, ``/session.csv``, ``/summary.json``,
+    behind the Host/Origin check of this ``host`` and ``port`` (the port actually bound)."""
     from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
-    from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+    from fastapi.responses import HTMLResponse, Response, StreamingResponse
 
     app = FastAPI(title="llrr live", docs_url=None, redoc_url=None, openapi_url=None)
     types = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".png": "image/png"}
     assets = {n: _static(n) for n in ("app.js", "style.css")}
     page = _static("index.html")
 
-    def allowed(given) -> bool:
-        return token is None or (given is not None and hmac.compare_digest(str(given).encode(), token.encode()))
+    cookie = cookie_name(port)
+    cvalue = None if token is None else _cookie_value(token, port)
 
-    def given_token(conn):
-        return conn.query_params.get("token") or conn.cookies.get(COOKIE)
+    def allowed(conn) -> bool:
+        if token is None:
+            return True
+        q = conn.query_params.get("token")
+        if q is not None:
+            return hmac.compare_digest(q.encode(), token.encode())
+        c = conn.cookies.get(cookie)
+        return c is not None and hmac.compare_digest(c.encode(), cvalue.encode())
 
     def refuse():
         session.refused_clients += 1
@@ -175,11 +292,11 @@ def create_app(session: Session, token: str | None = None, send_hz: float = SEND
 
     @app.get("/")
     async def index(request: Request):
-        if not allowed(given_token(request)):
+        if not allowed(request):
             return refuse()
         r = HTMLResponse(page, headers={"Cache-Control": "no-store"})
         if token is not None:
-            r.set_cookie(COOKIE, token, httponly=True, samesite="strict")
+            r.set_cookie(cookie, cvalue, httponly=True, samesite="strict")
         return r
 
     @app.get("/static/{name}")
@@ -194,23 +311,47 @@ def create_app(session: Session, token: str | None = None, send_hz: float = SEND
 
     @app.get("/session.csv")
     async def download(request: Request):
-        if not allowed(given_token(request)):
+        """The log up to its last whole line written (flushed now): never a torn row, also mid-session."""
+        if not allowed(request):
             return refuse()
-        if session.log is None:
+        log = session.log
+        if log is None:
             return Response("no log\n", status_code=404, media_type="text/plain")
-        session.log.flush(sync=False)
-        return FileResponse(session.log.path, media_type="text/csv", filename=session.log.path.name)
+        log.flush(sync=False)
+        n = log.size
+        try:
+            f = open(log.path, "rb")
+        except OSError as exc:
+            return Response(f"503: cannot read the log now ({exc.strerror or exc})\n", status_code=503,
+                            media_type="text/plain")
+
+        def body():
+            try:
+                left = n
+                while left > 0:
+                    chunk = f.read(min(left, 1 << 16))
+                    if not chunk:
+                        break
+                    left -= len(chunk)
+                    yield chunk
+            finally:
+                f.close()
+
+        return StreamingResponse(body(), media_type="text/csv", headers={
+            "Content-Length": str(n), "Cache-Control": "no-store",
+            "Content-Disposition": f'attachment; filename="{quote(log.path.name)}"'})
 
     @app.get("/summary.json")
     async def summary(request: Request):
-        if not allowed(given_token(request)):
+        if not allowed(request):
             return refuse()
-        return JSONResponse(session.summary or {"type": "summary", "pending": True})
+        body = json.dumps(session.summary or {"type": "summary", "pending": True}, allow_nan=False)
+        return Response(body, media_type="application/json", headers={"Cache-Control": "no-store"})
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket):
         await websocket.accept()
-        if not allowed(given_token(websocket)):
+        if not allowed(websocket):
             session.refused_clients += 1
             await websocket.close(code=1008, reason="wrong or missing token")
             return
@@ -256,7 +397,7 @@ def create_app(session: Session, token: str | None = None, send_hz: float = SEND
                 except Exception:  # a client gone mid-send (the ASGI server's own exception types)
                     pass
 
-    return app
+    return _guard(app, HostCheck(host, port), session)
 
 
 class _UDP(asyncio.DatagramProtocol):
@@ -306,13 +447,26 @@ async def _replay(session: Session, rec, speed: float) -> None:
 
 
 async def _flusher(session: Session) -> None:
+    """Flush the log every FLUSH_S, whatever fails: an error is shown (page, terminal once), never the end of the
+    flushes; the rows wait for the next one."""
     loop = asyncio.get_running_loop()
-    while session.log is not None and not session.log.closed:
+    log = session.log
+    shown = ""
+    bug = ""
+    while log is not None and not log.closed:
         await asyncio.sleep(FLUSH_S)
-        if session.log.closed:
+        if log.closed:
             break
-        session.log.flush(sync=False)
-        await loop.run_in_executor(None, session.log.sync)
+        try:
+            log.flush(sync=False)
+            await loop.run_in_executor(None, log.sync)
+            bug = ""
+        except Exception as exc:  # not an OSError of a write (those are in log.error): say it, keep flushing
+            bug = f"flush failed: {type(exc).__name__}: {exc}"
+        err = "; ".join(x for x in (log.error, bug) if x)
+        if err != shown:
+            shown = err
+            session.say("log", f"the session log is failing, rows wait in memory: {err}" if err else None)
 
 
 def _say(msg: str) -> None:
@@ -346,13 +500,11 @@ async def serve(cfg: LiveConfig, session: Session, tcp, us=None, rec=None) -> No
     if us is not None:
         transport, _ = await loop.create_datagram_endpoint(lambda: _UDP(session), sock=us)
         udp_where = "%s:%d" % us.getsockname()[:2]
-    app = create_app(session, cfg.token)
+    port = tcp.getsockname()[1]
+    app = create_app(session, cfg.token, host=cfg.host, port=port)
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
                                            ws="websockets-sansio" if _has_sansio() else "websockets"))
-    port = tcp.getsockname()[1]
-    shown = f"[{cfg.host}]" if ":" in cfg.host else cfg.host
-    url = f"http://{shown}:{port}/" + (f"?token={cfg.token}" if cfg.token else "")
-    _say(f"llrr live: page {url}")
+    _say(f"llrr live: page {page_url(cfg.host, port, cfg.token)}")
     _say(f"llrr live: input {'UDP ' + udp_where if us is not None else 'replay of ' + str(cfg.replay)}; "
          f"log {session.log.path if session.log else '-'}; method {session.setup.method}")
     tasks = [asyncio.ensure_future(_flusher(session))]
@@ -392,7 +544,13 @@ def run_live(cfg: LiveConfig, warn=_say) -> dict:
     for w in setup.warnings:
         warn(f"warning: {w}")
     tcp, us = open_sockets(cfg)
-    session = open_session(cfg, setup, log_path, sidecar)
+    try:
+        session = open_session(cfg, setup, log_path, sidecar, warn=warn)
+    except BaseException:
+        tcp.close()
+        if us is not None:
+            us.close()
+        raise
     try:
         asyncio.run(serve(cfg, session, tcp, us, rec))
     except KeyboardInterrupt:

@@ -2,6 +2,12 @@
 
 No I/O framework here (the server feeds it datagrams and asks for snapshots), so it is tested directly.
 Every datagram is counted: accepted, or dropped under one reason (``DROP_REASONS``); nothing raises.
+
+A datagram costs only itself: every field has a limit (sequence number and time within a window of the last
+accepted sample, time within the estimator's float resolution, angles, velocities and torques within the
+robot's ranges), and a datagram beyond one is dropped without moving the session's reference.  A controller
+that restarts (its sequence numbers and time continue consistently from somewhere else for
+``RESTART_CONFIRM`` datagrams) is followed: the estimator restarts, and the page and the terminal say so.
 """
 
 from __future__ import annotations
@@ -12,14 +18,28 @@ import time
 import numpy as np
 
 from ..io import MECHANICAL_RANGE_RAD, ROBOT_SATURATION
+from ..online import MAX_VELOCITY
 from .feed import REJECTED, FeedSetup
 from .packet import PacketError, decode
 
-__all__ = ["Session", "DROP_REASONS", "band_status", "RepCounter"]
+__all__ = ["Session", "DROP_REASONS", "band_status", "RepCounter", "SEQ_WINDOW", "TIME_WINDOW_S", "RESTART_CONFIRM"]
 
 #: why a datagram or a sample is not used, in the order the page lists them
-DROP_REASONS = ("size", "magic", "version", "flags", "non-finite", "duplicate", "reordered", "time not increasing",
-                "dq presence changed", "out of range", "foreign source", "session ended")
+DROP_REASONS = ("size", "magic", "version", "flags", "non-finite", "time out of range", "out of range",
+                "dq presence changed", "duplicate", "reordered", "sequence jump", "time not increasing", "time jump",
+                "foreign source", "session ended")
+#: the next sample's sequence number is at most this far ahead of the last accepted one (10 s of an outage at
+#: 10 kHz); further is a ``sequence jump``
+SEQ_WINDOW = 100_000
+#: the next sample's time is at most this far ahead [s]; further is a ``time jump``
+TIME_WINDOW_S = 10.0
+#: this many datagrams that continue one another (sequence +1..+10, time ahead by at most 1 s) but not the
+#: session are a controller that restarted: the session follows them (the estimator restarts)
+RESTART_CONFIRM = 10
+_CHAIN_SEQ, _CHAIN_S = 10, 1.0
+#: the share of lost samples (never received) over a window of this many sequence numbers above which the page
+#: says the estimate is less accurate (the torque over a lost sample is unknown: docs/live.md)
+LOSS_WINDOW, LOSS_NOTICE = 1000, 0.01
 #: a torque beyond the actuator limits by more than this fraction is not a measurement (as llrr.io refuses it)
 TORQUE_TOLERANCE = 0.05
 #: trace points per second sent to the page (the page shows the last 10 s)
@@ -90,10 +110,11 @@ class Session:
     rep_threshold : [rad]
     stale_s : a session with no sample for this long is stale (the page greys out)
     source : accept datagrams from this IP address only (None: any)
+    warn : called with each notice the first time it appears (the terminal; the page shows them all)
     """
 
     def __init__(self, setup: FeedSetup, log=None, *, rep_joint: int = 1, rep_threshold: float = np.radians(20.0),
-                 stale_s: float = 0.2, source: str | None = None, wall=time.time):
+                 stale_s: float = 0.2, source: str | None = None, wall=time.time, warn=None):
         self.setup = setup
         self.feed = setup.feed
         self.log = log
@@ -108,7 +129,18 @@ class Session:
         self.n_valid = 0
         self.lost = 0  # sequence numbers never received
         self.estimator_rejected = 0
-        self.refused_clients = 0  # wrong or missing token
+        self.refused_clients = 0  # wrong or missing token, foreign Host or Origin
+        self.restarts = 0  # controller restarts followed
+        self.warn = warn
+        self.notices = {}  # kind -> message, what the page shows
+        self._said = set()
+        self._chain = None  # (sequence, time, length) of datagrams that continue one another but not the session
+        self._tmax = setup.feed.max_time
+        self._vmax = MAX_VELOCITY
+        self._duration = 0.0  # sum of the accepted intervals [s] (a restart adds nothing)
+        self._loss_seq0 = None
+        self._loss_lost0 = 0
+        self._notice_seen = ""
         self.has_dq = None
         self.last_seq = None
         self.last_t = None
@@ -152,6 +184,48 @@ class Session:
             return self.drop(exc.reason, None, len(data), arrival)
         self.sample(seq, v[0], v[1:4], v[4:7] if has_dq else None, v[7:10], arrival)
 
+    def say(self, kind: str, message: str | None) -> None:
+        """Set (or clear, ``None``) a notice of the page; the terminal hears each kind once."""
+        if message is None:
+            self.notices.pop(kind, None)
+            return
+        self.notices[kind] = message
+        if kind not in self._said:
+            self._said.add(kind)
+            if self.warn is not None:
+                self.warn(f"warning: {message}")
+
+    def _restarted(self, seq: int, t: float) -> bool:
+        """Whether a datagram that does not continue the session continues the previous such datagrams
+        ``RESTART_CONFIRM`` times (a controller restart)."""
+        c = self._chain
+        if c is not None and c[0] < seq <= c[0] + _CHAIN_SEQ and c[1] < t <= c[1] + _CHAIN_S:
+            n = c[2] + 1
+        else:
+            n = 1
+        if n < RESTART_CONFIRM:
+            self._chain = (seq, t, n)
+            return False
+        self._chain = None
+        self.restarts += 1
+        self.say("restart", f"the controller restarted (sequence {self.last_seq} -> {seq}, time {self.last_t:.6g} -> "
+                            f"{t:.6g} s): followed, the estimator restarted ({self.restarts} restart(s))")
+        self.feed.restart()
+        return True
+
+    def _loss(self, seq: int, restart: bool) -> None:
+        """The share of lost sequence numbers, judged every ``LOSS_WINDOW`` of them (a notice above 1 %)."""
+        if restart or self._loss_seq0 is None:
+            self._loss_seq0, self._loss_lost0 = seq, self.lost
+            return
+        span = seq - self._loss_seq0
+        if span >= LOSS_WINDOW:
+            share = (self.lost - self._loss_lost0) / span
+            self.say("loss", None if share <= LOSS_NOTICE else
+                     f"{100 * share:.1f} % of the robot's samples were lost (the last {span}): the estimate is less "
+                     "accurate, the actuator torque over a lost sample is only interpolated; check the network")
+            self._loss_seq0, self._loss_lost0 = seq, self.lost
+
     def sample(self, seq: int, t: float, q, dq, tau_a, arrival: float | None = None) -> bool:
         """One sample (already decoded); returns whether it was accepted (a reason is counted if not)."""
         if arrival is None:
@@ -159,36 +233,47 @@ class Session:
         if self.ended:
             self.drop("session ended", seq, 0, arrival)
             return False
-        if self.last_seq is not None:
-            if seq == self.last_seq:
-                self.drop("duplicate", seq, 0, arrival)
-                return False
-            if seq < self.last_seq:
-                self.drop("reordered", seq, 0, arrival)
-                return False
         if not (math.isfinite(t) and all(map(math.isfinite, q)) and all(map(math.isfinite, tau_a))
                 and (dq is None or all(map(math.isfinite, dq)))):
             self.drop("non-finite", seq, 0, arrival)
             return False
-        if self.last_t is not None and not t > self.last_t:
-            self.drop("time not increasing", seq, 0, arrival)
+        if not abs(t) <= self._tmax:  # t + 0.25 s would equal t: no warm-up, no interval
+            self.drop("time out of range", seq, 0, arrival)
             return False
         has_dq = dq is not None
+        lo, hi, tm, vm = self._qlo, self._qhi, self._taumax, self._vmax
+        if not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1] and lo[2] <= q[2] <= hi[2]
+                and abs(tau_a[0]) <= tm[0] and abs(tau_a[1]) <= tm[1] and abs(tau_a[2]) <= tm[2]
+                and (dq is None or (abs(dq[0]) <= vm and abs(dq[1]) <= vm and abs(dq[2]) <= vm))):
+            self.drop("out of range", seq, 0, arrival)
+            return False
         if self.has_dq is not None and has_dq != self.has_dq:
             self.drop("dq presence changed", seq, 0, arrival)
             return False
-        lo, hi, tm = self._qlo, self._qhi, self._taumax
-        if not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1] and lo[2] <= q[2] <= hi[2]
-                and abs(tau_a[0]) <= tm[0] and abs(tau_a[1]) <= tm[1] and abs(tau_a[2]) <= tm[2]):
-            self.drop("out of range", seq, 0, arrival)
-            return False
+        restart = False
+        if self.last_seq is not None:
+            ls, lt = self.last_seq, self.last_t
+            if seq == ls:
+                self.drop("duplicate", seq, 0, arrival)
+                return False
+            if not (ls < seq <= ls + SEQ_WINDOW and lt < t <= lt + TIME_WINDOW_S):
+                if not self._restarted(seq, t):
+                    self.drop(("reordered" if seq < ls else "sequence jump") if not ls < seq <= ls + SEQ_WINDOW
+                              else "time not increasing" if t <= lt else "time jump", seq, 0, arrival)
+                    return False
+                restart = True
+            else:
+                self._chain = None
         if self.has_dq is None:
             self.has_dq = has_dq
             self.first_t = t
             if self.log is not None:
                 self.log.start(has_dq)
-        if self.last_seq is not None and seq > self.last_seq + 1:
-            self.lost += seq - self.last_seq - 1
+        if self.last_seq is not None and not restart:
+            if seq > self.last_seq + 1:
+                self.lost += seq - self.last_seq - 1
+            self._duration += t - self.last_t
+        self._loss(seq, restart)
         self.last_seq = seq
         self.last_t = t
         self.last_arrival = arrival
@@ -202,8 +287,11 @@ class Session:
             est, disp, valid, reason = self.feed.step(qb, db, tb, t)
         else:
             est, disp, valid, reason = self.feed.step(qb, None, tb, t)
-        if reason == REJECTED:
+        if reason.startswith(REJECTED):
             self.estimator_rejected += 1
+        if self.feed.notice != self._notice_seen:
+            self._notice_seen = self.feed.notice
+            self.say("rate", self._notice_seen or None)
         e0, e1, e2 = float(est[0]), float(est[1]), float(est[2])
         d0, d1, d2 = float(disp[0]), float(disp[1]), float(disp[2])
         if self.log is not None:
@@ -283,6 +371,7 @@ class Session:
     def counts(self) -> dict:
         return {"received": self.received, "accepted": self.accepted, "valid": self.n_valid, "lost": self.lost,
                 "estimator_rejected": self.estimator_rejected, "refused_clients": self.refused_clients,
+                "restarts": self.restarts,
                 "dropped": {k: v for k, v in self.drops.items() if v}}
 
     def snapshot(self, now: float | None = None) -> dict:
@@ -290,13 +379,13 @@ class Session:
         lt = self.latest
         age = self.age_s(now)
         return {"type": "state", "seq": lt["seq"], "t": _num(lt["t"]),
-                "elapsed_s": None if self.first_t is None else _num(lt["t"] - self.first_t),
+                "elapsed_s": None if self.first_t is None else _num(self._duration),
                 "value": [_num(x) for x in lt["value"]], "estimate": [_num(x) for x in lt["estimate"]],
                 "valid": lt["valid"], "reason": lt["reason"], "age_ms": None if age is None else 1e3 * age,
                 "stale": self.stale(now), "stale_ms": 1e3 * self.stale_s, "server_ms": 1e3 * now,
                 "reps": self.reps.count, "bands": [None if b is None else list(b) for b in self.bands],
                 "in_band": self.in_band_share(), "counts": self.counts(), "method": self.setup.method,
-                "ended": self.ended}
+                "ended": self.ended, "notices": list(self.notices.values())}
 
     def end(self, reason: str = "ended on the page") -> dict:
         """Finish: flush and close the log, write and return the summary (idempotent)."""
@@ -307,7 +396,7 @@ class Session:
         n = [max(self._band_valid[j], 0) for j in range(3)]
         s = {"type": "summary", "reason": reason, "method": self.setup.method,
              "started_unix_s": self.started_unix, "ended_unix_s": self.wall(),
-             "duration_s": None if self.first_t is None else float(self.last_t - self.first_t),
+             "duration_s": None if self.first_t is None else _num(self._duration),
              "samples": self.accepted, "valid_samples": self.n_valid,
              "valid_share": None if not self.accepted else self.n_valid / self.accepted,
              "repetitions": self.reps.count, "counts": self.counts(),
@@ -316,8 +405,23 @@ class Session:
                          "band": None if self.bands[j] is None else list(self.bands[j]),
                          "in_band_share": None if not n[j] else self._band_in[j] / n[j]}
                         for j, name in enumerate(("hip", "knee", "ankle"))],
-             "log": None if self.log is None else str(self.log.path)}
-        self.summary = s
+             "log": None if self.log is None else str(self.log.path), "notices": list(self.notices.values())}
+        s = _json_safe(s)
         if self.log is not None:
             self.log.close(summary=s)
+            if self.log.error:
+                self.say("log", self.log.error)
+                s["notices"] = list(self.notices.values())
+        self.summary = s
         return s
+
+
+def _json_safe(x):
+    """``x`` with every non-finite float as None (JSON has no inf or NaN; the page and /summary.json read it)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x

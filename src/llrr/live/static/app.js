@@ -135,8 +135,17 @@
     if (c.lost) { parts.push("lost " + c.lost); }
     if (c.estimator_rejected) { parts.push("rejected by the estimator " + c.estimator_rejected); }
     if (c.refused_clients) { parts.push("refused clients " + c.refused_clients); }
+    if (c.restarts) { parts.push("controller restarts " + c.restarts); }
     const total = Object.values(c.dropped).reduce((a, b) => a + b, 0);
     $("drops").textContent = total + (parts.length ? " (" + parts.join(", ") + ")" : "");
+    // what the server warns about (rate mismatch, packet loss, controller restart, a failing log): as text
+    const notes = m.notices || [];
+    const box = $("notices");
+    if (box.dataset.text !== notes.join("\n")) {
+      box.dataset.text = notes.join("\n");
+      box.replaceChildren(...notes.map((t) => { const d = document.createElement("div"); d.textContent = "\u26a0 " + t; return d; }));
+      box.hidden = notes.length === 0;
+    }
     joints.forEach((J, j) => {
       const v = m.value[j];
       const b = m.bands[j];
