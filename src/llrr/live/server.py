@@ -446,10 +446,44 @@ async def _replay(session: Session, rec, speed: float) -> None:
     session.end("replay finished" if k >= n else session.end_reason or "ended")
 
 
-async def _flusher(session: Session) -> None:
+class _Syncer:
+    """The log's fsync in a thread of its own, started with the session: never on the event loop (a slow disk
+    would stall the page), and not in asyncio's executor (created on first use, it was found stuck forever
+    when the process was out of file descriptors)."""
+
+    def __init__(self, log):
+        import threading
+
+        self.log = log
+        self._go = threading.Event()
+        self._stop = False
+        self.busy = False
+        self._t = threading.Thread(target=self._run, name="llrr-log-sync", daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while True:
+            self._go.wait()
+            self._go.clear()
+            if self._stop:
+                return
+            self.busy = True
+            try:
+                self.log.sync()
+            finally:
+                self.busy = False
+
+    def kick(self) -> None:
+        self._go.set()
+
+    def stop(self) -> None:
+        self._stop = True
+        self._go.set()
+
+
+async def _flusher(session: Session, syncer: "_Syncer | None" = None) -> None:
     """Flush the log every FLUSH_S, whatever fails: an error is shown (page, terminal once), never the end of the
     flushes; the rows wait for the next one."""
-    loop = asyncio.get_running_loop()
     log = session.log
     shown = ""
     bug = ""
@@ -459,7 +493,8 @@ async def _flusher(session: Session) -> None:
             break
         try:
             log.flush(sync=False)
-            await loop.run_in_executor(None, log.sync)
+            if syncer is not None:
+                syncer.kick()
             bug = ""
         except Exception as exc:  # not an OSError of a write (those are in log.error): say it, keep flushing
             bug = f"flush failed: {type(exc).__name__}: {exc}"
@@ -471,6 +506,37 @@ async def _flusher(session: Session) -> None:
 
 def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
+
+
+class _Quiet:
+    """The event loop's and the web server's errors: one line each the first time, repeats only counted (out of
+    file descriptors, asyncio retries ``accept`` and logs a traceback thousands of times a second)."""
+
+    def __init__(self, session: Session, say=_say):
+        self.session, self.say = session, say
+        self.seen: dict = {}
+
+    def note(self, msg: str, exc: BaseException | None = None) -> None:
+        if exc is not None:
+            msg = f"{msg}: {type(exc).__name__}: {exc}"
+        n = self.seen.get(msg, 0)
+        self.seen[msg] = n + 1
+        if n == 0:
+            self.say(f"warning: {msg} (repeats are counted, not printed)")
+            if isinstance(exc, OSError) and exc.errno in (24, 23):  # EMFILE, ENFILE
+                self.session.say("resources", "out of file descriptors: new connections to the page are refused "
+                                              "until some close (the session and its log go on)")
+
+    def loop_handler(self, loop, context) -> None:
+        self.note(str(context.get("message") or "event loop error"), context.get("exception"))
+
+    def filter(self, record) -> bool:  # a logging.Filter for uvicorn's loggers
+        self.note(record.getMessage()[:300], record.exc_info[1] if record.exc_info else None)
+        return False
+
+    @property
+    def repeats(self) -> int:
+        return sum(n - 1 for n in self.seen.values())
 
 
 def open_sockets(cfg: LiveConfig):
@@ -500,14 +566,21 @@ async def serve(cfg: LiveConfig, session: Session, tcp, us=None, rec=None) -> No
     if us is not None:
         transport, _ = await loop.create_datagram_endpoint(lambda: _UDP(session), sock=us)
         udp_where = "%s:%d" % us.getsockname()[:2]
+    import logging
+
+    quiet = _Quiet(session)
+    loop.set_exception_handler(quiet.loop_handler)
     port = tcp.getsockname()[1]
     app = create_app(session, cfg.token, host=cfg.host, port=port)
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
                                            ws="websockets-sansio" if _has_sansio() else "websockets"))
+    for name in ("uvicorn", "uvicorn.error", "uvicorn.asgi"):
+        logging.getLogger(name).addFilter(quiet)
     _say(f"llrr live: page {page_url(cfg.host, port, cfg.token)}")
     _say(f"llrr live: input {'UDP ' + udp_where if us is not None else 'replay of ' + str(cfg.replay)}; "
          f"log {session.log.path if session.log else '-'}; method {session.setup.method}")
-    tasks = [asyncio.ensure_future(_flusher(session))]
+    syncer = _Syncer(session.log) if session.log is not None else None
+    tasks = [asyncio.ensure_future(_flusher(session, syncer))]
     if rec is not None:
         tasks.append(asyncio.ensure_future(_replay(session, rec, cfg.speed)))
     try:
@@ -515,13 +588,18 @@ async def serve(cfg: LiveConfig, session: Session, tcp, us=None, rec=None) -> No
     finally:
         for t in tasks:
             t.cancel()
+        if syncer is not None:
+            syncer.stop()
         if transport is not None:
             transport.close()
         session.end(session.end_reason or "server stopped")
         tcp.close()
         s = session.summary
         _say(f"llrr live: {s['samples']} samples ({s['valid_samples']} valid), {s['repetitions']} repetitions, "
-             f"dropped {sum(s['counts']['dropped'].values())}; wrote {session.log.path if session.log else '-'}")
+             f"dropped {sum(s['counts']['dropped'].values())}; wrote {session.log.path if session.log else '-'}"
+             + (f"; {quiet.repeats} repeated warning(s) not printed" if quiet.repeats else ""))
+        if session.log is not None and session.log.error:
+            _say(f"llrr live: the session log had errors: {session.log.error}")
 
 
 def _has_sansio() -> bool:

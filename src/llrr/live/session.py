@@ -193,7 +193,10 @@ class Session:
         if kind not in self._said:
             self._said.add(kind)
             if self.warn is not None:
-                self.warn(f"warning: {message}")
+                try:
+                    self.warn(f"warning: {message}")
+                except Exception:  # a terminal that cannot print (out of file descriptors): the page still shows it
+                    pass
 
     def _restarted(self, seq: int, t: float) -> bool:
         """Whether a datagram that does not continue the session continues the previous such datagrams
