@@ -15,13 +15,13 @@ SRC = ROOT / "src"
 
 
 class LiveServer:
-    def __init__(self, args, cwd, timeout=90.0):
+    def __init__(self, args, cwd, timeout=90.0, preexec_fn=None):
         env = dict(os.environ)
         env["PYTHONPATH"] = str(SRC) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         env.setdefault("OPENBLAS_NUM_THREADS", "1")
         self.proc = subprocess.Popen([sys.executable, "-c", "from llrr.cli import main; main()", "live",
                                       "--port", "0", *map(str, args)], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=subprocess.PIPE, text=True, preexec_fn=preexec_fn)
         self.lines = []
         self._q = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
@@ -89,3 +89,61 @@ def ws_messages(url, n=1, timeout=10.0, until=None):
         raise TimeoutError(f"no matching message in {timeout} s: last {out[-1] if out else None}")
 
     return asyncio.run(main())
+
+
+async def asgi_call(app, scope, timeout=5.0):
+    """Drive an ASGI app once without a server: an HTTP request, or a WebSocket handshake (then one message and a
+    disconnect).  Returns (status or "accept"/"close", headers dict, body bytes or first text message)."""
+    import asyncio
+
+    base = {"http_version": "1.1", "scheme": "http", "root_path": "", "query_string": b"", "client": ("127.0.0.1", 5),
+            "server": ("127.0.0.1", 8000)}
+    scope = {**base, **scope}
+    scope["headers"] = [(k.lower().encode(), v.encode()) for k, v in scope.get("headers", {}).items()]
+    scope.setdefault("raw_path", scope["path"].encode())
+    inbox = asyncio.Queue()
+    sent = []
+    done = asyncio.Event()
+    if scope["type"] == "http":
+        await inbox.put({"type": "http.request", "body": b"", "more_body": False})
+    else:
+        await inbox.put({"type": "websocket.connect"})
+
+    async def receive():
+        return await inbox.get()
+
+    async def send(msg):
+        sent.append(msg)
+        t = msg["type"]
+        if t in ("websocket.close", "websocket.send", "websocket.http.response.start") or (
+                t == "http.response.body" and not msg.get("more_body")):
+            done.set()
+
+    task = asyncio.ensure_future(app(scope, receive, send))
+    waiter = asyncio.ensure_future(done.wait())
+    await asyncio.wait([task, waiter], timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+    if scope["type"] == "websocket":
+        await inbox.put({"type": "websocket.disconnect", "code": 1000})
+    try:
+        await asyncio.wait_for(task, timeout=timeout)
+    except Exception:  # the app's own error (a 500 was sent first), or a WebSocket loop cancelled
+        task.cancel()
+    waiter.cancel()
+    headers, body, status = {}, b"", None
+    for m in sent:
+        if m["type"] == "http.response.start":
+            status = m["status"]
+            headers = {k.decode().lower(): v.decode() for k, v in m.get("headers", [])}
+        elif m["type"] == "http.response.body":
+            body += m.get("body", b"")
+        elif m["type"] == "websocket.accept" and status is None:
+            status = "accept"
+        elif m["type"] == "websocket.send" and not body:
+            body = m.get("text") or m.get("bytes")
+        elif m["type"] == "websocket.close" and status is None:
+            status = "close"
+        elif m["type"] == "websocket.http.response.start" and status is None:
+            status = m["status"]
+    if status is None and not task.cancelled() and task.done() and task.exception() is not None:
+        status = 500
+    return status, headers, body

@@ -178,3 +178,62 @@ def test_latency_at_1khz_and_grey_when_the_robot_stops(squat, page, tmp_path):
     assert ungrey[0] < sent[300]
     assert 0 < grey[0] - last_send <= 200.0, grey[0] - last_send
     assert page.llrr_errors == []
+
+
+ATTACK_PAGE = """<!doctype html><html><body><script>
+const out = window.out = {messages: 0, closed: null, opened: false, fetched: null};
+const ws = new WebSocket("ws://127.0.0.1:%(port)d/ws");
+ws.onopen = () => { out.opened = true;
+  ws.send(JSON.stringify({type: "band", joint: 0, target: 5, tolerance: 0.1}));
+  ws.send(JSON.stringify({type: "end"})); };
+ws.onmessage = () => { out.messages += 1; };
+ws.onclose = (e) => { out.closed = e.code; };
+fetch("http://127.0.0.1:%(port)d/summary.json").then((r) => r.text()).then((t) => { out.fetched = t; })
+  .catch(() => { out.fetched = "refused"; });
+</script></body></html>"""
+
+
+@pytest.mark.slow
+def test_a_page_of_another_origin_can_neither_read_nor_control_the_session(page, tmp_path):
+    """Issue 18, case 11, in a real browser: a page of another origin (another port of 127.0.0.1) opens the
+    session's WebSocket, sets the hip's band, ends the session and fetches /summary.json: it reads nothing and
+    changes nothing (no token, loopback: the default)."""
+    import json
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    from live_helpers import ws_messages
+
+    with LiveServer(["--udp", "127.0.0.1:0", "--method", "NDO", "--height", "1.75", "--mass", "70",
+                     "--log", tmp_path / "s.csv"], cwd=tmp_path) as srv:
+        port = int(srv.base.rsplit(":", 1)[1])
+        html = (ATTACK_PAGE % {"port": port}).encode()
+
+        class Attack(BaseHTTPRequestHandler):
+            def do_GET(self):
+                self.send_response(200)
+                self.send_header("Content-Type", "text/html")
+                self.end_headers()
+                self.wfile.write(html)
+
+            def log_message(self, *a):
+                pass
+
+        evil = ThreadingHTTPServer(("127.0.0.1", 0), Attack)
+        threading.Thread(target=evil.serve_forever, daemon=True).start()
+        try:
+            page.goto(f"http://127.0.0.1:{evil.server_address[1]}/")
+            page.wait_for_function("() => (window.out.closed !== null || window.out.messages > 0) && "
+                                   "window.out.fetched !== null", timeout=15_000)
+            page.wait_for_timeout(300)
+            out = page.evaluate("() => window.out")
+        finally:
+            evil.shutdown()
+        assert out["messages"] == 0 and not out["opened"] and out["fetched"] == "refused", out
+        got = []  # playwright's sync API holds this thread's event loop: read the state from another thread
+        th = threading.Thread(target=lambda: got.append(ws_messages(srv.base.replace("http://", "ws://") + "/ws",
+                                                                    timeout=10)[-1]))
+        th.start()
+        th.join(timeout=20)
+        m = got[0]
+        assert m["bands"] == [None, None, None] and not m["ended"], json.dumps(m)[:300]
+        assert m["counts"]["refused_clients"] >= 2

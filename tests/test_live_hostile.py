@@ -78,6 +78,20 @@ def test_case1_packet_loss_is_resampled_as_llrr_estimate_resample_does(squat_1kh
     assert ok.mean() > 0.96 and o.n_interpolated > 0.09 * rec.n_samples
 
 
+def test_case1_the_session_says_a_rate_mismatch_once_on_the_page_and_the_terminal(squat_1khz):
+    """`llrr live` fed by a 500 Hz robot on a 1 kHz calibration: the estimates are used, and the mismatch is said
+    (the page's notices; the terminal once)."""
+    slow, _ = _squat(4.0, period=2e-3)
+    said = []
+    s = _session()
+    s.warn = said.append
+    for k in range(slow.n_samples):
+        s.datagram(_pkt(slow, k))
+    assert s.counts()["accepted"] == slow.n_samples and s.latest["valid"]
+    assert any("every 2 ms" in n for n in s.snapshot()["notices"])
+    assert sum("every 2 ms" in w for w in said) == 1
+
+
 def test_timestamp_jitter_of_4_percent_changes_nothing(squat_1khz):
     """+-4 % jitter on the timestamps (a sender's clock, not its sampling; the tolerance the issue's case 14 asks
     of the calibration): every sample is still one period, the estimates bit for bit those of the clean stream."""
@@ -110,3 +124,421 @@ def test_case1_irregular_and_early_samples_are_not_shown_as_valid(squat_1khz):
     assert not v and o.reason.startswith("rejected sample: interval 0.3 ms")
     e, v = o.step(rec.q[402], rec.dq[402], rec.tau_a[402], t + 1e-3)
     assert v and o.reason == ""
+
+
+# -- case 7: one datagram costs that datagram only --------------------------------------------------------------
+def _session(**kw):
+    from llrr.live.feed import build_feed
+    from llrr.live.session import Session
+    from llrr.parameters import Parameters
+
+    return Session(build_feed("NDO", nominal=Parameters.table2()), **kw)
+
+
+def _pkt(rec, k, seq=None, t=None, dq=None):
+    from llrr.live import packet
+
+    return packet.encode(k if seq is None else seq, rec.time[k] if t is None else t, rec.q[k], rec.tau_a[k],
+                         rec.dq[k] if dq is None else dq)
+
+
+@pytest.mark.parametrize("bad, reason", [({"seq": 2**64 - 1}, "sequence jump"), ({"seq": 2**63}, "sequence jump"),
+                                         ({"t": 1e300}, "time out of range"), ({"jump": 1e6}, "time jump"),
+                                         ({"dq": [0.0, 1e300, 0.0]}, "out of range")])
+def test_case7_one_bad_datagram_costs_that_datagram_only(squat_1khz, bad, reason):
+    """Sample 500 of a 1.2 s session arrives with sequence 2^64-1 or 2^63, time 1e300 or +1e6 s, or dq 1e300 (the
+    issue: every later packet dropped, or the estimator NaN for good): it is dropped under its reason, every later
+    one is used, and the estimates are those of a session that simply never received sample 500."""
+    rec, _ = squat_1khz
+    s, ref = _session(), _session()
+    for k in range(1200):
+        if k == 500:
+            kw = dict(bad)
+            if "jump" in kw:
+                kw = {"t": rec.time[k] + kw["jump"]}
+            s.datagram(_pkt(rec, k, **kw))
+            continue
+        s.datagram(_pkt(rec, k))
+        ref.datagram(_pkt(rec, k))
+    c = s.counts()
+    assert c["dropped"] == {reason: 1} and c["accepted"] == 1199 and c["lost"] == 1
+    assert s.latest["valid"] and s.latest["estimate"] == ref.latest["estimate"] and s.latest["seq"] == 1199
+
+
+def test_case7_a_controller_restart_is_followed(squat_1khz):
+    """A controller that restarts (sequence and time from 0 again) is followed after RESTART_CONFIRM consistent
+    datagrams: the estimator restarts with its warm-up, the page and the terminal say so."""
+    from llrr.live import session as live_session
+
+    RESTART_CONFIRM = getattr(live_session, "RESTART_CONFIRM", 10)
+    rec, _ = squat_1khz
+    said = []
+    s = _session()
+    s.warn = said.append
+    for k in range(600):
+        s.datagram(_pkt(rec, k))
+    for k in range(1000):  # the same squat again from sequence 0, time 0
+        s.datagram(_pkt(rec, k))
+    c = s.counts()
+    assert s.latest["seq"] == 999 and s.latest["valid"] and c["accepted"] == 600 + 1000 - (RESTART_CONFIRM - 1)
+    assert c["restarts"] == 1 and c["dropped"] == {"reordered": RESTART_CONFIRM - 1}
+    assert sum("controller restarted" in w for w in said) == 1
+    assert any("controller restarted" in n for n in s.snapshot()["notices"])
+
+
+def test_case7_the_streaming_estimator_recovers_from_a_wild_sample(squat_1khz):
+    """The robot's own loop (OnlineEstimator without the session's checks): a dq of 1e300 is rejected; an actuator
+    torque of 1e6 N m drives the estimate beyond the physical bound and the estimator restarts, so that nothing
+    the wild sample left in its state is ever shown as valid (the issue: NaN for good; a finite wild value
+    decays for ~0.3 s through valid-looking numbers)."""
+    rec, model = squat_1khz
+    o = OnlineEstimator.from_model(model, method="NDO")
+    for k in range(600):
+        o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+    e, v = o.step(rec.q[600], np.array([0.0, 1e300, 0.0]), rec.tau_a[600], rec.time[600])
+    assert not v and o.reason.startswith("rejected sample: velocity")
+    e, v = o.step(rec.q[600], rec.dq[600], rec.tau_a[600] * 0 + 1e6, rec.time[600])
+    assert not v and o.reason == "beyond the physical bound"
+    ref = OnlineEstimator.from_model(model, method="NDO")  # what a fresh start at sample 601 shows
+    for k in range(601, 1400):
+        e, v = o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+        er, vr = ref.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+        assert v == vr and (not v or np.array_equal(e, er)), k
+    assert v and np.isfinite(o.display).all()
+
+
+def test_case7_udp_off_loopback_needs_a_source_filter(tmp_path):
+    """`--udp 0.0.0.0:PORT` without `--udp-source` lets any host on the network send samples: refused (exit 2), and
+    the docs' examples carry `--udp-source`."""
+    import re
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from llrr.cli import app
+    from llrr.live.server import LiveConfig, LiveError
+
+    with pytest.raises(LiveError, match="--udp-source"):
+        LiveConfig(udp="0.0.0.0:9870", height=1.7, mass=70.0).check()
+    LiveConfig(udp="0.0.0.0:9870", height=1.7, mass=70.0, udp_source="192.168.1.20").check()
+    LiveConfig(udp="127.0.0.1:9870", height=1.7, mass=70.0).check()
+    r = CliRunner().invoke(app, ["live", "--udp", "0.0.0.0:9870", "--height", "1.7", "--mass", "70", "--log",
+                                 str(tmp_path / "s.csv")])
+    assert r.exit_code == 2 and "--udp-source" in r.output and "Traceback" not in r.output
+    assert not list(tmp_path.iterdir())
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "live.md").read_text()
+    examples = [ln for ln in docs.splitlines() if re.search(r"llrr live .*--udp (?!127\.|\[::1\]|localhost)", ln)]
+    assert examples and all("--udp-source" in ln for ln in examples), examples
+
+
+# -- case 8: the log's flusher is supervised ----------------------------------------------------------------------
+def test_case8_the_flusher_survives_a_failing_file_and_says_so_once(squat_1khz, tmp_path, monkeypatch):
+    """Writes to `.dropped.csv` fail (EIO) from the start (the issue: the flusher died at the first error, 482 of
+    3910 rows kept): every sample row still reaches the log, the page says the log is failing, the terminal once."""
+    import asyncio
+    import errno
+    import os
+
+    from llrr.live import server
+    from llrr.live.log import SessionLog, read_session
+
+    rec, _ = squat_1khz
+    s = _session(log=SessionLog(tmp_path / "s.csv", {}))
+    said = []
+    s.warn = said.append
+    real = os.write
+
+    def write(fd, data):
+        if os.readlink(f"/proc/self/fd/{fd}").endswith(".dropped.csv"):
+            raise OSError(errno.EIO, "Input/output error")
+        return real(fd, data)
+
+    monkeypatch.setattr(os, "write", write)
+    monkeypatch.setattr(server, "FLUSH_S", 0.01)
+
+    async def main():
+        task = asyncio.ensure_future(server._flusher(s))
+        for k in range(300):
+            s.datagram(b"junk")  # refused: a row for the failing .dropped.csv
+            s.datagram(_pkt(rec, k))
+            if k % 50 == 0:
+                await asyncio.sleep(0.03)
+        await asyncio.sleep(0.05)
+        alive = not task.done()
+        task.cancel()
+        return alive
+
+    assert asyncio.run(main())
+    df = read_session(tmp_path / "s.csv")
+    assert list(df["seq"]) == list(range(300))
+    notes = s.snapshot()["notices"]
+    assert any("log is failing" in n and "s.dropped.csv" in n for n in notes), notes
+    assert sum("log is failing" in w for w in said) == 1
+
+
+@pytest.mark.slow  # a real server process at 1 kHz
+def test_case8_out_of_file_descriptors_keeps_the_log_and_no_traceback_flood(squat_1khz, tmp_path):
+    """The server with 48 file descriptors, all taken by idle page connections, then 3000 samples at 1 kHz and
+    kill -9 (the issue: an empty log after 5000 samples and ~45 000 traceback lines): the log holds every sample,
+    the terminal a few lines."""
+    import resource
+    import signal
+    import socket
+    import time
+
+    from live_helpers import LiveServer
+
+    from llrr.live.log import read_session
+
+    rec, _ = squat_1khz
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_NOFILE, (48, 48))
+
+    log = tmp_path / "s.csv"
+    srv = LiveServer(["--udp", "127.0.0.1:0", "--method", "NDO", "--height", "1.75", "--mass", "70", "--log", log],
+                     cwd=tmp_path, preexec_fn=limit)
+    try:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.sendto(b"junk", srv.udp_addr)  # a refused datagram before the first sample
+        host, port = srv.base[len("http://"):].rsplit(":", 1)
+        conns = []
+        for _ in range(120):
+            try:
+                conns.append(socket.create_connection((host, int(port)), timeout=1))
+            except OSError:
+                break
+        n = 3000
+        start = time.monotonic()
+        for k in range(n):
+            wait = start + 1e-3 * k - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            sock.sendto(_pkt(rec, k), srv.udp_addr)
+        time.sleep(2.0)
+        srv.stop(sig=signal.SIGKILL)
+    finally:
+        srv.stop()
+    assert list(read_session(log)["seq"]) == list(range(n))
+    lines = "".join(srv.lines)
+    assert len(srv.lines) < 20 and "Traceback" not in lines, lines[-3000:]
+    assert "out of system resource" in lines  # said, once
+
+
+# -- case 9: the companions are checked, and a download during the session is whole lines -------------------------
+def test_case9_companion_files_and_symlinks_are_never_written_into(tmp_path):
+    """An existing `.dropped.csv` (appended to), `.summary.json` (overwritten), `.csv.json`, or a dangling symbolic
+    link as the log (case 13: a traceback): refused, exit 2 with the path named, before anything is opened."""
+    import os
+
+    from typer.testing import CliRunner
+
+    from llrr.cli import app
+    from llrr.live.log import check_log_path
+
+    cases = {"s1.dropped.csv": "s1.csv", "s2.summary.json": "s2.csv", "s3.csv.json": "s3.csv", "s4.csv": "s4.csv"}
+    for existing, logname in cases.items():
+        p = tmp_path / existing
+        if existing == "s4.csv":
+            os.symlink(tmp_path / "nowhere" / "x.csv", p)  # dangling
+        else:
+            p.write_text("earlier session\n")
+        with pytest.raises(ValueError, match=existing.replace(".", r"\.")):
+            check_log_path(tmp_path / logname)
+    rec = simulate(load_scenario("squat").model_copy(update={"duration_s": 1.0}))
+    rec.save(tmp_path / "sq.csv")
+    for existing, logname in cases.items():
+        r = CliRunner().invoke(app, ["live", "--replay", str(tmp_path / "sq.csv"), "--port", "0", "--log",
+                                     str(tmp_path / logname)])
+        assert r.exit_code == 2 and existing in r.output and "Traceback" not in r.output, r.output
+    assert (tmp_path / "s1.dropped.csv").read_text() == "earlier session\n"
+    assert os.path.islink(tmp_path / "s4.csv") and not (tmp_path / "nowhere").exists()
+
+
+def test_case9_session_csv_mid_session_is_whole_lines_only(squat_1khz, tmp_path):
+    """`/session.csv` while a flush is half-way on disk (a write in progress): the download stops at the last
+    whole row (the issue: a torn last line in 3 downloads of 12)."""
+    import asyncio
+
+    from live_helpers import asgi_call
+
+    from llrr.live.log import SessionLog
+    from llrr.live.server import create_app
+
+    rec, _ = squat_1khz
+    log = SessionLog(tmp_path / "s.csv", {})
+    s = _session(log=log)
+    for k in range(100):
+        s.datagram(_pkt(rec, k))
+    log.flush()
+    with open(tmp_path / "s.csv", "ab") as f:  # the next flush, half written
+        f.write(b"0.1,0.2,0.3")
+    status, headers, body = asyncio.run(asgi_call(create_app(s), {"type": "http", "method": "GET",
+                                                                  "path": "/session.csv",
+                                                                  "headers": {"host": "127.0.0.1:8000"}}))
+    assert status == 200 and body.endswith(b"\n") and body.count(b"\n") == 101
+    assert int(headers["content-length"]) == len(body)
+
+
+# -- case 11: Origin and Host on every request, per-port cookie, encoded URL ----------------------------------------
+def _call(app, path, headers, ws=False):
+    import asyncio
+
+    from live_helpers import asgi_call
+
+    path, _, query = path.partition("?")
+    return asyncio.run(asgi_call(app, {"type": "websocket" if ws else "http", "method": "GET", "path": path,
+                                       "query_string": query.encode(), "headers": headers}))
+
+
+def test_case11_host_and_origin_are_checked_without_a_token():
+    """No token, on loopback (the default): `Host: attacker.example` (DNS rebinding) gets 421 everywhere, a page of
+    another origin can neither read the WebSocket nor control the session; the server's own origins can."""
+    from llrr.live.server import create_app
+
+    s = _session()
+    app = create_app(s)
+    for path in ("/", "/session.csv", "/summary.json", "/static/app.js"):
+        assert _call(app, path, {"host": "attacker.example:8000"})[0] == 421, path
+    assert _call(app, "/summary.json", {"host": "attacker.example"})[0] == 421
+    assert _call(app, "/", {"host": "127.0.0.1:8001"})[0] == 421  # another port: not this server
+    assert _call(app, "/ws", {"host": "attacker.example:8000"}, ws=True)[0] == "close"
+    evil = {"host": "127.0.0.1:8000", "origin": "http://evil.example"}
+    assert _call(app, "/ws", evil, ws=True)[0] == "close"
+    assert _call(app, "/ws", {**evil, "origin": "null"}, ws=True)[0] == "close"
+    assert _call(app, "/summary.json", evil)[0] == 403
+    assert _call(app, "/summary.json", {"host": "127.0.0.1:8000", "sec-fetch-site": "cross-site",
+                                        "sec-fetch-mode": "no-cors"})[0] == 403
+    assert s.refused_clients == 11
+    for host in ("127.0.0.1:8000", "localhost:8000", "[::1]:8000"):
+        own = {"host": host, "origin": f"http://{host}", "sec-fetch-site": "same-origin"}
+        status, _, msg = _call(app, "/ws", own, ws=True)
+        assert status == "accept" and '"type": "state"' in msg, host
+        assert _call(app, "/", {"host": host, "sec-fetch-site": "none", "sec-fetch-mode": "navigate"})[0] == 200
+    assert s.bands == [None, None, None] and not s.ended
+
+
+def test_case11_the_token_cookie_is_per_port_and_the_url_is_encoded():
+    """With `--token`, the cookie is named with the port and holds no token; the printed URL encodes `& # +`."""
+    from urllib.parse import parse_qs, urlsplit
+
+    from llrr.live import server
+
+    token = "a&b#c+d e%f"
+    url = server.page_url("127.0.0.1", 8000, token)
+    assert parse_qs(urlsplit(url).query)["token"] == [token] and "#" not in url
+    s = _session()
+    app = server.create_app(s, token, port=8000)
+    h = {"host": "127.0.0.1:8000"}
+    status, headers, _ = _call(app, "/?" + urlsplit(url).query, h)
+    assert status == 200
+    cookie = headers["set-cookie"]
+    name, value = cookie.split(";")[0].split("=", 1)
+    assert name == "llrr_token_8000" and token not in cookie and value not in (token, "")
+    assert _call(app, "/summary.json", {**h, "cookie": f"{name}={value}"})[0] == 200
+    assert _call(app, "/summary.json", {**h, "cookie": f"llrr_token={token}"})[0] == 403
+    assert _call(server.create_app(_session(), token, port=8001), "/summary.json",
+                 {"host": "127.0.0.1:8001", "cookie": f"{name}={value}"})[0] == 403  # another port's cookie
+
+
+# -- case 13: times of +-1.5e308 ------------------------------------------------------------------------------------
+def test_case13_times_near_the_float_limit_are_dropped_and_the_summary_is_json(squat_1khz):
+    """Datagrams with time -1.5e308 and +1.5e308 (the issue: infinite duration, `/summary.json` 500, and a warm-up
+    wiped out because t + 0.25 == t): dropped as `time out of range`; the session goes on; the summary is JSON."""
+    import json
+
+    from llrr.live.server import create_app
+
+    rec, _ = squat_1khz
+    s = _session()
+    s.datagram(_pkt(rec, 0, t=-1.5e308))
+    s.datagram(_pkt(rec, 1, t=1.5e308))
+    for k in range(2, 400):
+        s.datagram(_pkt(rec, k))
+    assert s.counts()["dropped"] == {"time out of range": 2} and s.latest["valid"]
+    summary = s.end("test")
+    json.dumps(summary, allow_nan=False)
+    assert summary["duration_s"] == pytest.approx(rec.time[399] - rec.time[2])
+    status, _, body = _call(create_app(s), "/summary.json", {"host": "127.0.0.1:8000"})
+    assert status == 200 and json.loads(body)["samples"] == 398
+
+
+def test_case13_the_warm_up_is_never_wiped_out_by_a_huge_time(squat_1khz):
+    """OnlineEstimator alone: a sample at t = 1.5e308 is rejected (t + 0.25 s == t: no warm-up could follow it); the
+    estimator carries on with the next sample."""
+    rec, model = squat_1khz
+    o = OnlineEstimator.from_model(model, method="NDO")
+    for k in range(400):
+        o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+    e, v = o.step(rec.q[400], rec.dq[400], rec.tau_a[400], 1.5e308)
+    assert not v and "time" in o.reason and o.reason.startswith("rejected sample")
+    e, v = o.step(rec.q[401], rec.dq[401], rec.tau_a[401], rec.time[401])
+    assert v
+
+
+@pytest.mark.slow  # a real server process
+def test_case9_case11_end_to_end_on_a_real_server(squat_1khz, tmp_path):
+    """The printed URL with a token of `& # +` opens the page; `Host: attacker.example` gets 421 and a WebSocket
+    from another origin 403; twelve downloads of `/session.csv` during a 1 kHz session are whole lines."""
+    import http.client
+    import socket
+    import threading
+    import time
+    import urllib.request
+
+    import websockets
+    from websockets.exceptions import InvalidStatus
+
+    from live_helpers import LiveServer, ws_messages
+
+    rec, _ = squat_1khz
+    token = "s3cret&x#y+z"
+    with LiveServer(["--udp", "127.0.0.1:0", "--method", "NDO", "--height", "1.75", "--mass", "70", "--token", token,
+                     "--log", tmp_path / "s.csv"], cwd=tmp_path) as srv:
+        with urllib.request.urlopen(srv.url, timeout=10) as r:
+            assert r.status == 200
+            cookie = r.headers["Set-Cookie"]
+        port = srv.base.rsplit(":", 1)[1]
+        assert cookie.startswith(f"llrr_token_{port}=") and "s3cret" not in cookie
+        host, p = srv.base[len("http://"):].rsplit(":", 1)
+        c = http.client.HTTPConnection(host, int(p), timeout=10)
+        c.request("GET", "/session.csv?" + srv.url.split("?", 1)[1], headers={"Host": "attacker.example"})
+        assert c.getresponse().status == 421
+        ws = srv.base.replace("http://", "ws://") + "/ws?" + srv.url.split("?", 1)[1]
+
+        async def foreign():
+            async with websockets.connect(ws, origin="http://evil.example", open_timeout=10):
+                pass
+
+        import asyncio
+
+        with pytest.raises(InvalidStatus) as e:
+            asyncio.run(foreign())
+        assert e.value.response.status_code == 403
+        assert ws_messages(ws, timeout=10)[-1]["type"] == "state"  # no Origin (not a browser), right token
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stop = threading.Event()
+
+        def send():
+            start = time.monotonic()
+            for k in range(rec.n_samples):
+                if stop.is_set():
+                    return
+                wait = start + 1e-3 * k - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                sock.sendto(_pkt(rec, k), srv.udp_addr)
+
+        th = threading.Thread(target=send, daemon=True)
+        th.start()
+        bodies = []
+        time.sleep(0.6)
+        for _ in range(12):
+            with urllib.request.urlopen(srv.base + "/session.csv?" + srv.url.split("?", 1)[1], timeout=10) as r:
+                bodies.append(r.read())
+            time.sleep(0.15)
+        stop.set()
+        th.join(timeout=10)
+    assert all(b.endswith(b"\n") for b in bodies)
+    sizes = [b.count(b"\n") for b in bodies]
+    assert sizes == sorted(sizes) and sizes[-1] > sizes[0] > 1
