@@ -1,0 +1,104 @@
+"""Issue 18, case 1: ``llrr live``'s estimate when the samples do not arrive at the calibration's period.
+
+A 36 s squat at 40 dB, the batch calibration of the same simulated patient (1 kHz), the KF: the session
+(:class:`llrr.live.session.Session`, what ``llrr live --udp`` runs for each datagram) is fed
+
+* every sample at 1 kHz (the clean baseline);
+* a 500 Hz robot (its controller, sensors and torques at 2 ms: ``sample_period_s = 0.002``);
+* every other sample of the 1 kHz robot (half of its packets lost: their torques are unknown);
+* the 1 kHz robot with 10 % of its packets lost at random.
+
+Reports the MAE of the valid estimates against the true interaction torque (hip, knee, ankle) and the valid
+share, as the issue measured them; and, as a reference for what the lost packets cost, the same estimator
+stepped over the 10 % case with the lost samples' angles and velocities interpolated but their true actuator
+torques (which no receiver has).
+
+    python benchmarks/live_timing.py [--seconds 36] [--method KF] [--json]
+"""
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+import numpy as np  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=36.0)
+    ap.add_argument("--method", default="KF")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+
+    from llrr.live.feed import build_feed
+    from llrr.live.session import Session
+    from llrr.simulation import load_scenario, simulate
+    from llrr.workflows import calibrate_recording
+
+    cal = Path(tempfile.mkdtemp(prefix="llrr-live-timing-")) / "cal.json"
+    calibrate_recording(simulate(load_scenario("calibration"))).save(cal)
+    squat = load_scenario("squat").model_copy(update={"duration_s": a.seconds})
+    rec = simulate(squat)
+    r500 = simulate(squat.model_copy(update={"sample_period_s": 0.002}))
+    n = rec.n_samples
+    rng = np.random.default_rng(1)
+    cases = {"1 kHz, every sample": (rec, np.arange(n)), "500 Hz robot": (r500, np.arange(r500.n_samples)),
+             "1 kHz, every other sample": (rec, np.arange(0, n, 2)),
+             "1 kHz, 10 % random loss": (rec, np.flatnonzero(rng.random(n) >= 0.1))}
+    keep = np.zeros(n, bool)
+    keep[cases["1 kHz, 10 % random loss"][1]] = True
+    out = {}
+    for name, (r, idx) in cases.items():
+        s = Session(build_feed(a.method, calibration=cal))
+        err, valid = [], 0
+        for k in idx:
+            s.sample(int(k), float(r.time[k]), r.q[k].tolist(), r.dq[k].tolist(), r.tau_a[k].tolist())
+            if s.latest["valid"]:
+                valid += 1
+                err.append(np.abs(np.asarray(s.latest["estimate"]) - r.tau_int[k]))
+        mae = np.mean(err, axis=0)
+        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(valid / len(idx), 4),
+                     "notices": list(getattr(s, "notices", {}).values())}
+        if not a.json:
+            print(f"{name:28s} MAE hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m, "
+                  f"{100 * valid / len(idx):.1f} % valid" + (f"; notice: {out[name]['notices'][0][:60]}..."
+                                                             if out[name]["notices"] else ""), flush=True)
+    # the reference: the lost samples' true torques (a receiver cannot have them), their q and dq interpolated
+    from llrr.estimators import CalibrationResult
+    from llrr.estimators.estimators import calibrated_model, noise_options, valid_samples
+    from llrr.estimators.registry import get, make_estimator
+
+    c = CalibrationResult.load(cal)
+    model = calibrated_model(c)
+    e = make_estimator(get(a.method).stream_name, model, 1e-3, strict=False,
+                       **(noise_options(c) if get(a.method).model == "calibrated" else {}))
+    idx = cases["1 kHz, 10 % random loss"][1]
+    est = np.empty((n, 3))
+    last = idx[0]
+    for k in range(idx[0], n):
+        if not keep[k]:
+            continue
+        for i in range(last + 1, k):
+            f = (i - last) / (k - last)
+            e.step(rec.q[last] + f * (rec.q[k] - rec.q[last]), rec.dq[last] + f * (rec.dq[k] - rec.dq[last]),
+                   rec.tau_a[i])
+        est[k] = e.step(rec.q[k], rec.dq[k], rec.tau_a[k])
+        last = k
+    ok = keep & valid_samples(rec, est, model.saturation)
+    ok[:idx[0]] = False
+    mae = np.abs(est[ok] - rec.tau_int[ok]).mean(axis=0)
+    ref = "10 %, lost torques known"
+    out[ref] = {"mae_nm": [round(float(x), 3) for x in mae]}
+    if not a.json:
+        print(f"{ref:28s} MAE hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m")
+    if a.json:
+        print(json.dumps({"method": a.method, "seconds": a.seconds, "cases": out}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
