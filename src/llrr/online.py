@@ -68,9 +68,11 @@ _ST = 32
 P_DT, P_GAP, P_TOL, P_WARMUP, P_TMAX, P_VMAX = 0, 1, 2, 3, 4, 5
 # what _online_check says about a sample
 NONFINITE, STALE, TIME_RANGE, FAST, EARLY = -1, -2, -3, -4, -5  # rejected: the state is untouched
-STEP, RESTARTED, RESTARTED_NO_DQ, IRREGULAR = 1, 2, 3, 4  # accepted
-# what _online_post says about an estimate
+ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (ONE: the common case, one step)
+RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
+# what _online_post says about an estimate, and the reason each gives (HOLD's names the interval)
 WARM, BEYOND, HOLD, VALID = 0, 1, 2, 3
+_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3])
 
 
 def max_time(sample_period: float) -> float:
@@ -80,7 +82,8 @@ def max_time(sample_period: float) -> float:
 
 @njit(cache=True, nogil=True)
 def _rate(par, st, d, multi, early):
-    """Count one interval in the rate window; at its end, the verdict (RATE, MEAN_D) and a new window."""
+    """Count one interval in the rate window; at its end, the verdict (RATE, MEAN_D) and a new window; returns
+    RATE_CHANGED when the verdict changed, else 0."""
     if early:
         st[N_EARLY] += 1.0
     else:
@@ -89,20 +92,24 @@ def _rate(par, st, d, multi, early):
         if multi:
             st[N_MULTI] += 1.0
     n = st[N_INT] + st[N_EARLY]
-    if n >= RATE_WINDOW:
-        st[RATE] = 1.0 if st[N_MULTI] > 0.5 * n else 2.0 if st[N_EARLY] > 0.5 * n else 0.0
-        st[MEAN_D] = st[SUM_D] / st[N_INT] if st[N_INT] > 0 else 0.0
-        st[N_INT] = 0.0
-        st[N_MULTI] = 0.0
-        st[N_EARLY] = 0.0
-        st[SUM_D] = 0.0
+    if n < RATE_WINDOW:
+        return 0
+    old = st[RATE]
+    st[RATE] = 1.0 if st[N_MULTI] > 0.5 * n else 2.0 if st[N_EARLY] > 0.5 * n else 0.0
+    st[MEAN_D] = st[SUM_D] / st[N_INT] if st[N_INT] > 0 else 0.0
+    st[N_INT] = 0.0
+    st[N_MULTI] = 0.0
+    st[N_EARLY] = 0.0
+    st[SUM_D] = 0.0
+    return RATE_CHANGED if st[RATE] != old else 0
 
 
 @njit(cache=True, nogil=True)
 def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
     """Validate one sample and place it on the estimator's grid (module docstring); returns one of NONFINITE,
-    STALE, TIME_RANGE, FAST, EARLY (rejected, state untouched), STEP, IRREGULAR (``st[STEPS]`` steps),
-    RESTARTED, RESTARTED_NO_DQ.  ``dqb`` gets the velocity (measured, or differenced)."""
+    STALE, TIME_RANGE, FAST, EARLY (rejected, state untouched), ONE, MULTI, IRREGULAR (``st[STEPS]`` steps),
+    RESTARTED, RESTARTED_NO_DQ, plus RATE_CHANGED when the rate verdict changed.  ``dqb`` gets the velocity
+    (measured, or differenced)."""
     dt = par[P_DT]
     ok = np.isfinite(t)
     for j in range(3):
@@ -122,8 +129,7 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
     if not restart:
         k = int(d / dt + 0.5)
         if k == 0:
-            _rate(par, st, d, False, True)
-            return EARLY
+            return EARLY + _rate(par, st, d, False, True)
     vmax = par[P_VMAX]
     if has_dq:
         for j in range(3):
@@ -157,11 +163,11 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
         st[RESTART] = 0.0
         st[HOLD_UNTIL] = -np.inf
         return RESTARTED if has_dq else RESTARTED_NO_DQ
-    _rate(par, st, d, k > 1, False)
+    changed = _rate(par, st, d, k > 1, False)
     if abs(d - k * dt) > par[P_TOL] * dt:
         st[HOLD_UNTIL] = t
-        return IRREGULAR
-    return STEP
+        return IRREGULAR + changed
+    return (ONE if k == 1 else MULTI) + changed
 
 
 @njit(cache=True, nogil=True)
@@ -287,7 +293,6 @@ class OnlineEstimator:
         self.n_interpolated = 0
         self.n_irregular = 0
         self.notice = ""
-        self._rate = 0.0
 
     def restart(self) -> None:
         """Forget the last sample (a controller that restarted its clock): the next sample restarts the
@@ -306,7 +311,6 @@ class OnlineEstimator:
         return REASONS[0]
 
     def _say_rate(self, rate: float) -> None:
-        self._rate = rate
         st, dt = self._st, self.sample_period
         if rate == 1.0:
             self.notice = (f"samples arrive every {_ms(st[MEAN_D])} on average, the estimator's period is {_ms(dt)} "
@@ -321,10 +325,23 @@ class OnlineEstimator:
     def step(self, q, dq, tau_a, t: float):
         """Process one sample (``dq`` may be None: q is differenced); returns ``(estimate, valid)``."""
         has = dq is not None
+        code = _online_check(self._par, self._st, t, q, tau_a, dq if has else self._nodq, has, self._dqb)
+        if code != ONE:
+            return self._other(code, q, dq, tau_a, t)
+        f = self.display_filter  # the common case: one step, as the batch estimators do
+        self.estimate = e = self.estimator.step(q, self._dqb, tau_a)
+        v = _online_post(self._st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
+        self.valid = valid = v == VALID
+        self.reason = _VERDICT[v]
+        return e, valid
+
+    def _other(self, code, q, dq, tau_a, t):
+        """:meth:`step` for every case but one plain step: rejected, restarted, several steps, irregular."""
         st = self._st
-        code = _online_check(self._par, st, t, q, tau_a, dq if has else self._nodq, has, self._dqb)
-        if st[RATE] != self._rate:
+        if code >= 8:  # the rate window's verdict changed
+            code -= RATE_CHANGED
             self._say_rate(st[RATE])
+        has = dq is not None
         if code < 0 or code == RESTARTED_NO_DQ:
             if code == RESTARTED_NO_DQ:  # restarted without a velocity yet: from 0 at the next sample
                 self.estimator.reset()
@@ -359,5 +376,5 @@ class OnlineEstimator:
         if v == HOLD:
             self.reason = f"irregular interval {_ms(st[INTERVAL])} (period {_ms(self.sample_period)})"
         else:
-            self.reason = REASONS[(1, 2, 3, 3)[v]]
+            self.reason = _VERDICT[v]
         return e, self.valid
