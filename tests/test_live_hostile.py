@@ -143,7 +143,8 @@ def _pkt(rec, k, seq=None, t=None, dq=None):
 
 
 @pytest.mark.parametrize("bad, reason", [({"seq": 2**64 - 1}, "sequence jump"), ({"seq": 2**63}, "sequence jump"),
-                                         ({"t": 1e300}, "time out of range"), ({"jump": 1e6}, "time jump"),
+                                         ({"ahead": 50_000}, "sequence jump"), ({"t": 1e300}, "time out of range"),
+                                         ({"jump": 1e6}, "time jump"), ({"jump": 5.0}, "time jump"),
                                          ({"dq": [0.0, 1e300, 0.0]}, "out of range")])
 def test_case7_one_bad_datagram_costs_that_datagram_only(squat_1khz, bad, reason):
     """Sample 500 of a 1.2 s session arrives with sequence 2^64-1 or 2^63, time 1e300 or +1e6 s, or dq 1e300 (the
@@ -156,6 +157,8 @@ def test_case7_one_bad_datagram_costs_that_datagram_only(squat_1khz, bad, reason
             kw = dict(bad)
             if "jump" in kw:
                 kw = {"t": rec.time[k] + kw["jump"]}
+            if "ahead" in kw:  # within the window, but 50 000 samples in 1 ms
+                kw = {"seq": k + kw["ahead"]}
             s.datagram(_pkt(rec, k, **kw))
             continue
         s.datagram(_pkt(rec, k))
@@ -163,6 +166,18 @@ def test_case7_one_bad_datagram_costs_that_datagram_only(squat_1khz, bad, reason
     c = s.counts()
     assert c["dropped"] == {reason: 1} and c["accepted"] == 1199 and c["lost"] == 1
     assert s.latest["valid"] and s.latest["estimate"] == ref.latest["estimate"] and s.latest["seq"] == 1199
+
+
+def test_case7_an_outage_is_followed_at_once(squat_1khz):
+    """A 2 s outage (sequence and time both 2000 samples on): the next datagram is used, the estimator restarts
+    (a gap), nothing is dropped."""
+    rec, _ = squat_1khz
+    s = _session()
+    for k in list(range(600)) + list(range(2600, 3200)):
+        s.datagram(_pkt(rec, k))
+    c = s.counts()
+    assert c["accepted"] == 1200 and not c["dropped"] and c["lost"] == 2000 and s.latest["valid"]
+    assert c["restarts"] == 0
 
 
 def test_case7_a_controller_restart_is_followed(squat_1khz):

@@ -33,6 +33,9 @@ DROP_REASONS = ("size", "magic", "version", "flags", "non-finite", "time out of 
 SEQ_WINDOW = 100_000
 #: the next sample's time is at most this far ahead [s]; further is a ``time jump``
 TIME_WINDOW_S = 10.0
+#: a sequence step spans at most this many estimator periods, and at least 1/FASTEST_RATIO of one; outside, the
+#: sequence number or the time is corrupt (a ``time jump`` or a ``sequence jump``)
+SLOWEST_PERIODS, FASTEST_RATIO = 20.0, 100.0
 #: this many datagrams that continue one another (sequence +1..+10, time ahead by at most 1 s) but not the
 #: session are a controller that restarted: the session follows them (the estimator restarts)
 RESTART_CONFIRM = 10
@@ -122,6 +125,8 @@ class Session:
         self.reps = RepCounter(rep_threshold)
         self.stale_s = float(stale_s)
         self.source = source
+        # a robot may send IPv4 through a dual-stack socket: "::ffff:10.0.0.5" is --udp-source 10.0.0.5
+        self._sources = None if source is None else {source, "::ffff:" + source}
         self.wall = wall
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
@@ -136,6 +141,10 @@ class Session:
         self._said = set()
         self._chain = None  # (sequence, time, length) of datagrams that continue one another but not the session
         self._tmax = setup.feed.max_time
+        # the time a sequence step may span: a sender between 100x and 1/20 of the estimator's rate (slower than
+        # that, every sample restarts the estimator anyway); outside, one of the two fields is corrupt
+        self._slowest = SLOWEST_PERIODS * setup.feed.sample_period
+        self._fastest = setup.feed.sample_period / FASTEST_RATIO
         self._vmax = MAX_VELOCITY
         self._duration = 0.0  # sum of the accepted intervals [s] (a restart adds nothing)
         self._loss_seq0 = None
@@ -176,7 +185,7 @@ class Session:
         """One UDP datagram (never raises for any content)."""
         arrival = self.wall()
         self.received += 1
-        if self.source is not None and (addr is None or addr[0] != self.source):
+        if self._sources is not None and (addr is None or addr[0] not in self._sources):
             return self.drop("foreign source", None, len(data), arrival)
         try:
             seq, has_dq, v = decode(data)
@@ -259,10 +268,14 @@ class Session:
             if seq == ls:
                 self.drop("duplicate", seq, 0, arrival)
                 return False
-            if not (ls < seq <= ls + SEQ_WINDOW and lt < t <= lt + TIME_WINDOW_S):
+            ds, dt = seq - ls, t - lt
+            if not (0 < ds <= SEQ_WINDOW and 0.0 < dt <= TIME_WINDOW_S and dt <= ds * self._slowest
+                    and dt >= ds * self._fastest):
                 if not self._restarted(seq, t):
-                    self.drop(("reordered" if seq < ls else "sequence jump") if not ls < seq <= ls + SEQ_WINDOW
-                              else "time not increasing" if t <= lt else "time jump", seq, 0, arrival)
+                    self.drop(("reordered" if ds < 0 else "sequence jump") if not 0 < ds <= SEQ_WINDOW
+                              else "time not increasing" if dt <= 0.0 else
+                              "time jump" if dt > TIME_WINDOW_S or dt > ds * self._slowest else "sequence jump",
+                              seq, 0, arrival)
                     return False
                 restart = True
             else:
