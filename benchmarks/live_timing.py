@@ -14,6 +14,7 @@ stepped over the 10 % case with the lost samples' angles and velocities interpol
 torques (which no receiver has).
 
     python benchmarks/live_timing.py [--seconds 36] [--method KF] [--json]
+    python benchmarks/live_timing.py --irregular      # irregular intervals instead (a 12 s squat at 10 kHz)
 """
 
 import argparse
@@ -33,7 +34,11 @@ def main():
     ap.add_argument("--seconds", type=float, default=36.0)
     ap.add_argument("--method", default="KF")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--irregular", action="store_true", help="a squat simulated at 10 kHz, sampled at 1 kHz: "
+                    "regularly, with 5 %% of the intervals at 1.5 ms, and uniformly in 0.7-1.3 ms")
     a = ap.parse_args()
+    if a.irregular:
+        return irregular(a)
 
     from llrr.live.feed import build_feed
     from llrr.live.session import Session
@@ -98,6 +103,39 @@ def main():
         print(f"{ref:28s} MAE hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m")
     if a.json:
         print(json.dumps({"method": a.method, "seconds": a.seconds, "cases": out}, indent=1))
+
+
+def irregular(a):
+    """The same run sampled at 1 kHz regularly and irregularly: what irregular intervals cost the valid estimates
+    (the 10 kHz controller's torques between the samples are unknown to all three, hence the higher baseline)."""
+    from llrr.online import OnlineEstimator
+    from llrr.simulation import load_scenario, simulate
+    from llrr.workflows import calibrate_recording
+
+    cal = calibrate_recording(simulate(load_scenario("calibration")))
+    r = simulate(load_scenario("squat").model_copy(update={"duration_s": 12.0, "sample_period_s": 1e-4}))
+    rng = np.random.default_rng(0)
+    draws = {"regular": lambda: 10, "5 % at 1.5 ms": lambda: 15 if rng.random() < 0.05 else 10,
+             "uniform 0.7-1.3 ms": lambda: int(rng.integers(7, 14))}
+    out = {}
+    for name, draw in draws.items():
+        idx = [0]
+        while idx[-1] < r.n_samples - 20:
+            idx.append(idx[-1] + draw())
+        o = OnlineEstimator.from_calibration(cal, method=a.method)
+        err, nv = [], 0
+        for k in idx:
+            e, v = o.step(r.q[k], r.dq[k], r.tau_a[k], r.time[k])
+            nv += v
+            if v and r.time[k] > 5.5:  # past the 9.8 N m step at 5 s
+                err.append(np.abs(e - r.tau_int[k]))
+        mae = np.mean(err, axis=0)
+        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(nv / len(idx), 4)}
+        if not a.json:
+            print(f"{name:20s} MAE (t > 5.5 s) hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m, "
+                  f"{100 * nv / len(idx):.1f} % valid", flush=True)
+    if a.json:
+        print(json.dumps({"method": a.method, "irregular": out}, indent=1))
 
 
 if __name__ == "__main__":

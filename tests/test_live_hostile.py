@@ -121,7 +121,7 @@ def test_case1_irregular_and_early_samples_are_not_shown_as_valid(squat_1khz):
     assert not v and o.reason == "irregular interval 1.5 ms (period 1 ms)"
     t = rec.time[399] + 1.5e-3
     e, v = o.step(rec.q[401], rec.dq[401], rec.tau_a[401], t + 0.3e-3)
-    assert not v and o.reason.startswith("rejected sample: interval 0.3 ms")
+    assert not v and o.reason == "rejected sample: interval 0.3 ms shorter than the period 1 ms"
     e, v = o.step(rec.q[402], rec.dq[402], rec.tau_a[402], t + 1e-3)
     assert v and o.reason == ""
 

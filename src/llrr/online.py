@@ -9,8 +9,8 @@ INDO -> NDO, on the calibrated model):
   estimator ``k`` times, the first ``k - 1`` with the inputs interpolated linearly between the two samples
   (a resampling onto the grid, as ``llrr estimate --resample``; ``k = 1`` is the plain step); a sample whose
   interval is near no multiple (irregular timing) is stepped ``round(D / dt)`` times and its estimate is
-  invalid, with a reason naming the interval; a sample sooner than ``dt / 2`` after the last one is not
-  stepped (rejected); a sustained mismatch of the sender's rate and ``dt`` (a 500 Hz robot on a 1 kHz
+  invalid, with a reason naming the interval; a sample sooner than ``(1 - jitter_tolerance) dt`` after the
+  last one is not stepped (rejected: a faster sender is decimated); a sustained mismatch of the sender's rate and ``dt`` (a 500 Hz robot on a 1 kHz
   calibration) sets :attr:`notice`;
 * a sample with a NaN/inf value, a time whose float resolution is coarser than 1 % of ``dt``
   (``|t| > 0.01 dt / eps``, 4.5e10 s at 1 kHz: Unix time is fine), a velocity beyond
@@ -42,7 +42,7 @@ from .estimators.results import CalibrationResult
 __all__ = ["OnlineEstimator", "MAX_VELOCITY", "max_time"]
 
 #: the reasons an estimate is not valid (:attr:`OnlineEstimator.reason`); a rejected sample's reason starts
-#: with ``REASONS[0]`` (non-finite, not newer, time or velocity out of range, sooner than half a period)
+#: with ``REASONS[0]`` (non-finite, not newer, time or velocity out of range, sooner than a period)
 REASONS = ("rejected sample", "warm-up", "beyond the physical bound", "")
 #: a joint velocity beyond this is not a measurement of a rehabilitation robot [rad/s] (1720 deg/s; the
 #: simulated exercises stay below 1.3 rad/s, a kicking human knee peaks near 20 rad/s)
@@ -62,8 +62,11 @@ STEPS, INTERVAL = 22, 23  # estimator steps of the last accepted sample, and its
 RESTART = 24  # 1: restart at the next sample (the estimate left the physical bound)
 HOLD_UNTIL = 25  # an irregular interval: invalid before this time [s]
 N_INT, N_MULTI, N_EARLY, SUM_D = 26, 27, 28, 29  # the rate window's counts and summed intervals
-RATE, MEAN_D = 30, 31  # the last window's verdict (0 matches, 1 slower, 2 faster than dt) and mean interval
-_ST = 32
+RATE, MEAN_D = 30, 31  # the last window's verdict (0 matches, 1 slower, 2 faster, 3 irregular) and mean interval
+N_IRR = 32  # irregular intervals in the rate window
+_ST = 33
+#: share of a rate window's intervals that makes a verdict
+RATE_SHARE = 0.4
 # the settings (OnlineEstimator._par)
 P_DT, P_GAP, P_TOL, P_WARMUP, P_TMAX, P_VMAX = 0, 1, 2, 3, 4, 5
 # what _online_check says about a sample
@@ -81,7 +84,7 @@ def max_time(sample_period: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _rate(par, st, d, multi, early):
+def _rate(par, st, d, multi, early, irregular=False):
     """Count one interval in the rate window; at its end, the verdict (RATE, MEAN_D) and a new window; returns
     RATE_CHANGED when the verdict changed, else 0."""
     if early:
@@ -91,15 +94,19 @@ def _rate(par, st, d, multi, early):
         st[SUM_D] += d
         if multi:
             st[N_MULTI] += 1.0
+        if irregular:
+            st[N_IRR] += 1.0
     n = st[N_INT] + st[N_EARLY]
     if n < RATE_WINDOW:
         return 0
     old = st[RATE]
-    st[RATE] = 1.0 if st[N_MULTI] > 0.5 * n else 2.0 if st[N_EARLY] > 0.5 * n else 0.0
+    share = RATE_SHARE * n
+    st[RATE] = 1.0 if st[N_MULTI] > share else 2.0 if st[N_EARLY] > share else 3.0 if st[N_IRR] > share else 0.0
     st[MEAN_D] = st[SUM_D] / st[N_INT] if st[N_INT] > 0 else 0.0
     st[N_INT] = 0.0
     st[N_MULTI] = 0.0
     st[N_EARLY] = 0.0
+    st[N_IRR] = 0.0
     st[SUM_D] = 0.0
     return RATE_CHANGED if st[RATE] != old else 0
 
@@ -127,9 +134,9 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
     restart = (not have) or st[RESTART] != 0.0 or d > par[P_GAP] * dt
     k = 1
     if not restart:
-        k = int(d / dt + 0.5)
-        if k == 0:
+        if d < (1.0 - par[P_TOL]) * dt:  # sooner than a period: not stepped (a faster sender is decimated)
             return EARLY + _rate(par, st, d, False, True)
+        k = int(d / dt + 0.5)
     vmax = par[P_VMAX]
     if has_dq:
         for j in range(3):
@@ -159,12 +166,15 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
     st[STEPS] = k
     st[INTERVAL] = d
     if restart:
+        # a gap counts as an interval of several periods: a sender far slower than the period (times in ms) is said
+        changed = _rate(par, st, d, True, False) if have and d > par[P_GAP] * dt else 0
         st[VALID_FROM] = t + par[P_WARMUP]
         st[RESTART] = 0.0
         st[HOLD_UNTIL] = -np.inf
-        return RESTARTED if has_dq else RESTARTED_NO_DQ
-    changed = _rate(par, st, d, k > 1, False)
-    if abs(d - k * dt) > par[P_TOL] * dt:
+        return (RESTARTED if has_dq else RESTARTED_NO_DQ) + changed
+    irregular = abs(d - k * dt) > par[P_TOL] * dt
+    changed = _rate(par, st, d, k > 1 and not irregular, False, irregular)
+    if irregular:
         st[HOLD_UNTIL] = t
         return IRREGULAR + changed
     return (ONE if k == 1 else MULTI) + changed
@@ -306,19 +316,28 @@ class OnlineEstimator:
             return f"{REASONS[0]}: velocity beyond {self.max_velocity:g} rad/s" + ("" if dq is not None else
                                                                                   " (differenced)")
         if code == EARLY:
-            return (f"{REASONS[0]}: interval {_ms(t - self._st[T_LAST])} shorter than half the period "
+            return (f"{REASONS[0]}: interval {_ms(t - self._st[T_LAST])} shorter than the period "
                     f"{_ms(self.sample_period)}")
         return REASONS[0]
 
     def _say_rate(self, rate: float) -> None:
         st, dt = self._st, self.sample_period
         if rate == 1.0:
+            ratio = st[MEAN_D] / dt
             self.notice = (f"samples arrive every {_ms(st[MEAN_D])} on average, the estimator's period is {_ms(dt)} "
-                           f"(the calibration's): most are estimated over {max(2, int(st[MEAN_D] / dt + 0.5))} "
-                           "interpolated periods; calibrate at the robot's rate")
+                           "(the calibration's): " + (
+                               f"most are estimated over {max(2, int(ratio + 0.5))} interpolated periods"
+                               if ratio <= self.gap_factor else "each restarts the estimator (never valid)")
+                           + ("; is the time in milliseconds?" if 900 < ratio < 1100 else
+                              "; is the time in microseconds?" if 0.9e6 < ratio < 1.1e6 else
+                              "; calibrate at the robot's rate"))
         elif rate == 2.0:
-            self.notice = (f"most samples arrive sooner than half the estimator's period {_ms(dt)} (the "
-                           "calibration's) and are not estimated; calibrate at the robot's rate")
+            self.notice = (f"many samples arrive sooner than the estimator's period {_ms(dt)} (the calibration's) "
+                           "and are not estimated; calibrate at the robot's rate")
+        elif rate == 3.0:
+            self.notice = (f"many intervals (mean {_ms(st[MEAN_D])}) are near no multiple of the estimator's period "
+                           f"{_ms(dt)} (the calibration's): their estimates are not shown; calibrate at the robot's "
+                           "rate, or check its clock")
         else:
             self.notice = ""
 
