@@ -35,7 +35,7 @@ SEQ_WINDOW = 100_000
 TIME_WINDOW_S = 10.0
 #: a sequence step spans at most this many estimator periods, and at least 1/FASTEST_RATIO of one; outside, the
 #: sequence number or the time is corrupt (a ``time jump`` or a ``sequence jump``)
-SLOWEST_PERIODS, FASTEST_RATIO = 20.0, 100.0
+SLOWEST_PERIODS, FASTEST_RATIO = 1000.0, 100.0
 #: this many datagrams that continue one another (sequence +1..+10, time ahead by at most 1 s) but not the
 #: session are a controller that restarted: the session follows them (the estimator restarts)
 RESTART_CONFIRM = 10
@@ -141,8 +141,8 @@ class Session:
         self._said = set()
         self._chain = None  # (sequence, time, length) of datagrams that continue one another but not the session
         self._tmax = setup.feed.max_time
-        # the time a sequence step may span: a sender between 100x and 1/20 of the estimator's rate (slower than
-        # that, every sample restarts the estimator anyway); outside, one of the two fields is corrupt
+        # the time a sequence step may span: a sender between 100x and 1/1000 of the estimator's rate (a slow one
+        # is used, its samples restart the estimator and the rate notice says why); outside, a field is corrupt
         self._slowest = SLOWEST_PERIODS * setup.feed.sample_period
         self._fastest = setup.feed.sample_period / FASTEST_RATIO
         self._vmax = MAX_VELOCITY
