@@ -64,14 +64,21 @@ def _open_new(path: Path) -> int:
 
 
 class _Out:
-    """One append-only file: the bytes written so far (always whole lines) and the first error."""
+    """One append-only file: the bytes written so far (always whole lines), the current error ("" once a write
+    succeeds again) and the first one."""
 
     def __init__(self, path: Path, fd: int):
         self.path, self.fd = path, fd
         self.size = 0  # bytes on disk, a whole number of lines
         self.error = ""
+        self.first_error = ""
         self.n_errors = 0
         self.closed = False
+
+    def _fail(self, what: str, exc: OSError) -> None:
+        self.n_errors += 1
+        self.error = f"{self.path}: cannot {what} ({exc.strerror or exc})"
+        self.first_error = self.first_error or self.error
 
     def write(self, data: bytes) -> bool:
         """Append ``data`` whole, or nothing (a write cut short is truncated back); False and ``error`` on failure."""
@@ -81,8 +88,7 @@ class _Out:
             while done < len(data):
                 done += os.write(self.fd, view[done:])
         except OSError as exc:
-            self.n_errors += 1
-            self.error = self.error or f"{self.path}: cannot write ({exc.strerror or exc})"
+            self._fail("write", exc)
             if done:
                 try:
                     os.ftruncate(self.fd, self.size)
@@ -90,6 +96,7 @@ class _Out:
                     pass
             return False
         self.size += done
+        self.error = ""
         return True
 
     def sync(self) -> None:
@@ -100,8 +107,7 @@ class _Out:
         except OSError as exc:
             if self.closed:  # closed by the session's end while a flusher's sync ran in its thread
                 return
-            self.n_errors += 1
-            self.error = self.error or f"{self.path}: cannot sync ({exc.strerror or exc})"
+            self._fail("sync", exc)
 
     def close(self) -> None:
         self.closed = True
@@ -151,10 +157,18 @@ class SessionLog:
 
     @property
     def error(self) -> str:
-        """What fails ("" when every write succeeded)."""
+        """What fails now ("" when the last writes succeeded)."""
         e = [x.error for x in (self._log, self._drop) if x.error] + ([self.summary_error] if self.summary_error else [])
         if self.n_given_up:
             e.append(f"{self.n_given_up} rows could not be kept")
+        return "; ".join(e)
+
+    @property
+    def errors(self) -> str:
+        """Every file's first error and the count ("" when nothing ever failed): the session's report."""
+        e = [f"{x.first_error} ({x.n_errors} failure(s))" for x in (self._log, self._drop) if x.n_errors]
+        e += [self.summary_error] if self.summary_error else []
+        e += [f"{self.n_given_up} rows could not be kept"] if self.n_given_up else []
         return "; ".join(e)
 
     @property

@@ -598,8 +598,8 @@ async def serve(cfg: LiveConfig, session: Session, tcp, us=None, rec=None) -> No
         _say(f"llrr live: {s['samples']} samples ({s['valid_samples']} valid), {s['repetitions']} repetitions, "
              f"dropped {sum(s['counts']['dropped'].values())}; wrote {session.log.path if session.log else '-'}"
              + (f"; {quiet.repeats} repeated warning(s) not printed" if quiet.repeats else ""))
-        if session.log is not None and session.log.error:
-            _say(f"llrr live: the session log had errors: {session.log.error}")
+        if session.log is not None and session.log.errors:
+            _say(f"llrr live: the session log had errors: {session.log.errors}")
 
 
 def _has_sansio() -> bool:

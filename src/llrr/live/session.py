@@ -425,8 +425,8 @@ class Session:
         s = _json_safe(s)
         if self.log is not None:
             self.log.close(summary=s)
-            if self.log.error:
-                self.say("log", self.log.error)
+            if self.log.errors:
+                self.say("log", f"the session log had errors: {self.log.errors}")
                 s["notices"] = list(self.notices.values())
         self.summary = s
         return s
