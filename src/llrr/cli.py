@@ -459,6 +459,37 @@ def population(
                   f"{run.workers} workers in {run.wall_s:.1f} s; wrote {out / 'rows'} and {report}")
 
 
+@app.command()
+def robots(
+    robot: Optional[str] = typer.Argument(None, help="A shipped robot's name or the path of a URDF + TOML (or their "
+                                                     "folder): show its joints. Default: list the shipped robots."),
+):
+    """The shipped robots with their joints, or one robot's joints in detail (llrr.robot)."""
+    from .robot import load_robot, shipped_robots
+
+    try:
+        found = [load_robot(robot)] if robot is not None else [load_robot(name) for name in shipped_robots()]
+    except _user_errors() as exc:
+        _fail(exc)
+    if robot is None:
+        table = Table("robot", "joints", "joint names", "subject", "source", title="Shipped robots")
+        for r in found:
+            table.add_row(r.name, str(r.n), ", ".join(r.joint_names),
+                          "-" if r.subject is None else ", ".join(s.name for s in r.subject.segments), r.source)
+        out_console.print(table)
+        return
+    r = found[0]
+    unit = "N m" if r.actuation.kind == "torque" else "A"
+    table = Table("joint", "range [deg]", f"limit [{unit}]", "torque limit [N m]", "sign", "zero offset [deg]",
+                  title=f"{r.name}: {r.n} joints, {r.actuation.kind} drives, Ts = {r.sample_period * 1e3:g} ms")
+    for i, j in enumerate(r.joint_names):
+        table.add_row(j, f"{np.degrees(r.lower[i]):.1f} .. {np.degrees(r.upper[i]):.1f}", f"{r.actuation.limit[i]:g}",
+                      f"{r.actuation.torque_limit[i]:g}", f"{r.sign[i]:+.0f}", f"{np.degrees(r.zero_offset[i]):g}")
+    out_console.print(table)
+    if r.description:
+        out_console.print(r.description, highlight=False, markup=False)
+
+
 def _terminate(signum, frame):
     raise SystemExit(128 + signum)  # unwinds like Ctrl-C: temporary files are removed, nothing half-written
 

@@ -1,0 +1,629 @@
+r"""Compiled n-joint recursions over a tree of revolute joints (numba, ``cache=True``, no allocation).
+
+The model is four flat arrays, built once by :class:`llrr.backends.chain.ChainBackend`:
+
+* ``parent`` (n,) int64: parent joint of joint i (-1: the base), ``parent[i] < i``;
+* ``geo`` (n, GEO): joint i's fixed placement in its parent's frame and its axis (layout :data:`GEO_R`,
+  :data:`GEO_P`, :data:`GEO_AX`);
+* ``theta`` (n, 10): standard link parameters ``[m, m c, I_O (xx, xy, yy, xz, yz, zz)]`` in the link frame,
+  I about the frame's origin (Pinocchio's ``toDynamicParameters`` order);
+* ``g`` (3,): gravity in the base frame [m/s²].
+
+The size n is the arrays' (a value at run time, never a literal).  Every kernel writes into caller-owned
+buffers: ``ws`` (n, :data:`WS`) holds the per-joint quantities of a pass (layout below), ``blk`` (12, 10)
+the per-link regressor blocks.
+
+Quantities of link i are expressed in its own frame ("body coordinates", Luh, Walker and Paul 1980):
+:math:`E_i = R_i^T` maps the parent's frame into link i's, with :math:`R_i = R_{0,i}\,\mathrm{Rot}(a_i, q_i)`
+(Rodrigues) and the joint's origin at :math:`p_i` in the parent's frame.  The recursions are those of
+Featherstone, *Rigid Body Dynamics Algorithms* (Springer 2008), written with 3-vectors:
+
+RNEA (Table 5.1), forward with :math:`\dot v_0 = -g` (gravity as a base acceleration)::
+
+    w_i   = E_i w_p + a_i dq_i
+    dw_i  = E_i dw_p + a_i ddq_i + (E_i w_p) x (a_i dq_i)
+    dv_i  = E_i (dv_p + dw_p x p_i + w_p x (w_p x p_i))            origin acceleration
+    f_i   = m dv_i + dw_i x mc + w_i x (w_i x mc)
+    n_i   = I_O dw_i + w_i x (I_O w_i) + mc x dv_i                 about the origin
+
+backward: :math:`\tau_i = a_i \cdot n_i`, :math:`f_p \mathrel{+}= R_i f_i`,
+:math:`n_p \mathrel{+}= R_i n_i + p_i \times R_i f_i`.
+
+CRBA (Table 6.2): composite inertias (m, mc, I_O) summed from the leaves,
+:math:`I_p \mathrel{+}= R I R^T + 2 (x\cdot p)\mathbf 1 - p x^T - x p^T + m(\lVert p\rVert^2\mathbf 1 - p p^T)`,
+:math:`x = R\,mc`; then the momentum of unit motion of joint i, :math:`(P, L) = (a_i \times mc^C_i,\ I^C_i a_i)`,
+carried to each ancestor j: :math:`M_{ji} = a_j \cdot L`.
+
+:math:`C^T\dot q` and :math:`p = M\dot q` (momentum observers): with :math:`H_i` the momentum of the subtree
+of joint i about its origin (linear P, angular L) and :math:`(\omega_p, v_i)` the parent's velocity at
+joint i's origin,
+
+.. math:: p_i = a_i\cdot L_i,\qquad (C^T\dot q)_i = \frac{\partial T}{\partial q_i}
+          = (\omega_p\times a_i)\cdot L_i + (v_i\times a_i)\cdot P_i
+
+(moving joint i turns its subtree rigidly: :math:`\partial T/\partial q_i = (V_p\times S_i)^T H_i`;
+:math:`C^T\dot q = \partial_q T` for any C with :math:`\dot M = C + C^T`, e.g. Pinocchio's).
+
+Regressors: each link's wrench (or momentum) is linear in its own ten parameters through a 6 x 10 block;
+carrying the block to every ancestor j and projecting on :math:`a_j` fills the (n, 10 n) standard
+regressor :math:`Y(q,\dot q,\ddot q)\,\theta = \tau` (Atkeson, An and Hollerbach 1986).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .._jit import loop_jit
+
+__all__ = [
+    "GEO", "GEO_R", "GEO_P", "GEO_AX", "WS", "BLK_ROWS",
+    "rnea_into", "gravity_into", "crba_into", "momentum_into",
+    "regressor_into", "momentum_regressor_into", "select_into",
+]
+
+# layout of geo (n, GEO): placement rotation (row-major), translation, axis
+GEO_R, GEO_P, GEO_AX = 0, 9, 12
+GEO = 15
+# layout of the workspace ws (n, WS), one row per joint
+W_R = 0  # R_i = R0_i Rot(a_i, q_i), row-major (9)
+W_W = 9  # angular velocity of link i (3)
+W_DW = 12  # angular acceleration (3)
+W_A = 15  # linear acceleration of the origin, gravity included (3)
+W_V = 18  # linear velocity of the origin (3)
+W_F = 21  # force / linear momentum of the subtree (3)
+W_N = 24  # moment / angular momentum of the subtree about the origin (3)
+W_CM = 27  # composite mass (1)
+W_CC = 28  # composite first moment (3)
+W_CI = 31  # composite inertia about the origin, row-major (9)
+WS = 40
+#: rows of the regressor scratch ``blk``: two 6 x 10 blocks (momentum or wrench, and gravity)
+BLK_ROWS = 12
+
+
+# ----------------------------------------------------------------------------
+# small vector helpers (scalars in, scalars out: no arrays)
+# ----------------------------------------------------------------------------
+@njit(cache=True, nogil=True, inline="always")
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rt(ws, i, x, y, z):
+    """R_i^T (x, y, z): parent's frame -> link i's."""
+    return (ws[i, W_R] * x + ws[i, W_R + 3] * y + ws[i, W_R + 6] * z,
+            ws[i, W_R + 1] * x + ws[i, W_R + 4] * y + ws[i, W_R + 7] * z,
+            ws[i, W_R + 2] * x + ws[i, W_R + 5] * y + ws[i, W_R + 8] * z)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _r(ws, i, x, y, z):
+    """R_i (x, y, z): link i's frame -> parent's."""
+    return (ws[i, W_R] * x + ws[i, W_R + 1] * y + ws[i, W_R + 2] * z,
+            ws[i, W_R + 3] * x + ws[i, W_R + 4] * y + ws[i, W_R + 5] * z,
+            ws[i, W_R + 6] * x + ws[i, W_R + 7] * y + ws[i, W_R + 8] * z)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _inertia_times(th, i, x, y, z):
+    """I_O (x, y, z) of link i (theta layout: xx, xy, yy, xz, yz, zz at 4..9)."""
+    return (th[i, 4] * x + th[i, 5] * y + th[i, 7] * z,
+            th[i, 5] * x + th[i, 6] * y + th[i, 8] * z,
+            th[i, 7] * x + th[i, 8] * y + th[i, 9] * z)
+
+
+@njit(cache=True, nogil=True)
+def _rotations_into(geo, q, ws):
+    """ws[i, W_R] = R0_i Rot(a_i, q_i) (Rodrigues: c 1 + (1 - c) a a^T + s [a]x) for every joint."""
+    for i in range(q.shape[0]):
+        ax = geo[i, GEO_AX]
+        ay = geo[i, GEO_AX + 1]
+        az = geo[i, GEO_AX + 2]
+        c = np.cos(q[i])
+        s = np.sin(q[i])
+        t = 1.0 - c
+        r00 = c + t * ax * ax
+        r01 = t * ax * ay - s * az
+        r02 = t * ax * az + s * ay
+        r10 = t * ax * ay + s * az
+        r11 = c + t * ay * ay
+        r12 = t * ay * az - s * ax
+        r20 = t * ax * az - s * ay
+        r21 = t * ay * az + s * ax
+        r22 = c + t * az * az
+        for row in range(3):
+            b0 = geo[i, GEO_R + 3 * row]
+            b1 = geo[i, GEO_R + 3 * row + 1]
+            b2 = geo[i, GEO_R + 3 * row + 2]
+            ws[i, W_R + 3 * row] = b0 * r00 + b1 * r10 + b2 * r20
+            ws[i, W_R + 3 * row + 1] = b0 * r01 + b1 * r11 + b2 * r21
+            ws[i, W_R + 3 * row + 2] = b0 * r02 + b1 * r12 + b2 * r22
+
+
+@njit(cache=True, nogil=True)
+def _kinematics_into(parent, geo, g, q, dq, ddq, use_dq, use_ddq, ws):
+    """Forward pass: rotations, and per link w, dw, the origin's acceleration (gravity included) and velocity."""
+    _rotations_into(geo, q, ws)
+    for i in range(q.shape[0]):
+        p = parent[i]
+        px = geo[i, GEO_P]
+        py = geo[i, GEO_P + 1]
+        pz = geo[i, GEO_P + 2]
+        ax = geo[i, GEO_AX]
+        ay = geo[i, GEO_AX + 1]
+        az = geo[i, GEO_AX + 2]
+        if p < 0:
+            wx = wy = wz = 0.0
+            dwx = dwy = dwz = 0.0
+            vx = vy = vz = 0.0
+            ox, oy, oz = -g[0], -g[1], -g[2]
+        else:
+            wx, wy, wz = ws[p, W_W], ws[p, W_W + 1], ws[p, W_W + 2]
+            dwx, dwy, dwz = ws[p, W_DW], ws[p, W_DW + 1], ws[p, W_DW + 2]
+            # origin acceleration in the parent's frame: dv_p + dw_p x p + w_p x (w_p x p)
+            tx, ty, tz = _cross(wx, wy, wz, px, py, pz)
+            ux, uy, uz = _cross(wx, wy, wz, tx, ty, tz)
+            sx, sy, sz = _cross(dwx, dwy, dwz, px, py, pz)
+            ox = ws[p, W_A] + sx + ux
+            oy = ws[p, W_A + 1] + sy + uy
+            oz = ws[p, W_A + 2] + sz + uz
+            # origin velocity: v_p + w_p x p
+            vx = ws[p, W_V] + tx
+            vy = ws[p, W_V + 1] + ty
+            vz = ws[p, W_V + 2] + tz
+        lx, ly, lz = _rt(ws, i, wx, wy, wz)  # parent's angular velocity in link i's frame
+        ex, ey, ez = _rt(ws, i, dwx, dwy, dwz)
+        qd = dq[i] if use_dq else 0.0
+        qdd = ddq[i] if use_ddq else 0.0
+        # w_i = E w_p + a dq_i ; dw_i = E dw_p + a ddq_i + (E w_p) x (a dq_i)
+        cx, cy, cz = _cross(lx, ly, lz, ax * qd, ay * qd, az * qd)
+        ws[i, W_W] = lx + ax * qd
+        ws[i, W_W + 1] = ly + ay * qd
+        ws[i, W_W + 2] = lz + az * qd
+        ws[i, W_DW] = ex + ax * qdd + cx
+        ws[i, W_DW + 1] = ey + ay * qdd + cy
+        ws[i, W_DW + 2] = ez + az * qdd + cz
+        ax_, ay_, az_ = _rt(ws, i, ox, oy, oz)
+        ws[i, W_A] = ax_
+        ws[i, W_A + 1] = ay_
+        ws[i, W_A + 2] = az_
+        vx_, vy_, vz_ = _rt(ws, i, vx, vy, vz)
+        ws[i, W_V] = vx_
+        ws[i, W_V + 1] = vy_
+        ws[i, W_V + 2] = vz_
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _to_parent(ws, geo, i, fx, fy, fz, nx, ny, nz):
+    """A force (f, n about link i's origin) in link i's frame -> the same in the parent's frame (about
+    the parent's origin): f' = R f, n' = R n + p x f'."""
+    gx, gy, gz = _r(ws, i, fx, fy, fz)
+    mx, my, mz = _r(ws, i, nx, ny, nz)
+    cx, cy, cz = _cross(geo[i, GEO_P], geo[i, GEO_P + 1], geo[i, GEO_P + 2], gx, gy, gz)
+    return gx, gy, gz, mx + cx, my + cy, mz + cz
+
+
+# ----------------------------------------------------------------------------
+# RNEA, gravity, CRBA, momentum
+# ----------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _rnea(parent, geo, theta, g, q, dq, ddq, use_dq, use_ddq, ws, tau):
+    n = q.shape[0]
+    _kinematics_into(parent, geo, g, q, dq, ddq, use_dq, use_ddq, ws)
+    for i in range(n):
+        m = theta[i, 0]
+        cx, cy, cz = theta[i, 1], theta[i, 2], theta[i, 3]
+        wx, wy, wz = ws[i, W_W], ws[i, W_W + 1], ws[i, W_W + 2]
+        dwx, dwy, dwz = ws[i, W_DW], ws[i, W_DW + 1], ws[i, W_DW + 2]
+        ox, oy, oz = ws[i, W_A], ws[i, W_A + 1], ws[i, W_A + 2]
+        # f = m dv + dw x mc + w x (w x mc)
+        t1x, t1y, t1z = _cross(dwx, dwy, dwz, cx, cy, cz)
+        t2x, t2y, t2z = _cross(wx, wy, wz, cx, cy, cz)
+        t3x, t3y, t3z = _cross(wx, wy, wz, t2x, t2y, t2z)
+        ws[i, W_F] = m * ox + t1x + t3x
+        ws[i, W_F + 1] = m * oy + t1y + t3y
+        ws[i, W_F + 2] = m * oz + t1z + t3z
+        # n = I dw + w x (I w) + mc x dv
+        ix, iy, iz = _inertia_times(theta, i, dwx, dwy, dwz)
+        jx, jy, jz = _inertia_times(theta, i, wx, wy, wz)
+        kx, ky, kz = _cross(wx, wy, wz, jx, jy, jz)
+        lx, ly, lz = _cross(cx, cy, cz, ox, oy, oz)
+        ws[i, W_N] = ix + kx + lx
+        ws[i, W_N + 1] = iy + ky + ly
+        ws[i, W_N + 2] = iz + kz + lz
+    for i in range(n - 1, -1, -1):
+        fx, fy, fz = ws[i, W_F], ws[i, W_F + 1], ws[i, W_F + 2]
+        nx, ny, nz = ws[i, W_N], ws[i, W_N + 1], ws[i, W_N + 2]
+        tau[i] = geo[i, GEO_AX] * nx + geo[i, GEO_AX + 1] * ny + geo[i, GEO_AX + 2] * nz
+        p = parent[i]
+        if p >= 0:
+            gx, gy, gz, mx, my, mz = _to_parent(ws, geo, i, fx, fy, fz, nx, ny, nz)
+            ws[p, W_F] += gx
+            ws[p, W_F + 1] += gy
+            ws[p, W_F + 2] += gz
+            ws[p, W_N] += mx
+            ws[p, W_N + 1] += my
+            ws[p, W_N + 2] += mz
+
+
+@njit(cache=True, nogil=True)
+def rnea_into(parent, geo, theta, g, q, dq, ddq, ws, tau):
+    r"""Inverse dynamics :math:`\tau = M(q)\ddot q + C(q,\dot q)\dot q + G(q)` (RNEA, Featherstone Table 5.1)."""
+    _rnea(parent, geo, theta, g, q, dq, ddq, True, True, ws, tau)
+
+
+@njit(cache=True, nogil=True)
+def bias_into(parent, geo, theta, g, q, dq, ws, h):
+    r"""The bias :math:`h = C(q,\dot q)\dot q + G(q)` = RNEA(q, dq, 0)."""
+    _rnea(parent, geo, theta, g, q, dq, dq, True, False, ws, h)
+
+
+@njit(cache=True, nogil=True)
+def gravity_into(parent, geo, theta, g, q, ws, out):
+    """The gravity torque G(q) = RNEA(q, 0, 0)."""
+    _rnea(parent, geo, theta, g, q, q, q, False, False, ws, out)
+
+
+@njit(cache=True, nogil=True)
+def crba_into(parent, geo, theta, q, ws, M):
+    r"""The joint-space inertia matrix M(q) (CRBA, Featherstone Table 6.2), full and symmetric, into ``M``."""
+    n = q.shape[0]
+    _rotations_into(geo, q, ws)
+    for i in range(n):
+        ws[i, W_CM] = theta[i, 0]
+        ws[i, W_CC] = theta[i, 1]
+        ws[i, W_CC + 1] = theta[i, 2]
+        ws[i, W_CC + 2] = theta[i, 3]
+        ws[i, W_CI] = theta[i, 4]
+        ws[i, W_CI + 1] = theta[i, 5]
+        ws[i, W_CI + 2] = theta[i, 7]
+        ws[i, W_CI + 3] = theta[i, 5]
+        ws[i, W_CI + 4] = theta[i, 6]
+        ws[i, W_CI + 5] = theta[i, 8]
+        ws[i, W_CI + 6] = theta[i, 7]
+        ws[i, W_CI + 7] = theta[i, 8]
+        ws[i, W_CI + 8] = theta[i, 9]
+        for j in range(n):
+            M[i, j] = 0.0
+    # composite inertias, leaves first: I_p += R I R^T + 2 (x.p) 1 - p x^T - x p^T + m (|p|^2 1 - p p^T)
+    for i in range(n - 1, 0, -1):
+        p = parent[i]
+        if p < 0:
+            continue
+        m = ws[i, W_CM]
+        xx, xy, xz = _r(ws, i, ws[i, W_CC], ws[i, W_CC + 1], ws[i, W_CC + 2])
+        px, py, pz = geo[i, GEO_P], geo[i, GEO_P + 1], geo[i, GEO_P + 2]
+        ws[p, W_CM] += m
+        ws[p, W_CC] += xx + m * px
+        ws[p, W_CC + 1] += xy + m * py
+        ws[p, W_CC + 2] += xz + m * pz
+        xp = xx * px + xy * py + xz * pz
+        pp = px * px + py * py + pz * pz
+        pv = (px, py, pz)
+        xv = (xx, xy, xz)
+        for r in range(3):
+            # row r of R I: sum_k R[r, k] I[k, c]
+            a0 = ws[i, W_R + 3 * r]
+            a1 = ws[i, W_R + 3 * r + 1]
+            a2 = ws[i, W_R + 3 * r + 2]
+            for c in range(3):
+                b0 = ws[i, W_R + 3 * c]
+                b1 = ws[i, W_R + 3 * c + 1]
+                b2 = ws[i, W_R + 3 * c + 2]
+                ri0 = a0 * ws[i, W_CI] + a1 * ws[i, W_CI + 3] + a2 * ws[i, W_CI + 6]
+                ri1 = a0 * ws[i, W_CI + 1] + a1 * ws[i, W_CI + 4] + a2 * ws[i, W_CI + 7]
+                ri2 = a0 * ws[i, W_CI + 2] + a1 * ws[i, W_CI + 5] + a2 * ws[i, W_CI + 8]
+                v = ri0 * b0 + ri1 * b1 + ri2 * b2 - pv[r] * xv[c] - xv[r] * pv[c] - m * pv[r] * pv[c]
+                if r == c:
+                    v += 2.0 * xp + m * pp
+                ws[p, W_CI + 3 * r + c] += v
+    for i in range(n):
+        ax, ay, az = geo[i, GEO_AX], geo[i, GEO_AX + 1], geo[i, GEO_AX + 2]
+        # momentum of a unit rotation about joint i: P = a x mc, L = I a
+        fx, fy, fz = _cross(ax, ay, az, ws[i, W_CC], ws[i, W_CC + 1], ws[i, W_CC + 2])
+        nx = ws[i, W_CI] * ax + ws[i, W_CI + 1] * ay + ws[i, W_CI + 2] * az
+        ny = ws[i, W_CI + 3] * ax + ws[i, W_CI + 4] * ay + ws[i, W_CI + 5] * az
+        nz = ws[i, W_CI + 6] * ax + ws[i, W_CI + 7] * ay + ws[i, W_CI + 8] * az
+        M[i, i] = ax * nx + ay * ny + az * nz
+        j = i
+        while parent[j] >= 0:
+            fx, fy, fz, nx, ny, nz = _to_parent(ws, geo, j, fx, fy, fz, nx, ny, nz)
+            j = parent[j]
+            v = geo[j, GEO_AX] * nx + geo[j, GEO_AX + 1] * ny + geo[j, GEO_AX + 2] * nz
+            M[i, j] = v
+            M[j, i] = v
+
+
+@njit(cache=True, nogil=True)
+def momentum_into(parent, geo, theta, g, q, dq, ws, p_out, ctdq):
+    r"""The generalized momentum :math:`p = M\dot q` into ``p_out`` and :math:`C^T\dot q = \partial_q T`
+    into ``ctdq`` (module docstring), one O(n) pass each way."""
+    n = q.shape[0]
+    _kinematics_into(parent, geo, g, q, dq, dq, True, False, ws)
+    for i in range(n):
+        m = theta[i, 0]
+        cx, cy, cz = theta[i, 1], theta[i, 2], theta[i, 3]
+        wx, wy, wz = ws[i, W_W], ws[i, W_W + 1], ws[i, W_W + 2]
+        vx, vy, vz = ws[i, W_V], ws[i, W_V + 1], ws[i, W_V + 2]
+        # P = m v + w x mc ; L = I w + mc x v
+        t1x, t1y, t1z = _cross(wx, wy, wz, cx, cy, cz)
+        ws[i, W_F] = m * vx + t1x
+        ws[i, W_F + 1] = m * vy + t1y
+        ws[i, W_F + 2] = m * vz + t1z
+        ix, iy, iz = _inertia_times(theta, i, wx, wy, wz)
+        lx, ly, lz = _cross(cx, cy, cz, vx, vy, vz)
+        ws[i, W_N] = ix + lx
+        ws[i, W_N + 1] = iy + ly
+        ws[i, W_N + 2] = iz + lz
+    for i in range(n - 1, -1, -1):
+        ax, ay, az = geo[i, GEO_AX], geo[i, GEO_AX + 1], geo[i, GEO_AX + 2]
+        fx, fy, fz = ws[i, W_F], ws[i, W_F + 1], ws[i, W_F + 2]
+        nx, ny, nz = ws[i, W_N], ws[i, W_N + 1], ws[i, W_N + 2]
+        p_out[i] = ax * nx + ay * ny + az * nz
+        # parent's angular velocity in link i's frame: w_i - a dq_i
+        qd = dq[i]
+        ux, uy, uz = _cross(ws[i, W_W] - ax * qd, ws[i, W_W + 1] - ay * qd, ws[i, W_W + 2] - az * qd, ax, ay, az)
+        sx, sy, sz = _cross(ws[i, W_V], ws[i, W_V + 1], ws[i, W_V + 2], ax, ay, az)
+        ctdq[i] = ux * nx + uy * ny + uz * nz + sx * fx + sy * fy + sz * fz
+        p = parent[i]
+        if p >= 0:
+            gx, gy, gz, mx, my, mz = _to_parent(ws, geo, i, fx, fy, fz, nx, ny, nz)
+            ws[p, W_F] += gx
+            ws[p, W_F + 1] += gy
+            ws[p, W_F + 2] += gz
+            ws[p, W_N] += mx
+            ws[p, W_N + 1] += my
+            ws[p, W_N + 2] += mz
+
+
+# ----------------------------------------------------------------------------
+# regressors in standard parameters
+# ----------------------------------------------------------------------------
+@njit(cache=True, nogil=True, inline="always")
+def _inertia_columns(blk, r0, x, y, z):
+    """Rows r0..r0+2 of the I_O columns (4..9) of E_k (x, y, z), for the unit tensors E_xx, E_xy, E_yy,
+    E_xz, E_yz, E_zz."""
+    blk[r0, 4] = x
+    blk[r0 + 1, 4] = 0.0
+    blk[r0 + 2, 4] = 0.0
+    blk[r0, 5] = y
+    blk[r0 + 1, 5] = x
+    blk[r0 + 2, 5] = 0.0
+    blk[r0, 6] = 0.0
+    blk[r0 + 1, 6] = y
+    blk[r0 + 2, 6] = 0.0
+    blk[r0, 7] = z
+    blk[r0 + 1, 7] = 0.0
+    blk[r0 + 2, 7] = x
+    blk[r0, 8] = 0.0
+    blk[r0 + 1, 8] = z
+    blk[r0 + 2, 8] = y
+    blk[r0, 9] = 0.0
+    blk[r0 + 1, 9] = 0.0
+    blk[r0 + 2, 9] = z
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _carry_block(ws, geo, k, blk, r0):
+    """Carry the 6 x 10 block at rows r0.. (force rows r0..r0+2, moment rows r0+3..r0+5) from link k's frame
+    to its parent's."""
+    for c in range(10):
+        fx, fy, fz, nx, ny, nz = _to_parent(ws, geo, k, blk[r0, c], blk[r0 + 1, c], blk[r0 + 2, c],
+                                            blk[r0 + 3, c], blk[r0 + 4, c], blk[r0 + 5, c])
+        blk[r0, c] = fx
+        blk[r0 + 1, c] = fy
+        blk[r0 + 2, c] = fz
+        blk[r0 + 3, c] = nx
+        blk[r0 + 4, c] = ny
+        blk[r0 + 5, c] = nz
+
+
+@njit(cache=True, nogil=True)
+def regressor_into(parent, geo, g, q, dq, ddq, ws, blk, Y):
+    r"""The standard regressor :math:`Y(q,\dot q,\ddot q)` (n, 10 n), :math:`Y\theta = \tau` (RNEA's),
+    into ``Y``.  Link j's wrench in its frame is :math:`A_j\theta_j` with (force rows; moment rows)::
+
+        m:      [dv ; 0]
+        mc_k:   [dw x e_k + w x (w x e_k) ; e_k x dv]
+        I_p:    [0 ; E_p dw + w x (E_p w)]
+    """
+    n = q.shape[0]
+    _kinematics_into(parent, geo, g, q, dq, ddq, True, True, ws)
+    for i in range(n):
+        for c in range(10 * n):
+            Y[i, c] = 0.0
+    for j in range(n):
+        wx, wy, wz = ws[j, W_W], ws[j, W_W + 1], ws[j, W_W + 2]
+        dwx, dwy, dwz = ws[j, W_DW], ws[j, W_DW + 1], ws[j, W_DW + 2]
+        ox, oy, oz = ws[j, W_A], ws[j, W_A + 1], ws[j, W_A + 2]
+        blk[0, 0] = ox
+        blk[1, 0] = oy
+        blk[2, 0] = oz
+        blk[3, 0] = 0.0
+        blk[4, 0] = 0.0
+        blk[5, 0] = 0.0
+        for k in range(3):
+            ex = 1.0 if k == 0 else 0.0
+            ey = 1.0 if k == 1 else 0.0
+            ez = 1.0 if k == 2 else 0.0
+            t1x, t1y, t1z = _cross(dwx, dwy, dwz, ex, ey, ez)
+            t2x, t2y, t2z = _cross(wx, wy, wz, ex, ey, ez)
+            t3x, t3y, t3z = _cross(wx, wy, wz, t2x, t2y, t2z)
+            mx, my, mz = _cross(ex, ey, ez, ox, oy, oz)
+            blk[0, 1 + k] = t1x + t3x
+            blk[1, 1 + k] = t1y + t3y
+            blk[2, 1 + k] = t1z + t3z
+            blk[3, 1 + k] = mx
+            blk[4, 1 + k] = my
+            blk[5, 1 + k] = mz
+        # moment rows of the inertia columns: E dw + w x (E w)
+        _inertia_columns(blk, 3, dwx, dwy, dwz)
+        _inertia_columns(blk, 6, wx, wy, wz)  # E w, in scratch rows 6..8
+        for c in range(4, 10):
+            kx, ky, kz = _cross(wx, wy, wz, blk[6, c], blk[7, c], blk[8, c])
+            blk[0, c] = 0.0
+            blk[1, c] = 0.0
+            blk[2, c] = 0.0
+            blk[3, c] += kx
+            blk[4, c] += ky
+            blk[5, c] += kz
+        k = j
+        while True:
+            ax, ay, az = geo[k, GEO_AX], geo[k, GEO_AX + 1], geo[k, GEO_AX + 2]
+            for c in range(10):
+                Y[k, 10 * j + c] = ax * blk[3, c] + ay * blk[4, c] + az * blk[5, c]
+            p = parent[k]
+            if p < 0:
+                break
+            _carry_block(ws, geo, k, blk, 0)
+            k = p
+
+
+@njit(cache=True, nogil=True)
+def momentum_regressor_into(parent, geo, g, q, dq, ws, blk, Yp, Yb):
+    r"""Acceleration-free regressors in standard parameters: :math:`Y_p\theta = p = M\dot q` into ``Yp``
+    and :math:`Y_b\theta = G - C^T\dot q` into ``Yb`` (each (n, 10 n)), so that
+    :math:`\tfrac{d}{dt}(Y_p\theta) + Y_b\theta = \tau` (Lagrange: :math:`\tau = \dot p - \partial_q T + G`).
+
+    Link j's momentum about its origin is :math:`B_j\theta_j` (linear rows; angular rows)::
+
+        m:      [v ; 0]
+        mc_k:   [w x e_k ; e_k x v]
+        I_p:    [0 ; E_p w]
+
+    and its gravity wrench the regressor's at w = dw = 0 (rows 6..11 of ``blk``).
+    """
+    n = q.shape[0]
+    _kinematics_into(parent, geo, g, q, dq, dq, True, False, ws)
+    for i in range(n):
+        for c in range(10 * n):
+            Yp[i, c] = 0.0
+            Yb[i, c] = 0.0
+    # the gravity part needs the origin accelerations at rest: R^T ... (-g) down the tree
+    for i in range(n):
+        p = parent[i]
+        if p < 0:
+            ox, oy, oz = -g[0], -g[1], -g[2]
+        else:
+            ox, oy, oz = ws[p, W_F], ws[p, W_F + 1], ws[p, W_F + 2]
+        gx, gy, gz = _rt(ws, i, ox, oy, oz)
+        ws[i, W_F] = gx  # W_F holds the gravity-only origin acceleration here
+        ws[i, W_F + 1] = gy
+        ws[i, W_F + 2] = gz
+    for j in range(n):
+        wx, wy, wz = ws[j, W_W], ws[j, W_W + 1], ws[j, W_W + 2]
+        vx, vy, vz = ws[j, W_V], ws[j, W_V + 1], ws[j, W_V + 2]
+        ox, oy, oz = ws[j, W_F], ws[j, W_F + 1], ws[j, W_F + 2]
+        for r in range(BLK_ROWS):
+            for c in range(10):
+                blk[r, c] = 0.0
+        blk[0, 0] = vx
+        blk[1, 0] = vy
+        blk[2, 0] = vz
+        blk[6, 0] = ox
+        blk[7, 0] = oy
+        blk[8, 0] = oz
+        for k in range(3):
+            ex = 1.0 if k == 0 else 0.0
+            ey = 1.0 if k == 1 else 0.0
+            ez = 1.0 if k == 2 else 0.0
+            t1x, t1y, t1z = _cross(wx, wy, wz, ex, ey, ez)
+            mx, my, mz = _cross(ex, ey, ez, vx, vy, vz)
+            gx, gy, gz = _cross(ex, ey, ez, ox, oy, oz)
+            blk[0, 1 + k] = t1x
+            blk[1, 1 + k] = t1y
+            blk[2, 1 + k] = t1z
+            blk[3, 1 + k] = mx
+            blk[4, 1 + k] = my
+            blk[5, 1 + k] = mz
+            blk[9, 1 + k] = gx
+            blk[10, 1 + k] = gy
+            blk[11, 1 + k] = gz
+        _inertia_columns(blk, 3, wx, wy, wz)
+        k = j
+        while True:
+            ax, ay, az = geo[k, GEO_AX], geo[k, GEO_AX + 1], geo[k, GEO_AX + 2]
+            qd = dq[k]
+            ux, uy, uz = _cross(ws[k, W_W] - ax * qd, ws[k, W_W + 1] - ay * qd, ws[k, W_W + 2] - az * qd,
+                                ax, ay, az)
+            sx, sy, sz = _cross(ws[k, W_V], ws[k, W_V + 1], ws[k, W_V + 2], ax, ay, az)
+            for c in range(10):
+                Yp[k, 10 * j + c] = ax * blk[3, c] + ay * blk[4, c] + az * blk[5, c]
+                ct = ux * blk[3, c] + uy * blk[4, c] + uz * blk[5, c] + sx * blk[0, c] + sy * blk[1, c] \
+                    + sz * blk[2, c]
+                Yb[k, 10 * j + c] = ax * blk[9, c] + ay * blk[10, c] + az * blk[11, c] - ct
+            p = parent[k]
+            if p < 0:
+                break
+            _carry_block(ws, geo, k, blk, 0)
+            _carry_block(ws, geo, k, blk, 6)
+            k = p
+
+
+@njit(cache=True, nogil=True)
+def select_into(Ystd, index, Y):
+    """Base regressor: the columns ``index`` of a standard regressor, ``Y[:, b] = Ystd[:, index[b]]``."""
+    for i in range(Ystd.shape[0]):
+        for b in range(index.shape[0]):
+            Y[i, b] = Ystd[i, index[b]]
+
+
+# ----------------------------------------------------------------------------
+# batch loops over a trajectory (llrr._jit.loop_jit: no allocation, no reference counting)
+# ----------------------------------------------------------------------------
+@loop_jit
+def rnea_batch(parent, geo, theta, g, q, dq, ddq, ws, out):
+    for k in range(q.shape[0]):
+        rnea_into(parent, geo, theta, g, q[k], dq[k], ddq[k], ws, out[k])
+
+
+@loop_jit
+def bias_batch(parent, geo, theta, g, q, dq, ws, out):
+    for k in range(q.shape[0]):
+        bias_into(parent, geo, theta, g, q[k], dq[k], ws, out[k])
+
+
+@loop_jit
+def gravity_batch(parent, geo, theta, g, q, ws, out):
+    for k in range(q.shape[0]):
+        gravity_into(parent, geo, theta, g, q[k], ws, out[k])
+
+
+@loop_jit
+def crba_batch(parent, geo, theta, q, ws, out):
+    for k in range(q.shape[0]):
+        crba_into(parent, geo, theta, q[k], ws, out[k])
+
+
+@loop_jit
+def momentum_batch(parent, geo, theta, g, q, dq, ws, p_out, ctdq):
+    for k in range(q.shape[0]):
+        momentum_into(parent, geo, theta, g, q[k], dq[k], ws, p_out[k], ctdq[k])
+
+
+@loop_jit
+def regressor_batch(parent, geo, g, q, dq, ddq, ws, blk, out):
+    for k in range(q.shape[0]):
+        regressor_into(parent, geo, g, q[k], dq[k], ddq[k], ws, blk, out[k])
+
+
+@loop_jit
+def base_regressor_batch(parent, geo, g, index, q, dq, ddq, ws, blk, Ystd, out):
+    for k in range(q.shape[0]):
+        regressor_into(parent, geo, g, q[k], dq[k], ddq[k], ws, blk, Ystd)
+        select_into(Ystd, index, out[k])
+
+
+@loop_jit
+def momentum_regressor_batch(parent, geo, g, q, dq, ws, blk, Yp, Yb):
+    for k in range(q.shape[0]):
+        momentum_regressor_into(parent, geo, g, q[k], dq[k], ws, blk, Yp[k], Yb[k])
+
+
+@loop_jit
+def base_momentum_regressor_batch(parent, geo, g, index, q, dq, ws, blk, Sp, Sb, Yp, Yb):
+    for k in range(q.shape[0]):
+        momentum_regressor_into(parent, geo, g, q[k], dq[k], ws, blk, Sp, Sb)
+        select_into(Sp, index, Yp[k])
+        select_into(Sb, index, Yb[k])
