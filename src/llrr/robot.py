@@ -281,17 +281,16 @@ def chain_from_parameters(p: Parameters) -> Chain:
     planar inertia ``I_ci`` is about the joint axis (and about z), the link's own axis gets
     :data:`PAPER_AXIAL_INERTIA` of it.
     """
-    l1, l2, _ = p.lengths
-    inertia = []
-    for m, b, i in zip(p.masses, p.com, p.inertia):
-        inertia.append(link_parameters(m, (b, 0.0, 0.0), np.diag([PAPER_AXIAL_INERTIA * i, i, i])))
+    n = len(p.lengths)
+    inertia = [link_parameters(m, (b, 0.0, 0.0), np.diag([PAPER_AXIAL_INERTIA * i, i, i]))
+               for m, b, i in zip(p.masses, p.com, p.inertia)]
     return Chain(
         joint_names=_PAPER_JOINTS,
         link_names=_PAPER_LINKS,
-        parent=(-1, 0, 1),
-        rotation=np.broadcast_to(np.eye(3), (3, 3, 3)),
-        translation=((0.0, 0.0, 0.0), (l1, 0.0, 0.0), (l2, 0.0, 0.0)),
-        axis=((0.0, -1.0, 0.0),) * 3,
+        parent=np.arange(n) - 1,  # a serial chain
+        rotation=np.broadcast_to(np.eye(3), (n, 3, 3)),
+        translation=[(0.0 if i == 0 else float(p.lengths[i - 1]), 0.0, 0.0) for i in range(n)],
+        axis=[(0.0, -1.0, 0.0)] * n,
         inertia=inertia,
         gravity=(0.0, 0.0, -p.gravity),
     )
@@ -606,7 +605,7 @@ def _paper_subject() -> Subject:
     segments = tuple(
         Segment(name=seg, link=link, length_fraction=a["length_fraction"][i], mass_fraction=a["mass_fraction"][i],
                 com_fraction=a["com_fraction"][i], direction=(1.0, 0.0, 0.0), gyration=None,
-                end_joint=_PAPER_JOINTS[i + 1] if i < 2 else None)
+                end_joint=_PAPER_JOINTS[i + 1] if i + 1 < len(_PAPER_JOINTS) else None)
         for i, (seg, link) in enumerate(zip(_PAPER_LINKS, _PAPER_LINKS)))
     return Subject(rule="paper", segments=segments, reference_height=1.75, reference_mass=75.0,
                    height_range=SUBJECT_HEIGHT_RANGE, max_mass=SUBJECT_MAX_MASS)
@@ -621,12 +620,13 @@ def paper_robot(params: Optional[Parameters] = None, *, sample_period: float = 1
     link lengths.
     """
     p = Parameters.table2() if params is None else params
-    own = chain_from_parameters(Parameters.from_subject(1.75, 1.0, segment_masses=(0.0, 0.0, 0.0),
+    n = len(p.lengths)
+    own = chain_from_parameters(Parameters.from_subject(1.75, 1.0, segment_masses=(0.0,) * n,
                                                         segment_lengths=tuple(p.lengths),
                                                         robot_masses=ROBOT_LINK_MASSES, gravity=p.gravity))
     return Robot(
-        name="paper", chain=own, lower=(-np.pi,) * 3, upper=(np.pi,) * 3,
-        actuation=Actuation("torque", p.saturation, np.ones(3)), sign=np.ones(3), zero_offset=np.zeros(3),
+        name="paper", chain=own, lower=np.full(n, -np.pi), upper=np.full(n, np.pi),
+        actuation=Actuation("torque", p.saturation, np.ones(n)), sign=np.ones(n), zero_offset=np.zeros(n),
         viscous_friction=p.viscous_friction, sample_period=sample_period, subject=_paper_subject(),
         description="The paper's planar three-joint lower-limb robot (Yepes et al. 2022): hip, knee, ankle; "
                     "closed-form dynamics (planar3 backend)",

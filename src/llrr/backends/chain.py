@@ -38,6 +38,15 @@ def _states(n, *arrays, names):
     return [np.atleast_2d(a) for a in out], out[0].ndim == 1
 
 
+def _one(n, *arrays) -> bool:
+    """Whether every array is one state: a C-contiguous float64 ndarray of shape (n,) (the fast path of a single
+    call from Python: the kernel itself, no stacking; anything else goes through :func:`_states`)."""
+    for a in arrays:
+        if type(a) is not np.ndarray or a.shape != (n,) or a.dtype != np.float64 or not a.flags.c_contiguous:
+            return False
+    return True
+
+
 @dataclass(frozen=True, eq=False)
 class ChainBackend:
     """Dynamics of a :class:`~llrr.robot.Chain` by compiled recursions (``llrr.backends.chain_kernels``).
@@ -159,6 +168,10 @@ class ChainBackend:
     def mass_matrix(self, q) -> np.ndarray:
         """M(q) by the CRBA; (n, n) or (N, n, n)."""
         parent, geo, theta, _ = self._arrays
+        if _one(self.n, q):
+            out = np.empty((self.n, self.n))
+            K.crba_into(parent, geo, theta, q, np.empty((self.n, K.WS)), out)
+            return out
         (q,), single = _states(self.n, q, names=("q",))
         out = np.empty((q.shape[0], self.n, self.n))
         K.crba_batch(parent, geo, theta, q, np.empty((self.n, K.WS)), out)
@@ -167,6 +180,10 @@ class ChainBackend:
     def bias(self, q, dq) -> np.ndarray:
         """h = C(q, dq) dq + G(q) = RNEA(q, dq, 0); (n,) or (N, n)."""
         parent, geo, theta, g = self._arrays
+        if _one(self.n, q, dq):
+            out = np.empty(self.n)
+            K.bias_into(parent, geo, theta, g, q, dq, np.empty((self.n, K.WS)), out)
+            return out
         (q, dq), single = _states(self.n, q, dq, names=("q", "dq"))
         out = np.empty_like(q)
         K.bias_batch(parent, geo, theta, g, q, dq, np.empty((self.n, K.WS)), out)
@@ -175,6 +192,10 @@ class ChainBackend:
     def gravity(self, q) -> np.ndarray:
         """G(q) = RNEA(q, 0, 0); (n,) or (N, n)."""
         parent, geo, theta, g = self._arrays
+        if _one(self.n, q):
+            out = np.empty(self.n)
+            K.gravity_into(parent, geo, theta, g, q, np.empty((self.n, K.WS)), out)
+            return out
         (q,), single = _states(self.n, q, names=("q",))
         out = np.empty_like(q)
         K.gravity_batch(parent, geo, theta, g, q, np.empty((self.n, K.WS)), out)
@@ -183,6 +204,10 @@ class ChainBackend:
     def inverse_dynamics(self, q, dq, ddq) -> np.ndarray:
         """tau = M ddq + C dq + G by the RNEA; (n,) or (N, n)."""
         parent, geo, theta, g = self._arrays
+        if _one(self.n, q, dq, ddq):
+            out = np.empty(self.n)
+            K.rnea_into(parent, geo, theta, g, q, dq, ddq, np.empty((self.n, K.WS)), out)
+            return out
         (q, dq, ddq), single = _states(self.n, q, dq, ddq, names=("q", "dq", "ddq"))
         out = np.empty_like(q)
         K.rnea_batch(parent, geo, theta, g, q, dq, ddq, np.empty((self.n, K.WS)), out)
@@ -191,6 +216,10 @@ class ChainBackend:
     def momentum(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
         r"""``(p, C^T dq)``: the generalized momentum :math:`M\dot q` and :math:`C^T\dot q`, O(n)."""
         parent, geo, theta, g = self._arrays
+        if _one(self.n, q, dq):
+            p, ct = np.empty(self.n), np.empty(self.n)
+            K.momentum_into(parent, geo, theta, g, q, dq, np.empty((self.n, K.WS)), p, ct)
+            return p, ct
         (q, dq), single = _states(self.n, q, dq, names=("q", "dq"))
         p = np.empty_like(q)
         ct = np.empty_like(q)
@@ -210,18 +239,27 @@ class ChainBackend:
     def standard_regressor(self, q, dq, ddq) -> np.ndarray:
         """Y_std (n, 10 n) or (N, n, 10 n): Y_std theta = tau (Pinocchio's ``computeJointTorqueRegressor``)."""
         parent, geo, _, g = self._arrays
+        ws, blk = self.workspace()
+        if _one(self.n, q, dq, ddq):
+            out = np.empty((self.n, 10 * self.n))
+            K.regressor_into(parent, geo, g, q, dq, ddq, ws, blk, out)
+            return out
         (q, dq, ddq), single = _states(self.n, q, dq, ddq, names=("q", "dq", "ddq"))
         out = np.empty((q.shape[0], self.n, 10 * self.n))
-        ws, blk = self.workspace()
         K.regressor_batch(parent, geo, g, q, dq, ddq, ws, blk, out)
         return out[0] if single else out
 
     def regressor(self, q, dq, ddq) -> np.ndarray:
         """Y (n, n_base) or (N, n, n_base): Y beta = tau."""
         parent, geo, _, g = self._arrays
+        ws, blk = self.workspace()
+        if _one(self.n, q, dq, ddq):
+            full, out = np.empty((self.n, 10 * self.n)), np.empty((self.n, self.n_base))
+            K.regressor_into(parent, geo, g, q, dq, ddq, ws, blk, full)
+            K.select_into(full, self.basis.index, out)
+            return out
         (q, dq, ddq), single = _states(self.n, q, dq, ddq, names=("q", "dq", "ddq"))
         out = np.empty((q.shape[0], self.n, self.n_base))
-        ws, blk = self.workspace()
         K.base_regressor_batch(parent, geo, g, self.basis.index, q, dq, ddq, ws, blk,
                                np.empty((self.n, 10 * self.n)), out)
         return out[0] if single else out

@@ -300,24 +300,45 @@ def crba_into(parent, geo, theta, q, ws, M):
         ws[p, W_CC + 2] += xz + m * pz
         xp = xx * px + xy * py + xz * pz
         pp = px * px + py * py + pz * pz
-        pv = (px, py, pz)
-        xv = (xx, xy, xz)
-        for r in range(3):
-            # row r of R I: sum_k R[r, k] I[k, c]
-            a0 = ws[i, W_R + 3 * r]
-            a1 = ws[i, W_R + 3 * r + 1]
-            a2 = ws[i, W_R + 3 * r + 2]
-            for c in range(3):
-                b0 = ws[i, W_R + 3 * c]
-                b1 = ws[i, W_R + 3 * c + 1]
-                b2 = ws[i, W_R + 3 * c + 2]
-                ri0 = a0 * ws[i, W_CI] + a1 * ws[i, W_CI + 3] + a2 * ws[i, W_CI + 6]
-                ri1 = a0 * ws[i, W_CI + 1] + a1 * ws[i, W_CI + 4] + a2 * ws[i, W_CI + 7]
-                ri2 = a0 * ws[i, W_CI + 2] + a1 * ws[i, W_CI + 5] + a2 * ws[i, W_CI + 8]
-                v = ri0 * b0 + ri1 * b1 + ri2 * b2 - pv[r] * xv[c] - xv[r] * pv[c] - m * pv[r] * pv[c]
-                if r == c:
-                    v += 2.0 * xp + m * pp
-                ws[p, W_CI + 3 * r + c] += v
+        # R I R^T (I symmetric): A = R I, then A R^T
+        o = W_CI
+        I00, I01, I02 = ws[i, o], ws[i, o + 1], ws[i, o + 2]
+        I11, I12, I22 = ws[i, o + 4], ws[i, o + 5], ws[i, o + 8]
+        R00, R01, R02 = ws[i, W_R], ws[i, W_R + 1], ws[i, W_R + 2]
+        R10, R11, R12 = ws[i, W_R + 3], ws[i, W_R + 4], ws[i, W_R + 5]
+        R20, R21, R22 = ws[i, W_R + 6], ws[i, W_R + 7], ws[i, W_R + 8]
+        A00 = R00 * I00 + R01 * I01 + R02 * I02
+        A01 = R00 * I01 + R01 * I11 + R02 * I12
+        A02 = R00 * I02 + R01 * I12 + R02 * I22
+        A10 = R10 * I00 + R11 * I01 + R12 * I02
+        A11 = R10 * I01 + R11 * I11 + R12 * I12
+        A12 = R10 * I02 + R11 * I12 + R12 * I22
+        A20 = R20 * I00 + R21 * I01 + R22 * I02
+        A21 = R20 * I01 + R21 * I11 + R22 * I12
+        A22 = R20 * I02 + R21 * I12 + R22 * I22
+        i00 = A00 * R00 + A01 * R01 + A02 * R02
+        i01 = A00 * R10 + A01 * R11 + A02 * R12
+        i02 = A00 * R20 + A01 * R21 + A02 * R22
+        i11 = A10 * R10 + A11 * R11 + A12 * R12
+        i12 = A10 * R20 + A11 * R21 + A12 * R22
+        i22 = A20 * R20 + A21 * R21 + A22 * R22
+        # + 2 (x.p) 1 - p x^T - x p^T + m (|p|^2 1 - p p^T)
+        d = 2.0 * xp + m * pp
+        j00 = i00 + d - 2.0 * px * xx - m * px * px
+        j11 = i11 + d - 2.0 * py * xy - m * py * py
+        j22 = i22 + d - 2.0 * pz * xz - m * pz * pz
+        j01 = i01 - px * xy - xx * py - m * px * py
+        j02 = i02 - px * xz - xx * pz - m * px * pz
+        j12 = i12 - py * xz - xy * pz - m * py * pz
+        ws[p, o] += j00
+        ws[p, o + 1] += j01
+        ws[p, o + 2] += j02
+        ws[p, o + 3] += j01
+        ws[p, o + 4] += j11
+        ws[p, o + 5] += j12
+        ws[p, o + 6] += j02
+        ws[p, o + 7] += j12
+        ws[p, o + 8] += j22
     for i in range(n):
         ax, ay, az = geo[i, GEO_AX], geo[i, GEO_AX + 1], geo[i, GEO_AX + 2]
         # momentum of a unit rotation about joint i: P = a x mc, L = I a
