@@ -45,8 +45,10 @@ joint i's origin,
 :math:`C^T\dot q = \partial_q T` for any C with :math:`\dot M = C + C^T`, e.g. Pinocchio's).
 
 Regressors: each link's wrench (or momentum) is linear in its own ten parameters through a 6 x 10 block;
-carrying the block to every ancestor j and projecting on :math:`a_j` fills the (n, 10 n) standard
-regressor :math:`Y(q,\dot q,\ddot q)\,\theta = \tau` (Atkeson, An and Hollerbach 1986).
+carried once to the base frame and projected on the axis of every joint that supports the link
+(:math:`\tau_k = a_k\cdot n + (o_k\times a_k)\cdot f`, all in the base frame, moments about its origin)
+it fills the (n, 10 n) standard regressor :math:`Y(q,\dot q,\ddot q)\,\theta = \tau` (Atkeson, An and
+Hollerbach 1986).
 """
 
 from __future__ import annotations
@@ -76,7 +78,13 @@ W_N = 24  # moment / angular momentum of the subtree about the origin (3)
 W_CM = 27  # composite mass (1)
 W_CC = 28  # composite first moment (3)
 W_CI = 31  # composite inertia about the origin, row-major (9)
-WS = 40
+W_BR = 40  # orientation of link i in the base frame, row-major (9)   (regressors)
+W_BO = 49  # origin of link i in the base frame (3)
+W_BA = 52  # joint axis in the base frame (3)
+W_BM = 55  # its moment about the base origin, o x a (3)
+W_BU = 58  # (momentum regressor) w_parent x a, base frame (3)
+W_BZ = 61  # (momentum regressor) v x a + o x (w_parent x a), base frame (3)
+WS = 64
 #: rows of the regressor scratch ``blk``: two 6 x 10 blocks (momentum or wrench, and gravity)
 BLK_ROWS = 12
 
@@ -425,19 +433,67 @@ def _inertia_columns(blk, r0, x, y, z):
     blk[r0 + 2, 9] = z
 
 
+@njit(cache=True, nogil=True)
+def _base_frames_into(parent, geo, ws):
+    """Each link's pose in the base frame (after :func:`_rotations_into`), its axis a and the axis' moment
+    o x a there: a joint's torque from a wrench (f, n about the base origin) is a . n + (o x a) . f."""
+    for i in range(parent.shape[0]):
+        p = parent[i]
+        px, py, pz = geo[i, GEO_P], geo[i, GEO_P + 1], geo[i, GEO_P + 2]
+        if p < 0:
+            for e in range(9):
+                ws[i, W_BR + e] = ws[i, W_R + e]
+            ws[i, W_BO] = px
+            ws[i, W_BO + 1] = py
+            ws[i, W_BO + 2] = pz
+        else:
+            for r in range(3):
+                b0 = ws[p, W_BR + 3 * r]
+                b1 = ws[p, W_BR + 3 * r + 1]
+                b2 = ws[p, W_BR + 3 * r + 2]
+                for c in range(3):
+                    ws[i, W_BR + 3 * r + c] = b0 * ws[i, W_R + c] + b1 * ws[i, W_R + 3 + c] + b2 * ws[i, W_R + 6 + c]
+                ws[i, W_BO + r] = ws[p, W_BO + r] + b0 * px + b1 * py + b2 * pz
+        ax, ay, az = _rb(ws, i, geo[i, GEO_AX], geo[i, GEO_AX + 1], geo[i, GEO_AX + 2])
+        ws[i, W_BA] = ax
+        ws[i, W_BA + 1] = ay
+        ws[i, W_BA + 2] = az
+        mx, my, mz = _cross(ws[i, W_BO], ws[i, W_BO + 1], ws[i, W_BO + 2], ax, ay, az)
+        ws[i, W_BM] = mx
+        ws[i, W_BM + 1] = my
+        ws[i, W_BM + 2] = mz
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _carry_block(ws, geo, k, blk, r0):
-    """Carry the 6 x 10 block at rows r0.. (force rows r0..r0+2, moment rows r0+3..r0+5) from link k's frame
-    to its parent's."""
+def _rb(ws, i, x, y, z):
+    """Link i's frame -> the base frame (a direction)."""
+    return (ws[i, W_BR] * x + ws[i, W_BR + 1] * y + ws[i, W_BR + 2] * z,
+            ws[i, W_BR + 3] * x + ws[i, W_BR + 4] * y + ws[i, W_BR + 5] * z,
+            ws[i, W_BR + 6] * x + ws[i, W_BR + 7] * y + ws[i, W_BR + 8] * z)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _block_to_base(ws, j, blk, r0):
+    """The 6 x 10 block at rows r0.. (force rows r0..r0+2, moment rows about link j's origin r0+3..r0+5) from
+    link j's frame to the base frame, moments about the base origin: f' = B f, n' = B n + o x f'."""
+    ox, oy, oz = ws[j, W_BO], ws[j, W_BO + 1], ws[j, W_BO + 2]
     for c in range(10):
-        fx, fy, fz, nx, ny, nz = _to_parent(ws, geo, k, blk[r0, c], blk[r0 + 1, c], blk[r0 + 2, c],
-                                            blk[r0 + 3, c], blk[r0 + 4, c], blk[r0 + 5, c])
+        fx, fy, fz = _rb(ws, j, blk[r0, c], blk[r0 + 1, c], blk[r0 + 2, c])
+        nx, ny, nz = _rb(ws, j, blk[r0 + 3, c], blk[r0 + 4, c], blk[r0 + 5, c])
+        cx, cy, cz = _cross(ox, oy, oz, fx, fy, fz)
         blk[r0, c] = fx
         blk[r0 + 1, c] = fy
         blk[r0 + 2, c] = fz
-        blk[r0 + 3, c] = nx
-        blk[r0 + 4, c] = ny
-        blk[r0 + 5, c] = nz
+        blk[r0 + 3, c] = nx + cx
+        blk[r0 + 4, c] = ny + cy
+        blk[r0 + 5, c] = nz + cz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _project(ws, k, blk, r0, c):
+    """Joint k's torque of column c of a base-frame block: a . n + (o x a) . f."""
+    return (ws[k, W_BA] * blk[r0 + 3, c] + ws[k, W_BA + 1] * blk[r0 + 4, c] + ws[k, W_BA + 2] * blk[r0 + 5, c]
+            + ws[k, W_BM] * blk[r0, c] + ws[k, W_BM + 1] * blk[r0 + 1, c] + ws[k, W_BM + 2] * blk[r0 + 2, c])
 
 
 @njit(cache=True, nogil=True)
@@ -448,9 +504,13 @@ def regressor_into(parent, geo, g, q, dq, ddq, ws, blk, Y):
         m:      [dv ; 0]
         mc_k:   [dw x e_k + w x (w x e_k) ; e_k x dv]
         I_p:    [0 ; E_p dw + w x (E_p w)]
+
+    The block is carried once to the base frame (moments about its origin) and projected on the axis of
+    every joint k that supports link j: :math:`Y_{k,j} = a_k\cdot n + (o_k\times a_k)\cdot f`.
     """
     n = q.shape[0]
     _kinematics_into(parent, geo, g, q, dq, ddq, True, True, ws)
+    _base_frames_into(parent, geo, ws)
     for i in range(n):
         for c in range(10 * n):
             Y[i, c] = 0.0
@@ -489,16 +549,12 @@ def regressor_into(parent, geo, g, q, dq, ddq, ws, blk, Y):
             blk[3, c] += kx
             blk[4, c] += ky
             blk[5, c] += kz
+        _block_to_base(ws, j, blk, 0)
         k = j
-        while True:
-            ax, ay, az = geo[k, GEO_AX], geo[k, GEO_AX + 1], geo[k, GEO_AX + 2]
+        while k >= 0:
             for c in range(10):
-                Y[k, 10 * j + c] = ax * blk[3, c] + ay * blk[4, c] + az * blk[5, c]
-            p = parent[k]
-            if p < 0:
-                break
-            _carry_block(ws, geo, k, blk, 0)
-            k = p
+                Y[k, 10 * j + c] = _project(ws, k, blk, 0, c)
+            k = parent[k]
 
 
 @njit(cache=True, nogil=True)
@@ -513,16 +569,20 @@ def momentum_regressor_into(parent, geo, g, q, dq, ws, blk, Yp, Yb):
         mc_k:   [w x e_k ; e_k x v]
         I_p:    [0 ; E_p w]
 
-    and its gravity wrench the regressor's at w = dw = 0 (rows 6..11 of ``blk``).
+    and its gravity wrench the regressor's at w = dw = 0 (rows 6..11 of ``blk``).  In the base frame (momenta
+    P, L about its origin), joint k's terms are :math:`p_k = a_k\cdot L + (o_k\times a_k)\cdot P` and
+    :math:`(C^T\dot q)_k = u_k\cdot L + (v_k\times a_k + o_k\times u_k)\cdot P`,
+    :math:`u_k = \omega_{parent}\times a_k`.
     """
     n = q.shape[0]
     _kinematics_into(parent, geo, g, q, dq, dq, True, False, ws)
+    _base_frames_into(parent, geo, ws)
     for i in range(n):
         for c in range(10 * n):
             Yp[i, c] = 0.0
             Yb[i, c] = 0.0
-    # the gravity part needs the origin accelerations at rest: R^T ... (-g) down the tree
     for i in range(n):
+        # the gravity part needs the origin accelerations at rest: R^T ... (-g) down the tree
         p = parent[i]
         if p < 0:
             ox, oy, oz = -g[0], -g[1], -g[2]
@@ -532,6 +592,21 @@ def momentum_regressor_into(parent, geo, g, q, dq, ws, blk, Yp, Yb):
         ws[i, W_F] = gx  # W_F holds the gravity-only origin acceleration here
         ws[i, W_F + 1] = gy
         ws[i, W_F + 2] = gz
+        # u = w_parent x a and z = v x a + o x u, in the base frame
+        qd = dq[i]
+        ax, ay, az = ws[i, W_BA], ws[i, W_BA + 1], ws[i, W_BA + 2]
+        lx, ly, lz = _rb(ws, i, ws[i, W_W] - geo[i, GEO_AX] * qd, ws[i, W_W + 1] - geo[i, GEO_AX + 1] * qd,
+                         ws[i, W_W + 2] - geo[i, GEO_AX + 2] * qd)
+        ux, uy, uz = _cross(lx, ly, lz, ax, ay, az)
+        vx, vy, vz = _rb(ws, i, ws[i, W_V], ws[i, W_V + 1], ws[i, W_V + 2])
+        sx, sy, sz = _cross(vx, vy, vz, ax, ay, az)
+        tx, ty, tz = _cross(ws[i, W_BO], ws[i, W_BO + 1], ws[i, W_BO + 2], ux, uy, uz)
+        ws[i, W_BU] = ux
+        ws[i, W_BU + 1] = uy
+        ws[i, W_BU + 2] = uz
+        ws[i, W_BZ] = sx + tx
+        ws[i, W_BZ + 1] = sy + ty
+        ws[i, W_BZ + 2] = sz + tz
     for j in range(n):
         wx, wy, wz = ws[j, W_W], ws[j, W_W + 1], ws[j, W_W + 2]
         vx, vy, vz = ws[j, W_V], ws[j, W_V + 1], ws[j, W_V + 2]
@@ -562,24 +637,16 @@ def momentum_regressor_into(parent, geo, g, q, dq, ws, blk, Yp, Yb):
             blk[10, 1 + k] = gy
             blk[11, 1 + k] = gz
         _inertia_columns(blk, 3, wx, wy, wz)
+        _block_to_base(ws, j, blk, 0)
+        _block_to_base(ws, j, blk, 6)
         k = j
-        while True:
-            ax, ay, az = geo[k, GEO_AX], geo[k, GEO_AX + 1], geo[k, GEO_AX + 2]
-            qd = dq[k]
-            ux, uy, uz = _cross(ws[k, W_W] - ax * qd, ws[k, W_W + 1] - ay * qd, ws[k, W_W + 2] - az * qd,
-                                ax, ay, az)
-            sx, sy, sz = _cross(ws[k, W_V], ws[k, W_V + 1], ws[k, W_V + 2], ax, ay, az)
+        while k >= 0:
             for c in range(10):
-                Yp[k, 10 * j + c] = ax * blk[3, c] + ay * blk[4, c] + az * blk[5, c]
-                ct = ux * blk[3, c] + uy * blk[4, c] + uz * blk[5, c] + sx * blk[0, c] + sy * blk[1, c] \
-                    + sz * blk[2, c]
-                Yb[k, 10 * j + c] = ax * blk[9, c] + ay * blk[10, c] + az * blk[11, c] - ct
-            p = parent[k]
-            if p < 0:
-                break
-            _carry_block(ws, geo, k, blk, 0)
-            _carry_block(ws, geo, k, blk, 6)
-            k = p
+                Yp[k, 10 * j + c] = _project(ws, k, blk, 0, c)
+                ct = (ws[k, W_BU] * blk[3, c] + ws[k, W_BU + 1] * blk[4, c] + ws[k, W_BU + 2] * blk[5, c]
+                      + ws[k, W_BZ] * blk[0, c] + ws[k, W_BZ + 1] * blk[1, c] + ws[k, W_BZ + 2] * blk[2, c])
+                Yb[k, 10 * j + c] = _project(ws, k, blk, 6, c) - ct
+            k = parent[k]
 
 
 @njit(cache=True, nogil=True)
