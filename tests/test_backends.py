@@ -502,3 +502,23 @@ def test_chain_from_a_robot_loaded_from_the_ur10e_urdf_is_pinocchios():
     ref = chain_from_pinocchio(model)
     np.testing.assert_allclose(b.links, ref.inertia, rtol=0, atol=0)
     assert b.joint_names == tuple(model.names[1:])
+
+
+def test_urdf_from_chain_round_trips_through_pinocchio(rng):
+    """A random tree (random placements and axes) written as URDF text by llrr and parsed by Pinocchio has
+    Pinocchio's dynamics equal to the original model's (the rpy of each placement, the inertials at the CoM)."""
+    from llrr.robot import _matrix_rpy, _rpy_matrix, urdf_from_chain
+
+    for seed in range(3):
+        model = random_model(np.random.default_rng(100 + seed), 6, tree=True)
+        chain = chain_from_pinocchio(model)
+        back = pin.buildModelFromXML(urdf_from_chain(chain, name="random"))
+        back.gravity = model.gravity
+        d1, d2 = model.createData(), back.createData()
+        q, dq, ddq = states(rng, 10, 6)
+        for k in range(10):
+            assert rel(pin.rnea(back, d2, q[k], dq[k], ddq[k]), pin.rnea(model, d1, q[k], dq[k], ddq[k])) < TOL
+    # rpy at and near gimbal lock
+    for rpy in [(0.3, np.pi / 2, -1.2), (0.3, -np.pi / 2, 0.0), (-2.0, 0.4, 3.0), (0.0, 0.0, 0.0)]:
+        R = _rpy_matrix(rpy)
+        np.testing.assert_allclose(_rpy_matrix(_matrix_rpy(R)), R, rtol=0, atol=1e-12)

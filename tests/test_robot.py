@@ -2,7 +2,6 @@
 the link or joint.  Dynamics are checked against Pinocchio (a URDF written back from llrr's description)
 and against sums done by hand."""
 
-import textwrap
 
 import numpy as np
 import pytest

@@ -601,12 +601,14 @@ def _attach_segments(chain: Chain, segments, height: float, mass: float) -> Chai
 # the paper's robot
 # ----------------------------------------------------------------------------
 def _paper_subject() -> Subject:
+    """The paper's subject: thigh, shank and foot on the links of the same names (Section 6.1's fractions,
+    ``llrr.parameters.ANTHROPOMETRY``); the knee and ankle sit at the thigh's and shank's lengths."""
     a = ANTHROPOMETRY
     segments = tuple(
-        Segment(name=seg, link=link, length_fraction=a["length_fraction"][i], mass_fraction=a["mass_fraction"][i],
+        Segment(name=link, link=link, length_fraction=a["length_fraction"][i], mass_fraction=a["mass_fraction"][i],
                 com_fraction=a["com_fraction"][i], direction=(1.0, 0.0, 0.0), gyration=None,
                 end_joint=_PAPER_JOINTS[i + 1] if i + 1 < len(_PAPER_JOINTS) else None)
-        for i, (seg, link) in enumerate(zip(_PAPER_LINKS, _PAPER_LINKS)))
+        for i, link in enumerate(_PAPER_LINKS))
     return Subject(rule="paper", segments=segments, reference_height=1.75, reference_mass=75.0,
                    height_range=SUBJECT_HEIGHT_RANGE, max_mass=SUBJECT_MAX_MASS)
 
