@@ -522,3 +522,26 @@ def test_urdf_from_chain_round_trips_through_pinocchio(rng):
     for rpy in [(0.3, np.pi / 2, -1.2), (0.3, -np.pi / 2, 0.0), (-2.0, 0.4, 3.0), (0.0, 0.0, 0.0)]:
         R = _rpy_matrix(rpy)
         np.testing.assert_allclose(_rpy_matrix(_matrix_rpy(R)), R, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["exo4", pytest.param("ur10e", marks=needs_ur10e)])
+def test_mujoco_reads_the_robots_urdf_with_the_same_dynamics(which, rng):
+    """A third implementation: MuJoCo reads Robot.to_urdf (the body with its subject) and its mj_fullM and
+    qfrc_bias equal the chain backend's M and h (the way to a MuJoCo plant for any robot)."""
+    mujoco = pytest.importorskip("mujoco", reason="MuJoCo is the alternative plant (pip install 'llrr[mujoco]')")
+    from llrr.robot import robot_from_urdf
+
+    robot, subject = (load_robot("exo4"), (1.68, 66.0)) if which == "exo4" else (robot_from_urdf(UR10E), (None, None))
+    b = backend_for(robot, *subject)
+    m = mujoco.MjModel.from_xml_string(robot.to_urdf(*subject))
+    m.opt.gravity[:] = robot.gravity
+    d = mujoco.MjData(m)
+    assert m.nv == robot.n and tuple(m.joint(i).name for i in range(m.njnt)) == robot.joint_names
+    M = np.zeros((robot.n, robot.n))
+    for _ in range(30):
+        q, dq = rng.uniform(-1.5, 1.5, (2, robot.n))
+        d.qpos[:], d.qvel[:] = q, dq
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, M)
+        assert rel(b.mass_matrix(q), M) < TOL
+        assert rel(b.bias(q, dq), d.qfrc_bias) < TOL
