@@ -542,6 +542,9 @@ def test_mujoco_reads_the_robots_urdf_with_the_same_dynamics(which, rng):
         q, dq = rng.uniform(-1.5, 1.5, (2, robot.n))
         d.qpos[:], d.qvel[:] = q, dq
         mujoco.mj_forward(m, d)
-        mujoco.mj_fullM(m, d, M)
+        if hasattr(d, "qM"):  # MuJoCo 3.1-3.3: mj_fullM(m, dst, qM)
+            mujoco.mj_fullM(m, M, d.qM)
+        else:
+            mujoco.mj_fullM(m, d, M)
         assert rel(b.mass_matrix(q), M) < TOL
         assert rel(b.bias(q, dq), d.qfrc_bias) < TOL
