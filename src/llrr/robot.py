@@ -734,51 +734,64 @@ def _parse_urdf(text: str, source: str) -> tuple[str, dict]:
     joints = {}
     parent_of = {}
     for el in root.findall("joint"):
-        name = el.get("name")
-        jtype = el.get("type")
-        if not name:
-            raise RobotError(f"{source}: a <joint> has no name")
-        if name in joints:
-            raise RobotError(f"{source}: joint {name!r} is defined twice")
-        if jtype in ("floating", "planar"):
-            raise RobotError(f"{source}: joint {name!r} is a {jtype} joint (a floating base): llrr models robots "
-                             "whose base is fixed; make the root link the fixed base")
-        if jtype == "prismatic":
-            raise RobotError(f"{source}: joint {name!r} is prismatic: llrr supports revolute and continuous joints "
-                             "(fixed joints are merged), not prismatic ones")
-        if jtype not in SUPPORTED_JOINTS + ("fixed",):
-            raise RobotError(f"{source}: joint {name!r} has the unsupported type {jtype!r}: llrr supports revolute "
-                             "and continuous joints (fixed joints are merged)")
-        if el.find("mimic") is not None:
-            raise RobotError(f"{source}: joint {name!r} mimics another joint: mimic joints are not supported")
-        p_el, c_el = el.find("parent"), el.find("child")
-        parent = None if p_el is None else p_el.get("link")
-        child = None if c_el is None else c_el.get("link")
-        for what, ln in (("parent", parent), ("child", child)):
-            if ln not in links:
-                raise RobotError(f"{source}: joint {name!r}: its {what} link {ln!r} is not defined")
-        if child in parent_of:
-            raise RobotError(f"{source}: link {child!r} is the child of joints {parent_of[child]!r} and {name!r}: a "
-                             "closed chain; llrr needs a tree (each link with one parent joint)")
-        parent_of[child] = name
-        lower, upper, effort = -math.inf, math.inf, math.inf
-        lim = el.find("limit")
-        if lim is not None:
-            try:
-                effort = float(lim.get("effort", "inf"))
-                if jtype == "revolute":
-                    lower, upper = float(lim.get("lower", "0")), float(lim.get("upper", "0"))
-            except ValueError:
-                raise RobotError(f"{source}: joint {name!r}: its <limit> holds a value that is not a number") from None
-        elif jtype == "revolute":
-            raise RobotError(f"{source}: revolute joint {name!r} has no <limit> (use type continuous for a joint "
-                             "without a range)")
-        if jtype in SUPPORTED_JOINTS:
-            ax = _floats(el.find("axis").get("xyz") if el.find("axis") is not None else None, 3, (1, 0, 0),
-                         f"{source}: joint {name!r} axis")
-            if np.linalg.norm(ax) < 1e-12:
-                raise RobotError(f"{source}: joint {name!r}: its axis is zero")
-        joints[name] = _UrdfJoint(name, jtype, parent, child, lower, upper, effort)
+        j = _urdf_joint(el, links, source)
+        if j.name in joints:
+            raise RobotError(f"{source}: joint {j.name!r} is defined twice")
+        if j.child in parent_of:
+            raise RobotError(f"{source}: link {j.child!r} is the child of joints {parent_of[j.child]!r} and "
+                             f"{j.name!r}: a closed chain; llrr needs a tree (each link with one parent joint)")
+        parent_of[j.child] = j.name
+        joints[j.name] = j
+    children = _check_tree(links, joints, parent_of, source)
+    _check_inertials(links, joints, children, source)
+    return root.get("name", ""), joints
+
+
+def _urdf_joint(el, links: dict, source: str) -> _UrdfJoint:
+    """One ``<joint>``: its type (refusing what llrr does not model), links, range and effort."""
+    name = el.get("name")
+    jtype = el.get("type")
+    if not name:
+        raise RobotError(f"{source}: a <joint> has no name")
+    if jtype in ("floating", "planar"):
+        raise RobotError(f"{source}: joint {name!r} is a {jtype} joint (a floating base): llrr models robots "
+                         "whose base is fixed; make the root link the fixed base")
+    if jtype == "prismatic":
+        raise RobotError(f"{source}: joint {name!r} is prismatic: llrr supports revolute and continuous joints "
+                         "(fixed joints are merged), not prismatic ones")
+    if jtype not in SUPPORTED_JOINTS + ("fixed",):
+        raise RobotError(f"{source}: joint {name!r} has the unsupported type {jtype!r}: llrr supports revolute "
+                         "and continuous joints (fixed joints are merged)")
+    if el.find("mimic") is not None:
+        raise RobotError(f"{source}: joint {name!r} mimics another joint: mimic joints are not supported")
+    p_el, c_el = el.find("parent"), el.find("child")
+    parent = None if p_el is None else p_el.get("link")
+    child = None if c_el is None else c_el.get("link")
+    for what, ln in (("parent", parent), ("child", child)):
+        if ln not in links:
+            raise RobotError(f"{source}: joint {name!r}: its {what} link {ln!r} is not defined")
+    lower, upper, effort = -math.inf, math.inf, math.inf
+    lim = el.find("limit")
+    if lim is not None:
+        try:
+            effort = float(lim.get("effort", "inf"))
+            if jtype == "revolute":
+                lower, upper = float(lim.get("lower", "0")), float(lim.get("upper", "0"))
+        except ValueError:
+            raise RobotError(f"{source}: joint {name!r}: its <limit> holds a value that is not a number") from None
+    elif jtype == "revolute":
+        raise RobotError(f"{source}: revolute joint {name!r} has no <limit> (use type continuous for a joint "
+                         "without a range)")
+    if jtype in SUPPORTED_JOINTS:
+        ax = _floats(el.find("axis").get("xyz") if el.find("axis") is not None else None, 3, (1, 0, 0),
+                     f"{source}: joint {name!r} axis")
+        if np.linalg.norm(ax) < 1e-12:
+            raise RobotError(f"{source}: joint {name!r}: its axis is zero")
+    return _UrdfJoint(name, jtype, parent, child, lower, upper, effort)
+
+
+def _check_tree(links: dict, joints: dict, parent_of: dict, source: str) -> dict:
+    """One root, every link reached from it; returns each link's child joints."""
     roots = [ln for ln in links if ln not in parent_of]
     if len(roots) != 1:
         what = "no root link (the joints form a loop)" if not roots else f"several root links {roots}"
@@ -794,7 +807,12 @@ def _parse_urdf(text: str, source: str) -> tuple[str, dict]:
     if len(reached) != len(links):
         raise RobotError(f"{source}: links {sorted(set(links) - reached)} are in a loop, apart from the root "
                          f"{roots[0]!r}: llrr needs a tree")
-    # every inertial that is given must be physical
+    return children
+
+
+def _check_inertials(links: dict, joints: dict, children: dict, source: str) -> None:
+    """Every ``<inertial>`` given is physical, and every moving body (a joint's child and what is fixed to it)
+    has one."""
     has_inertial = {}
     for ln, el in links.items():
         inertial = el.find("inertial")
@@ -806,12 +824,11 @@ def _parse_urdf(text: str, source: str) -> tuple[str, dict]:
             raise RobotError(f"{source}: link {ln!r}: its <inertial> needs <mass> and <inertia>")
         try:
             mass = float(m_el.get("value"))
-            I = np.array([[float(i_el.get(k, "0")) for k in row]
-                          for row in (("ixx", "ixy", "ixz"), ("ixy", "iyy", "iyz"), ("ixz", "iyz", "izz"))])
+            inertia = np.array([[float(i_el.get(k, "0")) for k in row]
+                                for row in (("ixx", "ixy", "ixz"), ("ixy", "iyy", "iyz"), ("ixz", "iyz", "izz"))])
         except (TypeError, ValueError):
             raise RobotError(f"{source}: link {ln!r}: its mass or inertia is not a number") from None
-        _check_inertial(mass, I, f"{source}: link {ln!r}")
-    # a moving body (a joint's child and what is fixed to it) needs mass
+        _check_inertial(mass, inertia, f"{source}: link {ln!r}")
     for j in joints.values():
         if j.type == "fixed":
             continue
@@ -824,7 +841,6 @@ def _parse_urdf(text: str, source: str) -> tuple[str, dict]:
         if not any(has_inertial[b] for b in body):
             raise RobotError(f"{source}: link {j.child!r} (moved by joint {j.name!r}) has no <inertial>: every moving "
                              "body needs a mass and an inertia")
-    return root.get("name", ""), joints
 
 
 def _pinocchio():
@@ -1043,43 +1059,10 @@ def robot_from_urdf(urdf, toml=None) -> Robot:
                              f"({', '.join(names)}): " + "; ".join(
                                  ([f"not in the URDF: {', '.join(unknown)}"] if unknown else [])
                                  + ([f"missing: {', '.join(missing)}"] if missing else [])))
-    current = cfg.robot.actuation == "current"
-    lower, upper, limit, gain, sign, offset, fv = [], [], [], [], [], [], []
-    for j in names:
-        js = cfg.joints.get(j, _JointSection())
-        uj = joints[j]
-        lo = uj.lower if js.lower is None else js.lower
-        hi = uj.upper if js.upper is None else js.upper
-        lower.append(lo)
-        upper.append(hi)
-        if current:
-            if js.limit is None or js.drive_gain is None:
-                raise RobotError(f"{where}: joint {j!r}: current drives need limit [A] and drive_gain [N m/A]")
-            limit.append(js.limit)
-            gain.append(js.drive_gain)
-        else:
-            if js.drive_gain is not None:
-                raise RobotError(f"{where}: joint {j!r}: drive_gain is for current drives (actuation = 'current')")
-            lim = js.limit if js.limit is not None else uj.effort
-            if not (np.isfinite(lim) and lim > 0):
-                raise RobotError(f"{where}: joint {j!r}: no torque limit (give limit [N m] in the TOML or a positive "
-                                 "effort in the URDF)")
-            limit.append(lim)
-            gain.append(1.0)
-        sign.append(js.sign)
-        offset.append(js.zero_offset)
-        fv.append(js.viscous_friction)
-    subject = None
-    if cfg.subject is not None:
-        s = cfg.subject
-        subject = Subject(
-            rule="segments",
-            segments=tuple(Segment(name=g.name, link=g.link, length_fraction=g.length_fraction,
-                                   mass_fraction=g.mass_fraction, com_fraction=g.com_fraction,
-                                   direction=g.direction, gyration=g.gyration, end_joint=g.end_joint)
-                           for g in s.segment),
-            reference_height=s.reference_height, reference_mass=s.reference_mass,
-            height_range=s.height_range, max_mass=s.max_mass)
+    drives = [_joint_drive(j, cfg.joints.get(j, _JointSection()), joints[j], cfg.robot.actuation, where)
+              for j in names]
+    lower, upper, limit, gain, sign, offset, fv = (list(col) for col in zip(*drives))
+    subject = None if cfg.subject is None else _subject_of(cfg.subject)
     try:
         return Robot(
             name=cfg.robot.name or urdf_name or urdf.stem, chain=chain, lower=lower, upper=upper,
@@ -1088,6 +1071,36 @@ def robot_from_urdf(urdf, toml=None) -> Robot:
             description=cfg.robot.description, source=where)
     except RobotError as exc:
         raise RobotError(f"{where}: {exc}") from None
+
+
+def _joint_drive(j: str, js: _JointSection, uj: _UrdfJoint, actuation: str, where: str) -> tuple:
+    """``(lower, upper, limit, drive_gain, sign, zero_offset, viscous_friction)`` of one joint: the TOML's table,
+    else the URDF's range and effort."""
+    lower = uj.lower if js.lower is None else js.lower
+    upper = uj.upper if js.upper is None else js.upper
+    if actuation == "current":
+        if js.limit is None or js.drive_gain is None:
+            raise RobotError(f"{where}: joint {j!r}: current drives need limit [A] and drive_gain [N m/A]")
+        limit, gain = js.limit, js.drive_gain
+    else:
+        if js.drive_gain is not None:
+            raise RobotError(f"{where}: joint {j!r}: drive_gain is for current drives (actuation = 'current')")
+        limit, gain = (js.limit if js.limit is not None else uj.effort), 1.0
+        if not (np.isfinite(limit) and limit > 0):
+            raise RobotError(f"{where}: joint {j!r}: no torque limit (give limit [N m] in the TOML or a positive "
+                             "effort in the URDF)")
+    return lower, upper, limit, gain, js.sign, js.zero_offset, js.viscous_friction
+
+
+def _subject_of(s: _SubjectSection) -> Subject:
+    return Subject(
+        rule="segments",
+        segments=tuple(Segment(name=g.name, link=g.link, length_fraction=g.length_fraction,
+                               mass_fraction=g.mass_fraction, com_fraction=g.com_fraction,
+                               direction=g.direction, gyration=g.gyration, end_joint=g.end_joint)
+                       for g in s.segment),
+        reference_height=s.reference_height, reference_mass=s.reference_mass,
+        height_range=s.height_range, max_mass=s.max_mass)
 
 
 # ----------------------------------------------------------------------------
