@@ -1,0 +1,440 @@
+"""Issue 18, the checks part: a log that is not what the model expects, a calibration file that is not what llrr
+wrote, a session whose noise is not the calibration's, a time column in the wrong unit: refused (exit 2, the field,
+the value and the user's path) or marked invalid with a reason, never a wrong number shown as valid.
+
+The cases are the issue's, on shorter logs (12 s instead of 36 s); the numbers of the issue are in the comments.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import llrr
+from llrr.cli import app
+from llrr.estimators import CalibrationResult, make_estimator
+from llrr.online import OnlineEstimator
+from llrr.simulation import Scenario, load_scenario, simulate
+from llrr.workflows import calibrate_recording, estimate_recording
+
+runner = CliRunner()
+TAU = ["tau_int_hat1", "tau_int_hat2", "tau_int_hat3"]
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """A 12 s squat at 40 dB (the issue's session, shortened), a 12 s calibration log and its batch calibration."""
+    d = tmp_path_factory.mktemp("plaus")
+    sq = simulate(load_scenario("squat").with_overrides(duration=12.0))
+    cal_rec = simulate(load_scenario("calibration").with_overrides(duration=12.0))
+    squat = sq.save(d / "squat.csv")
+    cal_log = cal_rec.save(d / "cal.csv")
+    cal_json = calibrate_recording(cal_log).save(d / "cal.json")
+    return d, squat, cal_log, cal_json, sq, cal_rec
+
+
+def _copy(d, src, name, edit=None, meta_edit=None, fmt="csv"):
+    """``src`` (a CSV log with sidecar) rewritten as ``name`` after ``edit(df)`` and ``meta_edit(meta)``."""
+    df = pd.read_csv(src)
+    meta = json.loads(src.with_name(src.name + ".json").read_text())
+    if edit is not None:
+        df = edit(df.copy())
+    if meta_edit is not None:
+        meta_edit(meta)
+    p = d / name
+    if fmt == "csv":
+        df.to_csv(p, index=False, float_format="%.17g")
+    else:
+        df.to_parquet(p, index=False)
+    p.with_name(p.name + ".json").write_text(json.dumps(meta))
+    return p
+
+
+def _refused(args, *patterns):
+    r = runner.invoke(app, [str(a) for a in args])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 2, text
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+    assert text.startswith("error: ") and len(r.output.strip().splitlines()) == 1, text
+    for p in patterns:
+        assert re.search(p, text), (p, text)
+    return text
+
+
+def _ok(args):
+    r = runner.invoke(app, [str(a) for a in args])
+    assert r.exit_code == 0, r.output
+    return " ".join(r.output.split())
+
+
+def _mae(out, truth_log):
+    est = pd.read_csv(out)
+    tau = pd.read_csv(truth_log)[["tau_int1", "tau_int2", "tau_int3"]].to_numpy()
+    v = est.valid.to_numpy(bool)
+    return np.mean(np.abs(est[TAU].to_numpy()[v] - tau[v]), axis=0), v.mean()
+
+
+def _scale(cols, f):
+    def edit(df):
+        df[cols] = df[cols] * f
+        return df
+    return edit
+
+
+# ============================================================================ case 2: estimate accepts what calibrate
+# refuses: physical consistency between the log and the model
+def test_case2_velocity_in_deg_per_s_with_angles_in_rad_is_refused(logs):
+    """dq in deg/s with q in rad: MAE 259 / 176 / 49 N m, 28 % valid in the issue."""
+    d, squat, cal_log, cal_json, *_ = logs
+    bad = _copy(d, squat, "dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
+    out = d / "never.csv"
+    text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", out],
+                    r"dq_deg\.csv", r"'dq1'", r"57\.\d", r"deg/s")
+    assert not out.exists()
+    bad_cal = _copy(d, cal_log, "cal_dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
+    _refused(["calibrate", bad_cal, "--out", d / "never.json"], r"cal_dq_deg\.csv", r"'dq1'", r"57\.\d")
+    assert "not physically consistent" not in text
+
+
+def test_case2_angles_deg_on_a_radians_file_is_refused(logs):
+    """``--angles deg`` on a radians file: 154 N m, 99 % valid in the issue."""
+    d, squat, _, cal_json, *_ = logs
+    _refused(["estimate", squat, "--angles", "deg", "--calibration", cal_json, "--method", "KF", "--out",
+              d / "never.csv"], r"squat\.csv", r"--angles deg", r"radians")
+
+
+def test_case2_every_torque_sign_flipped_is_refused(logs):
+    """Every tau_a sign flipped: 154 N m, 99 % valid in the issue."""
+    d, squat, cal_log, cal_json, *_ = logs
+    bad = _copy(d, squat, "flipped.csv", _scale(["tau_a1", "tau_a2", "tau_a3"], -1.0))
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             r"flipped\.csv", r"'tau_a1'", r"sign")
+    bad_cal = _copy(d, cal_log, "cal_flipped.csv", _scale(["tau_a1", "tau_a2", "tau_a3"], -1.0))
+    _refused(["calibrate", bad_cal], r"cal_flipped\.csv", r"'tau_a1'", r"sign")
+
+
+def test_case2_one_joint_torque_sign_flipped_is_refused_naming_the_joint(logs):
+    """Only the knee's tau_a flipped: 57 N m, 99 % valid in the issue."""
+    d, squat, _, cal_json, *_ = logs
+    bad = _copy(d, squat, "knee_flipped.csv", _scale(["tau_a2"], -1.0))
+    text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "INDO", "--out", d / "never.csv"],
+                    r"knee_flipped\.csv", r"joint knee", r"'tau_a2'", r"sign")
+    assert "'tau_a1'" not in text and "'tau_a3'" not in text
+
+
+def test_case2_parquet_torque_stored_as_bool_is_refused_at_read(logs):
+    """A Parquet tau_a1 stored as bool: 75.8 N m in the issue."""
+    d, squat, _, cal_json, *_ = logs
+
+    def as_bool(df):
+        df["tau_a1"] = df["tau_a1"] > 0
+        return df
+    bad = _copy(d, squat, "bool.parquet", as_bool, fmt="parquet")
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             r"bool\.parquet", r"column 'tau_a1'", r"bool")
+
+
+def test_case2_a_flipped_stream_turns_the_live_estimate_invalid_with_a_reason(logs):
+    """The streaming form of the same check (OnlineEstimator): a stream whose knee torque has the wrong sign is
+    marked invalid, with a reason, within seconds; the honest stream is not."""
+    *_, cal_json, sq, _ = logs
+    cal = CalibrationResult.load(cal_json)
+    for flip, expect_invalid in ((1.0, False), (-1.0, True)):
+        o = OnlineEstimator.from_calibration(cal, method="KF")
+        tau = sq.tau_a * np.array([1.0, flip, 1.0])
+        valid = np.zeros(sq.n_samples, bool)
+        reasons = set()
+        for k in range(sq.n_samples):
+            _, valid[k] = o.step(sq.q[k], sq.dq[k], tau[k], sq.time[k])
+            reasons.add(o.reason)
+        late = valid[sq.time > 8.0]
+        if expect_invalid:
+            assert not late.any(), late.mean()
+            assert any("knee" in r and "sign" in r for r in reasons), reasons
+        else:
+            assert late.all(), reasons
+
+
+def test_case2_batch_and_streaming_checks_agree(logs):
+    """One check: the verdict of ``llrr estimate`` (batch) is the streaming check's after the last sample."""
+    from llrr.estimators.plausibility import PlausibilityMonitor, check_recording
+
+    *_, sq, _ = logs
+    model = llrr.RobotModel.from_parameters(llrr.Parameters.from_dict(sq.metadata["nominal_parameters"]))
+    for flip in (1.0, -1.0):
+        rec = llrr.simulation.Recording(time=sq.time, q=sq.q, dq=sq.dq, tau_a=sq.tau_a * np.array([flip, 1, 1]),
+                                        metadata=sq.metadata)
+        mon = PlausibilityMonitor(model)
+        for k in range(rec.n_samples):
+            mon.step(rec.time[k], rec.q[k], rec.dq[k], rec.tau_a[k], True)
+        batch = check_recording(rec, model, raise_error=False)
+        assert batch.code == mon.code and batch.joint == mon.joint, (batch, mon.code)
+        assert (batch.code != 0) == (flip < 0)
+
+
+# ------------------------------------------------------------------ no honest log is refused
+def _honest_cases():
+    """Bounded sweep: exercises x seeds x SNR x BSIP uncertainty x subjects x the patient's own torque."""
+    sat = np.array([768.458, 371.377, 102.689])
+    patient = {
+        "none": [],
+        "large constant": [{"joint": "hip", "kind": "constant", "t_start": 0.0, "value": 0.5 * sat[0]},
+                           {"joint": "knee", "kind": "constant", "t_start": 0.0, "value": -0.5 * sat[1]},
+                           {"joint": "ankle", "kind": "constant", "t_start": 0.0, "value": 0.3 * sat[2]}],
+        "sinusoid": [{"joint": "hip", "kind": "sinusoid", "t_start": 1.0, "value": 0.2 * sat[0], "frequency_hz": 0.7},
+                     {"joint": "knee", "kind": "sinusoid", "t_start": 1.0, "value": 0.2 * sat[1],
+                      "frequency_hz": 0.3, "phase_deg": 90.0},
+                     {"joint": "ankle", "kind": "ramp", "t_start": 0.0, "t_end": 10.0, "value": 0.0,
+                      "value_end": 0.2 * sat[2]}],
+    }
+    rng = np.random.default_rng(18)
+    cases = []
+    for exercise in ("squat", "leg_press", "calibration"):
+        for snr in (40.0, None):
+            for u in (0.2, -0.2):
+                h = float(rng.uniform(1.44, 1.85))
+                m = float(rng.uniform(45.0, 85.0))
+                name = list(patient)[len(cases) % 3] if exercise != "calibration" else "none"
+                cases.append((exercise, int(rng.integers(1000)), snr, u, h, m, name, patient[name]))
+    cases.append(("squat", 3, 40.0, 0.0, 1.75, 75.0, "isometric", patient["sinusoid"]))
+    return cases
+
+
+@pytest.mark.parametrize("case", _honest_cases(), ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}-{c[3]}-{c[6]}")
+def test_no_honest_log_is_refused_by_the_plausibility_check(case):
+    from llrr.estimators.plausibility import check_recording
+
+    exercise, seed, snr, u, h, m, _, inter = case
+    d = load_scenario(exercise).with_overrides(seed=seed, snr_db=snr, uncertainty=u, height=h, mass=m,
+                                               duration=12.0).model_dump()
+    if exercise != "calibration":
+        d["interaction"] = inter
+    if case[6] == "isometric":  # the robot holds still while the patient pushes
+        d["trajectory"].update(hip_deg=0.0, knee_deg=0.0)
+    rec = simulate(Scenario.from_dict(d))
+    nominal = llrr.RobotModel.from_parameters(llrr.Parameters.from_dict(rec.metadata["nominal_parameters"]))
+    v = check_recording(rec, nominal, raise_error=False)
+    assert v.code == 0, v.message
+
+
+# ============================================================================ case 3: the session's noise
+def test_case3_a_noise_free_calibration_does_not_set_the_kf_noise_of_a_noisy_session(logs):
+    """A calibration from a noise-free log on a 40 dB session: 12.5 / 5.7 / 0.75 N m (118x), 99 % valid in the
+    issue. The KF runs on the session's own measured noise, and says so."""
+    d, squat, _, cal_json, *_ = logs
+    clean = simulate(load_scenario("calibration").with_overrides(duration=12.0, snr_db=None)).save(d / "clean.csv")
+    clean_json = calibrate_recording(clean).save(d / "clean.json")
+    ref = d / "kf_ref.csv"
+    _ok(["estimate", squat, "--calibration", cal_json, "--method", "KF", "--out", ref])
+    out = d / "kf_clean.csv"
+    text = _ok(["estimate", squat, "--calibration", clean_json, "--method", "KF", "--out", out])
+    assert re.search(r"warning: .*sensor noise .*session", text), text
+    mae_ref, _ = _mae(ref, squat)
+    mae, _ = _mae(out, squat)
+    assert np.all(mae <= 1.5 * mae_ref + 0.01), (mae, mae_ref)
+
+
+def test_case3_rest_at_the_start_of_a_calibration_log_does_not_bias_its_noise(logs):
+    """A calibration log that starts with 2 minutes of rest (encoders still, velocity 0): 3x the KF error in the
+    issue, through a stored noise biased low. The stored noise is measured where the joints move."""
+    d, *_ , cal_rec = logs
+    n_rest = 120_000
+    dt = cal_rec.sample_period
+    rest_t = cal_rec.time[0] + dt * np.arange(n_rest)
+    model = llrr.RobotModel.from_parameters(llrr.Parameters.from_dict(cal_rec.metadata["true_parameters"]))
+    q0 = np.repeat(cal_rec.q_true[:1], n_rest, axis=0)
+    z = np.zeros((n_rest, 3))
+    rest = llrr.simulation.Recording(time=rest_t, q=q0, dq=z, tau_a=model.torque(q0, z, z), metadata={})
+    cat = lambda a, b: np.concatenate([a, b])  # noqa: E731
+    rec = llrr.simulation.Recording(time=cat(rest_t, cal_rec.time + n_rest * dt), q=cat(rest.q, cal_rec.q),
+                                    dq=cat(rest.dq, cal_rec.dq), tau_a=cat(rest.tau_a, cal_rec.tau_a),
+                                    metadata=cal_rec.metadata)
+    plain = calibrate_recording(cal_rec).metadata["sensor_noise"]
+    rested = calibrate_recording(rec).metadata["sensor_noise"]
+    for k in ("sigma_q", "sigma_dq"):
+        np.testing.assert_allclose(rested[k], plain[k], rtol=0.1, err_msg=k)
+
+
+def _edited(cal_json, d, name, edit):
+    doc = json.loads(cal_json.read_text())
+    edit(doc)
+    p = d / name
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_case3_a_hand_edited_zero_sigma_dq_is_refused(logs):
+    d, squat, _, cal_json, *_ = logs
+
+    def zero(doc):
+        doc["metadata"]["sensor_noise"]["sigma_dq"] = [0.0, 0.0, 0.0]
+    bad = _edited(cal_json, d, "zero_noise.json", zero)
+    _refused(["estimate", squat, "--calibration", bad, "--method", "KF", "--out", d / "never.csv"],
+             r"zero_noise\.json", r"sigma_dq")
+    with pytest.raises(llrr.estimators.CalibrationFileError, match="sigma_dq"):
+        OnlineEstimator.from_calibration(bad, method="KF")
+
+
+# ============================================================================ case 4: hand-edited calibration files
+def _model_entry(field, j, value):
+    def edit(doc):
+        doc["model"][field][j] = value
+    return edit
+
+
+def _chi_times(f):
+    def edit(doc):
+        doc["chi_hat"] = [x * f for x in doc["chi_hat"]]
+        doc["model"]["chi"] = [x * f for x in doc["model"]["chi"]]
+    return edit
+
+
+def _set(path, value):
+    def edit(doc):
+        node = doc
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+    return edit
+
+
+HAND_EDITS = {
+    "hip viscous 200": (_model_entry("viscous", 0, 200.0), "KF"),  # 27 N m in the issue
+    "hip viscous 0": (_model_entry("viscous", 0, 0.0), "KF"),
+    "knee Coulomb 50": (_model_entry("coulomb", 1, 50.0), "INDO"),  # 46.5 N m
+    "hip offset 30": (_model_entry("offset", 0, 30.0), "KF"),  # 30 N m
+    "every chi x1.3": (_chi_times(1.3), "INDO"),  # 25.6 N m
+    "STO sigma_q 1e300": (_set(("metadata", "sensor_noise", "sigma_q"), [1e300] * 3), "STO"),
+    "gravity in metadata": (_set(("metadata", "gravity"), 1.62), "KF"),
+    "gravity in settings": (_set(("settings", "gravity"), 1.62), "KF"),
+    "gravity of the model": (_set(("model", "gravity"), 1.62), "KF"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HAND_EDITS))
+def test_case4_hand_edited_calibration_files_are_refused(logs, name):
+    d, squat, _, cal_json, *_ = logs
+    edit, method = HAND_EDITS[name]
+    bad = _edited(cal_json, d, "edited.json", edit)
+    out = d / "never.csv"
+    _refused(["estimate", squat, "--calibration", bad, "--method", method, "--out", out], r"edited\.json")
+    assert not out.exists()
+    with pytest.raises(llrr.estimators.CalibrationFileError):
+        CalibrationResult.load(bad)
+
+
+def test_case4_a_calibration_without_its_subject_does_not_run_on_another_subject(logs):
+    """Removing metadata.subject and nominal_parameters let a 1.75 m calibration run on a 1.55 m / 50 kg log
+    (19.2 N m in the issue)."""
+    d, _, _, cal_json, *_ = logs
+    other = simulate(load_scenario("squat").with_overrides(duration=6.0, height=1.55, mass=50.0))
+    log = other.save(d / "small.csv")
+
+    def strip(doc):
+        doc["metadata"].pop("subject")
+        doc["metadata"].pop("nominal_parameters")
+    bad = _edited(cal_json, d, "anonymous.json", strip)
+    _refused(["estimate", log, "--calibration", bad, "--method", "INDO", "--out", d / "never.csv"],
+             r"anonymous\.json", r"subject")
+
+
+def test_case4_a_re_signed_implausible_model_is_still_refused(logs):
+    """The content hash only says the file is what llrr wrote; the physics is checked as well (a file re-signed
+    with ``content_hash``, or a CalibrationResult built in memory)."""
+    from llrr.estimators.results import content_hash
+
+    d, squat, _, cal_json, *_ = logs
+    for field, j, value, pattern in (("viscous", 0, 5e4, "viscous"), ("coulomb", 1, 400.0, "coulomb"),
+                                     ("offset", 0, -300.0, "offset")):
+        doc = json.loads(cal_json.read_text())
+        doc["model"][field][j] = value
+        doc["content_sha256"] = content_hash(doc)
+        p = d / "resigned.json"
+        p.write_text(json.dumps(doc))
+        _refused(["estimate", squat, "--calibration", p, "--method", "KF", "--out", d / "never.csv"],
+                 r"resigned\.json", pattern)
+
+
+def test_case4_the_unedited_calibration_still_loads_and_benign_fields_may_change(logs):
+    d, squat, _, cal_json, *_ = logs
+    CalibrationResult.load(cal_json)
+    p = _edited(cal_json, d, "benign.json", lambda doc: doc.update(time_history=[], chi_history=[]))
+    CalibrationResult.load(p)
+
+
+# ============================================================================ case 5 and 14: time units and clocks
+@pytest.fixture(scope="module")
+def logs_10khz(tmp_path_factory):
+    """A 10 kHz squat and calibration log with the time column in ms and no time_unit (the robot's clock 2 ppm
+    fast, so the median interval is not above 0.1)."""
+    d = tmp_path_factory.mktemp("tenk")
+    out = {}
+    for name, dur in (("squat", 3.0), ("calibration", 12.0)):
+        sc = load_scenario(name).with_overrides(duration=dur).model_dump()
+        sc["sample_period_s"] = 1e-4
+        rec = simulate(Scenario.from_dict(sc))
+        p = rec.save(d / f"{name}.csv")
+        out[name] = _copy(d, p, f"{name}_ms.csv",
+                          lambda df: df.assign(time=np.arange(len(df)) * 0.1 * (1 - 2e-6)),
+                          lambda m: (m.pop("sample_period_s", None), m.pop("time_unit", None)))
+    return d, out
+
+
+def test_case5_a_10khz_log_in_ms_without_time_unit_is_not_read_as_10hz(logs_10khz):
+    """NDO 19.9, KF 81.8 N m in the issue."""
+    d, p = logs_10khz
+    for method in ("NDO", "KF"):
+        _refused(["estimate", p["squat"], "--method", method, "--out", d / "never.csv"], r"squat_ms\.csv",
+                 r"milliseconds", r"--time-unit ms")
+    _ok(["estimate", p["squat"], "--method", "NDO", "--time-unit", "ms", "--out", d / "ok.csv"])
+
+
+def test_case14_a_10khz_calibration_log_in_ms_points_at_the_time_unit(logs_10khz):
+    d, p = logs_10khz
+    text = _refused(["calibrate", p["calibration"], "--out", d / "never.json"], r"calibration_ms\.csv",
+                    r"milliseconds", r"--time-unit ms")
+    assert "not physically consistent" not in text
+
+
+def _retimed(d, log, name, f):
+    return _copy(d, log, name, lambda df: df.assign(time=f(df.time.to_numpy())))
+
+
+def test_case14_a_2ppm_clock_difference_does_not_refuse_the_calibration(logs):
+    d, squat, cal_log, *_ = logs
+    drift = _retimed(d, cal_log, "cal_2ppm.csv", lambda t: t * (1 + 2e-6))
+    cal = d / "cal_2ppm.json"
+    _ok(["calibrate", drift, "--out", cal])
+    _ok(["estimate", squat, "--calibration", cal, "--method", "KF", "--out", d / "est_2ppm.csv"])
+
+
+def test_case14_4pct_timestamp_jitter_does_not_refuse_the_calibration(logs):
+    d, squat, cal_log, *_ = logs
+    rng = np.random.default_rng(4)
+    jit = _retimed(d, cal_log, "cal_jitter.csv", lambda t: t + rng.uniform(-0.02, 0.02, t.size) * 1e-3)
+    cal = d / "cal_jitter.json"
+    _ok(["calibrate", jit, "--out", cal])
+    _ok(["estimate", squat, "--calibration", cal, "--method", "INDO", "--out", d / "est_jitter.csv"])
+
+
+# ============================================================================ case 7, offline: one absurd sample
+def test_case7_one_huge_velocity_row_is_refused_naming_it_and_resample_recovers(logs):
+    """One dq = 1e200 row made the KF and INDO invalid for the rest of the log, exit 0."""
+    d, squat, _, cal_json, *_ = logs
+    bad = _copy(d, squat, "spike.csv", lambda df: df.assign(dq1=df.dq1.where(df.index != 6000, 1e200)))
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             r"spike\.csv", r"column 'dq1' = 1e\+200", r"row 6002", r"--resample")
+    ref = d / "ref.csv"
+    _ok(["estimate", squat, "--calibration", cal_json, "--method", "KF", "--out", ref])
+    for method in ("KF", "INDO"):
+        out = d / f"spike_{method}.csv"
+        _ok(["estimate", bad, "--calibration", cal_json, "--method", method, "--resample", "--out", out])
+        est = pd.read_csv(out)
+        assert len(est) == len(pd.read_csv(squat))
+        assert not est.valid[6000] and est.valid[6100:].all(), method
+        assert np.isfinite(est[TAU].to_numpy()[est.valid]).all()
