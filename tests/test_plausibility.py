@@ -97,7 +97,8 @@ def test_case2_velocity_in_deg_per_s_with_angles_in_rad_is_refused(logs):
                     r"dq_deg\.csv", r"'dq1'", r"57\.\d", r"deg/s")
     assert not out.exists()
     bad_cal = _copy(d, cal_log, "cal_dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
-    _refused(["calibrate", bad_cal, "--out", d / "never.json"], r"cal_dq_deg\.csv", r"'dq1'", r"57\.\d")
+    # (its velocities exceed what any joint reaches: refused on reading, with the same hint)
+    _refused(["calibrate", bad_cal, "--out", d / "never.json"], r"cal_dq_deg\.csv", r"'dq1'", r"deg/s")
     assert "not physically consistent" not in text
 
 

@@ -23,7 +23,7 @@ from .parameters import ParameterError, Parameters
 from .simulation.recording import Recording
 
 __all__ = ["RecordingError", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "TIME_UNITS",
-           "MECHANICAL_RANGE_RAD", "ROBOT_SATURATION"]
+           "MECHANICAL_RANGE_RAD", "ROBOT_SATURATION", "MAX_JOINT_VELOCITY"]
 
 REQUIRED_COLUMNS = ["time", "q1", "q2", "q3", "tau_a1", "tau_a2", "tau_a3"]
 OPTIONAL_COLUMNS = ["dq1", "dq2", "dq3"]
@@ -38,6 +38,12 @@ DEGREES_SUSPECT_RAD = 2 * np.pi
 MECHANICAL_RANGE_RAD = np.radians([[-180.0, 180.0], [-195.0, 15.0], [-15.0, 195.0]])
 #: actuator limits of the robot (Table 2) [N m]
 ROBOT_SATURATION = (768.458, 371.377, 102.689)
+#: no joint of the leg or the robot turns faster [rad/s]: ballistic kicks peak near 25 rad/s (the exercises stay
+#: below 2); a faster velocity sample is a glitch or a wrong unit
+MAX_JOINT_VELOCITY = 50.0
+#: --resample drops impossible samples as glitches only while they are at most this fraction of the log; more
+#: is a wrong unit, not a glitch
+MAX_GLITCH_FRACTION = 1e-3
 #: seconds per unit of the time column
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 #: a median sample interval above this [s] looks like a time column in ms (robots log at >= 10 Hz)
@@ -138,6 +144,18 @@ def _read_table(path: Path):
     except Exception as exc:  # pandas raises many types for malformed files
         raise RecordingError(f"{path}: cannot be read as {suffix[1:]} ({type(exc).__name__}: {exc})") from None
     raise RecordingError(f"{path}: unsupported format {suffix!r}; use .csv or .parquet")
+
+
+def _is_boolean(col) -> bool:
+    """A column of booleans (a Parquet bool column, or Python bools in an object column): to_numpy(float) would
+    read them as 0 and 1 N m or rad without a word."""
+    import pandas as pd
+
+    if pd.api.types.is_bool_dtype(col.dtype):
+        return True
+    if col.dtype == object:
+        return any(isinstance(x, (bool, np.bool_)) for x in col.head(1000))
+    return False
 
 
 def _metadata(path: Path) -> dict:
@@ -242,7 +260,14 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         raise RecordingError(f"{path}: {len(df)} rows; a recording needs at least 3 samples")
     use = REQUIRED_COLUMNS + (OPTIONAL_COLUMNS if all(has_dq) else [])
     truth_cols = [c for group in TRUTH.values() for c in group if c in cols]
+    conv = np.pi / 180 if angles == "deg" else 1.0
+    drop = np.zeros(len(df), dtype=bool)  # glitches --resample drops and interpolates over
+    glitch_hint = ("; pass --resample (resample=True) to drop such samples and interpolate over them (their "
+                   "estimates are never valid)")
     for c in use + truth_cols:
+        if _is_boolean(df[c]):
+            raise RecordingError(f"{path}: column '{c}' holds booleans ({df[c].dtype}), not numbers: a column "
+                                 "written with the wrong type; export it as numbers")
         try:
             v = df[c].to_numpy(dtype=float)
         except (TypeError, ValueError):
@@ -251,13 +276,35 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
             num = pd.to_numeric(df[c], errors="coerce")
             i = int(np.flatnonzero(num.isna() & df[c].notna())[0]) if (num.isna() & df[c].notna()).any() else 0
             raise RecordingError(f"{path}: column '{c}' is not numeric: {df[c].iloc[i]!r} at row {i + 2}") from None
-        bad = np.flatnonzero(~np.isfinite(v))
-        if bad.size:
+        bad = ~np.isfinite(v)
+        if c in OPTIONAL_COLUMNS:
+            with np.errstate(invalid="ignore", over="ignore"):
+                fast = np.abs(v * conv) > MAX_JOINT_VELOCITY
+            many = fast.sum() > MAX_GLITCH_FRACTION * len(v)
+            if fast.any() and (many or not resample):
+                i = int(np.flatnonzero(fast)[0])
+                raise RecordingError(
+                    f"{path}: column '{c}' = {v[i]:.4g} {'deg/s' if angles == 'deg' else 'rad/s'} at row {i + 2} "
+                    f"(time {df['time'].iloc[i]}) is faster than any joint turns ({MAX_JOINT_VELOCITY:g} rad/s); "
+                    f"{int(fast.sum())} such value(s)"
+                    + (f" ({100 * fast.mean():.2g} % of the samples): dq in deg/s? llrr reads dq in the unit of "
+                       "--angles, per second" if many else glitch_hint))
+            bad |= fast
+        if bad.any() and (not resample or c == "time" or c in truth_cols):
+            bad = np.flatnonzero(bad)
             i = int(bad[0])
             t = df["time"].iloc[i] if c != "time" else "?"
             last = " (the last line: is the file truncated?)" if i == len(df) - 1 else ""
             raise RecordingError(f"{path}: column '{c}' has a {'NaN' if np.isnan(v[i]) else 'infinite'} value at row "
-                                 f"{i + 2} (time {t}){last}; {bad.size} bad value(s) in all")
+                                 f"{i + 2} (time {t}){last}; {bad.size} bad value(s) in all"
+                                 + ("" if c == "time" or c in truth_cols else glitch_hint))
+        drop |= bad
+    rows = np.arange(len(df))  # file rows of the samples kept (row = rows[i] + 2)
+    if drop.any():
+        rows = np.flatnonzero(~drop)
+        if rows.size < 3:
+            raise RecordingError(f"{path}: {rows.size} rows without a bad value; a recording needs at least 3 samples")
+        df = df.iloc[rows]
     meta = _metadata(path)
     unit = time_unit or meta.get("time_unit") or "s"
     if unit not in TIME_UNITS:
@@ -268,7 +315,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
     if nonpos.size:
         i = int(nonpos[0]) + 1
         kind = "duplicated" if d[i - 1] == 0 else "non-monotonic"
-        raise RecordingError(f"{path}: {kind} timestamp at row {i + 2}: time {t[i]} after {t[i - 1]}")
+        raise RecordingError(f"{path}: {kind} timestamp at row {rows[i] + 2}: time {t[i]} after {t[i - 1]}")
     median = float(np.median(d))
     dt = sample_period or meta.get("sample_period_s") or median
     if time_unit is None and "time_unit" not in meta:
@@ -289,10 +336,8 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         hint = "pass resample=True (--resample) to interpolate onto a uniform grid" if d.max() <= max_gap_s else \
             f"a gap this long cannot be interpolated (over {max_gap_s:g} s, --max-gap); split the log there"
         raise RecordingError(
-            f"{path}: {what} in the sample period at row {i + 2} (time {t[i]}): interval {d[i - 1]:.6g} s vs "
+            f"{path}: {what} in the sample period at row {rows[i] + 2} (time {t[i]}): interval {d[i - 1]:.6g} s vs "
             f"nominal {dt:.6g} s (tolerance {100 * jitter_tolerance:.0f} %); {off.size} such interval(s); " + hint)
-    conv = np.pi / 180 if angles == "deg" else 1.0
-
     def arr(names, scale=1.0):
         return np.column_stack([df[c].to_numpy(dtype=float) for c in names]) * scale
 
@@ -303,7 +348,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
             i = int(big[0])
             j = int(np.argmax(np.abs(q[i])))
             raise RecordingError(
-                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} at row {i + 2} (time {t[i]}) looks like degrees in a "
+                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) looks like degrees in a "
                 "radians file; pass angles='deg' (--angles deg)")
     if mechanical_range is not None:
         lim = np.asarray(mechanical_range, dtype=float)
@@ -311,7 +356,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if out.any():
             i, j = (int(x[0]) for x in np.nonzero(out))
             raise RecordingError(
-                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} rad at row {i + 2} (time {t[i]}) is outside the "
+                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} rad at row {rows[i] + 2} (time {t[i]}) is outside the "
                 f"{_JOINT[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
                 "wrapped encoder?")
     tau = arr(["tau_a1", "tau_a2", "tau_a3"])
@@ -321,7 +366,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if over.any():
             i, j = (int(x[0]) for x in np.nonzero(over))
             raise RecordingError(
-                f"{path}: column 'tau_a{j + 1}' = {tau[i, j]:.4g} N m at row {i + 2} (time {t[i]}) exceeds the "
+                f"{path}: column 'tau_a{j + 1}' = {tau[i, j]:.4g} N m at row {rows[i] + 2} (time {t[i]}) exceeds the "
                 f"{_JOINT[j]} actuator's limit {lim[j] / (1 + torque_tolerance):.6g} N m by more than "
                 f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)")
     dq = arr(OPTIONAL_COLUMNS, conv) if all(has_dq) else None
@@ -331,7 +376,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
     if off.size and resample:
         if d.max() > max_gap_s:
             i = int(np.argmax(d)) + 1
-            raise RecordingError(f"{path}: gap of {d[i - 1]:.6g} s at row {i + 2} (time {t[i]}) is longer than "
+            raise RecordingError(f"{path}: gap of {d[i - 1]:.6g} s at row {rows[i] + 2} (time {t[i]}) is longer than "
                                  f"{max_gap_s:g} s (--max-gap): nothing is interpolated over it; split the log there")
         n_new = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
         if n_new > max_resample_growth * len(t):
@@ -347,7 +392,8 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         near = np.minimum(np.abs(t[k] - grid), np.abs(t[k - 1] - grid))
         interpolated = near > jitter_tolerance * dt
         t = grid
-        meta = {**meta, "resampled": True, "interpolated_samples": int(interpolated.sum())}
+        meta = {**meta, "resampled": True, "interpolated_samples": int(interpolated.sum()),
+                "dropped_samples": int(drop.sum())}
     derived = dq is None
     if derived:
         dq = np.gradient(q, t, axis=0)

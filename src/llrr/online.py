@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
+from .estimators.plausibility import PlausibilityMonitor
 from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter, sos_step
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
@@ -123,6 +124,7 @@ class OnlineEstimator:
         self.warmup_s = float(warmup_s)
         self._dqb = np.zeros(3)
         self._nodq = np.zeros(3)
+        self.plausibility = PlausibilityMonitor(self.model)  # issue 18: the check of llrr estimate, streaming
         self.reset()
 
     @property
@@ -145,6 +147,7 @@ class OnlineEstimator:
 
     def reset(self) -> None:
         self._st = np.zeros(_ST)
+        self.plausibility.reset()
         self.estimator.reset()
         self.display_filter.reset()
         self.estimate = np.full(3, np.nan)
@@ -168,6 +171,10 @@ class OnlineEstimator:
             self.estimator.reset()
         self.estimate = e = self.estimator.step(q, self._dqb, tau_a)
         f = self.display_filter
+        if self.plausibility.step(t, q, self._dqb, tau_a, has):  # issue 18: an implausible stream stays invalid
+            f.step(e, False)
+            self.valid, self.reason = False, self.plausibility.reason
+            return e, False
         v = _online_post(self._st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
         self.reason = REASONS[v + 1 if v < 2 else 3]
         self.valid = v == 2

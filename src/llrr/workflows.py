@@ -12,7 +12,8 @@ import numpy as np
 
 from ._version import __version__
 from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrator, make_estimator
-from .estimators.estimators import calibrated_model, noise_options
+from .estimators.estimators import calibrated_model, session_noise_options
+from .estimators.plausibility import check_recording
 from .estimators.registry import get as method_spec
 from .io import RecordingError, load_recording
 from .model import RobotModel
@@ -27,6 +28,13 @@ __all__ = ["nominal_parameters", "calibrate_recording", "check_online_calibratio
 MIN_CALIBRATION_S = 10.0
 ROBOT_NAME = "Nukawa"
 SUBJECT_TOLERANCE = {"height_m": 0.01, "mass_kg": 0.5}
+#: a calibration applies to a session logged at the same nominal rate: sample periods within 1 % (a 2 ppm clock
+#: difference or timestamp jitter moves the median interval by far less; a calibration's model is physics and
+#: does not depend on the rate, its per-sample noise levels do, and 1 kHz against 500 Hz is another setup)
+SAMPLE_PERIOD_TOLERANCE = 0.01
+#: the nominal link lengths of the calibration and the session within this fraction (a 1 cm height difference
+#: moves them by 0.6 %)
+LENGTH_TOLERANCE = 0.01
 
 
 def nominal_parameters(recording: Recording, height=None, mass=None,
@@ -52,6 +60,13 @@ def nominal_parameters(recording: Recording, height=None, mass=None,
         raise RecordingError(f"{where}: metadata field '{field_}': {exc}") from None
     raise RecordingError(f"{where}: no subject for the nominal model: pass --height and --mass, or add "
                          "{'subject': {'height_m': ..., 'mass_kg': ...}} to the recording's JSON sidecar")
+
+
+def _where(path_or_recording, rec) -> str:
+    """The log as the user named it, for messages."""
+    if not isinstance(path_or_recording, Recording):
+        return str(path_or_recording)
+    return str(rec.metadata.get("source_file") or "recording")
 
 
 def _load(path_or_recording, load_options) -> Recording:
@@ -84,6 +99,9 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
                              "all nine parameters")
     p, subject = nominal_parameters(rec, height, mass, allow_out_of_range)
     nominal = RobotModel.from_parameters(p)
+    # units, signs and time column consistent with the model (llrr.estimators.plausibility): the subject is relaxed,
+    # so the actuator torque is the nominal model's torque for the motion, up to the BSIP tables' error
+    check_recording(rec, nominal, where=_where(path_or_recording, rec))
     if method == "batch":
         cal = BatchCalibrator(nominal, rec.sample_period, identify=identify or DEFAULT_IDENTIFY,
                               max_relative_se=max_relative_se, lengths=p.lengths, gravity=p.gravity,
@@ -159,21 +177,48 @@ def calibrate_simulated(seed=None, height=None, mass=None) -> CalibrationResult:
     return calibrate_recording(simulate(sc))
 
 
-def check_calibration_matches(cal: CalibrationResult, subject: dict, robot: str, sample_period: float) -> None:
-    """Refuse a calibration made for another subject, robot or sample period."""
+def check_calibration_matches(cal: CalibrationResult, subject: dict, robot: str, sample_period: float,
+                              nominal: Parameters | None = None) -> None:
+    """Refuse a calibration made for another subject, robot or sample period, or one that does not say whom it was
+    made for (``nominal``: the session's nominal parameters, compared by link lengths and masses when a subject's
+    height or mass is unknown on either side)."""
     cs = cal.metadata.get("subject") or {}
+    cp = cal.metadata.get("nominal_parameters")
+    if not (cs.get("height_m") is not None and cs.get("mass_kg") is not None) and not cp:
+        raise CalibrationFileError("calibration records neither its subject (metadata.subject.height_m, mass_kg) nor "
+                                   "its nominal parameters: it cannot be checked against this recording's subject; "
+                                   "calibrate again (llrr calibrate)")
+    compared = False
     for k, tol in SUBJECT_TOLERANCE.items():
         a, b = cs.get(k), subject.get(k)
-        if a is not None and b is not None and abs(a - b) > tol:
-            raise CalibrationFileError(
-                f"calibration is for another subject: {k} = {a} in the calibration, {b} for this recording")
+        if a is not None and b is not None:
+            compared = True
+            if abs(a - b) > tol:
+                raise CalibrationFileError(
+                    f"calibration is for another subject: {k} = {a} in the calibration, {b} for this recording")
+    if cp and nominal is not None:
+        try:
+            pc = Parameters.from_dict(cp)
+        except (ParameterError, TypeError, ValueError) as exc:
+            raise CalibrationFileError(f"metadata.nominal_parameters: {exc}") from None
+        for name, tol in (("lengths", LENGTH_TOLERANCE), ("masses", 2 * LENGTH_TOLERANCE)):
+            a, b = getattr(pc, name), getattr(nominal, name)
+            if not np.allclose(a, b, rtol=tol, atol=0):
+                raise CalibrationFileError(
+                    f"calibration is for another subject: nominal link {name} {np.round(a, 4).tolist()} in the "
+                    f"calibration, {np.round(b, 4).tolist()} for this recording")
+        compared = True
+    if not compared:
+        raise CalibrationFileError("calibration and recording share no subject field to compare (height and mass, "
+                                   "or nominal parameters): pass --height and --mass, or use this subject's "
+                                   "calibration")
     cr = cal.metadata.get("robot")
     if cr is not None and robot is not None and cr != robot:
         raise CalibrationFileError(f"calibration is for robot '{cr}', this recording is from '{robot}'")
     cdt = cal.settings.get("sample_period_s")
-    if cdt is not None and abs(cdt - sample_period) > 1e-6 * cdt:
-        raise CalibrationFileError(f"calibration was made at a sample period of {cdt} s, this recording has "
-                                   f"{sample_period} s")
+    if cdt is not None and abs(cdt - sample_period) > SAMPLE_PERIOD_TOLERANCE * cdt:
+        raise CalibrationFileError(f"calibration was made at a sample period of {cdt:.6g} s, this recording has "
+                                   f"{sample_period:.6g} s (more than {100 * SAMPLE_PERIOD_TOLERANCE:g} % apart)")
 
 
 @dataclass(frozen=True)
@@ -213,23 +258,28 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
         cal = calibration if isinstance(calibration, CalibrationResult) else CalibrationResult.load(calibration)
         if spec.needs_calibration:
             try:
-                check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period)
+                check_calibration_matches(cal, subject, rec.metadata.get("robot", ROBOT_NAME), rec.sample_period, p)
             except CalibrationFileError as exc:
                 if isinstance(calibration, CalibrationResult):
                     raise
                 raise CalibrationFileError(f"{calibration}: {exc} ({rec.metadata.get('source_file', 'the recording')})") \
                     from None
+    # the model this method runs on, and the log checked against it (units, signs, time column)
+    used = calibrated_model(cal, model) if (cal is not None and spec.needs_calibration) else model
+    check_recording(rec, used, where=_where(path_or_recording, rec))
     if spec.model == "two-phase" and cal is None:
         warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {spec.stream_name})")
         res = make_estimator(spec.stream_name, model, rec.sample_period).run(rec)
     elif spec.model == "two-phase":
         res = make_estimator(m, model, rec.sample_period).run(rec, calibration=cal)
     elif spec.model == "calibrated":
+        # the sensor noise of the calibration log, or the session's own where the two disagree (case 3 of issue 18)
+        noise, warn = session_noise_options(cal, rec)
+        if warn:
+            warnings.append(warn)
         if cal is None:
             warnings.append(f"no --calibration: {m} uses the nominal model")
-            res = make_estimator(m, model, rec.sample_period).run(rec)
-        else:  # the calibrated model with its identified friction, and the sensor noise of the calibration log
-            res = make_estimator(m, calibrated_model(cal, model), rec.sample_period, **noise_options(cal)).run(rec)
+        res = make_estimator(m, used, rec.sample_period, **noise).run(rec)
     else:
         if cal is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")

@@ -117,7 +117,9 @@ from scipy.signal import butter, csd, sosfiltfilt
 from ..dynamics import momentum_regressor
 from ..model import JOINTS, THETA_GROUPS, THETA_NAMES, UNIDENTIFIABLE, RobotModel
 from ..parameters import Parameters
+from .estimators import stored_noise
 from .momentum import white_noise_sigma
+from .plausibility import moving_noise
 from .results import CalibrationResult
 
 __all__ = ["BatchCalibrator", "CalibrationError", "DEFAULT_IDENTIFY", "segment_map", "realizable",
@@ -596,8 +598,13 @@ class BatchCalibrator:
             "rows_dropped_stiction": n_stick.tolist(), "decimation": step,
             "theta_unconstrained": th_ls.tolist(), "run_time_s": _time.perf_counter() - t_start,
         }
+        # for the observers: the noise where the joints move (a calibration log that starts at rest, its encoders
+        # still, would otherwise store a noise biased low; the fit's own noise levels above are left as they were)
+        moving = moving_noise(t, q, dq)
+        diag["sensor_noise_moving_fraction"] = moving["moving_fraction"]
         keep_meta["batch_diagnostics"] = diag
-        keep_meta["sensor_noise"] = {"sigma_q": sig_q.tolist(), "sigma_dq": sig_dq.tolist()}  # for the observers
+        keep_meta["sensor_noise"] = {"sigma_q": stored_noise(moving["sigma_q"]),
+                                     "sigma_dq": stored_noise(moving["sigma_dq"])}
         return CalibrationResult(
             chi_initial=nom.chi.copy(),
             chi_hat=model.chi.copy(),

@@ -44,6 +44,8 @@ __all__ = [
     "PAPER_K0",
     "make_estimator",
     "calibrated_model",
+    "noise_options",
+    "session_noise_options",
     "valid_samples",
     "WARMUP_S",
 ]
@@ -416,14 +418,25 @@ class OnlineCalibrator:
 
 
 def _measured_noise(recording):
-    """The sensors' noise measured from a calibration log (recorded with the calibration, for the
-    observers that weigh it: llrr.estimators.momentum)."""
-    from .momentum import sensor_noise
+    """The sensors' noise measured from a calibration log where the joints move
+    (:func:`llrr.estimators.plausibility.moving_noise`), recorded with the calibration for the observers that weigh
+    it (llrr.estimators.momentum)."""
+    from .plausibility import moving_noise
 
-    m = sensor_noise(recording)
-    if m["q"] is None or m["dq"] is None:
+    dq = getattr(recording, "dq", None)
+    if dq is None or len(recording.q) < 5:
         return None
-    return {"sigma_q": m["q"], "sigma_dq": m["dq"]}
+    m = moving_noise(recording.time, recording.q, dq)
+    return {"sigma_q": stored_noise(m["sigma_q"]), "sigma_dq": stored_noise(m["sigma_dq"])}
+
+
+#: the smallest noise a calibration stores [rad, rad/s]: below any encoder's resolution; a log without any noise
+#: (a noise-free simulation of a joint at rest) would otherwise store 0, which no calibration file may hold
+NOISE_FLOOR = 1e-12
+
+
+def stored_noise(sigma) -> list:
+    return [max(float(x), NOISE_FLOOR) for x in sigma]
 
 
 def noise_options(cal: CalibrationResult | None) -> dict:
@@ -432,6 +445,43 @@ def noise_options(cal: CalibrationResult | None) -> dict:
     if not sn or sn.get("sigma_q") is None or sn.get("sigma_dq") is None:
         return {}
     return {"sigma_q": list(sn["sigma_q"]), "sigma_dq": list(sn["sigma_dq"])}
+
+
+#: the session's own sensor noise replaces the calibration log's when the two differ by more than this factor on
+#: any channel and joint.  Honest logs differ by up to 1.9x (the paper's 40 dB calibration and squat: the simulated
+#: SNR scales the noise with each log's signal power; docs/calibration.md); a noise-free calibration on a 40 dB
+#: session differs by 10^4
+NOISE_FACTOR = 3.0
+
+
+def session_noise_options(cal: CalibrationResult | None, recording) -> tuple[dict, str | None]:
+    """The sensor noise the momentum observers use on ``recording``: the calibration's (:func:`noise_options`) when
+    the session's own, measured where its joints move, agrees within :data:`NOISE_FACTOR`; else the session's,
+    with a warning that says so (the observers must not weigh the data with a noise the data contradict).
+    Returns ``(options, warning or None)``."""
+    from .plausibility import moving_noise
+
+    opts = noise_options(cal)
+    if recording.dq is None or len(recording.q) < 5:
+        return opts, None
+    m = moving_noise(recording.time, recording.q, recording.dq)
+    mine = {"sigma_q": stored_noise(m["sigma_q"]), "sigma_dq": stored_noise(m["sigma_dq"])}
+    if not opts:
+        return mine, None
+    worst, where = 1.0, ""
+    for k in ("sigma_q", "sigma_dq"):
+        for j in range(3):
+            a, b = float(opts[k][j]), float(mine[k][j])
+            r = max(a, b) / max(min(a, b), NOISE_FLOOR)
+            if r > worst:
+                worst, where = r, f"{k} of the {('hip', 'knee', 'ankle')[j]}: {b:.3g} in the session, {a:.3g} in " \
+                                  "the calibration log"
+    if worst <= NOISE_FACTOR:
+        return opts, None
+    fmt = lambda v: "/".join(f"{x:.3g}" for x in v)  # noqa: E731
+    return mine, (f"the session's sensor noise differs from the calibration log's by {worst:.3g}x ({where}): the "
+                  f"observer uses the session's, measured on it (sigma_q {fmt(mine['sigma_q'])} rad, sigma_dq "
+                  f"{fmt(mine['sigma_dq'])} rad/s); a calibration is best made with the sensors of the session")
 
 
 def calibrated_model(cal: CalibrationResult, nominal: RobotModel | None = None) -> RobotModel:

@@ -139,16 +139,26 @@ def _sigma(name, v, default):
     return a
 
 
-def white_noise_sigma(x) -> np.ndarray:
+def white_noise_sigma(x, where=None) -> np.ndarray:
     """Per-column std of the white noise on smooth signals ``x`` (N, k) sampled fast: the second difference of
     a smooth signal is almost only noise, and for white noise ``var(x[k+1] - 2 x[k] + x[k-1]) = 6 sigma^2``; a
-    robust (median absolute deviation) spread, so that a few jumps do not count."""
+    robust (median absolute deviation) spread, so that a few jumps do not count.  ``where`` (N, k) bool: only
+    the second differences of samples where it is true with both neighbours (0 for a column with none)."""
     x = np.asarray(x, dtype=float)
     if x.shape[0] < 4:
         return np.zeros(x.shape[1])
     d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return 1.4826 * mad / np.sqrt(6.0)
+    if where is None:
+        mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+        return 1.4826 * mad / np.sqrt(6.0)
+    w = np.asarray(where, dtype=bool)
+    ok = w[2:] & w[1:-1] & w[:-2]
+    out = np.zeros(x.shape[1])
+    for j in range(x.shape[1]):
+        d = d2[ok[:, j], j]
+        if d.size:
+            out[j] = 1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(6.0)
+    return out
 
 
 def sensor_noise(recording) -> dict:

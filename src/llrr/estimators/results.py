@@ -1,12 +1,16 @@
 """Result objects of the estimators (time series + internals, ``to_pandas``).
 
 Calibration files (:meth:`CalibrationResult.save` / :meth:`CalibrationResult.load`) are validated on
-load: field types, lengths and finiteness (a pydantic schema), the llrr version that wrote them (a
-file from a newer llrr is refused), and the physics of the model they carry (:data:`ROM_GRID`).
+load: field types, lengths and finiteness (a closed pydantic schema: a field llrr does not write is refused),
+the provenance (the subject and nominal parameters it was made for), the llrr version that wrote them (a file
+from a newer llrr is refused), the physics and plausibility of the model they carry (:data:`ROM_GRID`,
+:func:`check_model_physics`), and the content hash llrr writes (:func:`content_hash`): a file edited by hand
+is refused.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from dataclasses import dataclass, field
@@ -15,10 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
-from ..model import THETA_NAMES, ModelError, RobotModel
+from ..io import MAX_JOINT_VELOCITY
+from ..model import JOINTS, THETA_NAMES, ModelError, RobotModel
 from ..parameters import ParameterError, Parameters
 
-__all__ = ["EstimateResult", "CalibrationResult", "CalibrationFileError", "ROM_GRID", "check_model_physics"]
+__all__ = ["EstimateResult", "CalibrationResult", "CalibrationFileError", "ROM_GRID", "check_model_physics",
+           "content_hash", "HASHED_SINCE"]
 
 #: configurations on which a loaded model must have a positive definite M(q): q1 in [-pi, pi],
 #: q2 (knee) in [-2.4, 0.1] rad, q3 (ankle) in [0.5, 2.7] rad, 13 x 25 x 23 points (M does not depend on
@@ -274,6 +280,7 @@ class CalibrationResult:
         if history:
             d["time_history"] = self.time_history.tolist()
             d["chi_history"] = self.chi_history.tolist()
+        d["content_sha256"] = content_hash(d)
         return d
 
     def save(self, path) -> Path:
@@ -328,6 +335,7 @@ class CalibrationResult:
             except (ParameterError, TypeError, OverflowError) as exc:
                 raise CalibrationFileError(f"calibration file: metadata.nominal_parameters: {exc}") from None
         check_model_physics(model, what="calibration file", nominal=nominal)
+        _check_hash(d)
         return res
 
     @classmethod
@@ -351,6 +359,15 @@ _INERTIAL_CHI = {0: "J1 + J2 + J3 + ...", 2: "m3 l2^2 + J2 + J3", 5: "J3, the fo
 #: a calibrated parameter further than this factor from the nominal (anthropometric) model is not the
 #: subject the calibration claims to be; the BSIP tables are off by tens of %, not by this
 PLAUSIBLE_FACTOR = 5.0
+#: the joint terms a robot that can exercise a patient may have, per joint, as multiples of its actuator limit
+#: sat_j [N m]: viscous friction whose torque at 1 rad/s (the exercises' speed) is the whole actuator, Coulomb
+#: friction of half of it, a constant offset of a quarter, a rotor inertia that takes the whole actuator at
+#: 10 rad/s^2 are not a robot one exercises with (the calibration prior's spreads are 0.1 s sat_j, 0.1 sat_j,
+#: 0.1 sat_j and 0.01 s^2 sat_j, docs/calibration.md)
+JOINT_LIMITS = {"viscous": (1.0, "N m s/rad", "its torque at 1 rad/s would exceed"),
+                "coulomb": (0.5, "N m", "more than half of"),
+                "offset": (0.25, "N m", "more than a quarter of"),
+                "armature": (0.1, "kg m^2", "its torque at 10 rad/s^2 would exceed")}
 
 
 def check_model_physics(model: RobotModel, q_grid=None, what: str = "model", nominal=None) -> float:
@@ -378,6 +395,17 @@ def check_model_physics(model: RobotModel, q_grid=None, what: str = "model", nom
         if not np.allclose(model.saturation, ref.saturation, rtol=1e-6):
             raise CalibrationFileError(f"{what}: actuator limits {model.saturation.tolist()} N m are not the "
                                        f"robot's {ref.saturation.tolist()} N m")
+        if not np.isclose(model.gravity, ref.gravity, rtol=1e-9):
+            raise CalibrationFileError(f"{what}: model.gravity = {model.gravity:g} m/s^2, but its chi were identified "
+                                       f"with the nominal parameters' g0 = {ref.gravity:g} m/s^2")
+        sat = ref.saturation
+        for name, (k, unit, meaning) in JOINT_LIMITS.items():
+            v = getattr(model, name)
+            for j in range(3):
+                if abs(v[j]) > k * sat[j]:
+                    raise CalibrationFileError(
+                        f"{what}: {name}[{j}] ({JOINTS[j]}) = {v[j]:.6g} {unit} is not plausible for this robot: "
+                        f"{meaning} the actuator limit {sat[j]:g} N m (largest plausible {k * sat[j]:.6g} {unit})")
     try:
         with np.errstate(all="ignore"):
             lam, q = model.min_mass_eigenvalue(ROM_GRID if q_grid is None else q_grid)
@@ -456,27 +484,70 @@ class _Subject(_Open):
     model: Optional[StrictStr] = None
 
 
+#: the largest sensor noise a calibration may record: an angle noise of half a turn, or a velocity noise beyond
+#: what any joint reaches (llrr.io.MAX_JOINT_VELOCITY), measures nothing; 0 is a sensor without noise, which no
+#: measured log has (the observers would trust it without limit)
+MAX_SIGMA_Q = float(np.pi)
+MAX_SIGMA_DQ = MAX_JOINT_VELOCITY
+
+
+def _noise(limit, unit):
+    def check(x):
+        v = _as_float(x)
+        if not (np.isfinite(v) and 0 < v <= limit):
+            raise ValueError(f"must be a measured noise level > 0 and <= {limit:.4g} {unit}, got {_short_repr(x)}")
+        return v
+    return check
+
+
+_SigmaQ = Annotated[list[Annotated[_Num, AfterValidator(_noise(MAX_SIGMA_Q, "rad"))]], Field(min_length=3, max_length=3)]
+_SigmaDq = Annotated[list[Annotated[_Num, AfterValidator(_noise(MAX_SIGMA_DQ, "rad/s"))]],
+                     Field(min_length=3, max_length=3)]
+
+
 class _SensorNoise(_Strict):
-    sigma_q: _Vec3NonNeg
-    sigma_dq: Optional[_Vec3NonNeg] = None
+    sigma_q: _SigmaQ
+    sigma_dq: Optional[_SigmaDq] = None
 
 
-class _Metadata(_Open):
-    subject: Optional[_Subject] = None
+class _Metadata(_Strict):
+    """What llrr writes into a calibration's metadata, and nothing else; the subject and the nominal parameters
+    it was made for are required (without them it cannot be checked against a session's subject)."""
+
+    subject: _Subject
+    nominal_parameters: dict[str, Any]
     sensor_noise: Optional[_SensorNoise] = None
     robot: Optional[StrictStr] = None
     llrr_version: Optional[StrictStr] = None
     source: Optional[StrictStr] = None
     seed: Optional[StrictInt] = None
-    nominal_parameters: Optional[dict[str, Any]] = None
     true_parameters: Optional[dict[str, Any]] = None
     batch_diagnostics: Optional[dict[str, Any]] = None
 
 
-class _Settings(_Open):
+class _Settings(_Strict):
+    """The settings of the batch (BatchCalibrator.settings) or online (OnlineCalibrator.settings) calibrator."""
+
     sample_period_s: Optional[_Positive] = None
     filter_hz: Optional[_Positive] = None
     method: Optional[StrictStr] = None
+    identify: Any = None
+    prior: Any = None
+    stiction_velocity: Any = None
+    stiction_window_s: Any = None
+    consistency: Any = None
+    max_relative_se: Any = None
+    residual_factor: Any = None
+    residual_relative: Any = None
+    residual_floor: Any = None
+    saturation_samples: Any = None
+    decimate_hz: Any = None
+    confidence: Any = None
+    noise_correction: Any = None
+    alpha: Any = None
+    K0: Any = None
+    k_max: Any = None
+    pairing: Any = None
 
 
 def _model_values(d: dict) -> dict:
@@ -505,7 +576,7 @@ class _CalibrationFile(_Strict):
     condition_number: Optional[_Num] = None
     tolerance: _Positive = 0.02
     settings: _Settings = _Settings()
-    metadata: _Metadata = _Metadata()
+    metadata: _Metadata
     time_history: list[_Finite] = []
     chi_history: list[_Vec9] = []
     model: Optional[_ModelDict] = None
@@ -517,6 +588,7 @@ class _CalibrationFile(_Strict):
     residual_rms: Optional[_Vec3NonNeg] = None
     residual_relative: Optional[_Vec3NonNeg] = None
     min_mass_eigenvalue: Optional[_Finite] = None
+    content_sha256: Optional[StrictStr] = None
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -621,3 +693,52 @@ def _validate_calibration_dict(d) -> _Validated:
             except (ParameterError, TypeError, ValueError) as exc:
                 raise CalibrationFileError(f"calibration file: metadata.{k}: {exc}") from None
     return _Validated(f)
+
+
+# ----------------------------------------------------------------------------
+# content hash: a file edited after llrr wrote it is refused
+# ----------------------------------------------------------------------------
+#: files from llrr versions before this one carry no content hash (they are read without one)
+HASHED_SINCE = (0, 1, 0)
+#: what the hash does not cover: the version string, what no estimate uses (histories, diagnostics, standard
+#: errors, the truth of a simulation) and the robot's name (a label compared with the session's, which a user may
+#: correct); everything else, the model, the noise and the subject above all, is covered
+_UNHASHED = ("content_sha256", "llrr_version", "time_history", "chi_history", "convergence_time_s", "tolerance",
+             "condition_number", "standard_error", "relative_standard_error", "residual_rms", "residual_relative",
+             "min_mass_eigenvalue", "chi_true", "model_true")
+_UNHASHED_METADATA = ("llrr_version", "source", "seed", "true_parameters", "batch_diagnostics", "robot")
+
+
+def content_hash(d: dict) -> str:
+    """SHA-256 of a calibration dict's content (:data:`_UNHASHED` left out), as canonical JSON (sorted keys, no
+    spaces): what :meth:`CalibrationResult.to_dict` writes as ``content_sha256``.
+
+    Not a signature (anyone can compute it): it makes a hand edit of a value loud instead of silent.  There is no
+    re-signing command: a calibration is the fit of a log, and the way to change it is to calibrate again
+    (``llrr calibrate LOG --out CAL.json``, seconds); a program that builds a :class:`CalibrationResult` in memory
+    and saves it writes its hash (and the physics is checked on load as for any file)."""
+    from ..simulation.recording import _json_default
+
+    c = {k: v for k, v in d.items() if k not in _UNHASHED}
+    if isinstance(c.get("metadata"), dict):
+        c["metadata"] = {k: v for k, v in c["metadata"].items() if k not in _UNHASHED_METADATA}
+    text = json.dumps(c, sort_keys=True, separators=(",", ":"), default=_json_default)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _check_hash(d: dict) -> None:
+    """Refuse a file whose content is not what llrr wrote (a file of an llrr before :data:`HASHED_SINCE`, which
+    wrote no hash, is read on its physics alone)."""
+    vt = _version_tuple(d.get("llrr_version") or "")
+    if vt is not None and vt < HASHED_SINCE:
+        return
+    h = d.get("content_sha256")
+    if h is None:
+        raise CalibrationFileError(
+            "calibration file: content_sha256 is missing (llrr writes it; removed?): the file cannot be shown to be "
+            "what llrr calibrate wrote; calibrate again (llrr calibrate LOG --out CAL.json)")
+    if h != content_hash(d):
+        raise CalibrationFileError(
+            "calibration file: content_sha256 does not match the content: the file was edited after llrr wrote it; "
+            "a calibration is the fit of a log, not edited by hand: calibrate again (llrr calibrate LOG --out "
+            "CAL.json)")

@@ -1,0 +1,470 @@
+r"""Is a log what the model expects?  One physical-consistency check for ``llrr calibrate``, ``llrr estimate``
+and the live stream, and the sensor noise measured where the joints move.
+
+A log can pass every check of :func:`llrr.io.load_recording` (finite, monotonic, in range) and still not be what
+the model needs: a velocity in deg/s next to angles in rad, ``--angles deg`` on a radians file, a torque with
+the wrong sign on one joint, a time column in ms read as s.  Every estimator then returns a finite number that
+is marked valid and is wrong by tens of N m (issue 18, case 2).  This module compares the log with the model
+on windows of the log's own timestamps (:data:`WINDOW_S`, 0.1 s), per joint:
+
+**Velocity against the angle.**  Over a window, the change of the angle ``D = q(end) - q(start)`` must equal the
+integral of the velocity ``I = sum 0.5 (dq_k + dq_k-1) (t_k - t_k-1)`` (trapezoid on the real timestamps; a
+log whose velocity was differentiated from q is not checked; a window in which the joint moved slower than
+0.01 rad/s on average is no evidence and is left out: a still encoder fits any ratio).  Over the windows the least-squares slope
+``s = sum(D I) / sum(I^2)`` is 1 for a consistent log; 1/57.3 when dq is in deg/s and q in rad; 1/1000 when the
+time column is in ms and read as s.  Refused when its confidence interval ``s +- 3 se``
+(``se = sqrt(residual variance / sum(I^2))``) lies outside [1/2, 2]: the noise of the angle only widens the
+interval, so a joint that hardly moves gives no verdict rather than a false one.
+
+**Torque against the model.**  The window mean of the actuator torque ``a`` against the model's torque for the
+window's motion ``m = M(q_bar) ddq_bar + C + G + F`` at the window means of q and dq and
+``ddq_bar = (dq(end) - dq(start)) / T`` (one model evaluation per window, no differentiated noise).  With the
+subject relaxed ``a = m``; with a patient ``a = m - tau_int``.  Three readings of the log are compared by the
+variance over the windows of what each leaves unexplained: as recorded ``a - m``, the torque's sign flipped
+``a + m``, and (for a file read with ``--angles deg``) the angles taken as radians, ``a - m(q 180/pi)``.  An
+alternative reading is taken as the truth when it leaves a residual RMS at least 3x smaller
+(:data:`BETTER_FACTOR`) and explains at least 1 % of the joint's actuator limit more (:data:`FLOOR_FRACTION`).
+A constant patient torque does not enter (the variances are about the mean); a patient torque uncorrelated with
+the motion adds the same variance to every reading.  Only a patient whose own torque follows the motion's
+torque at 1.5 to 3 times its size (the robot then brakes the motion as hard as the motion needs) looks like a
+flipped sign: such a log is refused as one (docs/recordings.md).
+
+At least :data:`MIN_WINDOWS` windows (5 s) are needed for a verdict; the first verdict stands (a stream stays
+implausible).  :func:`check_recording` runs the streaming kernel over a whole log, so ``llrr estimate``'s verdict
+is exactly :class:`PlausibilityMonitor`'s after the last sample.  Cost in the stream: one compiled call per
+sample (a dozen additions), two or three model evaluations per window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .._jit import loop_jit
+from ..io import RecordingError
+from ..model import JOINTS, RobotModel, model_terms_into
+from .momentum import white_noise_sigma
+
+__all__ = ["ImplausibleRecordingError", "PlausibilityMonitor", "Verdict", "check_recording", "moving_noise",
+           "WINDOW_S", "MIN_WINDOWS", "BETTER_FACTOR", "FLOOR_FRACTION", "VELOCITY_RATIO", "OK", "VELOCITY", "SIGN",
+           "ANGLES"]
+
+#: window length [s] of the log's own timestamps
+WINDOW_S = 0.1
+#: an interval longer than this [s] is a gap: the open window is dropped (a whole window: a log at 10 Hz still
+#: has windows of two intervals)
+GAP_S = WINDOW_S
+#: windows needed before any verdict (5 s of log)
+MIN_WINDOWS = 50
+#: an alternative reading of the log must leave a residual RMS this many times smaller than the log as recorded
+BETTER_FACTOR = 3.0
+#: ... and explain at least this fraction of the joint's actuator limit more (RMS) [-]
+FLOOR_FRACTION = 0.01
+#: a velocity whose ratio to the rate of change of the angle is surely outside this range is refused
+VELOCITY_RATIO = (0.5, 2.0)
+#: standard errors of the velocity slope's confidence interval
+Z = 3.0
+#: a window counts for a joint's velocity check when the joint moved faster than this on average [rad/s]
+MOVING_VELOCITY_CHECK = 0.01
+#: verdict codes
+OK, VELOCITY, SIGN, ANGLES = 0, 1, 2, 3
+
+# ---------------------------------------------------------------- state and parameter layouts
+# the open window
+S_T0, S_TL, S_N, S_MEAS = 0, 1, 2, 3
+S_Q0, S_QL, S_DQ0, S_DQL, S_QS, S_DQS, S_TS, S_INT = 4, 7, 10, 13, 16, 19, 22, 25
+# windows closed: all (torque), and per joint those with a measured velocity in which the joint moved
+S_NW, S_NV = 28, 29
+# velocity sums per joint j: S_V + 3 j + (0: sum I^2, 1: sum D I, 2: sum D^2)
+S_V = 32
+# residual Welford (mean, M2) per reading h (0 recorded, 1 sign flipped, 2 angles as radians) and joint j:
+# S_H + 6 h + 2 j + (0, 1); then the model torque's own (mean, M2): S_M + 2 j + (0, 1)
+S_H, N_READINGS = 41, 3
+S_M = S_H + 6 * N_READINGS
+S_CODE, S_JOINT, S_TIME = S_M + 6, S_M + 7, S_M + 8
+ST_SIZE = S_M + 9
+P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR, P_MOVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11
+PAR_SIZE = 12
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _open(st, t, q, dq, tau, measured):
+    st[S_T0] = t
+    st[S_TL] = t
+    st[S_N] = 1.0
+    st[S_MEAS] = 1.0 if measured else 0.0
+    for j in range(3):
+        st[S_Q0 + j] = q[j]
+        st[S_QL + j] = q[j]
+        st[S_DQ0 + j] = dq[j]
+        st[S_DQL + j] = dq[j]
+        st[S_QS + j] = q[j]
+        st[S_DQS + j] = dq[j]
+        st[S_TS + j] = tau[j]
+        st[S_INT + j] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _welford(st, o, n, x):
+    d = x - st[o]
+    st[o] += d / n
+    st[o + 1] += d * (x - st[o])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _model_torque(chi, jp, q, dq, ddq, M, h, out):
+    model_terms_into(chi, jp, q, dq, M, h)
+    for j in range(3):
+        out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j]
+
+
+@njit(cache=True, nogil=True)
+def _close(chi, jp, par, st, M, h, x):
+    """Close the open window: update the sums, then the verdict; returns its code (0: none)."""
+    n = st[S_N]
+    T = st[S_TL] - st[S_T0]
+    for j in range(3):
+        x[j] = st[S_QS + j] / n  # q_bar
+        x[3 + j] = st[S_DQS + j] / n  # dq_bar
+        x[6 + j] = (st[S_DQL + j] - st[S_DQ0 + j]) / T  # ddq_bar
+    _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])
+    nw = st[S_NW] + 1.0
+    st[S_NW] = nw
+    for j in range(3):
+        a = st[S_TS + j] / n
+        m = x[9 + j]
+        _welford(st, S_H + 2 * j, nw, a - m)
+        _welford(st, S_H + 6 + 2 * j, nw, a + m)
+        _welford(st, S_M + 2 * j, nw, m)
+    f = par[P_ANGLE]
+    if f != 0.0:
+        for i in range(9):
+            x[i] *= f
+        _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])
+        for j in range(3):
+            _welford(st, S_H + 12 + 2 * j, nw, st[S_TS + j] / n - x[9 + j])
+    if st[S_MEAS] != 0.0:
+        for j in range(3):
+            I = st[S_INT + j]
+            if abs(I) < par[P_MOVE] * T:
+                continue  # the joint hardly moved: no evidence about its velocity (a still encoder fits anything)
+            D = st[S_QL + j] - st[S_Q0 + j]
+            st[S_NV + j] += 1.0
+            st[S_V + 3 * j] += I * I
+            st[S_V + 3 * j + 1] += D * I
+            st[S_V + 3 * j + 2] += D * D
+    if nw < par[P_MINW]:
+        return 0
+    for j in range(3):
+        nv = st[S_NV + j]
+        sxx = st[S_V + 3 * j]
+        if nv >= par[P_MINW] and sxx > 0.0:
+            s = st[S_V + 3 * j + 1] / sxx
+            res = st[S_V + 3 * j + 2] - s * st[S_V + 3 * j + 1]
+            se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
+            if s + par[P_Z] * se < par[P_VLO] or s - par[P_Z] * se > par[P_VHI]:
+                return _verdict(st, 1, j)
+    for code, h_alt in ((3, 2), (2, 1)):  # the angle unit first: with wrong angles the sign means nothing
+        if h_alt == 2 and f == 0.0:
+            continue
+        for j in range(3):
+            v0 = st[S_H + 2 * j + 1] / (nw - 1.0)
+            va = st[S_H + 6 * h_alt + 2 * j + 1] / (nw - 1.0)
+            fl = par[P_FLOOR + j]
+            if va * par[P_RATIO] < v0 and v0 - va > fl * fl:
+                return _verdict(st, code, j)
+    return 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _verdict(st, code, j):
+    st[S_CODE] = code
+    st[S_JOINT] = j
+    st[S_TIME] = st[S_TL]
+    return code
+
+
+@njit(cache=True, nogil=True)
+def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
+    """One sample (time ``t`` [s], ``q``, ``dq``, ``tau`` (3,), ``measured``: dq is measured, not differenced);
+    returns the verdict so far: 0 (none), or :data:`VELOCITY`, :data:`SIGN`, :data:`ANGLES` (it stands)."""
+    if st[S_CODE] != 0.0:
+        return int(st[S_CODE])
+    if not np.isfinite(t):
+        return 0
+    n = st[S_N]
+    if n > 0.0 and not t > st[S_TL]:
+        return 0  # not newer: the caller's to reject
+    if n == 0.0 or t - st[S_TL] > par[P_GAP]:
+        _open(st, t, q, dq, tau, measured)  # the first sample, or after a gap: a new window
+        return 0
+    dt = t - st[S_TL]
+    for j in range(3):
+        st[S_INT + j] += 0.5 * (dq[j] + st[S_DQL + j]) * dt
+        st[S_QS + j] += q[j]
+        st[S_DQS + j] += dq[j]
+        st[S_TS + j] += tau[j]
+        st[S_QL + j] = q[j]
+        st[S_DQL + j] = dq[j]
+    st[S_TL] = t
+    st[S_N] = n + 1.0
+    if not measured:
+        st[S_MEAS] = 0.0
+    if t - st[S_T0] < par[P_WIN]:
+        return 0
+    code = _close(chi, jp, par, st, M, h, x)
+    if code == 0:
+        _open(st, t, q, dq, tau, measured)  # the window's last sample starts the next one
+    return code
+
+
+@loop_jit
+def _check_batch(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
+    for k in range(t.shape[0]):
+        if plausibility_step(chi, jp, par, st, t[k], q[k], dq[k], tau[k], measured, M, h, x) != 0:
+            return
+
+
+def _parameters(model: RobotModel, angle_factor) -> np.ndarray:
+    par = np.zeros(PAR_SIZE)
+    par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S, GAP_S, MIN_WINDOWS
+    par[P_VLO], par[P_VHI], par[P_Z] = VELOCITY_RATIO[0], VELOCITY_RATIO[1], Z
+    par[P_RATIO] = BETTER_FACTOR ** 2
+    par[P_ANGLE] = 0.0 if not angle_factor else float(angle_factor)
+    par[P_FLOOR:P_FLOOR + 3] = FLOOR_FRACTION * np.asarray(model.saturation, dtype=float)
+    par[P_MOVE] = MOVING_VELOCITY_CHECK
+    return par
+
+
+#: the likely causes of a velocity that is not the rate of change of the angle: the ratio it gives
+_CAUSES = {
+    "ms": (1e3, "the time column in milliseconds read as seconds? pass --time-unit ms (or write \"time_unit\": "
+                "\"ms\" in the sidecar)"),
+    "deg/s": (180 / np.pi, "dq in deg/s with q in rad? llrr reads both in the unit of --angles: convert dq to rad/s"),
+    "us": (1e6, "the time column in microseconds read as seconds? pass --time-unit us"),
+    "rad-deg": (np.pi / 180, "q in deg with dq in rad/s? llrr reads both in the unit of --angles"),
+    "s-as-ms": (1e-3, "the time column in seconds read as milliseconds? check --time-unit and the sidecar's time_unit"),
+    "s-as-us": (1e-6, "the time column in seconds read as microseconds? check --time-unit and the sidecar's "
+                      "time_unit"),
+    "sign": (-1.0, "q or dq with an inverted sign? (docs/conventions.md: dq is the rate of change of q)"),
+}
+
+
+def _velocity_hint(s: float, se: float, dt_read: float) -> str:
+    """The first cause whose ratio lies within the 3-sigma interval of the slope ``s`` (rate of change of q per
+    unit of dq); a time unit first for a log that reads slower than 100 Hz (a robot at 10 kHz in ms)."""
+    order = ("ms", "deg/s", "us") if dt_read >= 0.01 else ("deg/s", "ms", "us")
+    order += ("rad-deg", "s-as-ms", "s-as-us", "sign")
+    for k in order:
+        r, hint = _CAUSES[k]
+        if s - Z * se <= 1.0 / r <= s + Z * se:
+            return hint
+    return "check the units and signs of the q, dq and time columns (docs/recordings.md)"
+
+
+def _slope(st, j):
+    """Velocity slope of joint j (rate of change of q per unit of dq) and its standard error."""
+    sxx, sxy, syy = st[S_V + 3 * j], st[S_V + 3 * j + 1], st[S_V + 3 * j + 2]
+    nv = st[S_NV + j]
+    if not sxx > 0 or nv < 2:
+        return float("nan"), float("inf")
+    s = sxy / sxx
+    return s, float(np.sqrt(max(syy - s * sxy, 0.0) / (nv - 1.0) / sxx))
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Outcome of :func:`check_recording`: ``code`` (0 plausible, else :data:`VELOCITY`, :data:`SIGN` or
+    :data:`ANGLES`), the first joint it concerns, when it was reached [s], a message, and the statistics."""
+
+    code: int
+    joint: int
+    time: float
+    message: str
+    stats: dict = field(default_factory=dict)
+
+
+class ImplausibleRecordingError(RecordingError):
+    """A log that the model cannot have produced (units, signs, time column): the message says what to check."""
+
+
+def _stats(st) -> dict:
+    nw = st[S_NW]
+    out = {"windows": int(nw), "velocity_windows": st[S_NV:S_NV + 3].astype(int).tolist()}
+    with np.errstate(all="ignore"):
+        sxx = st[S_V:S_V + 9:3]
+        sxy = st[S_V + 1:S_V + 9:3]
+        out["velocity_ratio"] = (sxx / sxy).tolist()  # dq / (rate of change of q)
+        d = max(nw - 1.0, 1.0)
+        for h, name in enumerate(("recorded", "sign_flipped", "angles_as_radians")):
+            out[f"residual_rms_{name}"] = np.sqrt(st[S_H + 6 * h + 1:S_H + 6 * h + 6:2] / d).tolist()
+        out["model_torque_sd"] = np.sqrt(st[S_M + 1:S_M + 6:2] / d).tolist()
+    return out
+
+
+def _ratio_range(s, se) -> str:
+    lo, hi = s - Z * se, s + Z * se
+    if lo > 0 or hi < 0:
+        a, b = sorted((1.0 / hi, 1.0 / lo))
+        return f"between {a:.3g} and {b:.3g}"
+    return "of uncertain size, surely not 0.5 to 2"
+
+
+def _message(code, st, where, flagged, dt_read=0.0) -> str:
+    s = _stats(st)
+    n = s["windows"]
+    names = ", ".join(JOINTS[j] for j in flagged)
+    joint = ("joint " if len(flagged) == 1 else "joints ") + names
+    if code == VELOCITY:
+        parts = []
+        for j in flagged:
+            sj, se = _slope(st, j)
+            parts.append(f"'dq{j + 1}' is {1.0 / sj:.3g} times the rate of change of 'q{j + 1}' ({_ratio_range(sj, se)})")
+        return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected (over "
+                f"{max(s['velocity_windows'][j] for j in flagged)} windows of {WINDOW_S:g} s of the time column as "
+                "read): " + _velocity_hint(*_slope(st, flagged[0]),
+                                                                                         dt_read))
+    if code == ANGLES:
+        parts = [f"{JOINTS[j]} {s['residual_rms_recorded'][j]:.3g} N m against {s['residual_rms_angles_as_radians'][j]:.3g}"
+                 for j in flagged]
+        return (f"{where}: with --angles deg the model explains the actuator torque {BETTER_FACTOR:g}x or more worse "
+                f"than with the angles read as radians (residual RMS {'; '.join(parts)} N m, over {n} windows of "
+                f"{WINDOW_S:g} s): is the file in radians? drop --angles deg")
+    cols = ", ".join(f"'tau_a{j + 1}'" for j in flagged)
+    parts = [f"{s['residual_rms_sign_flipped'][j]:.3g} N m flipped against {s['residual_rms_recorded'][j]:.3g} N m as "
+             f"recorded ({JOINTS[j]})" for j in flagged]
+    return (f"{where}: {joint}: the actuator torque {cols} fits the model's torque for the measured motion only with "
+            f"its sign flipped (residual RMS {'; '.join(parts)}, over {n} windows of {WINDOW_S:g} s): is the torque "
+            "sign inverted? (docs/conventions.md: a positive torque drives the joint in the positive direction)")
+
+
+def _flagged(code, st, par) -> list:
+    """Every joint the verdict's rule fires on at its time (the first one decided the verdict)."""
+    nw = st[S_NW]
+    out = []
+    for j in range(3):
+        if code == VELOCITY:
+            s, se = _slope(st, j)
+            if st[S_NV + j] >= par[P_MINW] and (s + Z * se < VELOCITY_RATIO[0] or s - Z * se > VELOCITY_RATIO[1]):
+                out.append(j)
+        else:
+            h = 2 if code == ANGLES else 1
+            v0 = st[S_H + 2 * j + 1] / (nw - 1.0)
+            va = st[S_H + 6 * h + 2 * j + 1] / (nw - 1.0)
+            if va * par[P_RATIO] < v0 and v0 - va > par[P_FLOOR + j] ** 2:
+                out.append(j)
+    return out or [int(st[S_JOINT])]  # (the rule fired on st[S_JOINT])
+
+
+#: the live reason of each verdict (``OnlineEstimator.reason``), with the joint
+_REASONS = {VELOCITY: "implausible stream: the {joint}'s velocity is not the rate of change of its angle (units?)",
+            SIGN: "implausible stream: the {joint}'s actuator torque has the wrong sign?",
+            ANGLES: "implausible stream: the angles look like radians read as degrees"}
+
+
+class PlausibilityMonitor:
+    """The check in streaming form: ``step(t, q, dq, tau_a, measured) -> code`` once per sample (one compiled
+    call, no allocation); :attr:`code` stays non-zero once the stream is implausible and :attr:`reason` says why.
+
+    ``model`` is the model the estimator runs on; ``angle_factor`` is 180/pi when the angles were converted from
+    degrees (the alternative reading "they were radians" is then checked), else None."""
+
+    def __init__(self, model: RobotModel, angle_factor=None):
+        self.chi, self._jp = model.kernel_arrays()
+        self.par = _parameters(model, angle_factor)
+        self._M = np.zeros((3, 3))
+        self._h = np.zeros(3)
+        self._x = np.zeros(12)
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = np.zeros(ST_SIZE)
+
+    def step(self, t, q, dq, tau_a, measured: bool = True) -> int:
+        return plausibility_step(self.chi, self._jp, self.par, self.state, float(t), q, dq, tau_a, measured,
+                                 self._M, self._h, self._x)
+
+    @property
+    def code(self) -> int:
+        return int(self.state[S_CODE])
+
+    @property
+    def joint(self) -> int:
+        """The joint of the verdict (-1 while there is none)."""
+        return int(self.state[S_JOINT]) if self.code else -1
+
+    @property
+    def reason(self) -> str:
+        return "" if self.code == 0 else _REASONS[self.code].format(joint=JOINTS[self.joint])
+
+    def stats(self) -> dict:
+        return _stats(self.state)
+
+
+def check_recording(recording, model: RobotModel, *, where: str | None = None, angle_factor=...,
+                    raise_error: bool = True) -> Verdict:
+    """The check over a whole log (the streaming kernel, sample by sample); raises
+    :class:`ImplausibleRecordingError` (``raise_error``) or returns the :class:`Verdict`.
+
+    ``angle_factor`` defaults to 180/pi for a log read with ``angles="deg"`` (``metadata["angles_unit_in_file"]``);
+    the velocity is checked unless ``metadata["dq_derived_from_q"]``; ``where`` names the log in the message
+    (default: ``metadata["source_file"]``)."""
+    meta = getattr(recording, "metadata", None) or {}
+    if angle_factor is ...:
+        angle_factor = 180.0 / np.pi if meta.get("angles_unit_in_file") == "deg" else None
+    t = np.ascontiguousarray(recording.time, dtype=float)
+    q = np.ascontiguousarray(recording.q, dtype=float)
+    tau = np.ascontiguousarray(recording.tau_a, dtype=float)
+    dq = recording.dq
+    measured = dq is not None and not meta.get("dq_derived_from_q", False)
+    if dq is None:
+        dq = np.gradient(q, t, axis=0) if t.size > 1 else np.zeros_like(q)
+    dq = np.ascontiguousarray(dq, dtype=float)
+    mon = PlausibilityMonitor(model, angle_factor)
+    _check_batch(mon.chi, mon._jp, mon.par, mon.state, t, q, dq, tau, measured, mon._M, mon._h, mon._x)
+    code = mon.code
+    where = where or meta.get("source_file") or "recording"
+    if code == OK:
+        return Verdict(OK, -1, float("nan"), "", mon.stats())
+    dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    msg = _message(code, mon.state, where, _flagged(code, mon.state, mon.par), dt_read)
+    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, mon.stats())
+    if raise_error:
+        raise ImplausibleRecordingError(msg)
+    return v
+
+
+# ---------------------------------------------------------------- the sensor noise, where the joints move
+#: a joint moves where its velocity, averaged over MOVING_WINDOW_S, exceeds this [rad/s] (the batch calibration's
+#: stiction velocity): at rest a real encoder reads a constant and a stuck joint a zero velocity, which is not the
+#: sensor's noise while it moves
+MOVING_VELOCITY = 0.02
+MOVING_WINDOW_S = 0.05
+#: fewer moving samples than this: the noise is measured on all samples
+MIN_MOVING_SAMPLES = 500
+
+
+def moving_noise(t, q, dq) -> dict:
+    """Per-joint white-noise standard deviation of q [rad] and dq [rad/s] (:func:`llrr.estimators.momentum.
+    white_noise_sigma`, the robust second difference), measured on the samples where that joint moves
+    (:data:`MOVING_VELOCITY`), or on all samples when fewer than :data:`MIN_MOVING_SAMPLES` move.
+
+    Returns ``{"sigma_q": [3], "sigma_dq": [3], "moving_fraction": [3]}`` (``sigma_dq`` None without dq)."""
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    dq = None if dq is None else np.asarray(dq, dtype=float)
+    n = q.shape[0]
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0
+    w = max(1, int(round(MOVING_WINDOW_S / dt)) if np.isfinite(dt) and dt > 0 else 1)
+    v = dq if dq is not None else (np.gradient(q, t, axis=0) if n > 2 else np.zeros_like(q))
+    c = np.concatenate([np.zeros((1, 3)), np.cumsum(v, axis=0)])
+    lo = np.clip(np.arange(n) - w // 2, 0, n)
+    hi = np.clip(lo + w, 0, n)
+    mean_v = (c[hi] - c[lo]) / np.maximum(hi - lo, 1)[:, None]
+    moving = np.abs(mean_v) > MOVING_VELOCITY
+    fraction = moving.mean(axis=0).tolist()
+    moving[:, moving.sum(axis=0) < MIN_MOVING_SAMPLES] = True  # a joint that hardly moves: all of its samples
+    return {"sigma_q": white_noise_sigma(q, moving).tolist(),
+            "sigma_dq": None if dq is None else white_noise_sigma(dq, moving).tolist(), "moving_fraction": fraction}
