@@ -240,6 +240,26 @@ def test_case3_a_noise_free_calibration_does_not_set_the_kf_noise_of_a_noisy_ses
     assert np.all(mae <= 1.5 * mae_ref + 0.01), (mae, mae_ref)
 
 
+def test_case3_live_a_kf_weighing_a_noisy_stream_with_a_noise_free_calibration_turns_invalid(logs):
+    """The live path of the same case: OnlineEstimator.from_calibration runs the KF on the calibration's noise; a
+    stream far noisier than that is marked invalid, with a reason, within seconds; an honest one is not."""
+    d, *_, cal_json, sq, _ = logs
+    clean = simulate(load_scenario("calibration").with_overrides(duration=12.0, snr_db=None)).save(d / "clean_l.csv")
+    clean_json = calibrate_recording(clean).save(d / "clean_l.json")
+    for cal, expect_invalid in ((cal_json, False), (clean_json, True)):
+        o = OnlineEstimator.from_calibration(cal, method="KF")
+        valid = np.zeros(sq.n_samples, bool)
+        reasons = set()
+        for k in range(sq.n_samples):
+            _, valid[k] = o.step(sq.q[k], sq.dq[k], sq.tau_a[k], sq.time[k])
+            reasons.add(o.reason)
+        late = valid[sq.time > 8.0]
+        if expect_invalid:
+            assert not late.any() and any("noise" in r for r in reasons), reasons
+        else:
+            assert late.all(), reasons
+
+
 def test_case3_rest_at_the_start_of_a_calibration_log_does_not_bias_its_noise(logs):
     """A calibration log that starts with 2 minutes of rest (encoders still, velocity 0): 3x the KF error in the
     issue, through a stored noise biased low. The stored noise is measured where the joints move."""

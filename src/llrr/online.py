@@ -124,7 +124,7 @@ class OnlineEstimator:
         self.warmup_s = float(warmup_s)
         self._dqb = np.zeros(3)
         self._nodq = np.zeros(3)
-        self.plausibility = PlausibilityMonitor(self.model)  # issue 18: the check of llrr estimate, streaming
+        self.plausibility = PlausibilityMonitor.for_estimator(self.estimator)  # issue 18: llrr estimate's check
         self.reset()
 
     @property

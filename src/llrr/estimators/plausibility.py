@@ -29,6 +29,14 @@ the motion adds the same variance to every reading.  Only a patient whose own to
 torque at 1.5 to 3 times its size (the robot then brakes the motion as hard as the motion needs) looks like a
 flipped sign: such a log is refused as one (docs/recordings.md).
 
+**Sensor noise** (streaming, for the estimators that weigh the data with a noise level: the momentum
+observers' calibration-log noise).  Per window the noise of q and dq from the mean square of their second
+differences (``6 sigma^2`` for white noise); a stream whose noise exceeds :data:`NOISE_FACTOR` (3) times the
+estimator's in more than half of the windows in which the joint moves (a median test, O(1) state) is
+implausible: the observer would trust data far noisier than it assumes (issue 18, case 3: 118x the error).
+``llrr estimate`` instead runs the observer on the session's own noise (:func:`llrr.estimators.estimators.
+session_noise_options`).
+
 At least :data:`MIN_WINDOWS` windows (5 s) are needed for a verdict; the first verdict stands (a stream stays
 implausible).  :func:`check_recording` runs the streaming kernel over a whole log, so ``llrr estimate``'s verdict
 is exactly :class:`PlausibilityMonitor`'s after the last sample.  Cost in the stream: one compiled call per
@@ -48,8 +56,8 @@ from ..model import JOINTS, RobotModel, model_terms_into
 from .momentum import white_noise_sigma
 
 __all__ = ["ImplausibleRecordingError", "PlausibilityMonitor", "Verdict", "check_recording", "moving_noise",
-           "WINDOW_S", "MIN_WINDOWS", "BETTER_FACTOR", "FLOOR_FRACTION", "VELOCITY_RATIO", "OK", "VELOCITY", "SIGN",
-           "ANGLES"]
+           "WINDOW_S", "MIN_WINDOWS", "BETTER_FACTOR", "FLOOR_FRACTION", "VELOCITY_RATIO", "NOISE_FACTOR", "OK",
+           "VELOCITY", "SIGN", "ANGLES", "NOISE"]
 
 #: window length [s] of the log's own timestamps
 WINDOW_S = 0.1
@@ -68,8 +76,11 @@ VELOCITY_RATIO = (0.5, 2.0)
 Z = 3.0
 #: a window counts for a joint's velocity check when the joint moved faster than this on average [rad/s]
 MOVING_VELOCITY_CHECK = 0.01
+#: the session's sensor noise may exceed the noise the estimator weighs the data with (a calibration's) by this
+#: factor in at most half of the windows in which the joint moves (honest logs: 1.9x, docs/calibration.md)
+NOISE_FACTOR = 3.0
 #: verdict codes
-OK, VELOCITY, SIGN, ANGLES = 0, 1, 2, 3
+OK, VELOCITY, SIGN, ANGLES, NOISE = 0, 1, 2, 3, 4
 
 # ---------------------------------------------------------------- state and parameter layouts
 # the open window
@@ -84,9 +95,16 @@ S_V = 32
 S_H, N_READINGS = 41, 3
 S_M = S_H + 6 * N_READINGS
 S_CODE, S_JOINT, S_TIME = S_M + 6, S_M + 7, S_M + 8
-ST_SIZE = S_M + 9
+# sensor noise: the two previous samples of q and dq and how many there are; the open window's sums of squared
+# second differences (q, dq per joint) and their count; per joint and channel (q, dq) the moving windows whose
+# noise exceeds NOISE_FACTOR x the estimator's, and the moving windows: S_NOISY + 2 j + (0 q, 1 dq), S_NMOV + j
+S_P1, S_P2, S_NP = S_M + 9, S_M + 15, S_M + 21  # (q (3), dq (3)) of the samples k-1 and k-2
+S_D2, S_ND2 = S_M + 22, S_M + 28  # sum d2(q)^2 (3), sum d2(dq)^2 (3); count
+S_NOISY, S_NMOV = S_M + 29, S_M + 35
+ST_SIZE = S_M + 38
 P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR, P_MOVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11
-PAR_SIZE = 12
+P_SIGMA, P_NOISE = 12, 18  # the estimator's sigma_q (3), sigma_dq (3) (0: not checked); the factor
+PAR_SIZE = 19
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -104,6 +122,19 @@ def _open(st, t, q, dq, tau, measured):
         st[S_DQS + j] = dq[j]
         st[S_TS + j] = tau[j]
         st[S_INT + j] = 0.0
+        st[S_D2 + j] = 0.0
+        st[S_D2 + 3 + j] = 0.0
+    st[S_ND2] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _shift(st, q, dq):
+    for j in range(3):
+        st[S_P2 + j] = st[S_P1 + j]
+        st[S_P2 + 3 + j] = st[S_P1 + 3 + j]
+        st[S_P1 + j] = q[j]
+        st[S_P1 + 3 + j] = dq[j]
+    st[S_NP] += 1.0
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -145,6 +176,15 @@ def _close(chi, jp, par, st, M, h, x):
         _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])
         for j in range(3):
             _welford(st, S_H + 12 + 2 * j, nw, st[S_TS + j] / n - x[9 + j])
+    nd2 = st[S_ND2]
+    if par[P_SIGMA] > 0.0 and nd2 >= 2.0:
+        for j in range(3):
+            if abs(st[S_INT + j]) < par[P_MOVE] * T:
+                continue  # at rest an encoder may read a constant: not the noise while moving
+            st[S_NMOV + j] += 1.0
+            for c in range(2):
+                if st[S_D2 + 3 * c + j] > 6.0 * nd2 * (par[P_NOISE] * par[P_SIGMA + 3 * c + j]) ** 2:
+                    st[S_NOISY + 2 * j + c] += 1.0
     if st[S_MEAS] != 0.0:
         for j in range(3):
             I = st[S_INT + j]
@@ -166,6 +206,10 @@ def _close(chi, jp, par, st, M, h, x):
             se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
             if s + par[P_Z] * se < par[P_VLO] or s - par[P_Z] * se > par[P_VHI]:
                 return _verdict(st, 1, j)
+    for j in range(3):
+        nm = st[S_NMOV + j]
+        if nm >= par[P_MINW] and (st[S_NOISY + 2 * j] > 0.5 * nm or st[S_NOISY + 2 * j + 1] > 0.5 * nm):
+            return _verdict(st, 4, j)
     for code, h_alt in ((3, 2), (2, 1)):  # the angle unit first: with wrong angles the sign means nothing
         if h_alt == 2 and f == 0.0:
             continue
@@ -199,7 +243,17 @@ def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
         return 0  # not newer: the caller's to reject
     if n == 0.0 or t - st[S_TL] > par[P_GAP]:
         _open(st, t, q, dq, tau, measured)  # the first sample, or after a gap: a new window
+        st[S_NP] = 0.0
+        _shift(st, q, dq)
         return 0
+    if st[S_NP] >= 2.0:
+        st[S_ND2] += 1.0
+        for j in range(3):
+            a = q[j] - 2.0 * st[S_P1 + j] + st[S_P2 + j]
+            b = dq[j] - 2.0 * st[S_P1 + 3 + j] + st[S_P2 + 3 + j]
+            st[S_D2 + j] += a * a
+            st[S_D2 + 3 + j] += b * b
+    _shift(st, q, dq)
     dt = t - st[S_TL]
     for j in range(3):
         st[S_INT + j] += 0.5 * (dq[j] + st[S_DQL + j]) * dt
@@ -227,7 +281,7 @@ def _check_batch(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
             return
 
 
-def _parameters(model: RobotModel, angle_factor) -> np.ndarray:
+def _parameters(model: RobotModel, angle_factor, noise=None) -> np.ndarray:
     par = np.zeros(PAR_SIZE)
     par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S, GAP_S, MIN_WINDOWS
     par[P_VLO], par[P_VHI], par[P_Z] = VELOCITY_RATIO[0], VELOCITY_RATIO[1], Z
@@ -235,6 +289,11 @@ def _parameters(model: RobotModel, angle_factor) -> np.ndarray:
     par[P_ANGLE] = 0.0 if not angle_factor else float(angle_factor)
     par[P_FLOOR:P_FLOOR + 3] = FLOOR_FRACTION * np.asarray(model.saturation, dtype=float)
     par[P_MOVE] = MOVING_VELOCITY_CHECK
+    if noise is not None:
+        sq, sdq = (np.broadcast_to(np.asarray(x, dtype=float), (3,)) for x in noise)
+        par[P_SIGMA:P_SIGMA + 3] = np.maximum(sq, 1e-300)
+        par[P_SIGMA + 3:P_SIGMA + 6] = np.maximum(sdq, 1e-300)
+    par[P_NOISE] = NOISE_FACTOR
     return par
 
 
@@ -301,6 +360,9 @@ def _stats(st) -> dict:
         for h, name in enumerate(("recorded", "sign_flipped", "angles_as_radians")):
             out[f"residual_rms_{name}"] = np.sqrt(st[S_H + 6 * h + 1:S_H + 6 * h + 6:2] / d).tolist()
         out["model_torque_sd"] = np.sqrt(st[S_M + 1:S_M + 6:2] / d).tolist()
+        nm = np.maximum(st[S_NMOV:S_NMOV + 3], 1.0)
+        out["noisy_window_fraction_q"] = (st[S_NOISY:S_NOISY + 6:2] / nm).tolist()
+        out["noisy_window_fraction_dq"] = (st[S_NOISY + 1:S_NOISY + 6:2] / nm).tolist()
     return out
 
 
@@ -326,6 +388,11 @@ def _message(code, st, where, flagged, dt_read=0.0) -> str:
                 f"{max(s['velocity_windows'][j] for j in flagged)} windows of {WINDOW_S:g} s of the time column as "
                 "read): " + _velocity_hint(*_slope(st, flagged[0]),
                                                                                          dt_read))
+    if code == NOISE:
+        parts = [f"{JOINTS[j]}: q in {100 * s['noisy_window_fraction_q'][j]:.0f} %, dq in "
+                 f"{100 * s['noisy_window_fraction_dq'][j]:.0f} % of the windows" for j in flagged]
+        return (f"{where}: {joint}: the sensor noise exceeds {NOISE_FACTOR:g}x the noise the estimator weighs the data "
+                f"with ({'; '.join(parts)} in which the joint moves): calibrate with this session's sensors")
     if code == ANGLES:
         parts = [f"{JOINTS[j]} {s['residual_rms_recorded'][j]:.3g} N m against {s['residual_rms_angles_as_radians'][j]:.3g}"
                  for j in flagged]
@@ -349,6 +416,10 @@ def _flagged(code, st, par) -> list:
             s, se = _slope(st, j)
             if st[S_NV + j] >= par[P_MINW] and (s + Z * se < VELOCITY_RATIO[0] or s - Z * se > VELOCITY_RATIO[1]):
                 out.append(j)
+        elif code == NOISE:
+            nm = st[S_NMOV + j]
+            if nm >= par[P_MINW] and max(st[S_NOISY + 2 * j], st[S_NOISY + 2 * j + 1]) > 0.5 * nm:
+                out.append(j)
         else:
             h = 2 if code == ANGLES else 1
             v0 = st[S_H + 2 * j + 1] / (nw - 1.0)
@@ -361,7 +432,9 @@ def _flagged(code, st, par) -> list:
 #: the live reason of each verdict (``OnlineEstimator.reason``), with the joint
 _REASONS = {VELOCITY: "implausible stream: the {joint}'s velocity is not the rate of change of its angle (units?)",
             SIGN: "implausible stream: the {joint}'s actuator torque has the wrong sign?",
-            ANGLES: "implausible stream: the angles look like radians read as degrees"}
+            ANGLES: "implausible stream: the angles look like radians read as degrees",
+            NOISE: "implausible stream: the {joint}'s sensor noise is more than 3x the calibration's (recalibrate "
+                   "with this session's sensors)"}
 
 
 class PlausibilityMonitor:
@@ -369,15 +442,24 @@ class PlausibilityMonitor:
     call, no allocation); :attr:`code` stays non-zero once the stream is implausible and :attr:`reason` says why.
 
     ``model`` is the model the estimator runs on; ``angle_factor`` is 180/pi when the angles were converted from
-    degrees (the alternative reading "they were radians" is then checked), else None."""
+    degrees (the alternative reading "they were radians" is then checked), else None; ``noise``
+    ``(sigma_q, sigma_dq)``, the sensor noise the estimator weighs the data with (the momentum observers: the
+    calibration log's): a stream whose own noise exceeds it by :data:`NOISE_FACTOR` in most windows in which the
+    joint moves is implausible (:data:`NOISE`).  :meth:`for_estimator` takes both from an estimator."""
 
-    def __init__(self, model: RobotModel, angle_factor=None):
+    def __init__(self, model: RobotModel, angle_factor=None, noise=None):
         self.chi, self._jp = model.kernel_arrays()
-        self.par = _parameters(model, angle_factor)
+        self.par = _parameters(model, angle_factor, noise)
         self._M = np.zeros((3, 3))
         self._h = np.zeros(3)
         self._x = np.zeros(12)
         self.reset()
+
+    @classmethod
+    def for_estimator(cls, estimator) -> "PlausibilityMonitor":
+        """The monitor of a registered estimator: its model, and its sensor noise if it weighs the data with one."""
+        sq, sdq = getattr(estimator, "sigma_q", None), getattr(estimator, "sigma_dq", None)
+        return cls(estimator.model, noise=None if sq is None or sdq is None else (sq, sdq))
 
     def reset(self) -> None:
         self.state = np.zeros(ST_SIZE)
@@ -403,14 +485,14 @@ class PlausibilityMonitor:
         return _stats(self.state)
 
 
-def check_recording(recording, model: RobotModel, *, where: str | None = None, angle_factor=...,
+def check_recording(recording, model: RobotModel, *, where: str | None = None, angle_factor=..., noise=None,
                     raise_error: bool = True) -> Verdict:
     """The check over a whole log (the streaming kernel, sample by sample); raises
     :class:`ImplausibleRecordingError` (``raise_error``) or returns the :class:`Verdict`.
 
     ``angle_factor`` defaults to 180/pi for a log read with ``angles="deg"`` (``metadata["angles_unit_in_file"]``);
-    the velocity is checked unless ``metadata["dq_derived_from_q"]``; ``where`` names the log in the message
-    (default: ``metadata["source_file"]``)."""
+    the velocity is checked unless ``metadata["dq_derived_from_q"]``; ``noise`` as for :class:`PlausibilityMonitor`;
+    ``where`` names the log in the message (default: ``metadata["source_file"]``)."""
     meta = getattr(recording, "metadata", None) or {}
     if angle_factor is ...:
         angle_factor = 180.0 / np.pi if meta.get("angles_unit_in_file") == "deg" else None
@@ -422,7 +504,7 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
     if dq is None:
         dq = np.gradient(q, t, axis=0) if t.size > 1 else np.zeros_like(q)
     dq = np.ascontiguousarray(dq, dtype=float)
-    mon = PlausibilityMonitor(model, angle_factor)
+    mon = PlausibilityMonitor(model, angle_factor, noise)
     _check_batch(mon.chi, mon._jp, mon.par, mon.state, t, q, dq, tau, measured, mon._M, mon._h, mon._x)
     code = mon.code
     where = where or meta.get("source_file") or "recording"
