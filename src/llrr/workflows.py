@@ -196,7 +196,7 @@ def check_calibration_matches(cal: CalibrationResult, subject: dict, robot: str,
             if abs(a - b) > tol:
                 raise CalibrationFileError(
                     f"calibration is for another subject: {k} = {a} in the calibration, {b} for this recording")
-    if cp and nominal is not None:
+    if not compared and cp and nominal is not None:  # no height or mass on one side: the nominal chain itself
         try:
             pc = Parameters.from_dict(cp)
         except (ParameterError, TypeError, ValueError) as exc:
@@ -207,11 +207,6 @@ def check_calibration_matches(cal: CalibrationResult, subject: dict, robot: str,
                 raise CalibrationFileError(
                     f"calibration is for another subject: nominal link {name} {np.round(a, 4).tolist()} in the "
                     f"calibration, {np.round(b, 4).tolist()} for this recording")
-        compared = True
-    if not compared:
-        raise CalibrationFileError("calibration and recording share no subject field to compare (height and mass, "
-                                   "or nominal parameters): pass --height and --mass, or use this subject's "
-                                   "calibration")
     cr = cal.metadata.get("robot")
     if cr is not None and robot is not None and cr != robot:
         raise CalibrationFileError(f"calibration is for robot '{cr}', this recording is from '{robot}'")

@@ -10,8 +10,8 @@ on windows of the log's own timestamps (:data:`WINDOW_S`, 0.1 s), per joint:
 **Velocity against the angle.**  Over a window, the change of the angle ``D = q(end) - q(start)`` must equal the
 integral of the velocity ``I = sum 0.5 (dq_k + dq_k-1) (t_k - t_k-1)`` (trapezoid on the real timestamps; a
 log whose velocity was differentiated from q is not checked; a window in which the joint moved slower than
-0.01 rad/s on average is no evidence and is left out: a still encoder fits any ratio).  Over the windows the least-squares slope
-``s = sum(D I) / sum(I^2)`` is 1 for a consistent log; 1/57.3 when dq is in deg/s and q in rad; 1/1000 when the
+0.01 rad/s on average is no evidence and is left out: a still encoder fits any ratio).  Over the windows the
+least-squares slope ``s = sum(D I) / sum(I^2)`` is 1 for a consistent log; 1/57.3 when dq is in deg/s and q in rad; 1/1000 when the
 time column is in ms and read as s.  Refused when its confidence interval ``s +- 3 se``
 (``se = sqrt(residual variance / sum(I^2))``) lies outside [1/2, 2]: the noise of the angle only widens the
 interval, so a joint that hardly moves gives no verdict rather than a false one.
@@ -37,9 +37,10 @@ implausible: the observer would trust data far noisier than it assumes (issue 18
 ``llrr estimate`` instead runs the observer on the session's own noise (:func:`llrr.estimators.estimators.
 session_noise_options`).
 
-At least :data:`MIN_WINDOWS` windows (5 s) are needed for a verdict; the first verdict stands (a stream stays
+At least :data:`MIN_WINDOWS` windows (2 s) are needed for a verdict; the first verdict stands (a stream stays
 implausible).  :func:`check_recording` runs the streaming kernel over a whole log, so ``llrr estimate``'s verdict
-is exactly :class:`PlausibilityMonitor`'s after the last sample.  Cost in the stream: one compiled call per
+is exactly :class:`PlausibilityMonitor`'s after the last sample (the numbers of its message come from the whole
+log).  Cost in the stream: one compiled call per
 sample (a dozen additions), two or three model evaluations per window.
 """
 
@@ -64,8 +65,8 @@ WINDOW_S = 0.1
 #: an interval longer than this [s] is a gap: the open window is dropped (a whole window: a log at 10 Hz still
 #: has windows of two intervals)
 GAP_S = WINDOW_S
-#: windows needed before any verdict (5 s of log)
-MIN_WINDOWS = 50
+#: windows needed before any verdict (2 s of log)
+MIN_WINDOWS = 20
 #: an alternative reading of the log must leave a residual RMS this many times smaller than the log as recorded
 BETTER_FACTOR = 3.0
 #: ... and explain at least this fraction of the joint's actuator limit more (RMS) [-]
@@ -366,12 +367,13 @@ def _stats(st) -> dict:
     return out
 
 
-def _ratio_range(s, se) -> str:
+def _velocity_part(st, j) -> str:
+    s, se = _slope(st, j)
     lo, hi = s - Z * se, s + Z * se
     if lo > 0 or hi < 0:
         a, b = sorted((1.0 / hi, 1.0 / lo))
-        return f"between {a:.3g} and {b:.3g}"
-    return "of uncertain size, surely not 0.5 to 2"
+        return f"'dq{j + 1}' is {1.0 / s:.3g} times the rate of change of 'q{j + 1}' (between {a:.3g} and {b:.3g})"
+    return f"'dq{j + 1}' is not the rate of change of 'q{j + 1}' (their ratio is uncertain, but surely not 0.5 to 2)"
 
 
 def _message(code, st, where, flagged, dt_read=0.0) -> str:
@@ -380,10 +382,7 @@ def _message(code, st, where, flagged, dt_read=0.0) -> str:
     names = ", ".join(JOINTS[j] for j in flagged)
     joint = ("joint " if len(flagged) == 1 else "joints ") + names
     if code == VELOCITY:
-        parts = []
-        for j in flagged:
-            sj, se = _slope(st, j)
-            parts.append(f"'dq{j + 1}' is {1.0 / sj:.3g} times the rate of change of 'q{j + 1}' ({_ratio_range(sj, se)})")
+        parts = [_velocity_part(st, j) for j in flagged]
         return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected (over "
                 f"{max(s['velocity_windows'][j] for j in flagged)} windows of {WINDOW_S:g} s of the time column as "
                 "read): " + _velocity_hint(*_slope(st, flagged[0]),
@@ -394,8 +393,8 @@ def _message(code, st, where, flagged, dt_read=0.0) -> str:
         return (f"{where}: {joint}: the sensor noise exceeds {NOISE_FACTOR:g}x the noise the estimator weighs the data "
                 f"with ({'; '.join(parts)} in which the joint moves): calibrate with this session's sensors")
     if code == ANGLES:
-        parts = [f"{JOINTS[j]} {s['residual_rms_recorded'][j]:.3g} N m against {s['residual_rms_angles_as_radians'][j]:.3g}"
-                 for j in flagged]
+        rec, rad = s["residual_rms_recorded"], s["residual_rms_angles_as_radians"]
+        parts = [f"{JOINTS[j]} {rec[j]:.3g} N m against {rad[j]:.3g}" for j in flagged]
         return (f"{where}: with --angles deg the model explains the actuator torque {BETTER_FACTOR:g}x or more worse "
                 f"than with the angles read as radians (residual RMS {'; '.join(parts)} N m, over {n} windows of "
                 f"{WINDOW_S:g} s): is the file in radians? drop --angles deg")
@@ -407,8 +406,8 @@ def _message(code, st, where, flagged, dt_read=0.0) -> str:
             "sign inverted? (docs/conventions.md: a positive torque drives the joint in the positive direction)")
 
 
-def _flagged(code, st, par) -> list:
-    """Every joint the verdict's rule fires on at its time (the first one decided the verdict)."""
+def _flagged(code, st, par, fallback=None) -> list:
+    """Every joint the verdict's rule fires on with the statistics ``st`` (else ``fallback``, the verdict's)."""
     nw = st[S_NW]
     out = []
     for j in range(3):
@@ -426,7 +425,7 @@ def _flagged(code, st, par) -> list:
             va = st[S_H + 6 * h + 2 * j + 1] / (nw - 1.0)
             if va * par[P_RATIO] < v0 and v0 - va > par[P_FLOOR + j] ** 2:
                 out.append(j)
-    return out or [int(st[S_JOINT])]  # (the rule fired on st[S_JOINT])
+    return out or [int(st[S_JOINT]) if fallback is None else fallback]
 
 
 #: the live reason of each verdict (``OnlineEstimator.reason``), with the joint
@@ -510,9 +509,15 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
     where = where or meta.get("source_file") or "recording"
     if code == OK:
         return Verdict(OK, -1, float("nan"), "", mon.stats())
+    # the verdict is the stream's (reached after 2 s of evidence); the numbers of the message come from the whole
+    # log, the same sums without a verdict, so that they are as precise as the log allows
+    full = PlausibilityMonitor(model, angle_factor, noise)
+    full.par[P_MINW] = np.inf
+    _check_batch(full.chi, full._jp, full.par, full.state, t, q, dq, tau, measured, full._M, full._h, full._x)
+    flagged = sorted(set(_flagged(code, full.state, mon.par, fallback=mon.joint)) | {mon.joint})
     dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    msg = _message(code, mon.state, where, _flagged(code, mon.state, mon.par), dt_read)
-    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, mon.stats())
+    msg = _message(code, full.state, where, flagged, dt_read)
+    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, full.stats())
     if raise_error:
         raise ImplausibleRecordingError(msg)
     return v

@@ -500,7 +500,8 @@ def _noise(limit, unit):
     return check
 
 
-_SigmaQ = Annotated[list[Annotated[_Num, AfterValidator(_noise(MAX_SIGMA_Q, "rad"))]], Field(min_length=3, max_length=3)]
+_SigmaQ = Annotated[list[Annotated[_Num, AfterValidator(_noise(MAX_SIGMA_Q, "rad"))]],
+                    Field(min_length=3, max_length=3)]
 _SigmaDq = Annotated[list[Annotated[_Num, AfterValidator(_noise(MAX_SIGMA_DQ, "rad/s"))]],
                      Field(min_length=3, max_length=3)]
 
@@ -662,7 +663,7 @@ def _format_errors(exc: ValidationError, limit: int = 3) -> str:
             merged[key] = [msg, e.get("input")]
     out = []
     for key, (msg, value) in list(merged.items())[:limit]:
-        shown = "" if key == "(file)" or "got" in msg else f" (got {_short(value)})"
+        shown = "" if key == "(file)" or "got" in msg or msg == "Field required" else f" (got {_short(value)})"
         out.append(f"{key}: {msg}{shown}")
     more = f" (+{len(merged) - limit} more)" if len(merged) > limit else ""
     return "; ".join(out) + more
