@@ -94,7 +94,7 @@ def test_case2_velocity_in_deg_per_s_with_angles_in_rad_is_refused(logs):
     bad = _copy(d, squat, "dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
     out = d / "never.csv"
     text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", out],
-                    r"dq_deg\.csv", r"'dq1'", r"57\.\d", r"deg/s")
+                    r"dq_deg\.csv", r"'dq1' is 5\d(\.\d)? times", r"deg/s")
     assert not out.exists()
     bad_cal = _copy(d, cal_log, "cal_dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
     # (its velocities exceed what any joint reaches: refused on reading, with the same hint)
@@ -176,6 +176,25 @@ def test_case2_batch_and_streaming_checks_agree(logs):
         batch = check_recording(rec, model, raise_error=False)
         assert batch.code == mon.code and batch.joint == mon.joint, (batch, mon.code)
         assert (batch.code != 0) == (flip < 0)
+
+
+def test_a_torque_sign_that_flips_halfway_is_not_diluted_by_the_honest_start(logs):
+    """Beyond the issue: the knee's sign inverted from 6 s on (a firmware reset, say): refused offline, and the
+    stream turns invalid within seconds (the check also weighs the last second of evidence)."""
+    from llrr.estimators.plausibility import SIGN, check_recording
+
+    d, squat, _, cal_json, sq, _ = logs
+    late = sq.time >= 6.0
+    bad = _copy(d, squat, "late_flip.csv", lambda df: df.assign(tau_a2=np.where(late, -df.tau_a2, df.tau_a2)))
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             r"late_flip\.csv", r"joint knee", r"'tau_a2'", r"sign")
+    o = OnlineEstimator.from_calibration(cal_json, method="KF")
+    tau = np.where(late[:, None], sq.tau_a * np.array([1.0, -1.0, 1.0]), sq.tau_a)
+    valid = np.array([o.step(sq.q[k], sq.dq[k], tau[k], sq.time[k])[1] for k in range(sq.n_samples)])
+    assert o.plausibility.code == SIGN and not valid[sq.time > 11.0].any()
+    assert valid[(sq.time > 1.0) & (sq.time < 6.0)].all()  # the honest start was shown
+    model = CalibrationResult.load(cal_json).model
+    assert check_recording(sq.slice(0, 6000), model, raise_error=False).code == 0
 
 
 # ------------------------------------------------------------------ no honest log is refused

@@ -37,8 +37,9 @@ implausible: the observer would trust data far noisier than it assumes (issue 18
 ``llrr estimate`` instead runs the observer on the session's own noise (:func:`llrr.estimators.estimators.
 session_noise_options`).
 
-At least :data:`MIN_WINDOWS` windows (2 s) are needed for a verdict; the first verdict stands (a stream stays
-implausible).  :func:`check_recording` runs the streaming kernel over a whole log, so ``llrr estimate``'s verdict
+The evidence is kept over the whole log and, weighted exponentially, over its last :data:`RECENT_S` (1 s), so
+that a log that turns implausible halfway is caught within seconds, not diluted by its honest start; each needs
+about 2 s of windows (:data:`MIN_WINDOWS`) for a verdict; the first verdict stands (a stream stays implausible).  :func:`check_recording` runs the streaming kernel over a whole log, so ``llrr estimate``'s verdict
 is exactly :class:`PlausibilityMonitor`'s after the last sample (the numbers of its message come from the whole
 log).  Cost in the stream: one compiled call per
 sample (a dozen additions), two or three model evaluations per window.
@@ -57,7 +58,7 @@ from ..model import JOINTS, RobotModel, model_terms_into
 from .momentum import white_noise_sigma
 
 __all__ = ["ImplausibleRecordingError", "PlausibilityMonitor", "Verdict", "check_recording", "moving_noise",
-           "WINDOW_S", "MIN_WINDOWS", "BETTER_FACTOR", "FLOOR_FRACTION", "VELOCITY_RATIO", "NOISE_FACTOR", "OK",
+           "WINDOW_S", "MIN_WINDOWS", "RECENT_S", "BETTER_FACTOR", "FLOOR_FRACTION", "VELOCITY_RATIO", "NOISE_FACTOR", "OK",
            "VELOCITY", "SIGN", "ANGLES", "NOISE"]
 
 #: window length [s] of the log's own timestamps
@@ -67,6 +68,11 @@ WINDOW_S = 0.1
 GAP_S = WINDOW_S
 #: windows needed before any verdict (2 s of log)
 MIN_WINDOWS = 20
+#: the evidence is kept twice: over the whole log, and weighted exponentially over the last RECENT_S [s] (a
+#: window's weight falls by e in 1 s), so that a log that turns implausible halfway is caught within seconds, not
+#: diluted by its honest start (a velocity in deg/s from 6 s on: at 6.25 s; the knee's torque sign inverted from
+#: 3, 6 or 9 s on: at 5.9, 9.7, 14.4 s, on a 16 s squat)
+RECENT_S = 1.0
 #: an alternative reading of the log must leave a residual RMS this many times smaller than the log as recorded
 BETTER_FACTOR = 3.0
 #: ... and explain at least this fraction of the joint's actuator limit more (RMS) [-]
@@ -87,25 +93,29 @@ OK, VELOCITY, SIGN, ANGLES, NOISE = 0, 1, 2, 3, 4
 # the open window
 S_T0, S_TL, S_N, S_MEAS = 0, 1, 2, 3
 S_Q0, S_QL, S_DQ0, S_DQL, S_QS, S_DQS, S_TS, S_INT = 4, 7, 10, 13, 16, 19, 22, 25
-# windows closed: all (torque), and per joint those with a measured velocity in which the joint moved
-S_NW, S_NV = 28, 29
-# velocity sums per joint j: S_V + 3 j + (0: sum I^2, 1: sum D I, 2: sum D^2)
-S_V = 32
-# residual Welford (mean, M2) per reading h (0 recorded, 1 sign flipped, 2 angles as radians) and joint j:
-# S_H + 6 h + 2 j + (0, 1); then the model torque's own (mean, M2): S_M + 2 j + (0, 1)
-S_H, N_READINGS = 41, 3
-S_M = S_H + 6 * N_READINGS
-S_CODE, S_JOINT, S_TIME = S_M + 6, S_M + 7, S_M + 8
 # sensor noise: the two previous samples of q and dq and how many there are; the open window's sums of squared
-# second differences (q, dq per joint) and their count; per joint and channel (q, dq) the moving windows whose
-# noise exceeds NOISE_FACTOR x the estimator's, and the moving windows: S_NOISY + 2 j + (0 q, 1 dq), S_NMOV + j
-S_P1, S_P2, S_NP = S_M + 9, S_M + 15, S_M + 21  # (q (3), dq (3)) of the samples k-1 and k-2
-S_D2, S_ND2 = S_M + 22, S_M + 28  # sum d2(q)^2 (3), sum d2(dq)^2 (3); count
-S_NOISY, S_NMOV = S_M + 29, S_M + 35
-ST_SIZE = S_M + 38
+# second differences (q, dq per joint) and their count
+S_P1, S_P2, S_NP = 28, 34, 40  # (q (3), dq (3)) of the samples k-1 and k-2
+S_D2, S_ND2 = 41, 47  # sum d2(q)^2 (3), sum d2(dq)^2 (3); count
+# the verdict: code, joint, time, the evidence bank that gave it
+S_CODE, S_JOINT, S_TIME, S_BANK = 48, 49, 50, 51
+# two banks of evidence (0: the whole log, 1: recent), each E_SIZE values from S_E + E_SIZE b:
+# E_NW: windows closed (weighted); E_NV + j: windows with a measured velocity in which joint j moved;
+# E_V + 3 j + (0: sum I^2, 1: sum D I, 2: sum D^2): the velocity sums;
+# E_H + 6 h + 2 j + (0: mean, 1: M2): the residual of reading h (0 recorded, 1 sign flipped, 2 angles as
+# radians) of joint j (West's weighted Welford); E_M + 2 j: the model torque's own;
+# E_NOISY + 2 j + (0 q, 1 dq): moving windows whose noise exceeds NOISE_FACTOR x the estimator's; E_NMOV + j
+E_NW, E_NV, E_V, E_H, N_READINGS = 0, 1, 4, 13, 3
+E_M = E_H + 6 * N_READINGS
+E_NOISY, E_NMOV = E_M + 6, E_M + 12
+E_SIZE = E_M + 15
+S_E, N_BANKS = 52, 2
+ST_SIZE = S_E + N_BANKS * E_SIZE
 P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR, P_MOVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11
 P_SIGMA, P_NOISE = 12, 18  # the estimator's sigma_q (3), sigma_dq (3) (0: not checked); the factor
-PAR_SIZE = 19
+P_DECAY = 19  # per bank: the weight a window's evidence keeps per later window (1; exp(-WINDOW_S / RECENT_S))
+P_BMIN = 21  # per bank: the weighted windows a verdict needs
+PAR_SIZE = 23
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -154,87 +164,105 @@ def _model_torque(chi, jp, q, dq, ddq, M, h, out):
 
 @njit(cache=True, nogil=True)
 def _close(chi, jp, par, st, M, h, x):
-    """Close the open window: update the sums, then the verdict; returns its code (0: none)."""
+    """Close the open window: the window's values, then each bank's evidence and verdict; returns its code."""
     n = st[S_N]
     T = st[S_TL] - st[S_T0]
     for j in range(3):
         x[j] = st[S_QS + j] / n  # q_bar
         x[3 + j] = st[S_DQS + j] / n  # dq_bar
         x[6 + j] = (st[S_DQL + j] - st[S_DQ0 + j]) / T  # ddq_bar
-    _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])
-    nw = st[S_NW] + 1.0
-    st[S_NW] = nw
-    for j in range(3):
-        a = st[S_TS + j] / n
-        m = x[9 + j]
-        _welford(st, S_H + 2 * j, nw, a - m)
-        _welford(st, S_H + 6 + 2 * j, nw, a + m)
-        _welford(st, S_M + 2 * j, nw, m)
+    _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])  # m as recorded
     f = par[P_ANGLE]
     if f != 0.0:
         for i in range(9):
-            x[i] *= f
-        _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])
-        for j in range(3):
-            _welford(st, S_H + 12 + 2 * j, nw, st[S_TS + j] / n - x[9 + j])
+            x[12 + i] = x[i] * f
+        _model_torque(chi, jp, x[12:15], x[15:18], x[18:21], M, h, x[21:24])  # m with the angles as radians
     nd2 = st[S_ND2]
-    if par[P_SIGMA] > 0.0 and nd2 >= 2.0:
+    for b in range(N_BANKS):
+        e = S_E + b * E_SIZE
+        lam = par[P_DECAY + b]
+        nw = lam * st[e + E_NW] + 1.0
+        st[e + E_NW] = nw
+        for i in range(N_READINGS * 3 + 3):  # the residual and model-torque M2 (E_M follows the readings)
+            st[e + E_H + 2 * i + 1] *= lam
+        for i in range(9):
+            st[e + E_V + i] *= lam
+        for i in range(3):
+            st[e + E_NV + i] *= lam
+            st[e + E_NMOV + i] *= lam
+        for i in range(6):
+            st[e + E_NOISY + i] *= lam
         for j in range(3):
-            if abs(st[S_INT + j]) < par[P_MOVE] * T:
-                continue  # at rest an encoder may read a constant: not the noise while moving
-            st[S_NMOV + j] += 1.0
-            for c in range(2):
-                if st[S_D2 + 3 * c + j] > 6.0 * nd2 * (par[P_NOISE] * par[P_SIGMA + 3 * c + j]) ** 2:
-                    st[S_NOISY + 2 * j + c] += 1.0
-    if st[S_MEAS] != 0.0:
+            a = st[S_TS + j] / n
+            m = x[9 + j]
+            _welford(st, e + E_H + 2 * j, nw, a - m)
+            _welford(st, e + E_H + 6 + 2 * j, nw, a + m)
+            _welford(st, e + E_M + 2 * j, nw, m)
+            if f != 0.0:
+                _welford(st, e + E_H + 12 + 2 * j, nw, a - x[21 + j])
         for j in range(3):
             I = st[S_INT + j]
             if abs(I) < par[P_MOVE] * T:
-                continue  # the joint hardly moved: no evidence about its velocity (a still encoder fits anything)
-            D = st[S_QL + j] - st[S_Q0 + j]
-            st[S_NV + j] += 1.0
-            st[S_V + 3 * j] += I * I
-            st[S_V + 3 * j + 1] += D * I
-            st[S_V + 3 * j + 2] += D * D
-    if nw < par[P_MINW]:
-        return 0
-    for j in range(3):
-        nv = st[S_NV + j]
-        sxx = st[S_V + 3 * j]
-        if nv >= par[P_MINW] and sxx > 0.0:
-            s = st[S_V + 3 * j + 1] / sxx
-            res = st[S_V + 3 * j + 2] - s * st[S_V + 3 * j + 1]
-            se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
-            if s + par[P_Z] * se < par[P_VLO] or s - par[P_Z] * se > par[P_VHI]:
-                return _verdict(st, 1, j)
-    for j in range(3):
-        nm = st[S_NMOV + j]
-        if nm >= par[P_MINW] and (st[S_NOISY + 2 * j] > 0.5 * nm or st[S_NOISY + 2 * j + 1] > 0.5 * nm):
-            return _verdict(st, 4, j)
-    for code, h_alt in ((3, 2), (2, 1)):  # the angle unit first: with wrong angles the sign means nothing
-        if h_alt == 2 and f == 0.0:
-            continue
-        for j in range(3):
-            v0 = st[S_H + 2 * j + 1] / (nw - 1.0)
-            va = st[S_H + 6 * h_alt + 2 * j + 1] / (nw - 1.0)
-            fl = par[P_FLOOR + j]
-            if va * par[P_RATIO] < v0 and v0 - va > fl * fl:
-                return _verdict(st, code, j)
+                continue  # the joint hardly moved: no evidence about its velocity, its noise (a still encoder)
+            if par[P_SIGMA] > 0.0 and nd2 >= 2.0:
+                st[e + E_NMOV + j] += 1.0
+                for c in range(2):
+                    if st[S_D2 + 3 * c + j] > 6.0 * nd2 * (par[P_NOISE] * par[P_SIGMA + 3 * c + j]) ** 2:
+                        st[e + E_NOISY + 2 * j + c] += 1.0
+            if st[S_MEAS] != 0.0:
+                D = st[S_QL + j] - st[S_Q0 + j]
+                st[e + E_NV + j] += 1.0
+                st[e + E_V + 3 * j] += I * I
+                st[e + E_V + 3 * j + 1] += D * I
+                st[e + E_V + 3 * j + 2] += D * D
+    for b in range(N_BANKS):
+        code, j = _rules(par, st, S_E + b * E_SIZE, par[P_BMIN + b])
+        if code != 0:
+            st[S_CODE] = code
+            st[S_JOINT] = j
+            st[S_TIME] = st[S_TL]
+            st[S_BANK] = b
+            return code
     return 0
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _verdict(st, code, j):
-    st[S_CODE] = code
-    st[S_JOINT] = j
-    st[S_TIME] = st[S_TL]
-    return code
+@njit(cache=True, nogil=True)
+def _rules(par, st, e, nmin):
+    """The verdict of one bank of evidence (from ``e``) that has at least ``nmin`` weighted windows:
+    ``(code, joint)``, ``(0, -1)`` for none."""
+    nw = st[e + E_NW]
+    if nw < nmin:
+        return 0, -1
+    for j in range(3):
+        nv = st[e + E_NV + j]
+        sxx = st[e + E_V + 3 * j]
+        if nv >= nmin and sxx > 0.0:
+            s = st[e + E_V + 3 * j + 1] / sxx
+            res = st[e + E_V + 3 * j + 2] - s * st[e + E_V + 3 * j + 1]
+            se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
+            if s + par[P_Z] * se < par[P_VLO] or s - par[P_Z] * se > par[P_VHI]:
+                return VELOCITY, j
+    for j in range(3):
+        nm = st[e + E_NMOV + j]
+        if nm >= nmin and (st[e + E_NOISY + 2 * j] > 0.5 * nm or st[e + E_NOISY + 2 * j + 1] > 0.5 * nm):
+            return NOISE, j
+    for code, h_alt in ((ANGLES, 2), (SIGN, 1)):  # the angle unit first: with wrong angles the sign means nothing
+        if h_alt == 2 and par[P_ANGLE] == 0.0:
+            continue
+        for j in range(3):
+            v0 = st[e + E_H + 2 * j + 1] / (nw - 1.0)
+            va = st[e + E_H + 6 * h_alt + 2 * j + 1] / (nw - 1.0)
+            fl = par[P_FLOOR + j]
+            if va * par[P_RATIO] < v0 and v0 - va > fl * fl:
+                return code, j
+    return 0, -1
 
 
 @njit(cache=True, nogil=True)
 def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
     """One sample (time ``t`` [s], ``q``, ``dq``, ``tau`` (3,), ``measured``: dq is measured, not differenced);
-    returns the verdict so far: 0 (none), or :data:`VELOCITY`, :data:`SIGN`, :data:`ANGLES` (it stands)."""
+    returns the verdict so far: 0 (none), or :data:`VELOCITY`, :data:`SIGN`, :data:`ANGLES`, :data:`NOISE` (it
+    stands)."""
     if st[S_CODE] != 0.0:
         return int(st[S_CODE])
     if not np.isfinite(t):
@@ -295,6 +323,9 @@ def _parameters(model: RobotModel, angle_factor, noise=None) -> np.ndarray:
         par[P_SIGMA:P_SIGMA + 3] = np.maximum(sq, 1e-300)
         par[P_SIGMA + 3:P_SIGMA + 6] = np.maximum(sdq, 1e-300)
     par[P_NOISE] = NOISE_FACTOR
+    lam = np.exp(-WINDOW_S / RECENT_S)
+    par[P_DECAY], par[P_DECAY + 1] = 1.0, lam
+    par[P_BMIN], par[P_BMIN + 1] = MIN_WINDOWS, min(MIN_WINDOWS, 0.9 / (1.0 - lam))  # (it saturates at 1/(1-lam))
     return par
 
 
@@ -324,10 +355,10 @@ def _velocity_hint(s: float, se: float, dt_read: float) -> str:
     return "check the units and signs of the q, dq and time columns (docs/recordings.md)"
 
 
-def _slope(st, j):
-    """Velocity slope of joint j (rate of change of q per unit of dq) and its standard error."""
-    sxx, sxy, syy = st[S_V + 3 * j], st[S_V + 3 * j + 1], st[S_V + 3 * j + 2]
-    nv = st[S_NV + j]
+def _slope(st, j, e):
+    """Velocity slope of joint j (rate of change of q per unit of dq) and its standard error, in bank ``e``."""
+    sxx, sxy, syy = st[e + E_V + 3 * j], st[e + E_V + 3 * j + 1], st[e + E_V + 3 * j + 2]
+    nv = st[e + E_NV + j]
     if not sxx > 0 or nv < 2:
         return float("nan"), float("inf")
     s = sxy / sxx
@@ -350,25 +381,27 @@ class ImplausibleRecordingError(RecordingError):
     """A log that the model cannot have produced (units, signs, time column): the message says what to check."""
 
 
-def _stats(st) -> dict:
-    nw = st[S_NW]
-    out = {"windows": int(nw), "velocity_windows": st[S_NV:S_NV + 3].astype(int).tolist()}
+def _stats(st, e=S_E) -> dict:
+    """The evidence of bank ``e`` (default: the whole log's) as numbers."""
+    nw = st[e + E_NW]
+    out = {"windows": float(nw), "velocity_windows": st[e + E_NV:e + E_NV + 3].tolist()}
     with np.errstate(all="ignore"):
-        sxx = st[S_V:S_V + 9:3]
-        sxy = st[S_V + 1:S_V + 9:3]
+        sxx = st[e + E_V:e + E_V + 9:3]
+        sxy = st[e + E_V + 1:e + E_V + 9:3]
         out["velocity_ratio"] = (sxx / sxy).tolist()  # dq / (rate of change of q)
         d = max(nw - 1.0, 1.0)
         for h, name in enumerate(("recorded", "sign_flipped", "angles_as_radians")):
-            out[f"residual_rms_{name}"] = np.sqrt(st[S_H + 6 * h + 1:S_H + 6 * h + 6:2] / d).tolist()
-        out["model_torque_sd"] = np.sqrt(st[S_M + 1:S_M + 6:2] / d).tolist()
-        nm = np.maximum(st[S_NMOV:S_NMOV + 3], 1.0)
-        out["noisy_window_fraction_q"] = (st[S_NOISY:S_NOISY + 6:2] / nm).tolist()
-        out["noisy_window_fraction_dq"] = (st[S_NOISY + 1:S_NOISY + 6:2] / nm).tolist()
+            o = e + E_H + 6 * h
+            out[f"residual_rms_{name}"] = np.sqrt(st[o + 1:o + 6:2] / d).tolist()
+        out["model_torque_sd"] = np.sqrt(st[e + E_M + 1:e + E_M + 6:2] / d).tolist()
+        nm = np.maximum(st[e + E_NMOV:e + E_NMOV + 3], 1.0)
+        out["noisy_window_fraction_q"] = (st[e + E_NOISY:e + E_NOISY + 6:2] / nm).tolist()
+        out["noisy_window_fraction_dq"] = (st[e + E_NOISY + 1:e + E_NOISY + 6:2] / nm).tolist()
     return out
 
 
-def _velocity_part(st, j) -> str:
-    s, se = _slope(st, j)
+def _velocity_part(st, j, e) -> str:
+    s, se = _slope(st, j, e)
     lo, hi = s - Z * se, s + Z * se
     if lo > 0 or hi < 0:
         a, b = sorted((1.0 / hi, 1.0 / lo))
@@ -376,56 +409,58 @@ def _velocity_part(st, j) -> str:
     return f"'dq{j + 1}' is not the rate of change of 'q{j + 1}' (their ratio is uncertain, but surely not 0.5 to 2)"
 
 
-def _message(code, st, where, flagged, dt_read=0.0) -> str:
-    s = _stats(st)
-    n = s["windows"]
+def _message(code, st, where, flagged, bank, dt_read=0.0) -> str:
+    e = S_E + bank * E_SIZE
+    s = _stats(st, e)
+    over = (f"in windows of {WINDOW_S:g} s of the log up to t = {st[S_TL]:.4g} s" if bank == 0 else
+            f"in windows of {WINDOW_S:g} s of the last {RECENT_S:g} s, weighted, up to t = {st[S_TL]:.4g} s")
     names = ", ".join(JOINTS[j] for j in flagged)
     joint = ("joint " if len(flagged) == 1 else "joints ") + names
     if code == VELOCITY:
-        parts = [_velocity_part(st, j) for j in flagged]
-        return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected (over "
-                f"{max(s['velocity_windows'][j] for j in flagged)} windows of {WINDOW_S:g} s of the time column as "
-                "read): " + _velocity_hint(*_slope(st, flagged[0]),
-                                                                                         dt_read))
+        parts = [_velocity_part(st, j, e) for j in flagged]
+        return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected ({over}, on the time column "
+                "as read): " + _velocity_hint(*_slope(st, flagged[0], e), dt_read))
     if code == NOISE:
         parts = [f"{JOINTS[j]}: q in {100 * s['noisy_window_fraction_q'][j]:.0f} %, dq in "
                  f"{100 * s['noisy_window_fraction_dq'][j]:.0f} % of the windows" for j in flagged]
         return (f"{where}: {joint}: the sensor noise exceeds {NOISE_FACTOR:g}x the noise the estimator weighs the data "
-                f"with ({'; '.join(parts)} in which the joint moves): calibrate with this session's sensors")
+                f"with ({'; '.join(parts)} in which the joint moves, {over}): calibrate with this session's sensors")
     if code == ANGLES:
         rec, rad = s["residual_rms_recorded"], s["residual_rms_angles_as_radians"]
         parts = [f"{JOINTS[j]} {rec[j]:.3g} N m against {rad[j]:.3g}" for j in flagged]
         return (f"{where}: with --angles deg the model explains the actuator torque {BETTER_FACTOR:g}x or more worse "
-                f"than with the angles read as radians (residual RMS {'; '.join(parts)} N m, over {n} windows of "
-                f"{WINDOW_S:g} s): is the file in radians? drop --angles deg")
+                f"than with the angles read as radians (residual RMS {'; '.join(parts)} N m, {over}): is the file in "
+                "radians? drop --angles deg")
     cols = ", ".join(f"'tau_a{j + 1}'" for j in flagged)
     parts = [f"{s['residual_rms_sign_flipped'][j]:.3g} N m flipped against {s['residual_rms_recorded'][j]:.3g} N m as "
              f"recorded ({JOINTS[j]})" for j in flagged]
     return (f"{where}: {joint}: the actuator torque {cols} fits the model's torque for the measured motion only with "
-            f"its sign flipped (residual RMS {'; '.join(parts)}, over {n} windows of {WINDOW_S:g} s): is the torque "
-            "sign inverted? (docs/conventions.md: a positive torque drives the joint in the positive direction)")
+            f"its sign flipped (residual RMS {'; '.join(parts)}, {over}): is the torque sign inverted? "
+            "(docs/conventions.md: a positive torque drives the joint in the positive direction)")
 
 
-def _flagged(code, st, par, fallback=None) -> list:
-    """Every joint the verdict's rule fires on with the statistics ``st`` (else ``fallback``, the verdict's)."""
-    nw = st[S_NW]
+def _flagged(code, st, par, bank, fallback=-1) -> list:
+    """Every joint on which the verdict's rule fires with the evidence of ``bank`` in ``st`` (else ``[fallback]``)."""
+    e = S_E + bank * E_SIZE
+    nmin = MIN_WINDOWS if bank == 0 else par[P_BMIN + 1]
+    nw = st[e + E_NW]
     out = []
     for j in range(3):
         if code == VELOCITY:
-            s, se = _slope(st, j)
-            if st[S_NV + j] >= par[P_MINW] and (s + Z * se < VELOCITY_RATIO[0] or s - Z * se > VELOCITY_RATIO[1]):
+            s, se = _slope(st, j, e)
+            if st[e + E_NV + j] >= nmin and (s + Z * se < VELOCITY_RATIO[0] or s - Z * se > VELOCITY_RATIO[1]):
                 out.append(j)
         elif code == NOISE:
-            nm = st[S_NMOV + j]
-            if nm >= par[P_MINW] and max(st[S_NOISY + 2 * j], st[S_NOISY + 2 * j + 1]) > 0.5 * nm:
+            nm = st[e + E_NMOV + j]
+            if nm >= nmin and max(st[e + E_NOISY + 2 * j], st[e + E_NOISY + 2 * j + 1]) > 0.5 * nm:
                 out.append(j)
-        else:
+        elif nw >= nmin:
             h = 2 if code == ANGLES else 1
-            v0 = st[S_H + 2 * j + 1] / (nw - 1.0)
-            va = st[S_H + 6 * h + 2 * j + 1] / (nw - 1.0)
+            v0 = st[e + E_H + 2 * j + 1] / (nw - 1.0)
+            va = st[e + E_H + 6 * h + 2 * j + 1] / (nw - 1.0)
             if va * par[P_RATIO] < v0 and v0 - va > par[P_FLOOR + j] ** 2:
                 out.append(j)
-    return out or [int(st[S_JOINT]) if fallback is None else fallback]
+    return out or ([] if fallback < 0 else [fallback])
 
 
 #: the live reason of each verdict (``OnlineEstimator.reason``), with the joint
@@ -451,7 +486,7 @@ class PlausibilityMonitor:
         self.par = _parameters(model, angle_factor, noise)
         self._M = np.zeros((3, 3))
         self._h = np.zeros(3)
-        self._x = np.zeros(12)
+        self._x = np.zeros(24)
         self.reset()
 
     @classmethod
@@ -480,8 +515,13 @@ class PlausibilityMonitor:
     def reason(self) -> str:
         return "" if self.code == 0 else _REASONS[self.code].format(joint=JOINTS[self.joint])
 
+    @property
+    def bank(self) -> int:
+        """Which evidence gave the verdict: 0 the whole stream's, 1 the last seconds' (-1 while there is none)."""
+        return int(self.state[S_BANK]) if self.code else -1
+
     def stats(self) -> dict:
-        return _stats(self.state)
+        return _stats(self.state, S_E + max(self.bank, 0) * E_SIZE)
 
 
 def check_recording(recording, model: RobotModel, *, where: str | None = None, angle_factor=..., noise=None,
@@ -509,15 +549,23 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
     where = where or meta.get("source_file") or "recording"
     if code == OK:
         return Verdict(OK, -1, float("nan"), "", mon.stats())
-    # the verdict is the stream's (reached after 2 s of evidence); the numbers of the message come from the whole
-    # log, the same sums without a verdict, so that they are as precise as the log allows
-    full = PlausibilityMonitor(model, angle_factor, noise)
-    full.par[P_MINW] = np.inf
-    _check_batch(full.chi, full._jp, full.par, full.state, t, q, dq, tau, measured, full._M, full._h, full._x)
-    flagged = sorted(set(_flagged(code, full.state, mon.par, fallback=mon.joint)) | {mon.joint})
+    # the verdict is the stream's (reached with 2 s of evidence or more); the numbers of the message come from the
+    # same sums run to the end without a verdict when the defect lasts to it (as precise as the log allows)
+    def evidence(k):
+        full = PlausibilityMonitor(model, angle_factor, noise)
+        full.par[P_BMIN:P_BMIN + N_BANKS] = np.inf
+        _check_batch(full.chi, full._jp, full.par, full.state, t[:k], q[:k], dq[:k], tau[:k], measured, full._M,
+                     full._h, full._x)
+        return full.state
+
+    bank = mon.bank
+    st = evidence(t.size)  # at the end of the log, if the defect lasts to it; else where the verdict was reached
+    if mon.joint not in _flagged(code, st, mon.par, bank):
+        st = mon.state
+    flagged = sorted(set(_flagged(code, st, mon.par, bank)) | {mon.joint})
     dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    msg = _message(code, full.state, where, flagged, dt_read)
-    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, full.stats())
+    msg = _message(code, st, where, flagged, bank, dt_read)
+    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, _stats(st, S_E + bank * E_SIZE))
     if raise_error:
         raise ImplausibleRecordingError(msg)
     return v
