@@ -478,3 +478,12 @@ def test_case7_one_huge_velocity_row_is_refused_naming_it_and_resample_recovers(
         assert len(est) == len(pd.read_csv(squat))
         assert not est.valid[6000] and est.valid[6100:].all(), method
         assert np.isfinite(est[TAU].to_numpy()[est.valid]).all()
+    # the same for one absurd angle or torque (a glitch of another channel)
+    for col, value in (("q2", 1e200), ("tau_a1", -1e200)):
+        bad = _copy(d, squat, "spike2.csv", lambda df: df.assign(**{col: df[col].where(df.index != 6000, value)}))
+        _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+                 r"spike2\.csv", rf"column '{col}'", r"row 6002", r"--resample")
+        out = d / "spike2_KF.csv"
+        _ok(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--resample", "--out", out])
+        est = pd.read_csv(out)
+        assert not est.valid[6000] and est.valid[6100:].all(), col

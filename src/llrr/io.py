@@ -342,36 +342,51 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         return np.column_stack([df[c].to_numpy(dtype=float) for c in names]) * scale
 
     q = arr(["q1", "q2", "q3"], conv)
+    tau = arr(["tau_a1", "tau_a2", "tau_a3"])
+    late = np.zeros(len(t), dtype=bool)  # isolated impossible angles or torques: glitches that --resample drops
+
+    def refuse_or_drop(bad_rows, message):
+        if resample and bad_rows.sum() <= MAX_GLITCH_FRACTION * len(t):
+            late[bad_rows] = True
+        else:
+            raise RecordingError(message + (glitch_hint if bad_rows.sum() <= MAX_GLITCH_FRACTION * len(t) else ""))
+
     if angles == "rad":
-        big = np.flatnonzero(np.abs(q).max(axis=1) > DEGREES_SUSPECT_RAD)
-        if big.size:
-            i = int(big[0])
+        big = np.abs(q).max(axis=1) > DEGREES_SUSPECT_RAD
+        if big.any():
+            i = int(np.flatnonzero(big)[0])
             j = int(np.argmax(np.abs(q[i])))
-            raise RecordingError(
-                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) looks like degrees in a "
-                "radians file; pass angles='deg' (--angles deg)")
+            refuse_or_drop(big, f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) looks "
+                                "like degrees in a radians file; pass angles='deg' (--angles deg)")
     if mechanical_range is not None:
         lim = np.asarray(mechanical_range, dtype=float)
-        out = (q < lim[:, 0]) | (q > lim[:, 1])
+        out = ((q < lim[:, 0]) | (q > lim[:, 1])) & ~late[:, None]
         if out.any():
             i, j = (int(x[0]) for x in np.nonzero(out))
-            raise RecordingError(
+            refuse_or_drop(out.any(axis=1), (
                 f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} rad at row {rows[i] + 2} (time {t[i]}) is outside the "
                 f"{_JOINT[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
-                "wrapped encoder?")
-    tau = arr(["tau_a1", "tau_a2", "tau_a3"])
+                "wrapped encoder?"))
     if saturation is not None:
         lim = np.asarray(saturation, dtype=float) * (1.0 + torque_tolerance)
-        over = np.abs(tau) > lim
+        over = (np.abs(tau) > lim) & ~late[:, None]
         if over.any():
             i, j = (int(x[0]) for x in np.nonzero(over))
-            raise RecordingError(
+            refuse_or_drop(over.any(axis=1), (
                 f"{path}: column 'tau_a{j + 1}' = {tau[i, j]:.4g} N m at row {rows[i] + 2} (time {t[i]}) exceeds the "
                 f"{_JOINT[j]} actuator's limit {lim[j] / (1 + torque_tolerance):.6g} N m by more than "
-                f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)")
+                f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)"))
     dq = arr(OPTIONAL_COLUMNS, conv) if all(has_dq) else None
     truth = {k: (arr(v, conv if k != "tau_int" else 1.0) if all(c in cols for c in v) else None)
              for k, v in TRUTH.items()}
+    if late.any():  # drop the glitches found now; the resampling below interpolates over them
+        keep = ~late
+        drop[rows[late]] = True
+        t, q, tau, rows = t[keep], q[keep], tau[keep], rows[keep]
+        dq = None if dq is None else dq[keep]
+        truth = {k: None if v is None else v[keep] for k, v in truth.items()}
+        d = np.diff(t)
+        off = np.flatnonzero(np.abs(d - dt) / dt > jitter_tolerance)
     interpolated = None
     if off.size and resample:
         if d.max() > max_gap_s:

@@ -25,7 +25,9 @@ variance over the windows of what each leaves unexplained: as recorded ``a - m``
 alternative reading is taken as the truth when it leaves a residual RMS at least 3x smaller
 (:data:`BETTER_FACTOR`) and explains at least 1 % of the joint's actuator limit more (:data:`FLOOR_FRACTION`).
 A constant patient torque does not enter (the variances are about the mean); a patient torque uncorrelated with
-the motion adds the same variance to every reading.  Only a patient whose own torque follows the motion's
+the motion adds the same variance to every reading.  The torque's size: a torque 10x too large or more (N cm,
+the motor side of a gear) exceeds the actuator limits and is refused on reading (:func:`llrr.io.load_recording`);
+one 10x too small cannot be told from a transparent robot whose patient moves the leg alone, and is not refused.  Only a patient whose own torque follows the motion's
 torque at 1.5 to 3 times its size (the robot then brakes the motion as hard as the motion needs) looks like a
 flipped sign: such a log is refused as one (docs/recordings.md).
 
