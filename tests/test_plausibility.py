@@ -161,6 +161,17 @@ def test_case2_a_flipped_stream_turns_the_live_estimate_invalid_with_a_reason(lo
             assert late.all(), reasons
 
 
+def test_one_absurd_sample_does_not_switch_the_stream_check_off(logs):
+    """A single dq = 1e300 (or a NaN) that reaches the monitor is skipped: the check still catches a flipped knee."""
+    *_, cal_json, sq, _ = logs
+    o = OnlineEstimator.from_calibration(cal_json, method="NDO")
+    tau = sq.tau_a * np.array([1.0, -1.0, 1.0])
+    for k in range(sq.n_samples):
+        dq = sq.dq[k] if k != 500 else np.array([1e300, 0.0, 0.0])
+        o.plausibility.step(sq.time[k], sq.q[k], dq, tau[k] if k != 700 else np.full(3, np.nan), True)
+    assert o.plausibility.code != 0 and "knee" in o.plausibility.reason
+
+
 def test_case2_batch_and_streaming_checks_agree(logs):
     """One check: the verdict of ``llrr estimate`` (batch) is the streaming check's after the last sample."""
     from llrr.estimators.plausibility import PlausibilityMonitor, check_recording

@@ -44,7 +44,9 @@ that a log that turns implausible halfway is caught within seconds, not diluted 
 about 2 s of windows (:data:`MIN_WINDOWS`) for a verdict; the first verdict stands (a stream stays implausible).  :func:`check_recording` runs the streaming kernel over a whole log, so ``llrr estimate``'s verdict
 is exactly :class:`PlausibilityMonitor`'s after the last sample (the numbers of its message come from the whole
 log).  Cost in the stream: one compiled call per
-sample (a dozen additions), two or three model evaluations per window.
+sample (a dozen additions), two or three model evaluations per window.  A sample that is not finite or beyond
+any joint (|q| > 2 pi, |dq| > 50 rad/s, |tau_a| > 2x the actuator limits) is skipped with its open window: one
+glitch must not poison the sums for the rest of a session.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ import numpy as np
 from numba import njit
 
 from .._jit import loop_jit
-from ..io import RecordingError
+from ..io import MAX_JOINT_VELOCITY, RecordingError
 from ..model import JOINTS, RobotModel, model_terms_into
 from .momentum import white_noise_sigma
 
@@ -117,7 +119,8 @@ P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR, P_MOVE = 0, 
 P_SIGMA, P_NOISE = 12, 18  # the estimator's sigma_q (3), sigma_dq (3) (0: not checked); the factor
 P_DECAY = 19  # per bank: the weight a window's evidence keeps per later window (1; exp(-WINDOW_S / RECENT_S))
 P_BMIN = 21  # per bank: the weighted windows a verdict needs
-PAR_SIZE = 23
+P_QMAX, P_VMAX, P_TMAX = 23, 24, 25  # a sample beyond these is skipped: |q| [rad], |dq| [rad/s], |tau_a| (3) [N m]
+PAR_SIZE = 28
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -267,7 +270,11 @@ def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
     stands)."""
     if st[S_CODE] != 0.0:
         return int(st[S_CODE])
-    if not np.isfinite(t):
+    ok = np.isfinite(t)
+    for j in range(3):
+        ok = ok and abs(q[j]) <= par[P_QMAX] and abs(dq[j]) <= par[P_VMAX] and abs(tau[j]) <= par[P_TMAX + j]
+    if not ok:  # not finite, or beyond any joint: a glitch is no evidence (and must not poison the sums for good)
+        st[S_N] = 0.0
         return 0
     n = st[S_N]
     if n > 0.0 and not t > st[S_TL]:
@@ -325,6 +332,8 @@ def _parameters(model: RobotModel, angle_factor, noise=None) -> np.ndarray:
         par[P_SIGMA:P_SIGMA + 3] = np.maximum(sq, 1e-300)
         par[P_SIGMA + 3:P_SIGMA + 6] = np.maximum(sdq, 1e-300)
     par[P_NOISE] = NOISE_FACTOR
+    par[P_QMAX], par[P_VMAX] = 2 * np.pi, MAX_JOINT_VELOCITY
+    par[P_TMAX:P_TMAX + 3] = 2.0 * np.asarray(model.saturation, dtype=float)
     lam = np.exp(-WINDOW_S / RECENT_S)
     par[P_DECAY], par[P_DECAY + 1] = 1.0, lam
     par[P_BMIN], par[P_BMIN + 1] = MIN_WINDOWS, min(MIN_WINDOWS, 0.9 / (1.0 - lam))  # (it saturates at 1/(1-lam))
@@ -469,8 +478,8 @@ def _flagged(code, st, par, bank, fallback=-1) -> list:
 _REASONS = {VELOCITY: "implausible stream: the {joint}'s velocity is not the rate of change of its angle (units?)",
             SIGN: "implausible stream: the {joint}'s actuator torque has the wrong sign?",
             ANGLES: "implausible stream: the angles look like radians read as degrees",
-            NOISE: "implausible stream: the {joint}'s sensor noise is more than 3x the calibration's (recalibrate "
-                   "with this session's sensors)"}
+            NOISE: "implausible stream: the {joint}'s sensor noise is more than 3x what the estimator assumes (the "
+                   "calibration's: recalibrate with this session's sensors)"}
 
 
 class PlausibilityMonitor:
