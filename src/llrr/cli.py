@@ -270,8 +270,8 @@ def _load_options(angles, time_unit, resample, max_gap, torque_tolerance) -> dic
 _ANGLES = typer.Option(Angles.rad, help="Unit of the angle columns of the log.")
 _TIME_UNIT = typer.Option(None, help="Unit of the time column (default: the sidecar's, else s; a log that "
                                      "looks like ms is refused).")
-_RESAMPLE = typer.Option(False, help="Interpolate a log with short gaps or jitter onto a uniform grid "
-                                     "(interpolated samples are never valid estimates).")
+_RESAMPLE = typer.Option(False, help="Interpolate a log with short gaps or jitter, or isolated impossible samples "
+                                     "(dropped), onto a uniform grid (interpolated samples are never valid estimates).")
 _MAX_GAP = typer.Option(0.05, help="Longest gap --resample may interpolate over [s].")
 _TORQUE_TOL = typer.Option(0.05, help="Refuse actuator torques beyond the robot's limits by more than this "
                                       "fraction.")
