@@ -447,19 +447,13 @@ def noise_options(cal: CalibrationResult | None) -> dict:
     return {"sigma_q": list(sn["sigma_q"]), "sigma_dq": list(sn["sigma_dq"])}
 
 
-#: the session's own sensor noise replaces the calibration log's when the two differ by more than this factor on
-#: any channel and joint.  Honest logs differ by up to 1.9x (the paper's 40 dB calibration and squat: the simulated
-#: SNR scales the noise with each log's signal power; docs/calibration.md); a noise-free calibration on a 40 dB
-#: session differs by 10^4
-NOISE_FACTOR = 3.0
-
-
 def session_noise_options(cal: CalibrationResult | None, recording) -> tuple[dict, str | None]:
     """The sensor noise the momentum observers use on ``recording``: the calibration's (:func:`noise_options`) when
-    the session's own, measured where its joints move, agrees within :data:`NOISE_FACTOR`; else the session's,
-    with a warning that says so (the observers must not weigh the data with a noise the data contradict).
-    Returns ``(options, warning or None)``."""
-    from .plausibility import moving_noise
+    the session's own, measured where its joints move, agrees within
+    :data:`llrr.estimators.plausibility.NOISE_FACTOR` (3x) on every channel and joint; else the session's, with a
+    warning that says so (the observers must not weigh the data with a noise the data contradict).  Returns
+    ``(options, warning or None)``."""
+    from .plausibility import NOISE_FACTOR, moving_noise
 
     opts = noise_options(cal)
     if recording.dq is None or len(recording.q) < 5:

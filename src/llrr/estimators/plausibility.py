@@ -87,8 +87,11 @@ VELOCITY_RATIO = (0.5, 2.0)
 Z = 3.0
 #: a window counts for a joint's velocity check when the joint moved faster than this on average [rad/s]
 MOVING_VELOCITY_CHECK = 0.01
-#: the session's sensor noise may exceed the noise the estimator weighs the data with (a calibration's) by this
-#: factor in at most half of the windows in which the joint moves (honest logs: 1.9x, docs/calibration.md)
+#: the session's sensor noise and the noise the estimator weighs the data with (a calibration's) may differ by this
+#: factor: ``llrr estimate`` then runs the observers on the session's, the stream turns invalid when it exceeds it in
+#: more than half of the windows in which a joint moves.  Honest logs differ by up to 1.9x (the paper's 40 dB
+#: calibration and squat: a simulated SNR scales the noise with each log's signal power; docs/calibration.md); a
+#: noise-free calibration on a 40 dB session by 10^4
 NOISE_FACTOR = 3.0
 #: verdict codes
 OK, VELOCITY, SIGN, ANGLES, NOISE = 0, 1, 2, 3, 4
