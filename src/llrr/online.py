@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
+from .estimators.plausibility import PlausibilityMonitor
 from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter, sos_step
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
@@ -271,6 +272,7 @@ class OnlineEstimator:
         self._dqb = np.zeros(3)
         self._nodq = np.zeros(3)
         self._qi, self._dqi, self._taui = np.zeros(3), np.zeros(3), np.zeros(3)
+        self.plausibility = PlausibilityMonitor.for_estimator(self.estimator)  # issue 18: llrr estimate's check
         self.reset()
 
     @property
@@ -293,6 +295,7 @@ class OnlineEstimator:
 
     def reset(self) -> None:
         self._st = np.zeros(_ST)
+        self.plausibility.reset()
         self.estimator.reset()
         self.display_filter.reset()
         self.estimate = np.full(3, np.nan)
@@ -349,10 +352,18 @@ class OnlineEstimator:
             return self._other(code, q, dq, tau_a, t)
         f = self.display_filter  # the common case: one step, as the batch estimators do
         self.estimate = e = self.estimator.step(q, self._dqb, tau_a)
+        if self.plausibility.step(t, q, self._dqb, tau_a, has):  # issue 18: an implausible stream stays invalid
+            return self._implausible(e)
         v = _online_post(self._st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
         self.valid = valid = v == VALID
         self.reason = _VERDICT[v]
         return e, valid
+
+    def _implausible(self, e):
+        """The stream contradicts the model (:class:`llrr.estimators.plausibility.PlausibilityMonitor`): not shown."""
+        self.display_filter.step(e, False)
+        self.valid, self.reason = False, self.plausibility.reason
+        return e, False
 
     def _other(self, code, q, dq, tau_a, t):
         """:meth:`step` for every case but one plain step: rejected, restarted, several steps, irregular."""
@@ -385,6 +396,8 @@ class OnlineEstimator:
                 tt = _online_substep(st, i, k, has, qi, dqi, ti)
                 _online_post(st, tt, self._bound, est.step(qi, dqi, ti), f.sos, f._zi, f._st, f.output)
         self.estimate = e = est.step(q, self._dqb, tau_a)
+        if self.plausibility.step(t, q, self._dqb, tau_a, has):  # the real sample, as in step()
+            return self._implausible(e)
         v = _online_post(st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
         if st[RESTART] != 0.0 and v != BEYOND:  # an interpolated step left the bound
             v = BEYOND
