@@ -93,13 +93,19 @@ def test_case2_velocity_in_deg_per_s_with_angles_in_rad_is_refused(logs):
     d, squat, cal_log, cal_json, *_ = logs
     bad = _copy(d, squat, "dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
     out = d / "never.csv"
+    # (12 % of its velocities exceed what any joint reaches, 30 rad/s: refused on reading, with the unit's hint)
     text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", out],
-                    r"dq_deg\.csv", r"'dq1' is 5\d(\.\d)? times", r"deg/s")
+                    r"dq_deg\.csv", r"'dq1'", r"deg/s")
     assert not out.exists()
     bad_cal = _copy(d, cal_log, "cal_dq_deg.csv", _scale(["dq1", "dq2", "dq3"], 180 / np.pi))
-    # (its velocities exceed what any joint reaches: refused on reading, with the same hint)
     _refused(["calibrate", bad_cal, "--out", d / "never.json"], r"cal_dq_deg\.csv", r"'dq1'", r"deg/s")
     assert "not physically consistent" not in text
+    # the same mismatch within every limit, found by the check of the velocity against the angle: q in deg with dq
+    # in rad/s, read with --angles deg (dq then 57.3x too small)
+    mixed = _copy(d, squat, "q_deg.csv", _scale(["q1", "q2", "q3"], 180 / np.pi))
+    _refused(["estimate", mixed, "--angles", "deg", "--calibration", cal_json, "--method", "KF", "--out", out],
+             r"q_deg\.csv", r"'dq1' is 0\.01[78]\d* times the rate of change of 'q1'", r"q in deg with dq in rad/s")
+    assert not out.exists()
 
 
 def test_case2_angles_deg_on_a_radians_file_is_refused(logs):

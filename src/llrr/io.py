@@ -38,9 +38,10 @@ DEGREES_SUSPECT_RAD = 2 * np.pi
 MECHANICAL_RANGE_RAD = np.radians([[-180.0, 180.0], [-195.0, 15.0], [-15.0, 195.0]])
 #: actuator limits of the robot (Table 2) [N m]
 ROBOT_SATURATION = (768.458, 371.377, 102.689)
-#: no joint of the leg or the robot turns faster [rad/s]: ballistic kicks peak near 25 rad/s (the exercises stay
-#: below 2); a faster velocity sample is a glitch or a wrong unit
-MAX_JOINT_VELOCITY = 50.0
+#: no joint of a rehabilitation robot turns faster [rad/s] (1720 deg/s: a kicking human knee peaks near 20 rad/s,
+#: the simulated exercises stay below 1.3); a faster velocity sample is a glitch or a wrong unit (the live stream's
+#: limit, llrr.online.MAX_VELOCITY, is the same number)
+MAX_JOINT_VELOCITY = 30.0
 #: --resample drops impossible samples as glitches only while they are at most this fraction of the log; more
 #: is a wrong unit, not a glitch
 MAX_GLITCH_FRACTION = 1e-3

@@ -9,8 +9,9 @@ on windows of the log's own timestamps (:data:`WINDOW_S`, 0.1 s), per joint:
 
 **Velocity against the angle.**  Over a window, the change of the angle ``D = q(end) - q(start)`` must equal the
 integral of the velocity ``I = sum 0.5 (dq_k + dq_k-1) (t_k - t_k-1)`` (trapezoid on the real timestamps; a
-log whose velocity was differentiated from q is not checked; a window in which the joint moved slower than
-0.01 rad/s on average is no evidence and is left out: a still encoder fits any ratio).  Over the windows the
+log whose velocity was differentiated from q is not checked; a window in which neither the angle nor the velocity
+says the joint moved faster than 0.01 rad/s on average is no evidence and is left out: a still encoder fits any
+ratio).  Over the windows the
 least-squares slope ``s = sum(D I) / sum(I^2)`` is 1 for a consistent log; 1/57.3 when dq is in deg/s and q in rad; 1/1000 when the
 time column is in ms and read as s.  Refused when its confidence interval ``s +- 3 se``
 (``se = sqrt(residual variance / sum(I^2))``) lies outside [1/2, 2]: the noise of the angle only widens the
@@ -45,7 +46,7 @@ about 2 s of windows (:data:`MIN_WINDOWS`) for a verdict; the first verdict stan
 is exactly :class:`PlausibilityMonitor`'s after the last sample (the numbers of its message come from the whole
 log).  Cost in the stream: one compiled call per
 sample (a dozen additions), two or three model evaluations per window.  A sample that is not finite or beyond
-any joint (|q| > 2 pi, |dq| > 50 rad/s, |tau_a| > 2x the actuator limits) is skipped with its open window: one
+any joint (|q| > 2 pi, |dq| > 30 rad/s, |tau_a| > 2x the actuator limits) is skipped with its open window: one
 glitch must not poison the sums for the rest of a session.
 """
 
@@ -85,7 +86,8 @@ FLOOR_FRACTION = 0.01
 VELOCITY_RATIO = (0.5, 2.0)
 #: standard errors of the velocity slope's confidence interval
 Z = 3.0
-#: a window counts for a joint's velocity check when the joint moved faster than this on average [rad/s]
+#: a window counts for a joint's velocity and noise checks when its angle or its velocity says it moved faster than
+#: this on average [rad/s]
 MOVING_VELOCITY_CHECK = 0.01
 #: the session's sensor noise and the noise the estimator weighs the data with (a calibration's) may differ by this
 #: factor: ``llrr estimate`` then runs the observers on the session's, the stream turns invalid when it exceeds it in
@@ -210,15 +212,15 @@ def _close(chi, jp, par, st, M, h, x):
                 _welford(st, e + E_H + 12 + 2 * j, nw, a - x[21 + j])
         for j in range(3):
             I = st[S_INT + j]
-            if abs(I) < par[P_MOVE] * T:
-                continue  # the joint hardly moved: no evidence about its velocity, its noise (a still encoder)
+            D = st[S_QL + j] - st[S_Q0 + j]
+            if abs(I) < par[P_MOVE] * T and abs(D) < par[P_MOVE] * T:
+                continue  # neither angle nor velocity moved: no evidence (a still encoder fits any ratio and noise)
             if par[P_SIGMA] > 0.0 and nd2 >= 2.0:
                 st[e + E_NMOV + j] += 1.0
                 for c in range(2):
                     if st[S_D2 + 3 * c + j] > 6.0 * nd2 * (par[P_NOISE] * par[P_SIGMA + 3 * c + j]) ** 2:
                         st[e + E_NOISY + 2 * j + c] += 1.0
             if st[S_MEAS] != 0.0:
-                D = st[S_QL + j] - st[S_Q0 + j]
                 st[e + E_NV + j] += 1.0
                 st[e + E_V + 3 * j] += I * I
                 st[e + E_V + 3 * j + 1] += D * I
