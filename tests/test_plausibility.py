@@ -504,3 +504,13 @@ def test_case7_one_huge_velocity_row_is_refused_naming_it_and_resample_recovers(
         _ok(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--resample", "--out", out])
         est = pd.read_csv(out)
         assert not est.valid[6000] and est.valid[6100:].all(), col
+
+
+def test_live_replay_gets_the_estimate_check_angles_deg_on_a_radians_file_is_refused(logs):
+    """``llrr live --replay --angles deg`` on a radians file: refused before the session opens, as ``llrr estimate``
+    refuses it (the streaming monitor alone cannot tell a file's angle unit), and no log is written."""
+    d, squat, _, cal_json, *_ = logs
+    log = d / "never-live.csv"
+    _refused(["live", "--replay", squat, "--angles", "deg", "--calibration", cal_json, "--method", "KF", "--port",
+              "0", "--log", log], r"squat\.csv", r"--angles deg", r"radians")
+    assert not log.exists()

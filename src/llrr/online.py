@@ -36,6 +36,7 @@ from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
 from .estimators.plausibility import PlausibilityMonitor
+from .io import MAX_JOINT_VELOCITY
 from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter, sos_step
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
@@ -47,7 +48,7 @@ __all__ = ["OnlineEstimator", "MAX_VELOCITY", "max_time"]
 REASONS = ("rejected sample", "warm-up", "beyond the physical bound", "")
 #: a joint velocity beyond this is not a measurement of a rehabilitation robot [rad/s] (1720 deg/s; the
 #: simulated exercises stay below 1.3 rad/s, a kicking human knee peaks near 20 rad/s)
-MAX_VELOCITY = 30.0
+MAX_VELOCITY = MAX_JOINT_VELOCITY  # one limit with llrr.io's (offline logs)
 #: the time's float resolution must be finer than this fraction of the sample period
 TIME_RESOLUTION = 0.01
 #: accepted deviation of an interval from a multiple of the sample period (fraction of the period; as

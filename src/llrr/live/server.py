@@ -157,6 +157,10 @@ def prepare(cfg: LiveConfig):
                                                                            "mass_kg": cfg.mass}
     setup = build_feed(cfg.method, calibration=cfg.calibration, nominal=nominal, subject=subject, robot=robot,
                        sample_period=dt)
+    if rec is not None:  # a replayed log gets llrr estimate's check (the angle unit too) before the session opens
+        from ..estimators.plausibility import check_recording
+
+        check_recording(rec, setup.feed.est.estimator.model, where=str(cfg.replay))
     side = setup.sidecar()
     side["live"].update({"input": "replay" if rec is not None else "udp",
                          "source": str(cfg.replay) if rec is not None else cfg.udp,
