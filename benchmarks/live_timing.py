@@ -5,13 +5,16 @@ A 36 s squat at 40 dB, the batch calibration of the same simulated patient (1 kH
 
 * every sample at 1 kHz (the clean baseline);
 * a 500 Hz robot (its controller, sensors and torques at 2 ms: ``sample_period_s = 0.002``);
-* every other sample of the 1 kHz robot (half of its packets lost: their torques are unknown);
-* the 1 kHz robot with 10 % of its packets lost at random.
+* the 1 kHz robot with 10 % and 25 % of its packets lost at random (their torques are unknown);
+* every other sample of the 1 kHz robot (half of its packets lost), with its sequence numbers (as ``llrr live
+  --udp`` has them) and without (a replay: a sender whose every other sample is lost then looks like a 500 Hz one).
 
 Reports the MAE of the valid estimates against the true interaction torque (hip, knee, ankle) and the valid
-share, as the issue measured them; and, as a reference for what the lost packets cost, the same estimator
-stepped over the 10 % case with the lost samples' angles and velocities interpolated but their true actuator
-torques (which no receiver has).
+share, as the issue measured them; the MAE of every estimate past the warm-up, valid or not shown as too
+uncertain ("all"), and the lag of the estimate after the 9.8 N m step at 5 s (requirement 2's measure) at the
+hip and knee; and, as a reference for what the lost packets cost, the same estimator stepped over the 10 % case
+with the lost samples' angles and velocities interpolated but their true actuator torques (which no receiver
+has).
 
     python benchmarks/live_timing.py [--seconds 36] [--method KF] [--json]
     python benchmarks/live_timing.py --irregular      # irregular intervals instead (a 12 s squat at 10 kHz)
@@ -40,6 +43,7 @@ def main():
     if a.irregular:
         return irregular(a)
 
+    from llrr.evaluation.metrics import step_response
     from llrr.live.feed import build_feed
     from llrr.live.session import Session
     from llrr.simulation import load_scenario, simulate
@@ -52,27 +56,38 @@ def main():
     r500 = simulate(squat.model_copy(update={"sample_period_s": 0.002}))
     n = rec.n_samples
     rng = np.random.default_rng(1)
-    cases = {"1 kHz, every sample": (rec, np.arange(n)), "500 Hz robot": (r500, np.arange(r500.n_samples)),
-             "1 kHz, every other sample": (rec, np.arange(0, n, 2)),
-             "1 kHz, 10 % random loss": (rec, np.flatnonzero(rng.random(n) >= 0.1))}
+    cases = {"1 kHz, every sample": (rec, np.arange(n), True), "500 Hz robot": (r500, np.arange(r500.n_samples), True),
+             "1 kHz, 10 % random loss": (rec, np.flatnonzero(rng.random(n) >= 0.1), True),
+             "1 kHz, 25 % random loss": (rec, np.flatnonzero(np.random.default_rng(3).random(n) >= 0.25), True),
+             "1 kHz, every other sample": (rec, np.arange(0, n, 2), True),
+             "every other, no sequence": (rec, np.arange(0, n, 2), False)}
     keep = np.zeros(n, bool)
     keep[cases["1 kHz, 10 % random loss"][1]] = True
     out = {}
-    for name, (r, idx) in cases.items():
+    for name, (r, idx, sequenced) in cases.items():
         s = Session(build_feed(a.method, calibration=cal))
-        err, valid = [], 0
-        for k in idx:
-            s.sample(int(k), float(r.time[k]), r.q[k].tolist(), r.dq[k].tolist(), r.tau_a[k].tolist())
-            if s.latest["valid"]:
-                valid += 1
-                err.append(np.abs(np.asarray(s.latest["estimate"]) - r.tau_int[k]))
-        mae = np.mean(err, axis=0)
-        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(valid / len(idx), 4),
+        est = np.full((len(idx), 3), np.nan)
+        valid = np.zeros(len(idx), bool)
+        shown = np.zeros(len(idx), bool)  # past the warm-up: valid, or not shown as too uncertain
+        for i, k in enumerate(idx):
+            s.sample(int(k), float(r.time[k]), r.q[k].tolist(), r.dq[k].tolist(), r.tau_a[k].tolist(),
+                     sequenced=sequenced)
+            est[i] = s.latest["estimate"]
+            valid[i] = s.latest["valid"]
+            shown[i] = valid[i] or s.latest["reason"].startswith("uncertain")
+        truth = r.tau_int[idx]
+        mae = np.abs(est[valid] - truth[valid]).mean(axis=0) if valid.any() else np.full(3, np.nan)
+        mae_all = np.abs(est[shown] - truth[shown]).mean(axis=0)
+        grid = np.column_stack([np.interp(r.time, r.time[idx], est[:, j]) for j in range(3)])  # on every sample
+        lag = [step_response(r.time, grid[:, j], r.tau_int[:, j], 5.0).delay_s for j in range(2)]
+        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(float(valid.mean()), 4),
+                     "mae_all_nm": [round(float(x), 3) for x in mae_all], "lag_s": lag,
                      "notices": list(getattr(s, "notices", {}).values())}
         if not a.json:
-            print(f"{name:28s} MAE hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m, "
-                  f"{100 * valid / len(idx):.1f} % valid" + (f"; notice: {out[name]['notices'][0][:60]}..."
-                                                             if out[name]["notices"] else ""), flush=True)
+            print(f"{name:28s} valid: MAE hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m, "
+                  f"{100 * valid.mean():5.1f} % valid; all: {mae_all[0]:.3f} / {mae_all[1]:.3f} / {mae_all[2]:.3f}"
+                  f" N m, lag hip/knee {lag[0]:.3f} / {lag[1]:.3f} s" + (
+                      f"; notice: {out[name]['notices'][0][:40]}..." if out[name]["notices"] else ""), flush=True)
     # the reference: the lost samples' true torques (a receiver cannot have them), their q and dq interpolated
     from llrr.estimators import CalibrationResult
     from llrr.estimators.estimators import calibrated_model, noise_options, valid_samples
@@ -123,17 +138,23 @@ def irregular(a):
         while idx[-1] < r.n_samples - 20:
             idx.append(idx[-1] + draw())
         o = OnlineEstimator.from_calibration(cal, method=a.method)
-        err, nv = [], 0
+        err, nv, why = [], 0, {}
         for k in idx:
             e, v = o.step(r.q[k], r.dq[k], r.tau_a[k], r.time[k])
             nv += v
-            if v and r.time[k] > 5.5:  # past the 9.8 N m step at 5 s
-                err.append(np.abs(e - r.tau_int[k]))
-        mae = np.mean(err, axis=0)
-        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(nv / len(idx), 4)}
+            if r.time[k] > 5.5:  # past the 9.8 N m step at 5 s
+                if v:
+                    err.append(np.abs(e - r.tau_int[k]))
+                else:
+                    reason = o.reason.split(" (")[0].split(":")[0] if o.reason.startswith("uncertain") else \
+                        o.reason.split(" ")[0] + " " + o.reason.split(" ")[1]
+                    why[reason] = why.get(reason, 0) + 1
+        mae = np.mean(err, axis=0) if err else np.full(3, np.nan)
+        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(nv / len(idx), 4),
+                     "invalid_after_5_5_s": why}
         if not a.json:
             print(f"{name:20s} MAE (t > 5.5 s) hip/knee/ankle {mae[0]:.3f} / {mae[1]:.3f} / {mae[2]:.3f} N m, "
-                  f"{100 * nv / len(idx):.1f} % valid", flush=True)
+                  f"{100 * nv / len(idx):.1f} % valid; not valid after 5.5 s: {why}", flush=True)
     if a.json:
         print(json.dumps({"method": a.method, "irregular": out}, indent=1))
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from llrr.estimators import momentum
 from llrr.estimators.registry import make_estimator
 from llrr.io import load_recording
 from llrr.online import OnlineEstimator
@@ -57,25 +58,103 @@ def test_case1_a_500hz_robot_on_a_1khz_estimator_is_near_the_clean_run(squat_1kh
 
 
 def test_case1_packet_loss_is_resampled_as_llrr_estimate_resample_does(squat_1khz, tmp_path):
-    """10 % random packet loss at 1 kHz (the issue: KF hip 1.47 N m, 74 % valid): the streaming estimate of the
-    samples received equals the batch estimator's on the same log put on the grid by ``load_recording(resample=
-    True)`` (q, dq, tau_a linear between received samples); almost every sample stays valid."""
+    """10 % random packet loss at 1 kHz (the issue: KF hip 1.47 N m, 74 % valid): for a method that steps an
+    interpolated sample plainly (the NDO) the streaming estimate of the samples received equals the batch
+    estimator's on the same log put on the grid by ``load_recording(resample=True)`` (q, dq, tau_a linear between
+    received samples); almost every sample stays valid.  (The KF and the STO treat an interpolated sample as
+    such: the next tests.)"""
     rec, model = squat_1khz
     rng = np.random.default_rng(1)
     keep = np.flatnonzero(rng.random(rec.n_samples) >= 0.1)
     keep = keep[np.concatenate([[True], np.diff(keep) <= 10])]  # gaps of at most 10 periods (the gap factor)
-    o = OnlineEstimator.from_model(model, method="KF")
+    o = OnlineEstimator.from_model(model, method="NDO")
     out, ok = _run(o, rec, keep)
     lossy = Recording(time=rec.time[keep], q=rec.q[keep], dq=rec.dq[keep], tau_a=rec.tau_a[keep],
                       metadata={"sample_period_s": 1e-3, "time_unit": "s"})
     lossy.save(tmp_path / "lossy.csv")
     grid = load_recording(tmp_path / "lossy.csv", resample=True)
-    batch = make_estimator("KF", model, 1e-3).run(grid)
+    batch = make_estimator("NDO", model, 1e-3).run(grid)
     row = np.rint((rec.time[keep] - rec.time[keep[0]]) / 1e-3).astype(int)
     assert (~grid.interpolated[row]).all()
     np.testing.assert_allclose(out[ok], batch.tau_int_hat[row][ok], rtol=0, atol=1e-8)
     assert (ok == batch.valid[row]).mean() > 0.999
     assert ok.mean() > 0.96 and o.n_interpolated > 0.09 * rec.n_samples
+
+
+def _lossy(o, rec, idx, say_lost):
+    """:func:`_run` with ``lost`` given (the sender's sequence numbers) or not; also which estimates were not shown
+    as too uncertain."""
+    out = np.full((len(idx), 3), np.nan)
+    ok = np.zeros(len(idx), bool)
+    unsure = np.zeros(len(idx), bool)
+    for i, k in enumerate(idx):
+        lost = (int(k - idx[i - 1] - 1) if i else 0) if say_lost else None
+        args = (rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+        e, v = o.step(*args) if lost is None else o.step(*args, lost)
+        ok[i], out[i] = v, e
+        unsure[i] = o.reason.startswith("uncertain")
+    return out, ok, unsure
+
+
+def test_case1_the_kf_with_10_percent_loss_is_within_2_5x_of_the_clean_run(squat_1khz):
+    """10 % random loss at 1 kHz (before: KF hip / knee MAE 0.91 / 0.52 N m, 4.4x / 3.5x the clean run's 0.21 /
+    0.15): a lost sample's torque is unknown, by the noise level measured from the stream; the KF does not take
+    the interpolated momentum as a measurement and adds the torque's variance to its momentum process noise.  Now
+    2.4x / 1.8x, and more than 90 % valid (the samples' timing alone says they were lost: isolated gaps)."""
+    rec, model = squat_1khz
+    clean, ok_c = _run(OnlineEstimator.from_model(model, method="KF"), rec, np.arange(rec.n_samples))
+    idx = np.flatnonzero(np.random.default_rng(1).random(rec.n_samples) >= 0.1)
+    o = OnlineEstimator.from_model(model, method="KF")
+    out, ok, _ = _lossy(o, rec, idx, False)
+    mae_c, mae = _mae(clean, ok_c, rec.tau_int), _mae(out, ok, rec.tau_int[idx])
+    assert mae[0] <= 2.5 * mae_c[0] and mae[1] <= 2.5 * mae_c[1], (mae, mae_c)
+    assert ok.mean() >= 0.9, ok.mean()
+    white = momentum.white_noise_sigma(rec.tau_a[-2000:])  # the batch statistic on the last 2 s (its memory: 1 s)
+    np.testing.assert_allclose(o.torque_noise, white, rtol=0.1)
+
+
+@pytest.mark.parametrize("method", ["KF", "STO", "GMO", "NDO"])
+def test_case1_half_the_samples_lost_is_not_shown(squat_1khz, method):
+    """Every other sample lost, the sender's sequence numbers saying so (before: the KF's hip MAE 1.91 N m, 9x the
+    clean run's, 97 % valid): never a valid estimate worse than 3x the clean run's; here none is valid, and the
+    reason says why (the KF's own torque SD; the share of lost samples for the methods without a variance)."""
+    rec, model = squat_1khz
+    clean, ok_c = _run(OnlineEstimator.from_model(model, method=method), rec, np.arange(rec.n_samples))
+    idx = np.arange(0, rec.n_samples, 2)
+    o = OnlineEstimator.from_model(model, method=method)
+    out, ok, unsure = _lossy(o, rec, idx, True)
+    if ok.any():
+        mae_c, mae = _mae(clean, ok_c, rec.tau_int), _mae(out, ok, rec.tau_int[idx])
+        assert mae[0] <= 3 * mae_c[0] and mae[1] <= 3 * mae_c[1], (mae, mae_c)
+    assert ok.mean() < 0.05 and unsure[rec.time[idx] > 0.5].all()
+    assert o.reason == ("uncertain: samples lost (torque SD above 0.7 N m)" if method == "KF" else
+                        "uncertain: samples lost (over 20 % of the last 0.25 s)")
+
+
+def test_case1_a_lost_sample_is_told_from_a_slower_sender_by_the_sequence_numbers(squat_1khz):
+    """`llrr live`: the same samples every 2 ms, from a 500 Hz robot (sequence +1: its torque held over 2 ms, known)
+    or from a 1 kHz robot that lost every other one (sequence +2: the torque of the lost one unknown).  The
+    first is estimated (valid, near the 1 kHz run), the second is not shown as valid; a slower robot is also told
+    by its timing alone (OnlineEstimator without ``lost``: the intervals repeat one multiple)."""
+    from llrr.live.feed import Feed, FeedSetup
+    from llrr.live.session import Session
+    from llrr.parameters import Parameters
+
+    rec, model = squat_1khz
+    slow, _ = _squat(8.0, period=2e-3)
+
+    def kf_session():
+        feed = Feed(OnlineEstimator.from_model(model, method="KF"))
+        return Session(FeedSetup(feed, "KF", Parameters.table2(), {}, "test", 1e-3))
+
+    held, lossy = kf_session(), kf_session()
+    for k in range(slow.n_samples):
+        held.datagram(_pkt(slow, k, seq=k))
+        lossy.datagram(_pkt(slow, k, seq=2 * k))
+    assert held.latest["valid"] and not lossy.latest["valid"]
+    assert lossy.latest["reason"].startswith("uncertain") and lossy.counts()["lost"] == slow.n_samples - 1
+    out, ok, _ = _lossy(OnlineEstimator.from_model(model, method="KF"), slow, np.arange(slow.n_samples), False)
+    assert ok.mean() > 0.96 and _mae(out, ok, slow.tau_int)[0] < 0.3
 
 
 def test_case1_the_session_says_a_rate_mismatch_once_on_the_page_and_the_terminal(squat_1khz):

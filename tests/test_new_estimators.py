@@ -168,6 +168,61 @@ def test_kf_beats_the_paper_ndo_under_noise(noisy_squat):
     assert np.all(e(kf) < 0.2) and np.all(e(kf) < 0.3 * e(ndo))
 
 
+def _after(method, b, rec, n=500):
+    est = registry.make_estimator(method, b.true_model, b.dt)
+    for k in range(n):
+        est.step(rec.q[k], rec.dq[k], rec.tau_a[k])
+    return est
+
+
+def test_kf_step_on_interpolated_inputs_is_the_prediction_with_the_torques_variance(noisy_squat):
+    """``step_interpolated`` (a sample whose inputs are interpolated, docs/estimators.md "Interpolated samples"):
+    no measurement update, the output is the prior d, and x = F x + B u, P = F P F^T + diag(Q_p + Ts^2 var, Q_d)
+    in closed form; the angle filter predicts only (trapezoid, P_q + (Ts sigma_dq)^2)."""
+    from llrr.estimators.momentum import AF_SIZE as o
+
+    b, rec = noisy_squat
+    kf = _after("KF", b, rec)
+    x0 = kf.state.copy()
+    var = np.array([900.0, 200.0, 8.0])  # (N m)^2, the torque's variance over this step
+    k, T = 500, b.dt
+    e = kf.step_interpolated(rec.q[k], rec.dq[k], rec.tau_a[k], var).copy()
+    u = kf._v[6:9]  # the input stage's tau_a - beta at this step (scratch, readable after it)
+    p, d, P00, P01, P11 = (x0[o + 3 * i:o + 3 * i + 3] for i in range(5))
+    np.testing.assert_array_equal(e, d)
+    np.testing.assert_allclose(kf.state[o:o + 3], p + T * (u + d), rtol=1e-14)
+    np.testing.assert_array_equal(kf.state[o + 3:o + 6], d)
+    np.testing.assert_allclose(kf.state[o + 6:o + 9], P00 + 2 * T * P01 + T * T * P11 + kf.par[0:3] + T * T * var,
+                               rtol=1e-14)
+    np.testing.assert_allclose(kf.state[o + 9:o + 12], P01 + T * P11, rtol=1e-14)
+    np.testing.assert_allclose(kf.state[o + 12:o + 15], P11 + kf.par[3:6], rtol=1e-14)
+    np.testing.assert_allclose(kf.state[0:3], x0[0:3] + 0.5 * T * (rec.dq[k] + x0[6:9]), rtol=1e-14)
+    np.testing.assert_allclose(kf.state[3:6], x0[3:6] + (T * kf.sigma_dq) ** 2, rtol=1e-14)
+    plain = _after("KF", b, rec)
+    assert not np.array_equal(plain.step(rec.q[k], rec.dq[k], rec.tau_a[k]), e)  # the plain step measures
+
+
+@pytest.mark.parametrize("method", registry.names())
+def test_a_step_on_interpolated_inputs(method, noisy_squat):
+    """The STO predicts only (tau_hat held: the sign of an interpolated momentum error is no measurement); the
+    GMO, ID and NDO step plainly (docs/estimators.md, "Interpolated samples": why)."""
+    b, rec = noisy_squat
+    est, ref = _after(method, b, rec), _after(method, b, rec)
+    k = 500
+    hook = getattr(est, "step_interpolated", None)
+    if method in ("KF", "STO"):
+        before = est.state[20 + 3:20 + 6].copy()  # the STO's tau_hat
+        hook(rec.q[k], rec.dq[k], rec.tau_a[k], np.full(3, 100.0))
+        ref.step(rec.q[k], rec.dq[k], rec.tau_a[k])
+        assert not np.array_equal(est.state, ref.state)
+        if method == "STO":
+            np.testing.assert_array_equal(est.state[20 + 3:20 + 6], before)
+        return
+    e = ref.step(rec.q[k], rec.dq[k], rec.tau_a[k])
+    if hook is not None:
+        np.testing.assert_array_equal(hook(rec.q[k], rec.dq[k], rec.tau_a[k], np.full(3, 100.0)), e)
+
+
 def test_sensor_noise_is_measured_from_a_recording(noisy_squat):
     """The angle noise exactly; the velocity noise where it dominates the sample-to-sample jitter of the true
     velocity (hip, knee: the closed loop feeds the angle noise back into the motion, which the ankle's

@@ -6,12 +6,16 @@ INDO -> NDO, on the calibrated model):
 
 * the estimator runs on its own grid, the sample period ``dt`` (the calibration's): a sample whose
   interval ``D`` from the last accepted one is within ``jitter_tolerance`` (10 %) of ``k dt`` steps the
-  estimator ``k`` times, the first ``k - 1`` with the inputs interpolated linearly between the two samples
-  (a resampling onto the grid, as ``llrr estimate --resample``; ``k = 1`` is the plain step); a sample whose
-  interval is near no multiple (irregular timing) is stepped ``round(D / dt)`` times and its estimate is
-  invalid, with a reason naming the interval; a sample sooner than ``(1 - jitter_tolerance) dt`` after the
-  last one is not stepped (rejected: a faster sender is decimated); a sustained mismatch of the sender's rate and ``dt`` (a 500 Hz robot on a 1 kHz
-  calibration) sets :attr:`notice`;
+  estimator ``k`` times, the first ``k - 1`` on q and dq interpolated linearly between the two samples and
+  the torque the sender held (no sample lost: a slower sender) or, for lost samples, linear between the two
+  with its error variance from the torque noise measured on the stream, through the estimator's
+  ``step_interpolated`` where it has one (docs/estimators.md, "Interpolated samples"; ``k = 1`` is the plain
+  step); whether samples were lost, ``step``'s ``lost`` says (``llrr live``: the sequence numbers), else the
+  timing; a sample whose interval is near no multiple (irregular timing) is stepped ``round(D / dt)`` times
+  and its estimate is invalid, with a reason naming the interval; a sample sooner than
+  ``(1 - jitter_tolerance) dt`` after the last one is not stepped (rejected: a faster sender is decimated); a
+  sustained mismatch of the sender's rate and ``dt`` (a 500 Hz robot on a 1 kHz calibration) sets
+  :attr:`notice`;
 * a sample with a NaN/inf value, a time whose float resolution is coarser than 1 % of ``dt``
   (``|t| > 0.01 dt / eps``, 4.5e10 s at 1 kHz: Unix time is fine), a velocity beyond
   :data:`MAX_VELOCITY` (measured or differenced), or a timestamp not newer than the last accepted one
@@ -20,6 +24,9 @@ INDO -> NDO, on the calibrated model):
   the estimate stays invalid for ``warmup_s`` (250 ms) while it re-converges; likewise at start, and after
   an estimate that left the physical bound (a corrupted state is never kept);
 * an estimate that is not finite or beyond 1.5x the actuator limits is invalid;
+* an estimate too uncertain after lost samples is invalid: the KF's own torque SD above ``max_torque_sd``
+  (0.7 N m), or, for the observers without a variance (GMO, NDO, STO), more than ``max_loss_share`` (20 %) of
+  the last 0.25 s of steps on lost samples; shown again below 90 % of the bound;
 * :attr:`reason` says why an estimate is not valid; :attr:`display` is the biofeedback output
   (the estimate through :class:`llrr.estimators.BiofeedbackFilter`, NaN when not valid);
 * no array is allocated per sample: three compiled calls (the checks of the sample, the estimator's
@@ -64,18 +71,54 @@ HOLD_UNTIL = 25  # an irregular interval: invalid before this time [s]
 N_INT, N_MULTI, N_EARLY, SUM_D = 26, 27, 28, 29  # the rate window's counts and summed intervals
 RATE, MEAN_D = 30, 31  # the last window's verdict (0 matches, 1 slower, 2 faster, 3 irregular) and mean interval
 N_IRR = 32  # irregular intervals in the rate window
-_ST = 33
+TAU_MED = 33  # (3) running median of the torque's normalised second difference, per joint [N m] (tau_a's noise level)
+N_MED = 36  # second differences counted in it (its step size is 1 / N_MED until MED_MIN_STEP)
+CHAIN = 37  # accepted samples since the last restart, up to 2: a second difference needs three
+LOSS = 38  # share of the recent estimator steps whose torque was unknown (lost samples; exponential, LOSS_TAU_S)
+UNSURE = 39  # 1: the estimate is uncertain (above its bound; again certain below RECOVER times the bound)
+STEPS_BEFORE = 40  # steps of the interval before the last when its torques were lost ones, else 1
+HELD = 41  # 1: the last interval's sub-steps carry the sender's held torque (no sample lost), 0: lost samples'
+PENDING = 42  # samples rejected since the last accepted one (lost ones for the estimator)
+REPEAT = 43  # share of the recent intervals that repeat the previous one's multiple k > 1 (exponential, REPEAT_N)
+# the verdict's settings (constants, set at reset: one array less for _online_post to take)
+BOUND, VAR_AT, VAR_MAX, LOSS_MAX = 44, 47, 48, 49  # the physical bound (3); where the estimator's variances are
+# in its state (-1: none), their bound [(N m)^2]; the bound of the recent share of steps on lost samples
+_ST = 50
+#: intervals over which REPEAT is averaged; above one half the sender is slower than the period (its torque held
+#: over the sub-steps) when the caller does not say what was lost: a 500 Hz robot repeats k = 2, random loss
+#: rarely repeats (10 % loss: 1 % of the intervals)
+REPEAT_N = 20
+#: the running median's smallest step (relative): it then follows a change of the noise level within ~1000
+#: samples, to about 2.4 % (1 s at 1 kHz)
+MED_MIN_STEP = 1e-3
+#: the MAD of a normal distribution in standard deviations (as ``llrr.estimators.momentum.white_noise_sigma``)
+MAD_SD = 1.4826
+#: time constant of the recent share of steps on lost samples [s]; the momentum observers forget a lost torque
+#: within a few of their time constants (25-50 ms)
+LOSS_TAU_S = 0.25
+#: an estimate whose standard deviation (the estimator's own: the KF's) exceeds this at a joint is not shown
+#: [N m]: its 2-sigma band, +-1.4 N m, stays within requirement 6's error band (1.96 N m) even where the KF's
+#: variance is right (on the squat its SD is 1.4-2.7 times its MAE: docs/live.md, "Timing")
+MAX_TORQUE_SD = 0.7
+#: without a variance (GMO, STO, NDO): an estimate after more than this share of steps on lost samples over the
+#: last LOSS_TAU_S is not shown.  Their hip MAE on the 36 s squat, in multiples of the clean run's, with 10 % / 25 %
+#: loss: GMO 1.5 / 2.0, NDO 1.4 / 1.9, STO 3.4 / 5.2 (docs/live.md)
+MAX_LOSS_SHARE = 0.2
+#: an uncertain estimate is shown again once its measure (SD, loss share) is below this fraction of the bound:
+#: no flicker while it hovers at the bound
+RECOVER = 0.9
 #: share of a rate window's intervals that makes a verdict
 RATE_SHARE = 0.4
 # the settings (OnlineEstimator._par)
-P_DT, P_GAP, P_TOL, P_WARMUP, P_TMAX, P_VMAX = 0, 1, 2, 3, 4, 5
+P_DT, P_GAP, P_TOL, P_WARMUP, P_TMAX, P_VMAX, P_LOSS = 0, 1, 2, 3, 4, 5, 6
 # what _online_check says about a sample
 NONFINITE, STALE, TIME_RANGE, FAST, EARLY = -1, -2, -3, -4, -5  # rejected: the state is untouched
 ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (ONE: the common case, one step)
 RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
-# what _online_post says about an estimate, and the reason each gives (HOLD's names the interval)
-WARM, BEYOND, HOLD, VALID = 0, 1, 2, 3
-_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3])
+# what _online_post says about an estimate, and the reason each gives (HOLD's names the interval, UNCERTAIN's
+# the estimator's bound)
+WARM, BEYOND, HOLD, VALID, UNCERTAIN = 0, 1, 2, 3, 4
+_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain")
 
 
 def max_time(sample_period: float) -> float:
@@ -111,12 +154,54 @@ def _rate(par, st, d, multi, early, irregular=False):
     return RATE_CHANGED if st[RATE] != old else 0
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _tau_noise(st, t, tau_a):
+    """One step of the running median of ``|z|`` per joint, z the actuator torque's second difference over the
+    last three accepted samples normalised to the noise's standard deviation: the residual of the middle sample
+    from the line through its neighbours, ``r = tau_L - (a tau_P + b tau_N)``, has variance
+    ``(1 + a^2 + b^2) sigma^2`` for white noise (``6 sigma^2 / 4`` at equal intervals: the statistic of
+    ``momentum.white_noise_sigma``), the smooth torque adds ~``a b D^2 tau'' / 2`` (1e-2 N m).  A median moved by
+    a relative step 1/n (Robbins-Monro), then MED_MIN_STEP: O(1), no buffer, and a jump counts as one sample."""
+    h1 = st[T_LAST] - st[T_PREV]
+    h2 = t - st[T_LAST]
+    a = h2 / (h1 + h2)
+    b = h1 / (h1 + h2)
+    c = 1.0 / np.sqrt(1.0 + a * a + b * b)
+    n = st[N_MED] + 1.0
+    st[N_MED] = n
+    up = 1.0 + max(1.0 / n, MED_MIN_STEP)
+    for j in range(3):
+        z = abs(st[TAU_LAST + j] - a * st[TAU_PREV + j] - b * tau_a[j]) * c
+        m = st[TAU_MED + j]
+        if n == 1.0:
+            m = z
+        elif z > m:
+            m *= up
+        elif z < m:
+            m /= up
+        st[TAU_MED + j] = max(m, 1e-12)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _loss(par, st, k):
+    """The recent share of steps on lost samples after an interval of ``k`` steps, the first ``k - 1`` on lost
+    samples (``k = 1``: none)."""
+    lam = par[P_LOSS]
+    x = st[LOSS]
+    for _ in range(k - 1):
+        x += lam * (1.0 - x)
+    st[LOSS] = x - lam * x
+
+
 @njit(cache=True, nogil=True)
-def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
+def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
     """Validate one sample and place it on the estimator's grid (module docstring); returns one of NONFINITE,
     STALE, TIME_RANGE, FAST, EARLY (rejected, state untouched), ONE, MULTI, IRREGULAR (``st[STEPS]`` steps),
     RESTARTED, RESTARTED_NO_DQ, plus RATE_CHANGED when the rate verdict changed.  ``dqb`` gets the velocity
-    (measured, or differenced)."""
+    (measured, or differenced).  ``lost``: samples the sender sent since the previous one that never arrived
+    (-1: unknown); with the samples rejected since (``PENDING``) it says whether the sub-steps of an interval
+    of several periods carry the sender's held torque (none lost) or lost samples' unknown torques
+    (``st[HELD]``); unknown, the sender's timing says (REPEAT)."""
     dt = par[P_DT]
     ok = np.isfinite(t)
     for j in range(3):
@@ -146,6 +231,24 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
         for j in range(3):
             if abs(q[j] - st[Q_LAST + j]) > vmax * d:
                 return FAST
+    st[STEPS_BEFORE] = 1.0 if restart or st[HELD] != 0.0 else st[STEPS]
+    if restart:
+        st[CHAIN] = 1.0
+        st[LOSS] = 0.0
+        st[REPEAT] = 0.0
+        st[HELD] = 0.0
+    else:
+        if st[CHAIN] >= 2.0:  # three accepted samples in a row (with this one): tau_a's noise level
+            _tau_noise(st, t, tau_a)
+        st[CHAIN] = 2.0
+        st[REPEAT] += ((1.0 if k > 1 and k == st[STEPS] else 0.0) - st[REPEAT]) / REPEAT_N
+        if lost >= 0 or st[PENDING] > 0.0:
+            held = max(lost, 0) + st[PENDING] == 0.0
+        else:
+            held = st[REPEAT] > 0.5
+        st[HELD] = 1.0 if held else 0.0
+        _loss(par, st, 1 if held else k)
+    st[PENDING] = 0.0
     for j in range(3):  # the last accepted sample becomes the start of this interval
         st[Q_PREV + j] = st[Q_LAST + j]
         st[DQ_PREV + j] = st[DQ_LAST + j]
@@ -181,29 +284,59 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb):
 
 
 @njit(cache=True, nogil=True)
-def _online_substep(st, i, k, has_dq, qb, dqb, taub):
-    """Inputs of sub-step ``i`` of ``k`` (1 <= i < k): linear between the interval's two samples; returns its
-    time.  Without a measured velocity ``dqb`` keeps the interval's difference quotient."""
+def _online_substep(st, i, k, has_dq, qb, dqb, taub, tvar):
+    """Inputs of sub-step ``i`` of ``k`` (1 <= i < k): q and dq linear between the interval's two samples (without
+    a measured velocity ``dqb`` keeps the interval's difference quotient); returns its time.  The torque: the
+    sender's, held (``st[HELD]``: no sample lost, a slower sender), ``tvar`` = 0; else lost samples', linear
+    between the two, and ``tvar`` gets the variance of its error, spread evenly over the ``k - 1`` sub-steps: the
+    lost torques are white noise (sigma, ``TAU_MED``) about a smooth torque, and the error of their sum,
+    ``sum_i n_i - sum_i (1 - i/k) n_P - sum_i (i/k) n_N``, has variance ``(k - 1) sigma^2 (1 + (k - 1) / 2)``,
+    plus twice its covariance with the interval before when that one was lost samples too (they share n_P):
+    ``(k - 1) (k' - 1) sigma^2 / 2`` (docs/estimators.md, "Interpolated samples")."""
     f = i / k
+    held = st[HELD] != 0.0
+    kb = st[STEPS_BEFORE]
     for j in range(3):
         qb[j] = st[Q_PREV + j] + f * (st[Q_LAST + j] - st[Q_PREV + j])
-        taub[j] = st[TAU_PREV + j] + f * (st[TAU_LAST + j] - st[TAU_PREV + j])
+        if held:
+            taub[j] = st[TAU_PREV + j]
+            tvar[j] = 0.0
+        else:
+            taub[j] = st[TAU_PREV + j] + f * (st[TAU_LAST + j] - st[TAU_PREV + j])
+            s = MAD_SD * st[TAU_MED + j]
+            tvar[j] = s * s * 0.5 * (k + kb)
         if has_dq:
             dqb[j] = st[DQ_PREV + j] + f * (st[DQ_LAST + j] - st[DQ_PREV + j])
     return st[T_PREV] + f * (st[T_LAST] - st[T_PREV])
 
 
 @njit(cache=True, nogil=True)
-def _online_post(st, t, bound, e, sos, zi, fst, disp):
-    """After the estimator's step: WARM, BEYOND (or not finite: the estimator restarts at the next sample),
-    HOLD (an irregular interval) or VALID; the display filter steps with the verdict."""
-    if not (abs(e[0]) <= bound[0] and abs(e[1]) <= bound[1] and abs(e[2]) <= bound[2]):
+def _online_post(st, t, e, sos, zi, fst, disp, est_st):
+    """After the estimator's step: WARM, BEYOND (beyond the physical bound ``st[BOUND:BOUND + 3]`` or not finite:
+    the estimator restarts at the next sample), HOLD (an irregular interval), UNCERTAIN (the estimator's
+    variance of a joint, ``est_st[VAR_AT:VAR_AT + 3]``, above VAR_MAX, or, without one, the recent share of steps
+    on lost samples above LOSS_MAX; again certain below RECOVER times the bound) or VALID; the display filter
+    steps with the verdict."""
+    var_at = int(st[VAR_AT])
+    var_max = st[VAR_MAX]
+    loss_max = st[LOSS_MAX]
+    if var_at < 0:  # the recent loss share against its bound
+        x, lim, back = st[LOSS], loss_max, RECOVER * loss_max
+    else:  # the largest variance against the bound's square
+        x, lim, back = max(est_st[var_at], est_st[var_at + 1], est_st[var_at + 2]), var_max, RECOVER ** 2 * var_max
+    if x > lim:
+        st[UNSURE] = 1.0
+    elif x < back:
+        st[UNSURE] = 0.0
+    if not (abs(e[0]) <= st[BOUND] and abs(e[1]) <= st[BOUND + 1] and abs(e[2]) <= st[BOUND + 2]):
         code = BEYOND  # a non-finite estimate, or one beyond the physical bound, is never valid, nor its state
         st[RESTART] = 1.0
     elif t < st[VALID_FROM]:
         code = WARM
     elif t <= st[HOLD_UNTIL]:
         code = HOLD
+    elif st[UNSURE] != 0.0:
+        code = UNCERTAIN
     else:
         code = VALID
     sos_step(sos, zi, fst, e, code == VALID, disp)
@@ -245,18 +378,19 @@ class OnlineEstimator:
     def __init__(self, model, method: str = "NDO", sample_period: float = 1e-3,
                  Y=1.0 / PAPER_X, gap_factor: float = 10.0, warmup_s: float = WARMUP_S,
                  display_order: int = DEFAULT_DISPLAY_ORDER, display_cutoff_hz: float | None = DEFAULT_DISPLAY_CUTOFF_HZ,
-                 jitter_tolerance: float = JITTER_TOLERANCE, max_velocity: float = MAX_VELOCITY, **options):
+                 jitter_tolerance: float = JITTER_TOLERANCE, max_velocity: float = MAX_VELOCITY,
+                 max_torque_sd: float = MAX_TORQUE_SD, max_loss_share: float = MAX_LOSS_SHARE, **options):
         self.model = _model(model)
         spec = method_spec(method)
         self.method = spec.name
         self.sample_period = _period(sample_period)
         self.estimator = make_estimator(spec.stream_name, self.model, self.sample_period, strict=False, Y=Y,
                                         **options)
-        self._bound = PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float)
         self.display_filter = BiofeedbackFilter(self.sample_period, display_order, display_cutoff_hz)
         for name, v, lo, hi in (("gap_factor", gap_factor, 1.5, 1e6), ("warmup_s", warmup_s, 0.0, 3600.0),
                                 ("jitter_tolerance", jitter_tolerance, 0.0, 0.5),
-                                ("max_velocity", max_velocity, 0.0, 1e9)):
+                                ("max_velocity", max_velocity, 0.0, 1e9), ("max_torque_sd", max_torque_sd, 0.0, np.inf),
+                                ("max_loss_share", max_loss_share, 0.0, 1.0)):
             ok = isinstance(v, (int, float, np.integer, np.floating)) and lo <= v <= hi
             if not ok or (v == lo and name != "warmup_s"):
                 raise ValueError(f"{name} = {v!r}: must be a number in {'[' if name == 'warmup_s' else '('}"
@@ -265,9 +399,26 @@ class OnlineEstimator:
         self.warmup_s = float(warmup_s)
         self.jitter_tolerance = float(jitter_tolerance)
         self.max_velocity = float(max_velocity)
+        self.max_torque_sd = float(max_torque_sd)
+        self.max_loss_share = float(max_loss_share)
         self.max_time = max_time(self.sample_period)
         self._par = np.array([self.sample_period, self.gap_factor, self.jitter_tolerance, self.warmup_s,
-                              self.max_time, self.max_velocity])
+                              self.max_time, self.max_velocity, self.sample_period / LOSS_TAU_S])
+        # honest validity under lost samples (docs/live.md, "Timing"): the estimator's own variance where it has
+        # one (the KF), else the recent share of steps on lost samples; a method without dynamics (ID) integrates
+        # no torque, and a lost one costs it nothing later
+        self._var_at = int(getattr(self.estimator, "TORQUE_VARIANCE", -1))
+        # the verdict's settings (_online_post): the physical bound (3), where the variances are, their bound, the
+        # loss share's bound (st[BOUND:LOSS_MAX + 1])
+        self._post = np.concatenate([PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float), [
+            self._var_at, self.max_torque_sd ** 2,
+            1.0 if (self._var_at >= 0 or spec.convergence == "static") else self.max_loss_share]])
+        self._verdict = _VERDICT[:UNCERTAIN] + ((
+            f"uncertain: samples lost (torque SD above {self.max_torque_sd:g} N m)" if self._var_at >= 0 else
+            f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"),)
+        self._interp = getattr(self.estimator, "step_interpolated", None)
+        self._vst = self.estimator.state if self._var_at >= 0 else np.zeros(3)  # zeroed in place by its reset
+        self._tvar = np.zeros(3)
         self._dqb = np.zeros(3)
         self._nodq = np.zeros(3)
         self._qi, self._dqi, self._taui = np.zeros(3), np.zeros(3), np.zeros(3)
@@ -293,6 +444,7 @@ class OnlineEstimator:
 
     def reset(self) -> None:
         self._st = np.zeros(_ST)
+        self._st[BOUND:LOSS_MAX + 1] = self._post
         self.estimator.reset()
         self.display_filter.reset()
         self.estimate = np.full(3, np.nan)
@@ -303,6 +455,12 @@ class OnlineEstimator:
         self.n_interpolated = 0
         self.n_irregular = 0
         self.notice = ""
+
+    @property
+    def torque_noise(self) -> np.ndarray:
+        """The actuator torque's white-noise level per joint, measured from the stream so far [N m] (0 before three
+        samples in a row): how far a lost sample's torque may be from the interpolated one."""
+        return MAD_SD * self._st[TAU_MED:TAU_MED + 3]
 
     def restart(self) -> None:
         """Forget the last sample (a controller that restarted its clock): the next sample restarts the
@@ -341,20 +499,24 @@ class OnlineEstimator:
         else:
             self.notice = ""
 
-    def step(self, q, dq, tau_a, t: float):
-        """Process one sample (``dq`` may be None: q is differenced); returns ``(estimate, valid)``."""
+    def step(self, q, dq, tau_a, t: float, lost: int | None = None):
+        """Process one sample (``dq`` may be None: q is differenced); returns ``(estimate, valid)``.  ``lost``: how
+        many samples the sender sent since the previous call that never arrived (from its sequence numbers;
+        ``llrr live`` says), or None: not known, the timing says (an interval of several periods is a slower
+        sender's, its torque held, when the recent intervals repeat one multiple; else lost samples')."""
         has = dq is not None
-        code = _online_check(self._par, self._st, t, q, tau_a, dq if has else self._nodq, has, self._dqb)
+        code = _online_check(self._par, self._st, t, q, tau_a, dq if has else self._nodq, has, self._dqb,
+                             -1 if lost is None else int(lost))
         if code != ONE:
-            return self._other(code, q, dq, tau_a, t)
+            return self._other(code, q, dq, tau_a, t, lost)
         f = self.display_filter  # the common case: one step, as the batch estimators do
         self.estimate = e = self.estimator.step(q, self._dqb, tau_a)
-        v = _online_post(self._st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
+        v = _online_post(self._st, t, e, f.sos, f._zi, f._st, f.output, self._vst)
         self.valid = valid = v == VALID
-        self.reason = _VERDICT[v]
+        self.reason = self._verdict[v]
         return e, valid
 
-    def _other(self, code, q, dq, tau_a, t):
+    def _other(self, code, q, dq, tau_a, t, lost):
         """:meth:`step` for every case but one plain step: rejected, restarted, several steps, irregular."""
         st = self._st
         if code >= 8:  # the rate window's verdict changed
@@ -367,6 +529,7 @@ class OnlineEstimator:
                 self.reason = REASONS[1]
             else:
                 self.n_rejected += 1
+                st[PENDING] += 1.0 + (lost or 0)  # a rejected sample is a lost one for the estimator
                 self.reason = self._rejection(code, t, dq)
             self.valid = False
             self.display_filter.step(self.estimate, False)
@@ -376,16 +539,18 @@ class OnlineEstimator:
         f = self.display_filter
         est = self.estimator
         k = int(st[STEPS])
+        vst = self._vst
         if k > 1:  # resample onto the estimator's grid: k - 1 interpolated steps, then the sample itself
             self.n_interpolated += k - 1
-            qi, dqi, ti = self._qi, self._dqi, self._taui
+            qi, dqi, ti, tv = self._qi, self._dqi, self._taui, self._tvar
             if not has:
                 dqi[:] = self._dqb
             for i in range(1, k):
-                tt = _online_substep(st, i, k, has, qi, dqi, ti)
-                _online_post(st, tt, self._bound, est.step(qi, dqi, ti), f.sos, f._zi, f._st, f.output)
+                tt = _online_substep(st, i, k, has, qi, dqi, ti, tv)
+                ei = est.step(qi, dqi, ti) if self._interp is None else self._interp(qi, dqi, ti, tv)
+                _online_post(st, tt, ei, f.sos, f._zi, f._st, f.output, vst)
         self.estimate = e = est.step(q, self._dqb, tau_a)
-        v = _online_post(st, t, self._bound, e, f.sos, f._zi, f._st, f.output)
+        v = _online_post(st, t, e, f.sos, f._zi, f._st, f.output, vst)
         if st[RESTART] != 0.0 and v != BEYOND:  # an interpolated step left the bound
             v = BEYOND
             f.step(e, False)
@@ -395,5 +560,5 @@ class OnlineEstimator:
         if v == HOLD:
             self.reason = f"irregular interval {_ms(st[INTERVAL])} (period {_ms(self.sample_period)})"
         else:
-            self.reason = _VERDICT[v]
+            self.reason = self._verdict[v]
         return e, self.valid

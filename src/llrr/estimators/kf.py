@@ -33,8 +33,8 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import (AF_SIZE, MomentumEstimator, load_input, momentum_input_into, momentum_output,
-                       momentum_variance_into)
+from .momentum import (AF_SIZE, MomentumEstimator, load_input, momentum_input_interpolated_into,
+                       momentum_input_into, momentum_output, momentum_variance_into)
 from .registry import MethodSpec, register
 
 __all__ = ["MomentumKalmanFilter", "DEFAULT_TORQUE_RATE", "DEFAULT_INPUT_NOISE_NM"]
@@ -91,13 +91,40 @@ def kf_update(jp, par, st, dq, dt, M, v, out):
     st[o + 4] += c1
     st[o + 5] += c2
     for j in range(3):  # time update over the sample, u held
-        n00 = st[o + 6 + j]
-        n01 = st[o + 9 + j]
-        n11 = st[o + 12 + j]
-        st[o + j] += dt * (v[6 + j] + st[o + 3 + j])
-        st[o + 6 + j] = n00 + 2.0 * dt * n01 + dt * dt * n11 + par[j]
-        st[o + 9 + j] = n01 + dt * n11
-        st[o + 12 + j] = n11 + par[3 + j]
+        kf_predict(st, j, dt, v[6 + j], par[j], par[3 + j])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def kf_predict(st, j, dt, u, q_p, q_d):
+    """Joint j's time update over one sample with the input ``u`` held: x = F x + B u, P = F P F^T + diag(q_p, q_d)."""
+    o = AF_SIZE
+    n00 = st[o + 6 + j]
+    n01 = st[o + 9 + j]
+    n11 = st[o + 12 + j]
+    st[o + j] += dt * (u + st[o + 3 + j])  # p = p + Ts (u + d)
+    st[o + 6 + j] = n00 + 2.0 * dt * n01 + dt * dt * n11 + q_p  # P00 = P00 + 2 Ts P01 + Ts^2 P11 + Q_p
+    st[o + 9 + j] = n01 + dt * n11  # P01 = P01 + Ts P11
+    st[o + 12 + j] = n11 + q_d  # P11 = P11 + Q_d
+
+
+@njit(cache=True, nogil=True, inline="always")
+def kf_step_interpolated(chi, jp, af, par, st, q, dq, tau_a, tau_var, dt, M, v, out):
+    """One sample whose inputs are interpolated (docs/estimators.md, "Interpolated samples"): no measurement
+    update (the interpolated momentum is no measurement), the output is the prior, and the input's error variance
+    ``tau_var`` (3,) [(N m)^2] enters the momentum's process noise: Q_p + Ts^2 tau_var."""
+    o = AF_SIZE
+    if st[o + 15] == 0.0:  # not started (a fresh filter starts on a measured sample; never from the stream)
+        kf_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out)
+        return
+    momentum_input_interpolated_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    for j in range(3):
+        out[j] = st[o + 3 + j]  # d_hat, the prior
+    c0, c1, c2 = momentum_output(jp, dq, st, out)
+    st[o + 3] += c0
+    st[o + 4] += c1
+    st[o + 5] += c2
+    for j in range(3):
+        kf_predict(st, j, dt, v[6 + j], par[j] + dt * dt * tau_var[j], par[3 + j])
 
 
 @loop_jit
@@ -123,7 +150,10 @@ class MomentumKalmanFilter(MomentumEstimator):
     method = "KF"
     STATE = 16
     _kernel = staticmethod(kf_step)
+    _kernel_interpolated = staticmethod(kf_step_interpolated)
     _batch = staticmethod(kf_batch)
+    #: where in ``state`` the three variances of the torque estimate are (P11 per joint)
+    TORQUE_VARIANCE = AF_SIZE + 12
 
     def __init__(self, model, sample_period: float = 1e-3, torque_rate=DEFAULT_TORQUE_RATE,
                  input_noise_nm=DEFAULT_INPUT_NOISE_NM, sigma_q=None, sigma_dq=None, angle_filter: bool = True):
@@ -146,7 +176,7 @@ class MomentumKalmanFilter(MomentumEstimator):
     @property
     def torque_variance(self) -> np.ndarray:
         """Current posterior-predicted variance of the interaction-torque estimate per joint [(N m)^2]."""
-        return self.state[AF_SIZE + 12:AF_SIZE + 15].copy()
+        return self.state[self.TORQUE_VARIANCE:self.TORQUE_VARIANCE + 3].copy()
 
 
 def _factory(model, sample_period=1e-3, kf_torque_rate=DEFAULT_TORQUE_RATE, kf_input_noise_nm=DEFAULT_INPUT_NOISE_NM,

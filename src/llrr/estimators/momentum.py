@@ -91,6 +91,32 @@ def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
         v[6 + j] = tau_a[j] - v[6 + j]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def angle_predict_into(par, st, q, dq, dt, qh):
+    """The angle filter's time update alone, for a sample whose angle was not measured (interpolated between two
+    measured samples, which the filter has used or will use: no new information); writes ``qh``.  With the filter
+    off, or not started yet, :func:`angle_filter_into` (the angle passed through, or the start)."""
+    if par[7] == 0.0 or st[9] == 0.0:
+        angle_filter_into(par, st, q, dq, dt, qh)
+        return
+    for j in range(3):
+        st[j] += 0.5 * dt * (dq[j] + st[6 + j])  # q_hat += Ts (dq + dq_prev) / 2
+        st[3 + j] += par[3 + j]  # P_q += (Ts sigma_dq)^2
+        st[6 + j] = dq[j]
+        qh[j] = st[j]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def momentum_input_interpolated_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
+    """:func:`momentum_input_into` for a sample whose inputs are interpolated: the angle filter predicts only
+    (:func:`angle_predict_into`); ``v`` as there (its momentum ``v[3:6]`` is then no measurement either)."""
+    angle_predict_into(par, st, q, dq, dt, v[9:12])
+    coulomb_sign_filter(jp, dq, dt, st[10:14])
+    momentum_terms_vc_into(chi, jp, v[9:12], dq, st[10:13], M, v[3:6], v[6:9])
+    for j in range(3):
+        v[6 + j] = tau_a[j] - v[6 + j]
+
+
 #: values the input stage gives each sample: M (9) and v (12), :func:`momentum_input_into`
 INPUT_SIZE = 21
 
@@ -184,6 +210,8 @@ class MomentumEstimator:
 
     method = "momentum"
     STATE = 0
+    #: the kernel of a sample whose inputs are interpolated (:meth:`step_interpolated`); ``None``: the plain step
+    _kernel_interpolated = None
 
     def __init__(self, model: RobotModel, sample_period: float = 1e-3, sigma_q=None, sigma_dq=None,
                  angle_filter: bool = True):
@@ -209,13 +237,30 @@ class MomentumEstimator:
         return np.zeros(AF_SIZE + self.STATE)
 
     def reset(self) -> None:
-        self.state = self._initial_state()
+        """Forget every sample; ``state`` is zeroed in place (:class:`llrr.OnlineEstimator` reads the KF's variances
+        from it)."""
+        st = getattr(self, "state", None)
+        if st is None:
+            self.state = self._initial_state()
+        else:
+            st[:] = 0.0
         self.estimate = np.zeros(3)
 
     def step(self, q, dq, tau_a) -> np.ndarray:
         """One sample; returns ``self.estimate`` (overwritten at the next step)."""
         self._kernel(self.chi, self._jp, self.af, self.par, self.state, q, dq, tau_a, self.sample_period,
                      self._M, self._v, self.estimate)
+        return self.estimate
+
+    def step_interpolated(self, q, dq, tau_a, tau_var) -> np.ndarray:
+        """One sample whose inputs were not measured but interpolated between two measured samples (a lost
+        packet, a slower sender: :class:`llrr.OnlineEstimator`); ``tau_var`` (3,) is the variance [(N m)^2] of
+        the error of ``tau_a``.  The method's own treatment (docs/estimators.md, "Interpolated samples"), else
+        the plain :meth:`step`."""
+        if self._kernel_interpolated is None:
+            return self.step(q, dq, tau_a)
+        self._kernel_interpolated(self.chi, self._jp, self.af, self.par, self.state, q, dq, tau_a, tau_var,
+                                  self.sample_period, self._M, self._v, self.estimate)
         return self.estimate
 
     def input_key(self) -> tuple:

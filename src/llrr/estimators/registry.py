@@ -12,7 +12,11 @@ The interface every estimator implements (:class:`Estimator`):
 * ``run(recording, calibration=None) -> EstimateResult`` a whole log, from a fresh state,
   agreeing exactly with repeated ``step`` calls;
 * ``reset()`` forget all samples;
-* attributes ``method`` (the registered name), ``model``, ``sample_period``, ``estimate``.
+* attributes ``method`` (the registered name), ``model``, ``sample_period``, ``estimate``;
+* optionally ``step_interpolated(q, dq, tau_a, tau_var) -> estimate``, a sample whose inputs were interpolated
+  (``tau_var``: the variance of ``tau_a``'s error, (3,) [(N m)^2]), which :class:`llrr.OnlineEstimator` calls
+  for the sub-steps of an interval of several periods (docs/estimators.md, "Interpolated samples"); without it
+  those are plain steps.
 """
 
 from __future__ import annotations

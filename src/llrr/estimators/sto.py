@@ -34,7 +34,8 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import AF_SIZE, MomentumEstimator, load_input, momentum_input_into, momentum_output
+from .momentum import (AF_SIZE, MomentumEstimator, load_input, momentum_input_interpolated_into, momentum_input_into,
+                       momentum_output)
 from .registry import MethodSpec, register
 
 __all__ = ["SuperTwistingObserver", "DEFAULT_STO_BOUND", "sto_gains"]
@@ -86,6 +87,26 @@ def sto_update(jp, par, st, dq, dt, M, v, out):
         st[o + 3 + j] = d + dt * par[3 + j] * sg
 
 
+@njit(cache=True, nogil=True, inline="always")
+def sto_step_interpolated(chi, jp, af, par, st, q, dq, tau_a, tau_var, dt, M, v, out):
+    """One sample whose inputs are interpolated (docs/estimators.md, "Interpolated samples"): prediction only,
+    ``p_hat += Ts (u + tau_hat)`` with tau_hat held (the momentum error of an interpolated momentum is no
+    measurement: its sign would move tau_hat by k2 Ts); ``tau_var`` is not used (fixed gains)."""
+    o = AF_SIZE
+    if st[o + 6] == 0.0:
+        sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out)
+        return
+    momentum_input_interpolated_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
+    for j in range(3):
+        out[j] = st[o + 3 + j]
+    c0, c1, c2 = momentum_output(jp, dq, st, out)
+    st[o + 3] += c0
+    st[o + 4] += c1
+    st[o + 5] += c2
+    for j in range(3):
+        st[o + j] += dt * (v[6 + j] + st[o + 3 + j])  # p_hat += Ts (u + tau_hat)
+
+
 @loop_jit
 def sto_batch(jp, par, st, dq, dt, X, M, v, out):
     """:func:`sto_update` over the input stage of every sample (``momentum.momentum_inputs``)."""
@@ -108,6 +129,7 @@ class SuperTwistingObserver(MomentumEstimator):
     method = "STO"
     STATE = 7
     _kernel = staticmethod(sto_step)
+    _kernel_interpolated = staticmethod(sto_step_interpolated)
     _batch = staticmethod(sto_batch)
 
     def __init__(self, model, sample_period: float = 1e-3, bound=DEFAULT_STO_BOUND, sigma_q=None, sigma_dq=None,

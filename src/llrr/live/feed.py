@@ -55,9 +55,10 @@ class Feed:
         """The controller restarted its clock: the next sample restarts the estimator (with its warm-up)."""
         self.est.restart()
 
-    def step(self, q, dq, tau_a, t: float):
+    def step(self, q, dq, tau_a, t: float, lost: int | None = None):
+        """``lost``: samples never received since the previous one (the sequence numbers), None if not known."""
         est = self.est
-        estimate, valid = est.step(q, dq, tau_a, t)
+        estimate, valid = est.step(q, dq, tau_a, t, lost)
         return estimate, est.display, bool(valid), est.reason
 
 

@@ -440,7 +440,8 @@ async def _replay(session: Session, rec, speed: float) -> None:
     while k < n and not session.ended:
         now = (time.monotonic() - start) * speed + t[0]
         while k < n and t[k] <= now:
-            session.sample(k, float(t[k]), q[k].tolist(), None if dq is None else dq[k].tolist(), tau[k].tolist())
+            session.sample(k, float(t[k]), q[k].tolist(), None if dq is None else dq[k].tolist(), tau[k].tolist(),
+                           sequenced=False)  # rows, not the sender's sequence numbers: the timing says what was lost
             k += 1
         await asyncio.sleep(0.001)
     session.end("replay finished" if k >= n else session.end_reason or "ended")

@@ -234,12 +234,15 @@ class Session:
         if span >= LOSS_WINDOW:
             share = (self.lost - self._loss_lost0) / span
             self.say("loss", None if share <= LOSS_NOTICE else
-                     f"{100 * share:.1f} % of the robot's samples were lost (the last {span}): the estimate is less "
-                     "accurate, the actuator torque over a lost sample is only interpolated; check the network")
+                     f"{100 * share:.1f} % of the robot's samples were lost (the last {span}): the actuator torque "
+                     "over a lost sample is unknown: the estimate is less accurate, and not shown while too uncertain; "
+                     "check the network")
             self._loss_seq0, self._loss_lost0 = seq, self.lost
 
-    def sample(self, seq: int, t: float, q, dq, tau_a, arrival: float | None = None) -> bool:
-        """One sample (already decoded); returns whether it was accepted (a reason is counted if not)."""
+    def sample(self, seq: int, t: float, q, dq, tau_a, arrival: float | None = None, sequenced: bool = True) -> bool:
+        """One sample (already decoded); returns whether it was accepted (a reason is counted if not).  ``sequenced``:
+        ``seq`` is the sender's sequence number (the estimator learns how many samples were lost before this one:
+        their torques are unknown); a replay numbers its rows and says False (the timing tells)."""
         if arrival is None:
             arrival = self.wall()
         if self.ended:
@@ -285,9 +288,12 @@ class Session:
             self.first_t = t
             if self.log is not None:
                 self.log.start(has_dq)
+        lost = None
         if self.last_seq is not None and not restart:
             if seq > self.last_seq + 1:
                 self.lost += seq - self.last_seq - 1
+            if sequenced:
+                lost = seq - self.last_seq - 1
             self._duration += t - self.last_t
         self._loss(seq, restart)
         self.last_seq = seq
@@ -300,9 +306,9 @@ class Session:
         if has_dq:
             db = self._dq
             db[0], db[1], db[2] = dq[0], dq[1], dq[2]
-            est, disp, valid, reason = self.feed.step(qb, db, tb, t)
+            est, disp, valid, reason = self.feed.step(qb, db, tb, t, lost)
         else:
-            est, disp, valid, reason = self.feed.step(qb, None, tb, t)
+            est, disp, valid, reason = self.feed.step(qb, None, tb, t, lost)
         if reason.startswith(REJECTED):
             self.estimator_rejected += 1
         if self.feed.notice != self._notice_seen:
