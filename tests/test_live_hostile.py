@@ -57,6 +57,24 @@ def test_case1_a_500hz_robot_on_a_1khz_estimator_is_near_the_clean_run(squat_1kh
     assert o.n_interpolated >= slow.n_samples - 2 and "every 2 ms" in o.notice  # and said loudly, once a window
 
 
+@pytest.mark.parametrize("period", [1.05e-3, 0.96e-3])
+def test_case1_a_sender_steadily_a_few_percent_off_the_period_is_not_shown(squat_1khz, period):
+    """The hostile review: a robot at 1.05 ms (or 0.96 ms) on a 1 kHz calibration was stepped at 1 ms, every
+    interval within the +-10 % jitter tolerance: KF hip 1.50 (1.17) N m, 98 % valid, no notice (``llrr estimate``
+    refuses periods more than 1 % apart).  A steady offset beyond 1 % is never shown; +-4 % jitter still is."""
+    rec, model = squat_1khz
+    off, _ = _squat(4.0, period=period)
+    o = OnlineEstimator.from_model(model, method="KF")
+    out, ok = _run(o, off, np.arange(off.n_samples))
+    assert not ok.any(), ok.mean()
+    assert o.reason.startswith("sender's period off") and "calibrate at the robot's rate" in o.reason, o.reason
+    rng = np.random.default_rng(3)
+    t = rec.time + rng.uniform(-0.04e-3, 0.04e-3, rec.n_samples)
+    jit = Recording(time=t, q=rec.q, dq=rec.dq, tau_a=rec.tau_a, metadata={"sample_period_s": 1e-3})
+    _, ok_j = _run(OnlineEstimator.from_model(model, method="KF"), jit, np.arange(jit.n_samples))
+    assert ok_j[rec.time > 0.3].mean() > 0.99
+
+
 def test_case1_packet_loss_is_resampled_as_llrr_estimate_resample_does(squat_1khz, tmp_path):
     """10 % random packet loss at 1 kHz (the issue: KF hip 1.47 N m, 74 % valid): for a method that steps an
     interpolated sample plainly (the NDO) the streaming estimate of the samples received equals the batch

@@ -108,6 +108,16 @@ def test_case2_velocity_in_deg_per_s_with_angles_in_rad_is_refused(logs):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("factor", [1.5, 0.75])
+def test_case2_a_velocity_scaled_within_the_old_factor_2_is_refused(logs, factor):
+    """The hostile review: every dq scaled by 1.5 (a wrong dt, a gear ratio) gave the KF 24.8 / 18.4 N m, 0.5
+    gave 32.8 N m, 99 % valid, with the velocity check's earlier 0.5-2 band."""
+    d, squat, _, cal_json, *_ = logs
+    bad = _copy(d, squat, f"dq_x{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             rf"dq_x{factor}\.csv", r"'dq\d' is .* times the rate of change")
+
+
 def test_case2_angles_deg_on_a_radians_file_is_refused(logs):
     """``--angles deg`` on a radians file: 154 N m, 99 % valid in the issue."""
     d, squat, _, cal_json, *_ = logs
@@ -383,6 +393,26 @@ def test_case4_hand_edited_calibration_files_are_refused(logs, name):
     assert not out.exists()
     with pytest.raises(llrr.estimators.CalibrationFileError):
         CalibrationResult.load(bad)
+
+
+@pytest.mark.parametrize("name", ["hip offset 30", "hip viscous 0", "knee Coulomb 50"])
+def test_case4_an_older_version_string_and_no_hash_does_not_switch_the_hash_check_off(logs, name):
+    """The hostile review: ``llrr_version`` set to 0.0.9 and ``content_sha256`` deleted let every hand edit of the
+    issue through (30.0 / 27.0 / 46.6 N m, 99 % valid); and a version string edited on a hashed file is an edit."""
+    d, squat, _, cal_json, *_ = logs
+    edit, method = HAND_EDITS[name]
+
+    def old(doc):
+        edit(doc)
+        doc["llrr_version"] = "0.0.9"
+        doc["metadata"]["llrr_version"] = "0.0.9"
+        doc.pop("content_sha256")
+    bad = _edited(cal_json, d, "old.json", old)
+    _refused(["estimate", squat, "--calibration", bad, "--method", method, "--out", d / "never.csv"],
+             r"old\.json", r"content_sha256 is missing")
+    relabelled = _edited(cal_json, d, "relabelled.json", lambda doc: doc.update(llrr_version="0.0.9"))
+    _refused(["estimate", squat, "--calibration", relabelled, "--method", method, "--out", d / "never.csv"],
+             r"relabelled\.json", r"content_sha256 does not match")
 
 
 def test_case4_a_calibration_without_its_subject_does_not_run_on_another_subject(logs):

@@ -85,7 +85,16 @@ REPEAT = 43  # share of the recent intervals that repeat the previous one's mult
 # the verdict's settings (constants, set at reset: one array less for _online_post to take)
 BOUND, VAR_AT, VAR_MAX, LOSS_MAX = 44, 47, 48, 49  # the physical bound (3); where the estimator's variances are
 # in its state (-1: none), their bound [(N m)^2]; the bound of the recent share of steps on lost samples
-_ST = 50
+RATIO, N_RATIO = 50, 51  # running mean of D / (k T) over the regular intervals (RATIO_N), and how many counted
+_ST = 52
+#: intervals over which RATIO is averaged (0.5 s at 1 kHz): +-4 % timestamp jitter moves it by < 0.1 %
+RATIO_N = 500
+#: regular intervals before the first verdict on the sender's period (0.1 s at 1 kHz, within the warm-up)
+RATIO_MIN_N = 100
+#: a sender whose intervals are steadily more than this fraction off a multiple of the period is not estimated
+#: (the estimator would integrate at the wrong period: 1.05 ms on a 1 ms calibration gave the KF 1.50 N m at the hip,
+#: 14x the clean run, shown valid): the 1 % that ``llrr estimate`` allows between a log's and a calibration's period
+RATIO_TOL = 0.01
 #: intervals over which REPEAT is averaged; above one half the sender is slower than the period (its torque held
 #: over the sub-steps) when the caller does not say what was lost: a 500 Hz robot repeats k = 2, random loss
 #: rarely repeats (10 % loss: 1 % of the intervals)
@@ -119,8 +128,8 @@ ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (O
 RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
 # what _online_post says about an estimate, and the reason each gives (HOLD's names the interval, UNCERTAIN's
 # the estimator's bound)
-WARM, BEYOND, HOLD, VALID, UNCERTAIN = 0, 1, 2, 3, 4
-_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain")
+WARM, BEYOND, HOLD, VALID, UNCERTAIN, OFFRATE = 0, 1, 2, 3, 4, 5
+_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain", "sender's period off")
 
 
 def max_time(sample_period: float) -> float:
@@ -279,6 +288,10 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
         return (RESTARTED if has_dq else RESTARTED_NO_DQ) + changed
     irregular = abs(d - k * dt) > par[P_TOL] * dt
     changed = _rate(par, st, d, k > 1 and not irregular, False, irregular)
+    if not irregular:  # the sender's period against the estimator's, over the regular intervals
+        n = min(st[N_RATIO] + 1.0, RATIO_N)
+        st[N_RATIO] = n
+        st[RATIO] += (d / (k * dt) - st[RATIO]) / n
     if irregular:
         st[HOLD_UNTIL] = t
         return IRREGULAR + changed
@@ -339,6 +352,8 @@ def _online_post(st, t, e, sos, zi, fst, disp, est_st):
         code = HOLD
     elif st[UNSURE] != 0.0:
         code = UNCERTAIN
+    elif st[N_RATIO] >= RATIO_MIN_N and abs(st[RATIO] - 1.0) > RATIO_TOL:
+        code = OFFRATE
     else:
         code = VALID
     sos_step(sos, zi, fst, e, code == VALID, disp)
@@ -417,7 +432,8 @@ class OnlineEstimator:
             1.0 if (self._var_at >= 0 or spec.convergence == "static") else self.max_loss_share]])
         self._verdict = _VERDICT[:UNCERTAIN] + ((
             f"uncertain: samples lost (torque SD above {self.max_torque_sd:g} N m)" if self._var_at >= 0 else
-            f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"),)
+            f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"),
+            _VERDICT[OFFRATE])
         self._interp = getattr(self.estimator, "step_interpolated", None)
         self._vst = self.estimator.state if self._var_at >= 0 else np.zeros(3)  # zeroed in place by its reset
         self._tvar = np.zeros(3)
@@ -519,7 +535,7 @@ class OnlineEstimator:
             return self._implausible(e)
         v = _online_post(self._st, t, e, f.sos, f._zi, f._st, f.output, self._vst)
         self.valid = valid = v == VALID
-        self.reason = self._verdict[v]
+        self.reason = self._verdict[v] if v != OFFRATE else self._offrate()
         return e, valid
 
     def _implausible(self, e):
@@ -574,5 +590,11 @@ class OnlineEstimator:
         if v == HOLD:
             self.reason = f"irregular interval {_ms(st[INTERVAL])} (period {_ms(self.sample_period)})"
         else:
-            self.reason = self._verdict[v]
+            self.reason = self._verdict[v] if v != OFFRATE else self._offrate()
         return e, self.valid
+
+    def _offrate(self) -> str:
+        r = self._st[RATIO]
+        return (f"sender's period off: its samples come every {_ms(r * self.sample_period)} (per estimator step), "
+                f"{100 * (r - 1):+.2g} % off the estimator's {_ms(self.sample_period)} (the calibration's; "
+                f"{100 * RATIO_TOL:g} % allowed): calibrate at the robot's rate")

@@ -14,7 +14,7 @@ says the joint moved faster than 0.01 rad/s on average is no evidence and is lef
 ratio).  Over the windows the
 least-squares slope ``s = sum(D I) / sum(I^2)`` is 1 for a consistent log; 1/57.3 when dq is in deg/s and q in rad; 1/1000 when the
 time column is in ms and read as s.  Refused when its confidence interval ``s +- 3 se``
-(``se = sqrt(residual variance / sum(I^2))``) lies outside [1/2, 2]: the noise of the angle only widens the
+(``se = sqrt(residual variance / sum(I^2))``) lies outside [0.9, 1/0.9] (:data:`VELOCITY_RATIO`): the noise of the angle only widens the
 interval, so a joint that hardly moves gives no verdict rather than a false one.
 
 **Torque against the model.**  The window mean of the actuator torque ``a`` against the model's torque for the
@@ -82,8 +82,11 @@ RECENT_S = 1.0
 BETTER_FACTOR = 3.0
 #: ... and explain at least this fraction of the joint's actuator limit more (RMS) [-]
 FLOOR_FRACTION = 0.01
-#: a velocity whose ratio to the rate of change of the angle is surely outside this range is refused
-VELOCITY_RATIO = (0.5, 2.0)
+#: a velocity whose ratio to the rate of change of the angle is surely outside this range is refused: +-10 %
+#: (the hostile review: dq 1.1x its true value gave the KF 4.9 N m at the hip, 1.5x 24.8 N m, shown valid with the
+#: earlier 0.5-2; honest logs measure 1 within a few % where the joints move, and a noisy log widens the interval
+#: instead of being refused)
+VELOCITY_RATIO = (0.9, 1.0 / 0.9)
 #: standard errors of the velocity slope's confidence interval
 Z = 3.0
 #: a window counts for a joint's velocity and noise checks when its angle or its velocity says it moved faster than
@@ -422,7 +425,8 @@ def _velocity_part(st, j, e) -> str:
     if lo > 0 or hi < 0:
         a, b = sorted((1.0 / hi, 1.0 / lo))
         return f"'dq{j + 1}' is {1.0 / s:.3g} times the rate of change of 'q{j + 1}' (between {a:.3g} and {b:.3g})"
-    return f"'dq{j + 1}' is not the rate of change of 'q{j + 1}' (their ratio is uncertain, but surely not 0.5 to 2)"
+    return (f"'dq{j + 1}' is not the rate of change of 'q{j + 1}' (their ratio is uncertain, but surely not "
+            f"{VELOCITY_RATIO[0]:.2g} to {VELOCITY_RATIO[1]:.2g})")
 
 
 def _message(code, st, where, flagged, bank, dt_read=0.0) -> str:

@@ -24,7 +24,7 @@ from ..model import JOINTS, THETA_NAMES, ModelError, RobotModel
 from ..parameters import ParameterError, Parameters
 
 __all__ = ["EstimateResult", "CalibrationResult", "CalibrationFileError", "ROM_GRID", "check_model_physics",
-           "content_hash", "HASHED_SINCE"]
+           "content_hash"]
 
 #: configurations on which a loaded model must have a positive definite M(q): q1 in [-pi, pi],
 #: q2 (knee) in [-2.4, 0.1] rad, q3 (ankle) in [0.5, 2.7] rad, 13 x 25 x 23 points (M does not depend on
@@ -699,15 +699,13 @@ def _validate_calibration_dict(d) -> _Validated:
 # ----------------------------------------------------------------------------
 # content hash: a file edited after llrr wrote it is refused
 # ----------------------------------------------------------------------------
-#: files from llrr versions before this one carry no content hash (they are read without one)
-HASHED_SINCE = (0, 1, 0)
-#: what the hash does not cover: the version string, what no estimate uses (histories, diagnostics, standard
+#: what the hash does not cover: what no estimate uses (histories, diagnostics, standard
 #: errors, the truth of a simulation) and the robot's name (a label compared with the session's, which a user may
 #: correct); everything else, the model, the noise and the subject above all, is covered
-_UNHASHED = ("content_sha256", "llrr_version", "time_history", "chi_history", "convergence_time_s", "tolerance",
+_UNHASHED = ("content_sha256", "time_history", "chi_history", "convergence_time_s", "tolerance",
              "condition_number", "standard_error", "relative_standard_error", "residual_rms", "residual_relative",
              "min_mass_eigenvalue", "chi_true", "model_true")
-_UNHASHED_METADATA = ("llrr_version", "source", "seed", "true_parameters", "batch_diagnostics", "robot")
+_UNHASHED_METADATA = ("source", "seed", "true_parameters", "batch_diagnostics", "robot")
 
 
 def content_hash(d: dict) -> str:
@@ -728,11 +726,9 @@ def content_hash(d: dict) -> str:
 
 
 def _check_hash(d: dict) -> None:
-    """Refuse a file whose content is not what llrr wrote (a file of an llrr before :data:`HASHED_SINCE`, which
-    wrote no hash, is read on its physics alone)."""
-    vt = _version_tuple(d.get("llrr_version") or "")
-    if vt is not None and vt < HASHED_SINCE:
-        return
+    """Refuse a file whose content is not what llrr wrote.  Every calibration file must carry its hash, whatever
+    version it names: the version string is hashed too, so no edit of it can switch the check off (issue 18's
+    hostile review: an ``llrr_version`` of 0.0.9 and no hash used to be read on its physics alone)."""
     h = d.get("content_sha256")
     if h is None:
         raise CalibrationFileError(
