@@ -298,6 +298,25 @@ def test_case7_a_controller_restart_is_followed(squat_1khz):
     assert any("controller restarted" in n for n in s.snapshot()["notices"])
 
 
+def test_case7_one_velocity_glitch_within_the_limit_is_rejected_and_shows_nothing_wrong(squat_1khz):
+    """The hostile review: one sample with dq1 = 25 rad/s (within the 30 rad/s limit) moved the displayed number by
+    up to 68.5 N m, 542 valid samples more than 2 N m off.  It is rejected as a velocity jump; the rest is the clean
+    stream's."""
+    rec, model = squat_1khz
+    o, ref = OnlineEstimator.from_model(model, method="KF"), OnlineEstimator.from_model(model, method="KF")
+    worst = 0.0
+    for k in range(3000):
+        dq = rec.dq[k] if k != 2000 else np.array([25.0, rec.dq[k, 1], rec.dq[k, 2]])
+        e, v = o.step(rec.q[k], dq, rec.tau_a[k], rec.time[k])
+        if k == 2000:
+            assert not v and "velocity jump" in o.reason, o.reason
+            continue
+        er, vr = ref.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+        if v and vr:
+            worst = max(worst, float(np.abs(o.display - ref.display).max()))
+    assert worst < 0.5, worst
+
+
 def test_case7_the_streaming_estimator_recovers_from_a_wild_sample(squat_1khz):
     """The robot's own loop (OnlineEstimator without the session's checks): a dq of 1e300 is rejected; an actuator
     torque of 1e6 N m drives the estimate beyond the physical bound and the estimator restarts, so that nothing

@@ -510,6 +510,21 @@ def test_case14_4pct_timestamp_jitter_does_not_refuse_the_calibration(logs):
 
 
 # ============================================================================ case 7, offline: one absurd sample
+def test_case7_one_velocity_glitch_within_the_limit_is_refused_naming_it_and_resample_recovers(logs):
+    """The hostile review: one dq1 = 25 rad/s row (within the 30 rad/s limit) corrupted 0.5 s of estimates, up to
+    128 N m, all marked valid, exit 0."""
+    d, squat, _, cal_json, *_ = logs
+    bad = _copy(d, squat, "glitch.csv", lambda df: df.assign(dq1=df.dq1.where(df.index != 6000, 25.0)))
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             r"glitch\.csv", r"column 'dq1' = 25", r"row 6002", r"jumps from the mean of its neighbours", r"--resample")
+    out, ref = d / "glitch_KF.csv", d / "glitch_ref.csv"
+    _ok(["estimate", squat, "--calibration", cal_json, "--method", "KF", "--out", ref])
+    _ok(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--resample", "--out", out])
+    est, r = pd.read_csv(out), pd.read_csv(ref)
+    late = est.valid & r.valid & (est.index > 6000)
+    assert not est.valid[6000] and np.abs(est[TAU].to_numpy()[late] - r[TAU].to_numpy()[late]).max() < 0.5
+
+
 def test_case7_one_huge_velocity_row_is_refused_naming_it_and_resample_recovers(logs):
     """One dq = 1e200 row made the KF and INDO invalid for the rest of the log, exit 0."""
     d, squat, _, cal_json, *_ = logs

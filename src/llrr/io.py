@@ -23,7 +23,7 @@ from .parameters import ParameterError, Parameters
 from .simulation.recording import Recording
 
 __all__ = ["RecordingError", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "TIME_UNITS",
-           "MECHANICAL_RANGE_RAD", "ROBOT_SATURATION", "MAX_JOINT_VELOCITY"]
+           "MECHANICAL_RANGE_RAD", "ROBOT_SATURATION", "MAX_JOINT_VELOCITY", "MAX_VELOCITY_SPIKE"]
 
 REQUIRED_COLUMNS = ["time", "q1", "q2", "q3", "tau_a1", "tau_a2", "tau_a3"]
 OPTIONAL_COLUMNS = ["dq1", "dq2", "dq3"]
@@ -42,6 +42,10 @@ ROBOT_SATURATION = (768.458, 371.377, 102.689)
 #: the simulated exercises stay below 1.3); a faster velocity sample is a glitch or a wrong unit (the live stream's
 #: limit, llrr.online.MAX_VELOCITY, is the same number)
 MAX_JOINT_VELOCITY = 30.0
+#: a velocity sample this far [rad/s] from the mean of its two neighbours is a glitch, not a motion: a joint of a
+#: rehabilitation robot accelerates far below 3 rad/s per sample at any logging rate above 20 Hz (the hostile review:
+#: one dq1 = 25 rad/s row, within MAX_JOINT_VELOCITY, corrupted 0.5 s of valid estimates by up to 128 N m)
+MAX_VELOCITY_SPIKE = 3.0
 #: --resample drops impossible samples as glitches only while they are at most this fraction of the log; more
 #: is a wrong unit, not a glitch
 MAX_GLITCH_FRACTION = 1e-3
@@ -281,12 +285,21 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if c in OPTIONAL_COLUMNS:
             with np.errstate(invalid="ignore", over="ignore"):
                 fast = np.abs(v * conv) > MAX_JOINT_VELOCITY
+                spike = np.zeros_like(fast)  # a sample far from both neighbours: a glitch within the limit
+                w = np.where(fast, np.nan, v * conv)  # (a neighbour of an impossible sample is no spike)
+                r = np.zeros_like(w)
+                r[1:-1] = np.abs(w[1:-1] - 0.5 * (w[:-2] + w[2:]))  # (a spike's neighbours get half its residual)
+                r = np.nan_to_num(r)
+                spike[1:-1] = (r[1:-1] > MAX_VELOCITY_SPIKE) & (r[1:-1] >= r[:-2]) & (r[1:-1] >= r[2:])
+                fast |= spike
             many = fast.sum() > MAX_GLITCH_FRACTION * len(v)
             if fast.any() and (many or not resample):
                 i = int(np.flatnonzero(fast)[0])
+                what = (f"jumps from the mean of its neighbours by more than {MAX_VELOCITY_SPIKE:g} rad/s (a glitch)"
+                        if spike[i] else f"is faster than any joint turns ({MAX_JOINT_VELOCITY:g} rad/s)")
                 raise RecordingError(
                     f"{path}: column '{c}' = {v[i]:.4g} {'deg/s' if angles == 'deg' else 'rad/s'} at row {i + 2} "
-                    f"(time {df['time'].iloc[i]}) is faster than any joint turns ({MAX_JOINT_VELOCITY:g} rad/s); "
+                    f"(time {df['time'].iloc[i]}) {what}; "
                     f"{int(fast.sum())} such value(s)"
                     + (f" ({100 * fast.mean():.2g} % of the samples): dq in deg/s? llrr reads dq in the unit of "
                        "--angles, per second" if many else glitch_hint))

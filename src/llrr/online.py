@@ -43,7 +43,7 @@ from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
 from .estimators.plausibility import PlausibilityMonitor
-from .io import MAX_JOINT_VELOCITY
+from .io import MAX_JOINT_VELOCITY, MAX_VELOCITY_SPIKE
 from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter, sos_step
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
@@ -56,6 +56,10 @@ REASONS = ("rejected sample", "warm-up", "beyond the physical bound", "")
 #: a joint velocity beyond this is not a measurement of a rehabilitation robot [rad/s] (1720 deg/s; the
 #: simulated exercises stay below 1.3 rad/s, a kicking human knee peaks near 20 rad/s)
 MAX_VELOCITY = MAX_JOINT_VELOCITY  # one limit with llrr.io's (offline logs)
+#: a measured velocity further than MAX_VELOCITY_SPIKE + MAX_ACCELERATION * interval from the last accepted one is a
+#: glitch, rejected (llrr.io refuses or drops the same spike offline); a persistent jump is followed after the gap
+#: factor's restart [rad/s^2]
+MAX_ACCELERATION = 1000.0
 #: the time's float resolution must be finer than this fraction of the sample period
 TIME_RESOLUTION = 0.01
 #: accepted deviation of an interval from a multiple of the sample period (fraction of the period; as
@@ -123,7 +127,7 @@ RATE_SHARE = 0.4
 # the settings (OnlineEstimator._par)
 P_DT, P_GAP, P_TOL, P_WARMUP, P_TMAX, P_VMAX, P_LOSS = 0, 1, 2, 3, 4, 5, 6
 # what _online_check says about a sample
-NONFINITE, STALE, TIME_RANGE, FAST, EARLY = -1, -2, -3, -4, -5  # rejected: the state is untouched
+NONFINITE, STALE, TIME_RANGE, FAST, EARLY, JUMP = -1, -2, -3, -4, -5, -6  # rejected: the state is untouched
 ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (ONE: the common case, one step)
 RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
 # what _online_post says about an estimate, and the reason each gives (HOLD's names the interval, UNCERTAIN's
@@ -238,6 +242,11 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
         for j in range(3):
             if abs(dq[j]) > vmax:
                 return FAST
+        if have and not restart:  # a velocity no joint can reach from the last one in this interval: a glitch
+            jump = MAX_VELOCITY_SPIKE + MAX_ACCELERATION * d
+            for j in range(3):
+                if abs(dq[j] - st[DQ_LAST + j]) > jump:
+                    return JUMP
     elif not restart:
         for j in range(3):
             if abs(q[j] - st[Q_LAST + j]) > vmax * d:
@@ -493,6 +502,9 @@ class OnlineEstimator:
         if code == FAST:
             return f"{REASONS[0]}: velocity beyond {self.max_velocity:g} rad/s" + ("" if dq is not None else
                                                                                   " (differenced)")
+        if code == JUMP:
+            return (f"{REASONS[0]}: velocity jump beyond {MAX_VELOCITY_SPIKE:g} rad/s + {MAX_ACCELERATION:g} rad/s^2 "
+                    "x the interval (a glitch)")
         if code == EARLY:
             return (f"{REASONS[0]}: interval {_ms(t - self._st[T_LAST])} shorter than the period "
                     f"{_ms(self.sample_period)}")
