@@ -592,7 +592,9 @@ def test_fuzz_corrupted_calibration_files(base, tmp_path):
                                                       method=_pick(rng, ["IID", "INDO"]))))
     _report(cases, "corrupted calibration files")
     v = _verdicts(cases)
-    assert v["ok"] >= 3 and v["refused"] >= 20, v  # the fuzz reaches both verdicts
+    # the fuzz reaches both verdicts (every value but the histories and diagnostics is hashed, the version string
+    # too since issue 18's review, so most mutations are refused: 2 of these 60 reach an estimate)
+    assert v["ok"] >= 2 and v["refused"] >= 20, v
 
 
 @pytest.mark.parametrize("flavour", ["simulated", "robot"])

@@ -516,13 +516,31 @@ def test_case7_one_velocity_glitch_within_the_limit_is_refused_naming_it_and_res
     d, squat, _, cal_json, *_ = logs
     bad = _copy(d, squat, "glitch.csv", lambda df: df.assign(dq1=df.dq1.where(df.index != 6000, 25.0)))
     _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
-             r"glitch\.csv", r"column 'dq1' = 25", r"row 6002", r"jumps from the mean of its neighbours", r"--resample")
+             r"glitch\.csv", r"column 'dq1' = 25", r"row 6002", r"jumps from the median of the 11 samples around it", r"--resample")
     out, ref = d / "glitch_KF.csv", d / "glitch_ref.csv"
     _ok(["estimate", squat, "--calibration", cal_json, "--method", "KF", "--out", ref])
     _ok(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--resample", "--out", out])
     est, r = pd.read_csv(out), pd.read_csv(ref)
     late = est.valid & r.valid & (est.index > 6000)
     assert not est.valid[6000] and np.abs(est[TAU].to_numpy()[late] - r[TAU].to_numpy()[late]).max() < 0.5
+
+
+@pytest.mark.parametrize("rows, jump", [((6000, 6001), 25.0), ((6000, 6001, 6002), 25.0), ((6000,), 2.9)])
+def test_case7_a_glitch_of_several_rows_or_under_3_rad_s_is_found_in_its_own_rows(logs, rows, jump):
+    """The second hostile review: with a glitch of 2 or 3 rows the neighbours'-mean rule flagged the honest rows
+    beside it, so --resample dropped those and kept the glitch (310 N m shown valid); a 2.9 rad/s glitch passed
+    the 3 rad/s rule (14.6 N m).  Refused naming the first glitch row; --resample drops exactly those rows."""
+    d, squat, _, cal_json, *_ = logs
+    bad = _copy(d, squat, "glitchn.csv", lambda df: df.assign(dq1=df.dq1 + jump * df.index.isin(rows)))
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             rf"row {rows[0] + 2}\b", r"jumps from the median")
+    out, ref = d / "glitchn_KF.csv", d / "glitchn_ref.csv"
+    _ok(["estimate", squat, "--calibration", cal_json, "--method", "KF", "--out", ref])
+    _ok(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--resample", "--out", out])
+    est, r = pd.read_csv(out), pd.read_csv(ref)
+    both = est.valid & r.valid  # (three interpolated rows lose three torques: up to 0.64 N m for a few ms)
+    assert np.abs(est[TAU].to_numpy()[both] - r[TAU].to_numpy()[both]).max() < 1.0
+    assert not est.valid[list(rows)].any()
 
 
 def test_case7_one_huge_velocity_row_is_refused_naming_it_and_resample_recovers(logs):

@@ -42,10 +42,15 @@ ROBOT_SATURATION = (768.458, 371.377, 102.689)
 #: the simulated exercises stay below 1.3); a faster velocity sample is a glitch or a wrong unit (the live stream's
 #: limit, llrr.online.MAX_VELOCITY, is the same number)
 MAX_JOINT_VELOCITY = 30.0
-#: a velocity sample this far [rad/s] from the mean of its two neighbours is a glitch, not a motion: a joint of a
-#: rehabilitation robot accelerates far below 3 rad/s per sample at any logging rate above 20 Hz (the hostile review:
-#: one dq1 = 25 rad/s row, within MAX_JOINT_VELOCITY, corrupted 0.5 s of valid estimates by up to 128 N m)
-MAX_VELOCITY_SPIKE = 3.0
+#: a velocity sample this far [rad/s] from the median of the SPIKE_WINDOW samples around it is a glitch, not a
+#: motion: a joint of a rehabilitation robot changes its velocity far less than 1 rad/s within five samples either
+#: side at any logging rate above 50 Hz (the hostile reviews: one dq1 = 25 rad/s row, within MAX_JOINT_VELOCITY,
+#: corrupted 0.5 s of valid estimates by up to 128 N m; 2.9 rad/s, 14.6 N m; a median, not the neighbours' mean,
+#: so that a glitch of several rows is found in its own rows and not in the honest rows beside it)
+MAX_VELOCITY_SPIKE = 1.0
+#: samples of the running median (a glitch of up to five rows in a row is found; longer ones are no spike and are
+#: refused by the velocity's check against the angle, llrr.estimators.plausibility)
+SPIKE_WINDOW = 11
 #: --resample drops impossible samples as glitches only while they are at most this fraction of the log; more
 #: is a wrong unit, not a glitch
 MAX_GLITCH_FRACTION = 1e-3
@@ -202,6 +207,16 @@ def _metadata(path: Path) -> dict:
     return meta
 
 
+def _velocity_spikes(w: np.ndarray) -> np.ndarray:
+    """Samples of a velocity column [rad/s] (NaN: left out) more than MAX_VELOCITY_SPIKE from the running median of
+    the SPIKE_WINDOW samples centred on them."""
+    import pandas as pd
+
+    med = pd.Series(w).rolling(SPIKE_WINDOW, center=True, min_periods=1).median().to_numpy()
+    with np.errstate(invalid="ignore"):
+        return np.abs(w - med) > MAX_VELOCITY_SPIKE
+
+
 def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, resample: bool = False,
                    jitter_tolerance: float = 0.1, sample_period: float | None = None, max_gap_s: float = 0.05,
                    max_resample_growth: float = 1.5, saturation=ROBOT_SATURATION, torque_tolerance: float = 0.05,
@@ -285,17 +300,13 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if c in OPTIONAL_COLUMNS:
             with np.errstate(invalid="ignore", over="ignore"):
                 fast = np.abs(v * conv) > MAX_JOINT_VELOCITY
-                spike = np.zeros_like(fast)  # a sample far from both neighbours: a glitch within the limit
-                w = np.where(fast, np.nan, v * conv)  # (a neighbour of an impossible sample is no spike)
-                r = np.zeros_like(w)
-                r[1:-1] = np.abs(w[1:-1] - 0.5 * (w[:-2] + w[2:]))  # (a spike's neighbours get half its residual)
-                r = np.nan_to_num(r)
-                spike[1:-1] = (r[1:-1] > MAX_VELOCITY_SPIKE) & (r[1:-1] >= r[:-2]) & (r[1:-1] >= r[2:])
+                spike = _velocity_spikes(np.where(fast, np.nan, v * conv))
                 fast |= spike
             many = fast.sum() > MAX_GLITCH_FRACTION * len(v)
             if fast.any() and (many or not resample):
                 i = int(np.flatnonzero(fast)[0])
-                what = (f"jumps from the mean of its neighbours by more than {MAX_VELOCITY_SPIKE:g} rad/s (a glitch)"
+                what = (f"jumps from the median of the {SPIKE_WINDOW} samples around it by more than "
+                        f"{MAX_VELOCITY_SPIKE:g} rad/s (a glitch)"
                         if spike[i] else f"is faster than any joint turns ({MAX_JOINT_VELOCITY:g} rad/s)")
                 raise RecordingError(
                     f"{path}: column '{c}' = {v[i]:.4g} {'deg/s' if angles == 'deg' else 'rad/s'} at row {i + 2} "
