@@ -1,4 +1,4 @@
-"""Where the tests find the UR10e URDF (never copied into the repository: /work/shared/datasets/ur10e/README.md)."""
+"""Where the tests find the UR10e URDF (never copied into the repository: ../shared/datasets/ur10e/README.md)."""
 
 import os
 from pathlib import Path
