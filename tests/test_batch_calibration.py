@@ -381,13 +381,19 @@ def test_malformed_files_are_refused_naming_the_field(res_table2, edit, match):
         CalibrationResult.from_dict(d)
 
 
-def test_file_from_an_older_llrr_is_read():
+def test_file_from_an_older_llrr_is_refused_with_the_way_out():
+    """Issue 18's hostile review: a file that claims an older llrr and carries no content hash used to be read on
+    its physics alone, so a hand edit plus ``llrr_version = 0.0.9`` passed.  Every file must carry its hash now;
+    an older file is refused with the way out (calibrate again), and a file as llrr writes it still loads."""
     d = online_result().to_dict()
+    assert CalibrationResult.from_dict(d).method == "online"
     d["llrr_version"] = "0.0.1"
     for k in ("method", "model", "model_initial", "model_true", "theta_names", "standard_error",
-              "relative_standard_error", "residual_rms", "residual_relative", "min_mass_eigenvalue"):
+              "relative_standard_error", "residual_rms", "residual_relative", "min_mass_eigenvalue",
+              "content_sha256"):
         d.pop(k)  # the fields older files do not have
-    assert CalibrationResult.from_dict(d).method == "online"
+    with pytest.raises(CalibrationFileError, match=r"content_sha256 is missing.*calibrate again"):
+        CalibrationResult.from_dict(d)
 
 
 # a random corruption: replace one leaf (or delete one key) anywhere in a valid file
