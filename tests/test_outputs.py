@@ -200,6 +200,7 @@ def thread_cluster(monkeypatch):
     monkeypatch.setattr(pop, "warm_up", lambda: {})
 
 
+@pytest.mark.slow
 def test_population_force_keeps_the_users_files_and_removes_only_llrrs(tmp_path, thread_cluster):
     out, cfg_path = _population_folder(tmp_path)
     (out / "rows" / "README.txt").write_text("my notes on the rows")
@@ -355,6 +356,7 @@ def _lock_file(out: Path) -> Path:
     return out.parent / f".{out.name}-llrr.lock"
 
 
+@pytest.mark.slow
 def test_a_second_reproduce_on_the_same_out_is_refused_while_the_first_runs(tmp_path):
     out = tmp_path / "results"
     first = _cli_proc("reproduce", "--out", out, stub=_SLOW_STUDY)
@@ -532,6 +534,7 @@ class _SilentServer:
         self.sock.close()
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_accepts_but_does_not_speak_dask_is_exit_2_within_the_timeout(tmp_path):
     pytest.importorskip("distributed")
     server = _SilentServer()
