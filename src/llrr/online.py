@@ -42,13 +42,14 @@ import numpy as np
 from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
+from .model import JOINTS, RobotModel
 from .estimators.plausibility import PlausibilityMonitor
 from .io import MAX_JOINT_VELOCITY, MAX_VELOCITY_SPIKE
-from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter, sos_step
+from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
 
-__all__ = ["OnlineEstimator", "MAX_VELOCITY", "max_time"]
+__all__ = ["OnlineEstimator", "MAX_VELOCITY", "max_time", "joint_names"]
 
 #: the reasons an estimate is not valid (:attr:`OnlineEstimator.reason`); a rejected sample's reason starts
 #: with ``REASONS[0]`` (non-finite, not newer, time or velocity out of range, sooner than a period)
@@ -68,29 +69,36 @@ JITTER_TOLERANCE = 0.1
 #: intervals per verdict on the sender's rate (:attr:`OnlineEstimator.notice`)
 RATE_WINDOW = 1000
 
-# the state of the sample checks (OnlineEstimator._st): named offsets, folded by numba
-T_LAST, HAVE, Q_LAST, VALID_FROM, DQ_LAST, TAU_LAST = 0, 1, 2, 5, 6, 9  # the last accepted sample
-T_PREV, Q_PREV, DQ_PREV, TAU_PREV = 12, 13, 16, 19  # the one before: where an interpolation starts
-STEPS, INTERVAL = 22, 23  # estimator steps of the last accepted sample, and its interval D [s]
-RESTART = 24  # 1: restart at the next sample (the estimate left the physical bound)
-HOLD_UNTIL = 25  # an irregular interval: invalid before this time [s]
-N_INT, N_MULTI, N_EARLY, SUM_D = 26, 27, 28, 29  # the rate window's counts and summed intervals
-RATE, MEAN_D = 30, 31  # the last window's verdict (0 matches, 1 slower, 2 faster, 3 irregular) and mean interval
-N_IRR = 32  # irregular intervals in the rate window
-TAU_MED = 33  # (3) running median of the torque's normalised second difference, per joint [N m] (tau_a's noise level)
-N_MED = 36  # second differences counted in it (its step size is 1 / N_MED until MED_MIN_STEP)
-CHAIN = 37  # accepted samples since the last restart, up to 2: a second difference needs three
-LOSS = 38  # share of the recent estimator steps whose torque was unknown (lost samples; exponential, LOSS_TAU_S)
-UNSURE = 39  # 1: the estimate is uncertain (above its bound; again certain below RECOVER times the bound)
-STEPS_BEFORE = 40  # steps of the interval before the last when its torques were lost ones, else 1
-HELD = 41  # 1: the last interval's sub-steps carry the sender's held torque (no sample lost), 0: lost samples'
-PENDING = 42  # samples rejected since the last accepted one (lost ones for the estimator)
-REPEAT = 43  # share of the recent intervals that repeat the previous one's multiple k > 1 (exponential, REPEAT_N)
+# the state of the sample checks (OnlineEstimator._st): named offsets, folded by numba.  First the scalars
+# (offsets 0.._ST - 1), then one block of n values (one per joint) for each per-joint quantity: block ``b`` of a
+# model of n joints starts at ``_at(b, n) = _ST + b * n``
+T_LAST, HAVE, VALID_FROM = 0, 1, 2  # the last accepted sample: time, whether there is one, valid from [s]
+T_PREV = 3  # the one before: where an interpolation starts
+STEPS, INTERVAL = 4, 5  # estimator steps of the last accepted sample, and its interval D [s]
+RESTART = 6  # 1: restart at the next sample (the estimate left the physical bound)
+HOLD_UNTIL = 7  # an irregular interval: invalid before this time [s]
+N_INT, N_MULTI, N_EARLY, SUM_D = 8, 9, 10, 11  # the rate window's counts and summed intervals
+RATE, MEAN_D = 12, 13  # the last window's verdict (0 matches, 1 slower, 2 faster, 3 irregular) and mean interval
+N_IRR = 14  # irregular intervals in the rate window
+N_MED = 15  # second differences counted in TAU_MED (its step size is 1 / N_MED until MED_MIN_STEP)
+CHAIN = 16  # accepted samples since the last restart, up to 2: a second difference needs three
+LOSS = 17  # share of the recent estimator steps whose torque was unknown (lost samples; exponential, LOSS_TAU_S)
+UNSURE = 18  # 1: the estimate is uncertain (above its bound; again certain below RECOVER times the bound)
+STEPS_BEFORE = 19  # steps of the interval before the last when its torques were lost ones, else 1
+HELD = 20  # 1: the last interval's sub-steps carry the sender's held torque (no sample lost), 0: lost samples'
+PENDING = 21  # samples rejected since the last accepted one (lost ones for the estimator)
+REPEAT = 22  # share of the recent intervals that repeat the previous one's multiple k > 1 (exponential, REPEAT_N)
 # the verdict's settings (constants, set at reset: one array less for _online_post to take)
-BOUND, VAR_AT, VAR_MAX, LOSS_MAX = 44, 47, 48, 49  # the physical bound (3); where the estimator's variances are
-# in its state (-1: none), their bound [(N m)^2]; the bound of the recent share of steps on lost samples
-RATIO, N_RATIO = 50, 51  # running mean of D / (k T) over the regular intervals (RATIO_N), and how many counted
-_ST = 52
+VAR_AT, VAR_MAX, LOSS_MAX = 23, 24, 25  # where the estimator's variances are in its state (-1: none), their bound
+# [(N m)^2]; the bound of the recent share of steps on lost samples
+RATIO, N_RATIO = 26, 27  # running mean of D / (k T) over the regular intervals (RATIO_N), and how many counted
+_ST = 28
+# the per-joint blocks (n values each, at _at(block, n))
+Q_LAST, DQ_LAST, TAU_LAST = 0, 1, 2  # the last accepted sample
+Q_PREV, DQ_PREV, TAU_PREV = 3, 4, 5  # the one before
+TAU_MED = 6  # running median of the torque's normalised second difference [N m] (tau_a's noise level)
+BOUND = 7  # the physical bound [N m] (a setting, set at reset)
+_JB = 8
 #: intervals over which RATIO is averaged (0.5 s at 1 kHz): +-4 % timestamp jitter moves it by < 0.1 %
 RATIO_N = 500
 #: regular intervals before the first verdict on the sender's period (0.1 s at 1 kHz, within the warm-up)
@@ -128,12 +136,24 @@ RATE_SHARE = 0.4
 P_DT, P_GAP, P_TOL, P_WARMUP, P_TMAX, P_VMAX, P_LOSS = 0, 1, 2, 3, 4, 5, 6
 # what _online_check says about a sample
 NONFINITE, STALE, TIME_RANGE, FAST, EARLY, JUMP = -1, -2, -3, -4, -5, -6  # rejected: the state is untouched
+SHAPE = -7  # q, dq or tau_a with another length than the model's joints (a caller's error: step raises)
 ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (ONE: the common case, one step)
 RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
 # what _online_post says about an estimate, and the reason each gives (HOLD's names the interval, UNCERTAIN's
 # the estimator's bound)
 WARM, BEYOND, HOLD, VALID, UNCERTAIN, OFFRATE = 0, 1, 2, 3, 4, 5
 _VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain", "sender's period off")
+
+
+def state_size(n: int) -> int:
+    """Length of :attr:`OnlineEstimator._st` for a model of ``n`` joints."""
+    return _ST + _JB * int(n)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _at(block, n):
+    """Offset of per-joint ``block`` (Q_LAST ... BOUND) in the state of a model of ``n`` joints."""
+    return _ST + block * n
 
 
 def max_time(sample_period: float) -> float:
@@ -185,16 +205,18 @@ def _tau_noise(st, t, tau_a):
     n = st[N_MED] + 1.0
     st[N_MED] = n
     up = 1.0 + max(1.0 / n, MED_MIN_STEP)
-    for j in range(3):
-        z = abs(st[TAU_LAST + j] - a * st[TAU_PREV + j] - b * tau_a[j]) * c
-        m = st[TAU_MED + j]
+    nj = len(tau_a)
+    tl, tp, tm = _at(TAU_LAST, nj), _at(TAU_PREV, nj), _at(TAU_MED, nj)
+    for j in range(nj):
+        z = abs(st[tl + j] - a * st[tp + j] - b * tau_a[j]) * c
+        m = st[tm + j]
         if n == 1.0:
             m = z
         elif z > m:
             m *= up
         elif z < m:
             m /= up
-        st[TAU_MED + j] = max(m, 1e-12)
+        st[tm + j] = max(m, 1e-12)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -218,8 +240,12 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
     of several periods carry the sender's held torque (none lost) or lost samples' unknown torques
     (``st[HELD]``); unknown, the sender's timing says (REPEAT)."""
     dt = par[P_DT]
+    nj = (st.shape[0] - _ST) // _JB  # the model's joints
+    if len(q) != nj or len(tau_a) != nj or len(dq) != nj or len(dqb) != nj:
+        return SHAPE
+    ql, dl, tl = _at(Q_LAST, nj), _at(DQ_LAST, nj), _at(TAU_LAST, nj)
     ok = np.isfinite(t)
-    for j in range(3):
+    for j in range(nj):
         ok = ok and np.isfinite(q[j]) and np.isfinite(tau_a[j])
         if has_dq:
             ok = ok and np.isfinite(dq[j])
@@ -239,17 +265,17 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
         k = int(d / dt + 0.5)
     vmax = par[P_VMAX]
     if has_dq:
-        for j in range(3):
+        for j in range(nj):
             if abs(dq[j]) > vmax:
                 return FAST
         if have and not restart:  # a velocity no joint can reach from the last one in this interval: a glitch
             jump = MAX_VELOCITY_SPIKE + MAX_ACCELERATION * d
-            for j in range(3):
-                if abs(dq[j] - st[DQ_LAST + j]) > jump:
+            for j in range(nj):
+                if abs(dq[j] - st[dl + j]) > jump:
                     return JUMP
     elif not restart:
-        for j in range(3):
-            if abs(q[j] - st[Q_LAST + j]) > vmax * d:
+        for j in range(nj):
+            if abs(q[j] - st[ql + j]) > vmax * d:
                 return FAST
     st[STEPS_BEFORE] = 1.0 if restart or st[HELD] != 0.0 else st[STEPS]
     if restart:
@@ -269,23 +295,24 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
         st[HELD] = 1.0 if held else 0.0
         _loss(par, st, 1 if held else k)
     st[PENDING] = 0.0
-    for j in range(3):  # the last accepted sample becomes the start of this interval
-        st[Q_PREV + j] = st[Q_LAST + j]
-        st[DQ_PREV + j] = st[DQ_LAST + j]
-        st[TAU_PREV + j] = st[TAU_LAST + j]
+    qp, dp, tp = _at(Q_PREV, nj), _at(DQ_PREV, nj), _at(TAU_PREV, nj)
+    for j in range(nj):  # the last accepted sample becomes the start of this interval
+        st[qp + j] = st[ql + j]
+        st[dp + j] = st[dl + j]
+        st[tp + j] = st[tl + j]
     st[T_PREV] = st[T_LAST]
     if has_dq:
-        for j in range(3):
+        for j in range(nj):
             dqb[j] = dq[j]
     elif not restart:
-        for j in range(3):
-            dqb[j] = (q[j] - st[Q_LAST + j]) / d
+        for j in range(nj):
+            dqb[j] = (q[j] - st[ql + j]) / d
     st[T_LAST] = t
     st[HAVE] = 1.0
-    for j in range(3):
-        st[Q_LAST + j] = q[j]
-        st[DQ_LAST + j] = dqb[j]
-        st[TAU_LAST + j] = tau_a[j]
+    for j in range(nj):
+        st[ql + j] = q[j]
+        st[dl + j] = dqb[j]
+        st[tl + j] = tau_a[j]
     st[STEPS] = k
     st[INTERVAL] = d
     if restart:
@@ -320,39 +347,50 @@ def _online_substep(st, i, k, has_dq, qb, dqb, taub, tvar):
     f = i / k
     held = st[HELD] != 0.0
     kb = st[STEPS_BEFORE]
-    for j in range(3):
-        qb[j] = st[Q_PREV + j] + f * (st[Q_LAST + j] - st[Q_PREV + j])
+    nj = len(qb)
+    ql, dl, tl = _at(Q_LAST, nj), _at(DQ_LAST, nj), _at(TAU_LAST, nj)
+    qp, dp, tp, tm = _at(Q_PREV, nj), _at(DQ_PREV, nj), _at(TAU_PREV, nj), _at(TAU_MED, nj)
+    for j in range(nj):
+        qb[j] = st[qp + j] + f * (st[ql + j] - st[qp + j])
         if held:
-            taub[j] = st[TAU_PREV + j]
+            taub[j] = st[tp + j]
             tvar[j] = 0.0
         else:
-            taub[j] = st[TAU_PREV + j] + f * (st[TAU_LAST + j] - st[TAU_PREV + j])
-            s = MAD_SD * st[TAU_MED + j]
+            taub[j] = st[tp + j] + f * (st[tl + j] - st[tp + j])
+            s = MAD_SD * st[tm + j]
             tvar[j] = s * s * 0.5 * (k + kb)
         if has_dq:
-            dqb[j] = st[DQ_PREV + j] + f * (st[DQ_LAST + j] - st[DQ_PREV + j])
+            dqb[j] = st[dp + j] + f * (st[dl + j] - st[dp + j])
     return st[T_PREV] + f * (st[T_LAST] - st[T_PREV])
 
 
 @njit(cache=True, nogil=True)
 def _online_post(st, t, e, sos, zi, fst, disp, est_st):
-    """After the estimator's step: WARM, BEYOND (beyond the physical bound ``st[BOUND:BOUND + 3]`` or not finite:
+    """After the estimator's step: WARM, BEYOND (beyond the physical bound, block BOUND, or not finite:
     the estimator restarts at the next sample), HOLD (an irregular interval), UNCERTAIN (the estimator's
-    variance of a joint, ``est_st[VAR_AT:VAR_AT + 3]``, above VAR_MAX, or, without one, the recent share of steps
+    variance of a joint, ``est_st[VAR_AT:VAR_AT + n]``, above VAR_MAX, or, without one, the recent share of steps
     on lost samples above LOSS_MAX; again certain below RECOVER times the bound) or VALID; the display filter
     steps with the verdict."""
     var_at = int(st[VAR_AT])
     var_max = st[VAR_MAX]
     loss_max = st[LOSS_MAX]
+    nj = len(e)
     if var_at < 0:  # the recent loss share against its bound
         x, lim, back = st[LOSS], loss_max, RECOVER * loss_max
     else:  # the largest variance against the bound's square
-        x, lim, back = max(est_st[var_at], est_st[var_at + 1], est_st[var_at + 2]), var_max, RECOVER ** 2 * var_max
+        x = est_st[var_at]
+        for j in range(1, nj):
+            x = max(x, est_st[var_at + j])
+        lim, back = var_max, RECOVER ** 2 * var_max
     if x > lim:
         st[UNSURE] = 1.0
     elif x < back:
         st[UNSURE] = 0.0
-    if not (abs(e[0]) <= st[BOUND] and abs(e[1]) <= st[BOUND + 1] and abs(e[2]) <= st[BOUND + 2]):
+    bo = _at(BOUND, nj)
+    inside = True
+    for j in range(nj):
+        inside = inside and abs(e[j]) <= st[bo + j]
+    if not inside:
         code = BEYOND  # a non-finite estimate, or one beyond the physical bound, is never valid, nor its state
         st[RESTART] = 1.0
     elif t < st[VALID_FROM]:
@@ -365,8 +403,88 @@ def _online_post(st, t, e, sos, zi, fst, disp, est_st):
         code = OFFRATE
     else:
         code = VALID
-    sos_step(sos, zi, fst, e, code == VALID, disp)
+    sos_step_n(sos, zi, fst, e, code == VALID, disp)
     return code
+
+
+@njit(cache=True, nogil=True)
+def sos_step_n(sos, zi, st, x, ok, out):
+    """:func:`llrr.estimators.output.sos_step` for ``len(x)`` channels (the same operations in the same order: for
+    three channels the same numbers, ``tests/test_live_joints.py``); ``zi`` (sections, n, 2)."""
+    nj = len(x)
+    good = ok
+    for j in range(nj):
+        good = good and np.isfinite(x[j])
+    if not good:
+        st[0] = 0.0
+        for j in range(nj):
+            out[j] = np.nan
+        return
+    n = sos.shape[0]
+    if st[0] == 0.0:  # steady state for a constant input: every section has unit DC gain
+        for s in range(n):
+            b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+            g = (b0 + b1 + b2) / (1.0 + a1 + a2)
+            for j in range(nj):
+                xi = x[j]
+                y = g * xi
+                zi[s, j, 1] = b2 * xi - a2 * y
+                zi[s, j, 0] = b1 * xi - a1 * y + zi[s, j, 1]
+        st[0] = 1.0
+    for j in range(nj):
+        y = x[j]
+        for s in range(n):
+            xi = y
+            y = sos[s, 0] * xi + zi[s, j, 0]
+            zi[s, j, 0] = sos[s, 1] * xi - sos[s, 4] * y + zi[s, j, 1]
+            zi[s, j, 1] = sos[s, 2] * xi - sos[s, 5] * y
+        out[j] = y
+
+
+class DisplayFilter(BiofeedbackFilter):
+    """:class:`llrr.estimators.BiofeedbackFilter` of ``n`` channels (one per joint of the model)."""
+
+    def __init__(self, n: int, *args):
+        self.n = int(n)
+        super().__init__(*args)
+
+    def reset(self) -> None:
+        self._zi = np.zeros((self.sos.shape[0], self.n, 2))
+        self._st = np.zeros(1)
+        self.output = np.full(self.n, np.nan)
+
+    def step(self, estimate, valid: bool = True) -> np.ndarray:
+        sos_step_n(self.sos, self._zi, self._st, np.asarray(estimate, dtype=float), bool(valid), self.output)
+        return self.output
+
+
+def joint_names(model) -> tuple:
+    """The joints of an estimator's model, in its order: ``model.joint_names`` (a ``ChainModel``), or hip, knee,
+    ankle (the paper's :class:`llrr.model.RobotModel`)."""
+    names = getattr(model, "joint_names", None)
+    if names is None and isinstance(model, RobotModel):
+        names = JOINTS
+    if names is None:
+        raise TypeError(f"model: a {type(model).__name__} names no joints (expected a RobotModel, or a model with "
+                        "n and joint_names such as llrr.chain_model.ChainModel)")
+    names = tuple(str(x) for x in names)
+    n = getattr(model, "n", len(names))
+    if not names or len(names) != n or len(set(names)) != n:
+        raise ValueError(f"model: joint_names {list(names)} must be {n} distinct names (its n)")
+    return names
+
+
+class _NoCheck:
+    """The plausibility check of a model it does not know yet (an n-joint model: its check is the paper
+    RobotModel's, llrr.estimators.plausibility): never implausible."""
+
+    code, reason = 0, ""
+
+    def step(self, t, q, dq, tau_a, measured=True) -> int:
+        return 0
+
+    def reset(self) -> None:
+        pass
 
 
 def _ms(s: float) -> str:
@@ -382,13 +500,15 @@ class OnlineEstimator:
 
     Attributes
     ----------
-    estimate : (3,) ndarray
+    joint_names : tuple of str
+        The model's joints (:func:`joint_names`); every array below has one value per joint, in this order.
+    estimate : (n,) ndarray
         Last estimate [N m] (overwritten by every step; NaN until the first one).
     valid : bool
         Whether :attr:`estimate` is currently trustworthy.
     reason : str
         Why it is not ("" when valid).
-    display : (3,) ndarray
+    display : (n,) ndarray
         The biofeedback output [N m], NaN when not valid.
     n_rejected : int
         Samples rejected so far (NaN, stale, out of range, too soon).
@@ -405,14 +525,20 @@ class OnlineEstimator:
                  Y=1.0 / PAPER_X, gap_factor: float = 10.0, warmup_s: float = WARMUP_S,
                  display_order: int = DEFAULT_DISPLAY_ORDER, display_cutoff_hz: float | None = DEFAULT_DISPLAY_CUTOFF_HZ,
                  jitter_tolerance: float = JITTER_TOLERANCE, max_velocity: float = MAX_VELOCITY,
-                 max_torque_sd: float = MAX_TORQUE_SD, max_loss_share: float = MAX_LOSS_SHARE, **options):
-        self.model = _model(model)
+                 max_torque_sd: float = MAX_TORQUE_SD, max_loss_share: float = MAX_LOSS_SHARE, estimator=None,
+                 **options):
         spec = method_spec(method)
         self.method = spec.name
         self.sample_period = _period(sample_period)
-        self.estimator = make_estimator(spec.stream_name, self.model, self.sample_period, strict=False, Y=Y,
-                                        **options)
-        self.display_filter = BiofeedbackFilter(self.sample_period, display_order, display_cutoff_hz)
+        if estimator is None:  # the registry's (model: a RobotModel, or a model its factory takes)
+            self.model = model if hasattr(model, "joint_names") else _model(model)
+            self.estimator = make_estimator(spec.stream_name, self.model, self.sample_period, strict=False, Y=Y,
+                                            **options)
+        else:  # a built estimator (step(q, dq, tau_a) -> (n,), reset(), .model): from_estimator
+            self.model, self.estimator = estimator.model, estimator
+        self.joint_names = joint_names(self.model)
+        n = self.n_joints = len(self.joint_names)
+        self.display_filter = DisplayFilter(n, self.sample_period, display_order, display_cutoff_hz)
         for name, v, lo, hi in (("gap_factor", gap_factor, 1.5, 1e6), ("warmup_s", warmup_s, 0.0, 3600.0),
                                 ("jitter_tolerance", jitter_tolerance, 0.0, 0.5),
                                 ("max_velocity", max_velocity, 0.0, 1e9), ("max_torque_sd", max_torque_sd, 0.0, np.inf),
@@ -434,22 +560,24 @@ class OnlineEstimator:
         # one (the KF), else the recent share of steps on lost samples; a method without dynamics (ID) integrates
         # no torque, and a lost one costs it nothing later
         self._var_at = int(getattr(self.estimator, "TORQUE_VARIANCE", -1))
-        # the verdict's settings (_online_post): the physical bound (3), where the variances are, their bound, the
-        # loss share's bound (st[BOUND:LOSS_MAX + 1])
-        self._post = np.concatenate([PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float), [
-            self._var_at, self.max_torque_sd ** 2,
-            1.0 if (self._var_at >= 0 or spec.convergence == "static") else self.max_loss_share]])
+        # the verdict's settings (_online_post): the physical bound (n), where the variances are, their bound, the
+        # loss share's bound (block BOUND; st[VAR_AT:LOSS_MAX + 1])
+        self._bound = np.broadcast_to(PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float), (n,)).copy()
+        self._post = np.array([self._var_at, self.max_torque_sd ** 2,
+                               1.0 if (self._var_at >= 0 or spec.convergence == "static") else self.max_loss_share])
         self._verdict = _VERDICT[:UNCERTAIN] + ((
             f"uncertain: samples lost (torque SD above {self.max_torque_sd:g} N m)" if self._var_at >= 0 else
             f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"),
             _VERDICT[OFFRATE])
         self._interp = getattr(self.estimator, "step_interpolated", None)
-        self._vst = self.estimator.state if self._var_at >= 0 else np.zeros(3)  # zeroed in place by its reset
-        self._tvar = np.zeros(3)
-        self._dqb = np.zeros(3)
-        self._nodq = np.zeros(3)
-        self._qi, self._dqi, self._taui = np.zeros(3), np.zeros(3), np.zeros(3)
-        self.plausibility = PlausibilityMonitor.for_estimator(self.estimator)  # issue 18: llrr estimate's check
+        self._vst = self.estimator.state if self._var_at >= 0 else np.zeros(n)  # zeroed in place by its reset
+        self._tvar = np.zeros(n)
+        self._dqb = np.zeros(n)
+        self._nodq = np.zeros(n)
+        self._qi, self._dqi, self._taui = np.zeros(n), np.zeros(n), np.zeros(n)
+        # issue 18: llrr estimate's check (of the paper's RobotModel)
+        self.plausibility = (PlausibilityMonitor.for_estimator(self.estimator) if isinstance(self.model, RobotModel)
+                             else _NoCheck())
         self.reset()
 
     @property
@@ -459,6 +587,12 @@ class OnlineEstimator:
     @classmethod
     def from_model(cls, model, method="NDO", **kw) -> "OnlineEstimator":
         return cls(model, method, **kw)
+
+    @classmethod
+    def from_estimator(cls, estimator, method="NDO", **kw) -> "OnlineEstimator":
+        """Around a built streaming estimator of any model with ``n`` and ``joint_names`` (its ``model``):
+        ``step(q, dq, tau_a) -> (n,)`` estimate, ``reset()``; ``method`` names its kind (the validity rules)."""
+        return cls(estimator.model, method, estimator=estimator, **kw)
 
     @classmethod
     def from_calibration(cls, calibration, method="INDO", **kw) -> "OnlineEstimator":
@@ -471,12 +605,14 @@ class OnlineEstimator:
         return cls(calibrated_model(cal), method, **kw)
 
     def reset(self) -> None:
-        self._st = np.zeros(_ST)
-        self._st[BOUND:LOSS_MAX + 1] = self._post
+        n = self.n_joints
+        self._st = np.zeros(state_size(n))
+        self._st[VAR_AT:LOSS_MAX + 1] = self._post
+        self._st[_ST + BOUND * n:_ST + (BOUND + 1) * n] = self._bound
         self.plausibility.reset()
         self.estimator.reset()
         self.display_filter.reset()
-        self.estimate = np.full(3, np.nan)
+        self.estimate = np.full(self.n_joints, np.nan)
         self.display = self.display_filter.output
         self.valid = False
         self.reason = REASONS[1]
@@ -489,7 +625,8 @@ class OnlineEstimator:
     def torque_noise(self) -> np.ndarray:
         """The actuator torque's white-noise level per joint, measured from the stream so far [N m] (0 before three
         samples in a row): how far a lost sample's torque may be from the interpolated one."""
-        return MAD_SD * self._st[TAU_MED:TAU_MED + 3]
+        o = _ST + TAU_MED * self.n_joints
+        return MAD_SD * self._st[o:o + self.n_joints]
 
     def restart(self) -> None:
         """Forget the last sample (a controller that restarted its clock): the next sample restarts the
@@ -540,6 +677,9 @@ class OnlineEstimator:
         code = _online_check(self._par, self._st, t, q, tau_a, dq if has else self._nodq, has, self._dqb,
                              -1 if lost is None else int(lost))
         if code != ONE:
+            if code == SHAPE:
+                raise ValueError(f"q, dq, tau_a: {len(q)}, {'-' if dq is None else len(dq)}, {len(tau_a)} values for "
+                                 f"a model of {self.n_joints} joints ({', '.join(self.joint_names)})")
             return self._other(code, q, dq, tau_a, t, lost)
         f = self.display_filter  # the common case: one step, as the batch estimators do
         self.estimate = e = self.estimator.step(q, self._dqb, tau_a)
