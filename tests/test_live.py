@@ -43,7 +43,7 @@ def test_packet_round_trip_and_refusals():
     seq, has_dq, v = packet.decode(data)
     assert (seq, has_dq) == (7, True) and tuple(v) == (0.5, 0.1, -0.2, 0.3, 4.0, 5.0, 6.0, 1.0, 2.0, 3.0)
     assert packet.decode(packet.encode(8, 0.6, [0, 0, 0], [0, 0, 0]))[1] is False
-    cases = {"size": data[:-1], "magic": b"XXXX" + data[4:], "version": data[:4] + struct.pack("<H", 2) + data[6:],
+    cases = {"size": data[:-1], "magic": b"XXXX" + data[4:], "version": data[:4] + struct.pack("<H", 3) + data[6:],
              "flags": data[:6] + struct.pack("<H", 6) + data[8:],
              "non-finite": packet.encode(9, math.nan, [0, 0, 0], [0, 0, 0])}
     for reason, bad in cases.items():

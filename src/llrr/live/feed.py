@@ -17,7 +17,7 @@ from ..model import RobotModel
 from ..online import REASONS, OnlineEstimator
 from ..parameters import Parameters
 
-__all__ = ["Feed", "FeedSetup", "build_feed", "method_names", "REJECTED"]
+__all__ = ["Feed", "FeedSetup", "build_feed", "method_names", "REJECTED", "feed_setup"]
 
 #: the reason of a sample the estimator rejected
 REJECTED = REASONS[0]
@@ -36,6 +36,9 @@ class Feed:
         self.est = estimator
         self.sample_period = float(estimator.sample_period)
         self.method = estimator.method
+        #: the estimator's model's joints, in its order: every sample and estimate has one value per joint
+        self.joint_names = tuple(estimator.joint_names)
+        self.n = len(self.joint_names)
 
     @property
     def n_rejected(self) -> int:
@@ -65,20 +68,74 @@ class Feed:
 @dataclass
 class FeedSetup:
     """What :func:`build_feed` made: the feed and what the session log's sidecar needs to be re-estimated
-    offline with ``llrr estimate`` (the same nominal model, subject, robot and sample period)."""
+    offline with ``llrr estimate`` (the same nominal model, subject, robot and sample period).
+
+    ``q_range`` (n, 2) [rad] and ``tau_limit`` (n,) [N m]: the robot's joint ranges and actuator limits, what a
+    sample may hold (:meth:`limits`; None: the paper's robot's, ``llrr.io``'s, for its three joints; else the
+    model's actuator limits and no angle range)."""
 
     feed: Feed
     method: str
-    nominal: Parameters
+    nominal: Parameters | None
     subject: dict
     robot: str
     sample_period: float
     warnings: list = field(default_factory=list)
+    q_range: np.ndarray | None = None
+    tau_limit: np.ndarray | None = None
+
+    @property
+    def joint_names(self) -> tuple:
+        return self.feed.joint_names
+
+    def limits(self):
+        """``(q_range (n, 2) [rad], tau_limit (n,) [N m])`` of a sample of this session's robot."""
+        n = self.feed.n
+        model = self.feed.est.model
+        paper = isinstance(model, RobotModel)
+        if self.q_range is not None:
+            q = np.array(self.q_range, dtype=float).reshape(n, 2)
+        elif paper:
+            from ..io import MECHANICAL_RANGE_RAD
+
+            q = np.array(MECHANICAL_RANGE_RAD, dtype=float)
+        else:
+            q = np.tile([-np.inf, np.inf], (n, 1))
+        if self.tau_limit is not None:
+            f = np.array(self.tau_limit, dtype=float).reshape(n)
+        elif paper:
+            from ..io import ROBOT_SATURATION
+
+            f = np.array(ROBOT_SATURATION, dtype=float)
+        else:
+            f = np.broadcast_to(np.asarray(model.saturation, dtype=float), (n,)).copy()
+        return q, f
 
     def sidecar(self) -> dict:
-        return {"subject": {k: v for k, v in self.subject.items() if v is not None}, "robot": self.robot,
-                "sample_period_s": self.sample_period, "time_unit": "s", "nominal_parameters": self.nominal.to_dict(),
+        side = {"subject": {k: v for k, v in self.subject.items() if v is not None}, "robot": self.robot,
+                "sample_period_s": self.sample_period, "time_unit": "s",
+                "nominal_parameters": None if self.nominal is None else self.nominal.to_dict(),
                 "live": {"method": self.method}}
+        if self.feed.n != 3 or self.nominal is None:  # a robot other than the paper's names its joints (the columns')
+            side["joint_names"] = list(self.feed.joint_names)
+        return side
+
+
+def feed_setup(estimator: OnlineEstimator, *, robot: str, subject=None, nominal: Parameters | None = None,
+               q_range=None, tau_limit=None, warnings=()) -> FeedSetup:
+    """A session's setup around a built :class:`OnlineEstimator` of any model with ``n`` and ``joint_names``
+    (an n-joint robot's; the estimator compiled by a first step here, before the first sample arrives)."""
+    n = len(estimator.joint_names)
+    for name, v, shape in (("q_range", q_range, (n, 2)), ("tau_limit", tau_limit, (n,))):
+        if v is not None and np.shape(v) != shape:
+            raise ValueError(f"{name}: shape {np.shape(v)}, expected {shape} for the {n} joints "
+                             f"({', '.join(estimator.joint_names)})")
+    feed = Feed(estimator)
+    z = np.zeros(n)
+    feed.step(z, z, z, 0.0)
+    estimator.reset()  # the warm-up step is forgotten: counts, state, filter
+    return FeedSetup(feed, estimator.method, nominal, dict(subject or {}), str(robot), float(estimator.sample_period),
+                     list(warnings), q_range, tau_limit)
 
 
 def build_feed(method: str, *, calibration=None, nominal: Parameters | None = None, subject=None, robot=None,
@@ -125,6 +182,6 @@ def build_feed(method: str, *, calibration=None, nominal: Parameters | None = No
         def make():
             return OnlineEstimator.from_model(model, method=m, sample_period=dt)
     warm = Feed(make())  # compile (or load) the step before the first sample arrives: no 2 s stall then
-    z = np.zeros(3)
+    z = np.zeros(warm.n)
     warm.step(z, z, z, 0.0)
     return FeedSetup(Feed(make()), m, nominal, subject, robot, float(dt), warnings)

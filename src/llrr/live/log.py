@@ -2,8 +2,8 @@
 
 A flush is one ``write`` of whole lines (then ``fsync``), so after a crash the file holds every sample up to the
 last flush and, at worst, nothing of the next: :func:`read_session` reads it back (dropping a torn last line,
-which a crash of the machine, not of the process, can leave).  The columns ``time, q1..q3, [dq1..dq3,]
-tau_a1..tau_a3`` and the JSON sidecar ``<log>.json`` make it a recording ``llrr estimate`` reads
+which a crash of the machine, not of the process, can leave).  The columns ``time, q1..qn, [dq1..dqn,]
+tau_a1..tau_an`` (numbered in the model's joint order; the paper's robot: n = 3) and the JSON sidecar ``<log>.json`` make it a recording ``llrr estimate`` reads
 (docs/recordings.md); the estimate columns are what the page showed (docs/live.md).
 
 The log and its companions (``<log>.json``, ``<log>.dropped.csv``, ``<log>.summary.json``) are new files: a
@@ -50,10 +50,13 @@ def check_log_path(path) -> Path:
     return path
 
 
-def sample_columns(has_dq: bool) -> list[str]:
-    cols = ["time", "q1", "q2", "q3"] + (["dq1", "dq2", "dq3"] if has_dq else []) + ["tau_a1", "tau_a2", "tau_a3"]
-    return cols + ["seq", "arrival_unix_s", "tau_int_hat1", "tau_int_hat2", "tau_int_hat3", "display1", "display2",
-                   "display3", "valid", "reason"]
+def sample_columns(has_dq: bool, n: int = 3) -> list[str]:
+    """The log's columns for ``n`` joints, numbered 1..n in the model's joint order (the paper's robot: 3)."""
+    def num(name):
+        return [f"{name}{j}" for j in range(1, n + 1)]
+
+    cols = ["time", *num("q")] + (num("dq") if has_dq else []) + num("tau_a")
+    return cols + ["seq", "arrival_unix_s", *num("tau_int_hat"), *num("display"), "valid", "reason"]
 
 
 def _open_new(path: Path) -> int:
@@ -176,9 +179,9 @@ class SessionLog:
         """Bytes of the log on disk: whole lines only (what ``/session.csv`` serves)."""
         return self._log.size
 
-    def start(self, has_dq: bool) -> None:
-        """The header, once the first sample says whether dq is measured."""
-        self._header = ",".join(sample_columns(has_dq)) + "\n"
+    def start(self, has_dq: bool, n: int = 3) -> None:
+        """The header, once the first sample says whether dq is measured (``n``: the session's joints)."""
+        self._header = ",".join(sample_columns(has_dq, n)) + "\n"
         self.header_written = True
 
     def append(self, row: tuple) -> None:

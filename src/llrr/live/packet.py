@@ -108,8 +108,9 @@ def decode(data: bytes):
     count`` (a version-2 count outside 1..MAX_JOINTS) or ``non-finite``.
     """
     size = len(data)
-    if size < _HEADER.size:
-        raise PacketError("size", f"{size} bytes, expected {PACKET_SIZE} (version 1) or 32 + 24 n (version 2)")
+    if size != PACKET_SIZE and (size < packet_size(1) or (size - HEADER_N.size) % 24):  # the size of neither version
+        raise PacketError("size", f"{size} bytes, expected {PACKET_SIZE} (version 1) or 32 + 24 n (version 2, n "
+                                  "joints)")
     magic, version, flags = _HEADER.unpack_from(data)
     if magic != MAGIC:
         raise PacketError("magic", repr(magic))
@@ -120,7 +121,7 @@ def decode(data: bytes):
         n = V1_JOINTS
     elif version == VERSION_N:
         if size < HEADER_N.size:
-            raise PacketError("size", f"{size} bytes, shorter than the version-2 header ({HEADER_N.size})")
+            raise PacketError("size", f"{size} bytes, shorter than a version-2 packet ({packet_size(1)})")
         magic, version, flags, n, reserved, seq, t = HEADER_N.unpack_from(data)
         if not 1 <= n <= MAX_JOINTS:
             raise PacketError("wrong joint count", f"n = {n} in the version-2 header, expected 1 to {MAX_JOINTS}")

@@ -32,7 +32,6 @@ __all__ = ["LiveConfig", "LiveError", "parse_endpoint", "is_loopback", "create_a
 
 SEND_HZ = 30.0
 FLUSH_S = 0.5
-JOINTS = {"hip": 0, "knee": 1, "ankle": 2}
 
 
 def cookie_name(port: int) -> str:
@@ -117,8 +116,8 @@ class LiveConfig:
             if not is_loopback(uh) and self.udp_source is None:
                 raise LiveError(f"--udp {self.udp}: a non-local address takes samples from any host on the network "
                                 "(one datagram can disturb the patient's biofeedback); add --udp-source ROBOT_IP")
-        if self.rep_joint not in JOINTS:
-            raise LiveError(f"--rep-joint {self.rep_joint!r}: allowed {', '.join(JOINTS)}")
+        if not isinstance(self.rep_joint, str) or not self.rep_joint:
+            raise LiveError(f"--rep-joint {self.rep_joint!r}: the name of one of the robot's joints")
         if not (math.isfinite(self.rep_threshold_deg) and 1.0 <= self.rep_threshold_deg <= 180.0):
             raise LiveError(f"--rep-threshold-deg {self.rep_threshold_deg}: between 1 and 180 degrees")
         if self.udp_source is not None:
@@ -157,6 +156,13 @@ def prepare(cfg: LiveConfig):
                                                                            "mass_kg": cfg.mass}
     setup = build_feed(cfg.method, calibration=cfg.calibration, nominal=nominal, subject=subject, robot=robot,
                        sample_period=dt)
+    joints = setup.joint_names
+    if cfg.rep_joint not in joints:
+        raise LiveError(f"--rep-joint {cfg.rep_joint!r}: allowed {', '.join(joints)} (the joints of robot "
+                        f"{setup.robot})")
+    if rec is not None and rec.q.shape[1] != len(joints):  # a log of another robot
+        raise LiveError(f"--replay {cfg.replay}: {rec.q.shape[1]} joints, the session's robot {setup.robot} has "
+                        f"{len(joints)} ({', '.join(joints)})")
     if rec is not None:  # a replayed log gets llrr estimate's check (the angle unit too) before the session opens
         from ..estimators.plausibility import check_recording
 
@@ -172,7 +178,8 @@ def open_session(cfg: LiveConfig, setup, log_path, sidecar, warn=None) -> Sessio
     from .log import SessionLog
 
     log = SessionLog(log_path, sidecar)
-    return Session(setup, log, rep_joint=JOINTS[cfg.rep_joint], rep_threshold=math.radians(cfg.rep_threshold_deg),
+    return Session(setup, log, rep_joint=setup.joint_names.index(cfg.rep_joint),
+                   rep_threshold=math.radians(cfg.rep_threshold_deg),
                    source=cfg.udp_source, warn=warn)
 
 
@@ -265,6 +272,17 @@ def _static(name: str) -> bytes:
     return resources.files("llrr.live").joinpath("static", name).read_bytes()
 
 
+def session_page(page: bytes, joint_names) -> bytes:
+    """The page with the session's joints (JSON, HTML-escaped) in ``<body data-joints>``: one card per joint."""
+    import html
+
+    attr = html.escape(json.dumps([str(x) for x in joint_names]), quote=True)
+    marker = b'<body class="stale">'
+    if page.count(marker) != 1:
+        raise RuntimeError("llrr live: index.html has no single <body class=\"stale\"> to carry the joints")
+    return page.replace(marker, f'<body class="stale" data-joints="{attr}">'.encode())
+
+
 def create_app(session: Session, token: str | None = None, send_hz: float = SEND_HZ, *, host: str = "127.0.0.1",
                port: int = 8000):
     """The ASGI application: ``/`` (the page), ``/static/*``, ``/ws``, ``/session.csv``, ``/summary.json``,
@@ -275,7 +293,8 @@ def create_app(session: Session, token: str | None = None, send_hz: float = SEND
     app = FastAPI(title="llrr live", docs_url=None, redoc_url=None, openapi_url=None)
     types = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".png": "image/png"}
     assets = {n: _static(n) for n in ("app.js", "style.css")}
-    page = _static("index.html")
+    page = session_page(_static("index.html"), session.joint_names)
+    hello = {"joints": list(session.joint_names)}  # the first message of every WebSocket client carries it
 
     cookie = cookie_name(port)
     cvalue = None if token is None else _cookie_value(token, port)
@@ -364,9 +383,13 @@ def create_app(session: Session, token: str | None = None, send_hz: float = SEND
             cursor = 0
             period = 1.0 / send_hz
             sent_summary = False
+            first = True
             while True:
                 msg = session.snapshot()
                 msg["trace"], cursor = session.trace_since(cursor)
+                if first:
+                    msg.update(hello)
+                    first = False
                 await websocket.send_text(json.dumps(msg, allow_nan=False))
                 if session.summary is not None and not sent_summary:
                     await websocket.send_text(json.dumps(session.summary, allow_nan=False))

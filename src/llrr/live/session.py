@@ -17,15 +17,15 @@ import time
 
 import numpy as np
 
-from ..io import MECHANICAL_RANGE_RAD, ROBOT_SATURATION
 from ..online import MAX_VELOCITY
 from .feed import REJECTED, FeedSetup
-from .packet import PacketError, decode
+from .packet import PACKET_SIZE, PacketError, decode
 
 __all__ = ["Session", "DROP_REASONS", "band_status", "RepCounter", "SEQ_WINDOW", "TIME_WINDOW_S", "RESTART_CONFIRM"]
 
 #: why a datagram or a sample is not used, in the order the page lists them
-DROP_REASONS = ("size", "magic", "version", "flags", "non-finite", "time out of range", "out of range",
+DROP_REASONS = ("size", "magic", "version", "flags", "reserved", "wrong joint count", "non-finite", "time out of range",
+                "out of range",
                 "dq presence changed", "duplicate", "reordered", "sequence jump", "time not increasing", "time jump",
                 "foreign source", "session ended")
 #: the next sample's sequence number is at most this far ahead of the last accepted one (10 s of an outage at
@@ -109,7 +109,7 @@ class Session:
     ----------
     setup : FeedSetup from :func:`llrr.live.feed.build_feed`
     log : SessionLog or None
-    rep_joint : 0, 1, 2 (hip, knee, ankle): the joint whose angle counts repetitions
+    rep_joint : index of the joint (in ``setup.joint_names``) whose angle counts repetitions
     rep_threshold : [rad]
     stale_s : a session with no sample for this long is stale (the page greys out)
     source : accept datagrams from this IP address only (None: any)
@@ -159,19 +159,26 @@ class Session:
         self.ended = False
         self.end_reason = ""
         self.summary = None
-        self._q, self._dq, self._tau = np.zeros(3), np.zeros(3), np.zeros(3)
-        self._qlo = MECHANICAL_RANGE_RAD[:, 0].tolist()
-        self._qhi = MECHANICAL_RANGE_RAD[:, 1].tolist()
-        self._taumax = [s * (1.0 + TORQUE_TOLERANCE) for s in ROBOT_SATURATION]
+        self.joint_names = tuple(setup.joint_names)
+        n = self.n = len(self.joint_names)
+        if not 0 <= self.rep_joint < n:
+            raise ValueError(f"rep_joint = {self.rep_joint}: the index of one of the {n} joints "
+                             f"({', '.join(self.joint_names)})")
+        self._q, self._dq, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
+        q_range, tau_limit = setup.limits()
+        self._qlo = [float(x) for x in q_range[:, 0]]
+        self._qhi = [float(x) for x in q_range[:, 1]]
+        self._taumax = [float(x) * (1.0 + TORQUE_TOLERANCE) for x in tau_limit]
+        self._limits = list(zip(self._qlo, self._qhi, self._taumax))
         nan = float("nan")
-        self.latest = {"seq": None, "t": nan, "value": [nan] * 3, "estimate": [nan] * 3, "valid": False,
+        self.latest = {"seq": None, "t": nan, "value": [nan] * n, "estimate": [nan] * n, "valid": False,
                        "reason": "no sample yet"}
-        self.bands = [None, None, None]  # (target [N m], tolerance fraction)
-        self._band_valid = [0, 0, 0]
-        self._band_in = [0, 0, 0]
-        self._sum = [0.0, 0.0, 0.0]
-        self._peak = [0.0, 0.0, 0.0]
-        self._trace = []  # (t, v1, v2, v3) with None where invalid
+        self.bands = [None] * n  # (target [N m], tolerance fraction)
+        self._band_valid = [0] * n
+        self._band_in = [0] * n
+        self._sum = [0.0] * n
+        self._peak = [0.0] * n
+        self._trace = []  # (t, v1, .., vn) with None where invalid
         self._trace_base = 0  # absolute index of self._trace[0]
         self._next_trace_t = -math.inf
 
@@ -190,8 +197,22 @@ class Session:
         try:
             seq, has_dq, v = decode(data)
         except PacketError as exc:
+            if exc.reason == "wrong joint count":
+                self._wrong_joints(str(exc))
             return self.drop(exc.reason, None, len(data), arrival)
-        self.sample(seq, v[0], v[1:4], v[4:7] if has_dq else None, v[7:10], arrival)
+        n = self.n
+        if len(v) != 3 * n + 1:  # time, then n angles, n velocities, n torques
+            self._wrong_joints(f"a packet of {(len(v) - 1) // 3} joints (version "
+                               f"{1 if len(data) == PACKET_SIZE else 2})")
+            return self.drop("wrong joint count", seq, len(data), arrival)
+        self.sample(seq, v[0], v[1:n + 1], v[n + 1:2 * n + 1] if has_dq else None, v[2 * n + 1:], arrival)
+
+    def _wrong_joints(self, what: str) -> None:
+        """A datagram of another robot (its joint count): dropped, the page and the terminal say so (once)."""
+        if "joints" not in self.notices:
+            self.say("joints", f"{what} for a session of {self.n} joints ({', '.join(self.joint_names)}; robot "
+                               f"{self.setup.robot}): dropped as 'wrong joint count'; is the sender this robot's "
+                               "controller?")
 
     def say(self, kind: str, message: str | None) -> None:
         """Set (or clear, ``None``) a notice of the page; the terminal hears each kind once."""
@@ -256,12 +277,20 @@ class Session:
             self.drop("time out of range", seq, 0, arrival)
             return False
         has_dq = dq is not None
-        lo, hi, tm, vm = self._qlo, self._qhi, self._taumax, self._vmax
-        if not (lo[0] <= q[0] <= hi[0] and lo[1] <= q[1] <= hi[1] and lo[2] <= q[2] <= hi[2]
-                and abs(tau_a[0]) <= tm[0] and abs(tau_a[1]) <= tm[1] and abs(tau_a[2]) <= tm[2]
-                and (dq is None or (abs(dq[0]) <= vm and abs(dq[1]) <= vm and abs(dq[2]) <= vm))):
-            self.drop("out of range", seq, 0, arrival)
+        n, vm = self.n, self._vmax
+        if len(q) != n or len(tau_a) != n or (has_dq and len(dq) != n):
+            self._wrong_joints(f"a sample of {len(q)} joints")
+            self.drop("wrong joint count", seq, 0, arrival)
             return False
+        for (lo, hi, tm), x, f in zip(self._limits, q, tau_a):
+            if not (lo <= x <= hi and abs(f) <= tm):
+                self.drop("out of range", seq, 0, arrival)
+                return False
+        if has_dq:
+            for v in dq:
+                if not abs(v) <= vm:
+                    self.drop("out of range", seq, 0, arrival)
+                    return False
         if self.has_dq is not None and has_dq != self.has_dq:
             self.drop("dq presence changed", seq, 0, arrival)
             return False
@@ -287,7 +316,7 @@ class Session:
             self.has_dq = has_dq
             self.first_t = t
             if self.log is not None:
-                self.log.start(has_dq)
+                self.log.start(has_dq, n)
         lost = None
         if self.last_seq is not None and not restart:
             if seq > self.last_seq + 1:
@@ -301,11 +330,11 @@ class Session:
         self.last_arrival = arrival
         self.accepted += 1
         qb, tb = self._q, self._tau
-        qb[0], qb[1], qb[2] = q[0], q[1], q[2]
-        tb[0], tb[1], tb[2] = tau_a[0], tau_a[1], tau_a[2]
+        qb[:] = q
+        tb[:] = tau_a
         if has_dq:
             db = self._dq
-            db[0], db[1], db[2] = dq[0], dq[1], dq[2]
+            db[:] = dq
             est, disp, valid, reason = self.feed.step(qb, db, tb, t, lost)
         else:
             est, disp, valid, reason = self.feed.step(qb, None, tb, t, lost)
@@ -314,24 +343,21 @@ class Session:
         if self.feed.notice != self._notice_seen:
             self._notice_seen = self.feed.notice
             self.say("rate", self._notice_seen or None)
-        e0, e1, e2 = float(est[0]), float(est[1]), float(est[2])
-        d0, d1, d2 = float(disp[0]), float(disp[1]), float(disp[2])
-        if self.log is not None:
+        e = tuple(est.tolist())
+        vals = tuple(disp.tolist())
+        if self.log is not None:  # the columns of llrr.live.log.sample_columns
             if has_dq:
-                self.log.append((t, q[0], q[1], q[2], dq[0], dq[1], dq[2], tau_a[0], tau_a[1], tau_a[2], seq, arrival,
-                                 e0, e1, e2, d0, d1, d2, valid, reason))
+                self.log.append((t, *q, *dq, *tau_a, seq, arrival, *e, *vals, valid, reason))
             else:
-                self.log.append((t, q[0], q[1], q[2], tau_a[0], tau_a[1], tau_a[2], seq, arrival,
-                                 e0, e1, e2, d0, d1, d2, valid, reason))
+                self.log.append((t, *q, *tau_a, seq, arrival, *e, *vals, valid, reason))
         lt = self.latest
         lt["seq"], lt["t"], lt["valid"], lt["reason"] = seq, t, valid, reason
-        lt["value"] = (d0, d1, d2)
-        lt["estimate"] = (e0, e1, e2)
+        lt["value"] = vals
+        lt["estimate"] = e
         self.reps.update(q[self.rep_joint])
         if valid:
             self.n_valid += 1
-            vals = (d0, d1, d2)
-            for j in range(3):
+            for j in range(n):
                 v = vals[j]
                 if v == v:  # a NaN display (a filter still settling) is not counted
                     self._sum[j] += v
@@ -345,9 +371,9 @@ class Session:
         if t >= self._next_trace_t:
             self._next_trace_t = t + 1.0 / TRACE_HZ
             if valid:
-                self._trace.append((t, _num(d0), _num(d1), _num(d2)))
+                self._trace.append((t, *map(_num, vals)))
             else:
-                self._trace.append((t, None, None, None))
+                self._trace.append((t,) + (None,) * n)
             if len(self._trace) > 2 * TRACE_HZ * TRACE_S:
                 cut = int(TRACE_HZ * TRACE_S)
                 del self._trace[:cut]
@@ -356,11 +382,11 @@ class Session:
 
     # -- the physiotherapist's settings ------------------------------------------------------------------------
     def set_band(self, joint: int, target, tolerance) -> None:
-        """Band of ``joint`` (0-2): ``target`` [N m] +- ``tolerance`` (fraction, 0.1 = 10 %); None clears it.
-        The share of time in band restarts for that joint."""
+        """Band of ``joint`` (0..n-1, in :attr:`joint_names`): ``target`` [N m] +- ``tolerance`` (fraction, 0.1 = 10 %);
+        None clears it.  The share of time in band restarts for that joint."""
         joint = int(joint)
-        if not 0 <= joint < 3:
-            raise ValueError(f"joint = {joint}: 0 (hip), 1 (knee) or 2 (ankle)")
+        if not 0 <= joint < self.n:
+            raise ValueError(f"joint = {joint}: " + ", ".join(f"{j} ({name})" for j, name in enumerate(self.joint_names)))
         if target is None:
             self.bands[joint] = None
         else:
@@ -415,7 +441,7 @@ class Session:
             return self.summary
         self.ended = True
         self.end_reason = reason
-        n = [max(self._band_valid[j], 0) for j in range(3)]
+        n = [max(x, 0) for x in self._band_valid]
         s = {"type": "summary", "reason": reason, "method": self.setup.method,
              "started_unix_s": self.started_unix, "ended_unix_s": self.wall(),
              "duration_s": None if self.first_t is None else _num(self._duration),
@@ -426,7 +452,7 @@ class Session:
                          "peak_nm": self._peak[j] if self.n_valid else None,
                          "band": None if self.bands[j] is None else list(self.bands[j]),
                          "in_band_share": None if not n[j] else self._band_in[j] / n[j]}
-                        for j, name in enumerate(("hip", "knee", "ankle"))],
+                        for j, name in enumerate(self.joint_names)],
              "log": None if self.log is None else str(self.log.path), "notices": list(self.notices.values())}
         s = _json_safe(s)
         if self.log is not None:

@@ -1,8 +1,10 @@
 // llrr live: the page. Plain JavaScript + canvas, no library, nothing loaded from the network but this server.
 "use strict";
 (function () {
-  const NAMES = ["hip", "knee", "ankle"];
-  const COLORS = ["#2d5fa8", "#c2410c", "#7e22ce"];
+  // the session's joints, in the model's order: from the page (data-joints), then the WebSocket's first message
+  let NAMES = JSON.parse(document.body.dataset.joints || "[]");
+  const PALETTE = ["#2d5fa8", "#c2410c", "#7e22ce", "#047857", "#b45309", "#be185d", "#0e7490", "#4d7c0f"];
+  const color = (j) => j < PALETTE.length ? PALETTE[j] : "hsl(" + ((j * 137) % 360) + ", 65%, 38%)";
   const STALE_FRACTION = 0.75; // grey at 150 ms of silence when the server's limit is 200 ms: within 200 ms
   const TRACE_S = 10;
   const MAX_RECORDS = 200000;
@@ -15,13 +17,27 @@
     stale: true, closeCode: null };
 
   const $ = (id) => document.getElementById(id);
-  const joints = [];
+  let joints = [];
   const tpl = $("joint-tpl");
-  NAMES.forEach((name, j) => {
+
+  function buildCards(names) { // one card per joint, titled by its name
+    NAMES = names.slice();
+    llrr.joints = NAMES.slice();
+    joints = [];
+    $("joints").replaceChildren();
+    NAMES.forEach(addCard);
+    document.body.dataset.njoints = String(NAMES.length);
+    const n = Math.max(1, NAMES.length); // at most 4 cards a row, rows as even as can be
+    $("joints").style.setProperty("--cols", String(n <= 4 ? n : Math.ceil(n / Math.ceil(n / 4))));
+    dirty = true;
+  }
+
+  function addCard(name, j) {
     const el = tpl.content.firstElementChild.cloneNode(true);
     el.id = "joint-" + name;
+    el.dataset.joint = name;
     el.querySelector(".jname").textContent = name;
-    el.querySelector(".jname").style.color = COLORS[j];
+    el.querySelector(".jname").style.color = color(j);
     const form = el.querySelector(".bandform");
     form.addEventListener("submit", (ev) => {
       ev.preventDefault();
@@ -34,7 +50,7 @@
     $("joints").appendChild(el);
     joints.push({ el: el, num: el.querySelector(".num"), reason: el.querySelector(".reason"),
       fill: el.querySelector(".fill"), band: el.querySelector(".band"), share: el.querySelector(".share") });
-  });
+  }
   $("end").addEventListener("click", () => send({ type: "end" }));
 
   let ws = null;
@@ -43,7 +59,8 @@
   let lastSampleLocal = null; // local Date.now() of the newest sample's arrival at the server (age-corrected)
   let dirty = false;
   let renderedSeq = null;
-  const trace = []; // [t, v_hip, v_knee, v_ankle] (null where invalid)
+  const trace = []; // [t, v_1, .., v_n] (null where invalid)
+  buildCards(NAMES);
 
   function send(obj) { if (ws && ws.readyState === 1) { ws.send(JSON.stringify(obj)); } }
 
@@ -64,6 +81,11 @@
   }
 
   function onState(m) {
+    if (m.joints && m.joints.join("\n") !== NAMES.join("\n")) { buildCards(m.joints); trace.length = 0; }
+    if (m.value.length !== NAMES.length) { // a state of another joint list than the cards': shown as absent
+      $("status").textContent = "the server sent " + m.value.length + " joints for " + NAMES.length + " cards: reload";
+      return;
+    }
     state = llrr.state = m;
     if (m.seq !== null && m.seq !== lastSeq) {
       lastSeq = m.seq;
@@ -184,20 +206,20 @@
     if (!trace.length) { return; }
     const tEnd = trace[trace.length - 1][0], t0 = tEnd - TRACE_S;
     let s = 10;
-    for (let j = 0; j < 3; j++) { s = Math.max(s, scaleFor(j)); }
+    for (let j = 0; j < NAMES.length; j++) { s = Math.max(s, scaleFor(j)); }
     const X = (t) => 50 + (w - 60) * (t - t0) / TRACE_S, Y = (v) => h / 2 - (h / 2 - 12) * v / s;
     g.strokeStyle = "#bbb"; g.lineWidth = 1; g.beginPath(); g.moveTo(50, Y(0)); g.lineTo(w - 10, Y(0)); g.stroke();
     g.fillStyle = "#555"; g.font = "14px sans-serif";
     g.fillText(s.toFixed(0) + " N m", 2, 16); g.fillText("0", 30, Y(0) + 5); g.fillText("-" + s.toFixed(0), 2, h - 4);
     g.fillText("last 10 s", w - 80, h - 6);
-    for (let j = 0; j < 3; j++) {
+    for (let j = 0; j < NAMES.length; j++) {
       const b = state.bands[j];
       if (b) {
         g.fillStyle = "rgba(27,158,62,0.12)";
         const y1 = Y(b[0] + b[1] * Math.abs(b[0])), y2 = Y(b[0] - b[1] * Math.abs(b[0]));
         g.fillRect(50, y1, w - 60, y2 - y1);
       }
-      g.strokeStyle = COLORS[j]; g.lineWidth = 2.5; g.beginPath();
+      g.strokeStyle = color(j); g.lineWidth = 2.5; g.beginPath();
       let pen = false;
       for (const p of trace) {
         const v = p[j + 1];
@@ -205,7 +227,7 @@
         if (pen) { g.lineTo(X(p[0]), Y(v)); } else { g.moveTo(X(p[0]), Y(v)); pen = true; }
       }
       g.stroke();
-      g.fillStyle = COLORS[j]; g.fillText(NAMES[j], 60 + 70 * j, 16);
+      g.fillStyle = color(j); g.fillText(NAMES[j], 60 + 70 * j, 16);
     }
   }
 
@@ -215,9 +237,10 @@
     const q = token ? "?token=" + encodeURIComponent(token) : "";
     const f = (x, d) => (x === null || x === undefined) ? "–" : x.toFixed(d);
     const pct = (x) => (x === null || x === undefined) ? "–" : Math.round(100 * x) + " %";
+    const esc = (t) => String(t).replace(/[&<>"']/g, (c) => "&#" + c.charCodeAt(0) + ";"); // a joint's name is data
     let rows = "";
     for (const jt of s.joints) {
-      rows += "<tr><th>" + jt.joint + "</th><td>" + f(jt.mean_nm, 1) + "</td><td>" + f(jt.peak_nm, 1) + "</td><td>" +
+      rows += "<tr><th>" + esc(jt.joint) + "</th><td>" + f(jt.mean_nm, 1) + "</td><td>" + f(jt.peak_nm, 1) + "</td><td>" +
         (jt.band ? jt.band[0].toFixed(1) + " ± " + Math.round(100 * jt.band[1]) + " %" : "–") + "</td><td>" +
         pct(jt.in_band_share) + "</td></tr>";
     }
