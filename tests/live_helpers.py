@@ -4,11 +4,14 @@ import os
 import queue
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src"
@@ -147,3 +150,129 @@ async def asgi_call(app, scope, timeout=5.0):
     if status is None and not task.cancelled() and task.done() and task.exception() is not None:
         status = 500
     return status, headers, body
+
+
+# -- a robot of n joints, before the n-joint estimators exist (tests only) --------------------------------------------
+class DoubleModel:
+    """TEST DOUBLE of an n-joint model (``n``, ``joint_names``, ``saturation``): what ``llrr live`` reads of one."""
+
+    def __init__(self, joint_names=("hip_abduction", "hip", "knee", "ankle"), saturation=(120.0, 150.0, 90.0, 40.0)):
+        self.joint_names = tuple(joint_names)
+        self.n = len(self.joint_names)
+        self.saturation = np.array(saturation, dtype=float)
+
+
+class DoubleEstimator:
+    """TEST DOUBLE of a streaming estimator on :class:`DoubleModel`: ``step(q, dq, tau_a)`` returns the known
+    function :func:`double_estimate` of its inputs, so that every number downstream (page, JSON, log) can be
+    checked exactly.  Not an estimator of anything."""
+
+    def __init__(self, model=None):
+        self.model = model or DoubleModel()
+        self.out = np.zeros(self.model.n)
+        self.steps = 0
+
+    def reset(self):
+        self.out[:] = 0.0
+        self.steps = 0
+
+    def step(self, q, dq, tau_a):
+        self.steps += 1
+        self.out[:] = double_estimate(np.asarray(q), np.asarray(dq), np.asarray(tau_a))
+        return self.out
+
+
+def double_estimate(q, dq, tau_a):
+    """The double's "estimate": ``tau_a - 2 q + 0.5 dq + j`` for joint j = 0..n-1 (a distinct value per joint)."""
+    return tau_a - 2.0 * q + 0.5 * dq + np.arange(q.shape[-1], dtype=float)
+
+
+def double_stream(n_samples, dt=1e-3, n=4, t0=0.0):
+    """A smooth motion of n joints: (t, q, dq, tau_a), each joint its own amplitude and phase."""
+    t = t0 + dt * np.arange(n_samples)
+    j = np.arange(n)
+    w = 2 * np.pi * 0.5
+    q = 0.3 * (1 + j / n)[None, :] * np.sin(w * t[:, None] + j[None, :])
+    dq = 0.3 * (1 + j / n)[None, :] * w * np.cos(w * t[:, None] + j[None, :])
+    tau = (5.0 + 3.0 * j)[None, :] * np.cos(w * t[:, None] + 0.5 * j[None, :])
+    return t, q, dq, tau
+
+
+def double_setup(**kw):
+    """A session's setup around :class:`DoubleEstimator` (an NDO's validity rules), robot "double4"."""
+    from llrr.live.feed import feed_setup
+    from llrr.online import OnlineEstimator
+
+    est = OnlineEstimator.from_estimator(DoubleEstimator(), "NDO", sample_period=1e-3)
+    q_range = np.array([[-0.8, 0.8], [-1.2, 1.2], [-1.5, 0.6], [-0.6, 0.9]])  # [rad]
+    return feed_setup(est, robot="double4", q_range=kw.pop("q_range", q_range), **kw)
+
+
+class InProcessLive:
+    """The live server (``create_app`` + the UDP endpoint) of a :class:`llrr.live.session.Session` in a thread of its
+    own, on 127.0.0.1 and free ports; ``stop()`` ends it (bounded)."""
+
+    def __init__(self, session, timeout=20.0):
+        import asyncio
+
+        import uvicorn
+
+        from llrr.live.server import _UDP, _tcp_socket, _udp_socket, create_app
+
+        self.session = session
+        self.tcp = _tcp_socket("127.0.0.1", 0)
+        self.us = _udp_socket("127.0.0.1", 0)
+        self.port = self.tcp.getsockname()[1]
+        self.udp_addr = self.us.getsockname()[:2]
+        self.base = f"http://127.0.0.1:{self.port}"
+        app = create_app(session, host="127.0.0.1", port=self.port)
+        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off"))
+        self.error = None
+
+        async def main():
+            loop = asyncio.get_running_loop()
+            transport, _ = await loop.create_datagram_endpoint(lambda: _UDP(session), sock=self.us)
+            try:
+                await self.server.serve(sockets=[self.tcp])
+            finally:
+                transport.close()
+
+        def run():
+            try:
+                asyncio.run(main())
+            except BaseException as exc:  # noqa: BLE001 - reported by stop()
+                self.error = exc
+
+        self.thread = threading.Thread(target=run, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + timeout
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError(f"the in-process live server did not start: {self.error!r}")
+            time.sleep(0.02)
+
+    def send(self, datagrams, rate_hz=1000.0):
+        """Send datagrams to the UDP endpoint at about ``rate_hz`` (bounded by their count)."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            start = time.monotonic()
+            for k, d in enumerate(datagrams):
+                wait = start + k / rate_hz - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                sock.sendto(d, self.udp_addr)
+        finally:
+            sock.close()
+
+    def stop(self, timeout=20.0):
+        self.server.should_exit = True
+        self.thread.join(timeout)
+        self.tcp.close()
+        if self.thread.is_alive():
+            raise RuntimeError("the in-process live server did not stop in time")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
