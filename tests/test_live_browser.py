@@ -237,3 +237,106 @@ def test_a_page_of_another_origin_can_neither_read_nor_control_the_session(page,
         m = got[0]
         assert m["bands"] == [None, None, None] and not m["ended"], json.dumps(m)[:300]
         assert m["counts"]["refused_clients"] >= 2
+
+
+# -- any robot: one card per joint (issue 19) ------------------------------------------------------------------------
+def _cards(pg):
+    return pg.evaluate("""() => [...document.querySelectorAll('#joints .joint')].map(j => ({
+        id: j.id, name: j.querySelector('.jname').textContent, seq: j.querySelector('.num').dataset.seq,
+        value: j.querySelector('.num').dataset.value, text: j.querySelector('.num').textContent,
+        status: j.dataset.status, top: Math.round(j.getBoundingClientRect().top)}))""")
+
+
+def _live_cards(page, session, datagrams, log_path, n_cards):
+    """Serve ``session`` in-process (127.0.0.1), stream ``datagrams`` at 1 kHz while the page is open; returns the
+    cards seen live (name, seq and value of each, several times) and the session log."""
+    from live_helpers import InProcessLive
+    from llrr.live.log import read_session
+
+    seen = []
+    with InProcessLive(session) as srv:
+        th = threading.Thread(target=srv.send, args=(datagrams,), daemon=True)
+        th.start()
+        page.goto(srv.base + "/")
+        page.wait_for_function(f"() => document.querySelectorAll('#joints .joint').length === {n_cards} && "
+                               "window.llrr.state && window.llrr.state.valid", timeout=15_000)
+        for _ in range(8):  # bounded: 8 looks while the robot sends
+            cards = _cards(page)
+            if th.is_alive() and cards[0]["seq"]:
+                seen.append(cards)
+            page.wait_for_timeout(100)
+        th.join(timeout=30)
+        assert not th.is_alive()
+        session.end("test")
+        page.wait_for_function("() => window.llrr.summary !== null", timeout=10_000)
+        summary = page.evaluate("() => window.llrr.summary")
+        r = page.request.get(srv.base + "/session.csv")
+        assert r.status == 200
+    df = read_session(log_path)
+    assert r.text() == log_path.read_text()
+    return seen, summary, df
+
+
+def _check_shown(seen, df, n):
+    """Each card shows, for the sample it names, the display value the log holds (to full precision), all cards
+    one sample."""
+    assert len(seen) >= 4
+    by_seq = df.set_index("seq")
+    n_valid = 0
+    for cards in seen:
+        seqs = {c["seq"] for c in cards}
+        assert len(seqs) == 1 and len(cards) == n, cards
+        seq = int(seqs.pop())
+        row = by_seq.loc[seq]
+        n_valid += bool(row["valid"])
+        for j, c in enumerate(cards):
+            x = row[f"display{j + 1}"]
+            if row["valid"]:
+                assert float(c["value"]) == x and c["text"] == f"{x:.1f}" and c["status"] == "nob", (seq, j, c)
+            else:  # visibly absent
+                assert c["text"] == "–" and c["value"] == "" and c["status"] == "invalid", (seq, j, c)
+    assert n_valid >= 4
+    assert len({tuple(c["value"] for c in cards) for cards in seen}) >= 3  # the values move
+
+
+def test_one_card_per_joint_for_a_four_joint_robot(page, tmp_path):
+    from live_helpers import double_setup, double_stream
+    from llrr.live.log import SessionLog
+    from llrr.live.session import Session
+
+    setup = double_setup()
+    log = tmp_path / "four.csv"
+    session = Session(setup, SessionLog(log, setup.sidecar()), rep_joint=2)
+    t, q, dq, tau = double_stream(2500)
+    datagrams = [packet.encode_n(k, t[k], q[k], tau[k], dq[k]) for k in range(2500)]
+    seen, summary, df = _live_cards(page, session, datagrams, log, 4)
+    names = ["hip_abduction", "hip", "knee", "ankle"]
+    assert [c["name"] for c in seen[0]] == names and [c["id"] for c in seen[0]] == [f"joint-{x}" for x in names]
+    assert len({c["top"] for c in seen[0]}) == 1  # the four in one row
+    _check_shown(seen, df, 4)
+    assert [f"display{j}" for j in (1, 2, 3, 4)] == [c for c in df.columns if c.startswith("display")]
+    assert [j["joint"] for j in summary["joints"]] == names
+    assert page.locator("#summary th", has_text="hip_abduction").count() == 1
+    assert page.llrr_errors == []
+
+
+def test_the_three_joint_page_is_unchanged(page, tmp_path):
+    from live_helpers import double_stream
+    from llrr.live.log import SessionLog
+    from llrr.live.session import Session
+    from llrr.parameters import Parameters
+
+    setup = build_feed("NDO", nominal=Parameters.table2())
+    log = tmp_path / "three.csv"
+    session = Session(setup, SessionLog(log, setup.sidecar()))
+    t, q, dq, tau = double_stream(2500, n=3)
+    q = q + [0.0, -0.5, 0.5]  # within the paper robot's ranges
+    datagrams = [packet.encode(k, t[k], q[k], tau[k], dq[k]) for k in range(2500)]  # version 1, as today
+    seen, summary, df = _live_cards(page, session, datagrams, log, 3)
+    assert [(c["id"], c["name"]) for c in seen[0]] == [("joint-hip", "hip"), ("joint-knee", "knee"),
+                                                        ("joint-ankle", "ankle")]
+    assert len({c["top"] for c in seen[0]}) == 1  # three columns, as before
+    _check_shown(seen, df, 3)
+    assert list(df.columns[:10]) == ["time", "q1", "q2", "q3", "dq1", "dq2", "dq3", "tau_a1", "tau_a2", "tau_a3"]
+    assert [j["joint"] for j in summary["joints"]] == ["hip", "knee", "ankle"]
+    assert page.llrr_errors == []
