@@ -5,7 +5,10 @@ Reports the valid packets that were not logged (dropped anywhere: socket, server
 % of one core while it is fed, and the largest difference between the logged estimates and the offline
 ``llrr estimate`` path (``llrr.workflows.estimate_recording``) of the logged samples.
 
-    python benchmarks/live_udp.py [--minutes 10] [--method NDO] [--json]
+    python benchmarks/live_udp.py [--minutes 10] [--method NDO] [--packet-version 1|2] [--json]
+
+``--packet-version 2`` sends the same samples as version-2 packets (the header carries the joint count, 3 here;
+docs/live.md): the server's path of any robot.
 """
 
 import argparse
@@ -30,6 +33,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--method", default="NDO")
+    ap.add_argument("--packet-version", type=int, choices=(1, 2), default=1,
+                    help="1: the 96-byte packet of the paper's robot; 2: the packet that carries its joint count")
     ap.add_argument("--json", action="store_true", help="print one JSON object only")
     a = ap.parse_args()
 
@@ -49,7 +54,8 @@ def main():
     rec = simulate(load_scenario("squat").model_copy(update={"duration_s": n / 1000.0}))
     n = rec.n_samples
     say(f"simulated {n} samples ({n / 1000:.0f} s)")
-    packets = [packet.encode(k, rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k]) for k in range(n)]
+    enc = packet.encode if a.packet_version == 1 else packet.encode_n
+    packets = [enc(k, rec.time[k], rec.q[k], rec.tau_a[k], rec.dq[k]) for k in range(n)]
     work = Path(tempfile.mkdtemp(prefix="llrr-live-bench-"))
     log = work / "bench.csv"
     srv = LiveServer(["--udp", "127.0.0.1:0", "--method", a.method, "--height", "1.75", "--mass", "70",
@@ -105,7 +111,8 @@ def main():
     diff = max(float(np.nanmax(np.abs(df[f"tau_int_hat{j}"].to_numpy() - off[f"tau_int_hat{j}"].to_numpy())))
                for j in (1, 2, 3))
     valid_same = bool((df["valid"].to_numpy() == off["valid"].to_numpy()).all())
-    out = {"minutes": a.minutes, "method": a.method, "sent": n, "send_rate_hz": (n - 1) / wall,
+    out = {"minutes": a.minutes, "method": a.method, "packet_version": a.packet_version,
+           "packet_bytes": len(packets[0]), "sent": n, "send_rate_hz": (n - 1) / wall,
            "max_send_lateness_ms": 1e3 * late, "logged": int(len(df)),
            "dropped_valid_packets": int(n - len(df)), "lost_seen_by_server": last["counts"]["lost"] if last else None,
            "dropped_by_reason": last["counts"]["dropped"] if last else None,

@@ -27,6 +27,19 @@ def send_sample(sock, address, seq, t, q, tau_a, dq=None):
                             tau_a[0], tau_a[1], tau_a[2]), address)
 
 
+# version 2, any robot of n joints (1-60): magic, version 2, flags, n, 6 reserved zero bytes, sequence number,
+# time [s], then q[n] [rad], dq[n] [rad/s], tau_a[n] [N m]; 32 + 24 n bytes
+HEADER_N = struct.Struct("<4sHHH6sQd")
+
+
+def send_sample_n(sock, address, seq, t, q, tau_a, dq=None):
+    """One sample of a robot of ``n = len(q)`` joints (in the model's joint order), as a version-2 packet."""
+    n = len(q)
+    d = list(dq) if dq is not None else [0.0] * n
+    sock.sendto(HEADER_N.pack(MAGIC, 2, FLAG_DQ if dq is not None else 0, n, bytes(6), seq, t)
+                + struct.pack(f"<{3 * n}d", *q, *d, *tau_a), address)
+
+
 def read_csv(path):
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))

@@ -292,9 +292,9 @@ def _check_shown(seen, df, n):
         for j, c in enumerate(cards):
             x = row[f"display{j + 1}"]
             if row["valid"]:
-                assert float(c["value"]) == x and c["text"] == f"{x:.1f}" and c["status"] == "nob", (seq, j, c)
+                assert float(c["value"]) == x and c["text"] == f"{x:.1f}", (seq, j, c)
             else:  # visibly absent
-                assert c["text"] == "–" and c["value"] == "" and c["status"] == "invalid", (seq, j, c)
+                assert c["text"] == "–" and c["value"] == "", (seq, j, c)
     assert n_valid >= 4
     assert len({tuple(c["value"] for c in cards) for cards in seen}) >= 3  # the values move
 

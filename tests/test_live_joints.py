@@ -263,3 +263,22 @@ def test_a_joint_name_is_escaped_in_the_page():
 
     page = session_page(b'<html><body class="stale"><p></p></body></html>', ['a"><script>x</script>', "b"])
     assert b"<script>" not in page and b'data-joints="[&quot;a\\&quot;&gt;&lt;script&gt;' in page
+
+
+def test_the_example_clients_version_2_packet_is_encode_n():
+    import importlib.util
+
+    from live_helpers import ROOT
+
+    spec = importlib.util.spec_from_file_location("udp_client", ROOT / "examples" / "udp_client.py")
+    client = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(client)
+
+    class Sock:
+        def sendto(self, data, address):
+            self.data = data
+
+    for dq in ([5.0, 6.0, 7.0, 8.0], None):
+        s = Sock()
+        client.send_sample_n(s, None, 3, 0.5, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0, 4.0], dq)
+        assert s.data == packet.encode_n(3, 0.5, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0, 4.0], dq)

@@ -432,7 +432,8 @@ def live(
     token: Optional[str] = typer.Option(None, help="Secret the page and the WebSocket require (?token=...)."),
     log: Optional[Path] = typer.Option(None, help="Session log (.csv; default llrr-live-DATE-TIME.csv)."),
     udp_source: Optional[str] = typer.Option(None, help="Accept UDP samples from this IP address only."),
-    rep_joint: str = typer.Option("knee", help="Joint whose angle counts repetitions: hip, knee or ankle."),
+    rep_joint: str = typer.Option("knee", help="Joint whose angle counts repetitions: a joint of the robot (the "
+                                                "paper's: hip, knee or ankle)."),
     rep_threshold_deg: float = typer.Option(20.0, help="Excursion and return [deg] that make one repetition."),
     angles: Angles = _ANGLES,
     time_unit: Optional[TimeUnit] = _TIME_UNIT,

@@ -116,7 +116,7 @@ class FeedSetup:
                 "sample_period_s": self.sample_period, "time_unit": "s",
                 "nominal_parameters": None if self.nominal is None else self.nominal.to_dict(),
                 "live": {"method": self.method}}
-        if self.feed.n != 3 or self.nominal is None:  # a robot other than the paper's names its joints (the columns')
+        if not isinstance(self.feed.est.model, RobotModel):  # a robot other than the paper's names its joints
             side["joint_names"] = list(self.feed.joint_names)
         return side
 

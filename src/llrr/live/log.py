@@ -3,8 +3,9 @@
 A flush is one ``write`` of whole lines (then ``fsync``), so after a crash the file holds every sample up to the
 last flush and, at worst, nothing of the next: :func:`read_session` reads it back (dropping a torn last line,
 which a crash of the machine, not of the process, can leave).  The columns ``time, q1..qn, [dq1..dqn,]
-tau_a1..tau_an`` (numbered in the model's joint order; the paper's robot: n = 3) and the JSON sidecar ``<log>.json`` make it a recording ``llrr estimate`` reads
-(docs/recordings.md); the estimate columns are what the page showed (docs/live.md).
+tau_a1..tau_an`` (numbered in the model's joint order; the paper's robot: n = 3) and the JSON sidecar
+``<log>.json`` make it a recording ``llrr estimate`` reads (docs/recordings.md); the estimate columns are what the
+page showed (docs/live.md).
 
 The log and its companions (``<log>.json``, ``<log>.dropped.csv``, ``<log>.summary.json``) are new files: a
 session never writes into an earlier one's, nor through a symbolic link.  Both CSV files are opened when the
@@ -21,6 +22,7 @@ import os
 from pathlib import Path
 
 from .._outputs import OutputError, check_output, transaction
+from ..model import JOINTS
 
 __all__ = ["SessionLog", "read_session", "check_log_path", "companion_paths", "DROPPED_COLUMNS"]
 
@@ -50,7 +52,7 @@ def check_log_path(path) -> Path:
     return path
 
 
-def sample_columns(has_dq: bool, n: int = 3) -> list[str]:
+def sample_columns(has_dq: bool, n: int = len(JOINTS)) -> list[str]:
     """The log's columns for ``n`` joints, numbered 1..n in the model's joint order (the paper's robot: 3)."""
     def num(name):
         return [f"{name}{j}" for j in range(1, n + 1)]
@@ -179,7 +181,7 @@ class SessionLog:
         """Bytes of the log on disk: whole lines only (what ``/session.csv`` serves)."""
         return self._log.size
 
-    def start(self, has_dq: bool, n: int = 3) -> None:
+    def start(self, has_dq: bool, n: int = len(JOINTS)) -> None:
         """The header, once the first sample says whether dq is measured (``n``: the session's joints)."""
         self._header = ",".join(sample_columns(has_dq, n)) + "\n"
         self.header_written = True

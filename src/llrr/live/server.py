@@ -623,8 +623,11 @@ async def serve(cfg: LiveConfig, session: Session, tcp, us=None, rec=None) -> No
         session.end(session.end_reason or "server stopped")
         tcp.close()
         s = session.summary
+        dropped = s["counts"]["dropped"]  # each reason named (a robot of another joint count: "wrong joint count")
         _say(f"llrr live: {s['samples']} samples ({s['valid_samples']} valid), {s['repetitions']} repetitions, "
-             f"dropped {sum(s['counts']['dropped'].values())}; wrote {session.log.path if session.log else '-'}"
+             f"dropped {sum(dropped.values())}" + (f" ({', '.join(f'{k} {v}' for k, v in dropped.items())})"
+                                                   if dropped else "")
+             + f"; wrote {session.log.path if session.log else '-'}"
              + (f"; {quiet.repeats} repeated warning(s) not printed" if quiet.repeats else ""))
         if session.log is not None and session.log.errors:
             _say(f"llrr live: the session log had errors: {session.log.errors}")

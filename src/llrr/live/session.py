@@ -386,7 +386,8 @@ class Session:
         None clears it.  The share of time in band restarts for that joint."""
         joint = int(joint)
         if not 0 <= joint < self.n:
-            raise ValueError(f"joint = {joint}: " + ", ".join(f"{j} ({name})" for j, name in enumerate(self.joint_names)))
+            raise ValueError(f"joint = {joint}: "
+                             + ", ".join(f"{j} ({name})" for j, name in enumerate(self.joint_names)))
         if target is None:
             self.bands[joint] = None
         else:
