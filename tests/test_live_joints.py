@@ -206,6 +206,31 @@ def test_four_joint_session_from_packets_to_the_log(tmp_path):
     assert (dropped["reason"] == "wrong joint count").sum() == 3
 
 
+def test_four_joint_packets_get_every_order_rule_and_the_restart(tmp_path):
+    """Sequence, time and restart rules are the packet's, whatever its joint count: a reordered, a time jump of
+    +1e6 s, a sequence number of 2^64 - 1 each lose one datagram; a controller restart (10 datagrams that continue
+    one another) is followed; the estimator rejects a velocity spike on the 4th joint and recovers."""
+    s = Session(double_setup())
+    t, q, dq, tau = double_stream(1000)
+    for k in range(300):
+        s.datagram(_v2(k, t[k], q[k], dq[k], tau[k]))
+    s.datagram(_v2(299 - 5, t[294], q[294], dq[294], tau[294]))  # reordered
+    s.datagram(_v2(300, t[300] + 1e6, q[300], dq[300], tau[300]))  # time jump
+    s.datagram(_v2(2 ** 64 - 1, t[300], q[300], dq[300], tau[300]))  # sequence jump
+    spike = dq[300].copy()
+    spike[3] += 5.0  # 5 rad/s in 1 ms at the 4th joint: a glitch, rejected by the estimator
+    s.datagram(_v2(300, t[300], q[300], spike, tau[300]))
+    assert not s.latest["valid"] and "velocity jump" in s.latest["reason"] and s.snapshot()["value"] == [None] * 4
+    for k in range(301, 400):
+        s.datagram(_v2(k, t[k], q[k], dq[k], tau[k]))
+    assert s.latest["valid"] and s.estimator_rejected == 1
+    for k in range(400, 410):  # the controller restarted: sequence from 0 and time from 100 s
+        s.datagram(_v2(k - 400, 100.0 + t[k - 400], q[k], dq[k], tau[k]))
+    c = s.counts()
+    assert c["restarts"] == 1 and c["dropped"] == {"reordered": 10, "time jump": 1, "sequence jump": 1}, c
+    assert s.latest["reason"] == "warm-up" and len(s.latest["estimate"]) == 4
+
+
 def test_three_joint_log_has_todays_columns_and_rows(tmp_path):
     """The paper's robot: the header and rows of the 3-joint log are today's (repr of each float, in today's
     column order), from v1 and v2 packets alike."""
