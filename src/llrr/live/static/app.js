@@ -212,6 +212,7 @@
     g.fillStyle = "#555"; g.font = "14px sans-serif";
     g.fillText(s.toFixed(0) + " N m", 2, 16); g.fillText("0", 30, Y(0) + 5); g.fillText("-" + s.toFixed(0), 2, h - 4);
     g.fillText("last 10 s", w - 80, h - 6);
+    let legendX = 60; // the legend: each joint's name after the previous one's (names of any length)
     for (let j = 0; j < NAMES.length; j++) {
       const b = state.bands[j];
       if (b) {
@@ -227,7 +228,8 @@
         if (pen) { g.lineTo(X(p[0]), Y(v)); } else { g.moveTo(X(p[0]), Y(v)); pen = true; }
       }
       g.stroke();
-      g.fillStyle = color(j); g.fillText(NAMES[j], 60 + 70 * j, 16);
+      g.fillStyle = color(j); g.fillText(NAMES[j], legendX, 16);
+      legendX = Math.max(legendX + 70, legendX + g.measureText(NAMES[j]).width + 16);
     }
   }
 
