@@ -307,3 +307,26 @@ def test_the_example_clients_version_2_packet_is_encode_n():
         s = Sock()
         client.send_sample_n(s, None, 3, 0.5, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0, 4.0], dq)
         assert s.data == packet.encode_n(3, 0.5, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0, 4.0], dq)
+
+
+def test_a_replay_of_another_robot_and_a_rep_joint_it_lacks_exit_2_naming_both(tmp_path, monkeypatch):
+    """`llrr live` with a session of the 4-joint double (the n-joint estimators are not registered yet: the feed is
+    swapped in): the paper robot's 3-joint recording is refused before anything opens, and so is --rep-joint of a
+    joint the robot does not have."""
+    from typer.testing import CliRunner
+
+    import llrr.live.feed as feed
+    from llrr.cli import app
+    from llrr.simulation import load_scenario, simulate
+
+    simulate(load_scenario("squat").model_copy(update={"duration_s": 1.0})).save(tmp_path / "squat3.csv")
+    monkeypatch.setattr(feed, "build_feed", lambda *a, **k: double_setup())
+    runner = CliRunner()
+    log = tmp_path / "s.csv"
+    r = runner.invoke(app, ["live", "--replay", str(tmp_path / "squat3.csv"), "--log", str(log)])
+    assert r.exit_code == 2, r.output
+    assert "squat3.csv: 3 joints, the session's robot double4 has 4 (hip_abduction, hip, knee, ankle)" in r.output
+    r = runner.invoke(app, ["live", "--replay", str(tmp_path / "squat3.csv"), "--log", str(log),
+                            "--rep-joint", "elbow"])
+    assert r.exit_code == 2 and "--rep-joint 'elbow': allowed hip_abduction, hip, knee, ankle" in r.output, r.output
+    assert "Traceback" not in r.output and not log.exists()
