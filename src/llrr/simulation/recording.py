@@ -1,9 +1,13 @@
 """A recorded (or simulated) session: measured signals, and ground truth when known.
 
-Columns on disk (SI, radians; docs/recordings.md)::
+Columns on disk (SI, radians; docs/recordings.md), numbered 1..n for a robot of n joints (three for the
+paper's, whose files are exactly what they always were)::
 
-    time, q1..q3, dq1..dq3, tau_a1..tau_a3                       measured
-    q1_true..q3_true, dq1_true..dq3_true, tau_int1..tau_int3      ground truth (simulation)
+    time, q1..qn, dq1..dqn, tau_a1..tau_an                        measured
+    q1_true..qn_true, dq1_true..dqn_true, tau_int1..tau_intn      ground truth (simulation)
+
+A simulated n-joint recording's metadata names the robot (``metadata["robot"]``) and its joints in column
+order (``metadata["joint_names"]``).
 
 Writes are atomic: a temporary file in the target folder renamed into place.
 """
@@ -21,15 +25,25 @@ import numpy as np
 
 from .._files import new_file_mode
 
-__all__ = ["Recording", "MEASURED_COLUMNS", "TRUTH_COLUMNS", "atomic_write"]
+__all__ = ["Recording", "MEASURED_COLUMNS", "TRUTH_COLUMNS", "measured_columns", "truth_columns", "atomic_write"]
 
 
-def _cols(prefix, suffix=""):
-    return [f"{prefix}{i}{suffix}" for i in (1, 2, 3)]
+def _cols(prefix, suffix="", n=3):
+    return [f"{prefix}{i}{suffix}" for i in range(1, n + 1)]
 
 
-MEASURED_COLUMNS = ["time", *_cols("q"), *_cols("dq"), *_cols("tau_a")]
-TRUTH_COLUMNS = [*_cols("q", "_true"), *_cols("dq", "_true"), *_cols("tau_int")]
+def measured_columns(n: int = 3) -> list:
+    """``time, q1..qn, dq1..dqn, tau_a1..tau_an``."""
+    return ["time", *_cols("q", n=n), *_cols("dq", n=n), *_cols("tau_a", n=n)]
+
+
+def truth_columns(n: int = 3) -> list:
+    """``q1_true..qn_true, dq1_true..dqn_true, tau_int1..tau_intn``."""
+    return [*_cols("q", "_true", n), *_cols("dq", "_true", n), *_cols("tau_int", n=n)]
+
+
+MEASURED_COLUMNS = measured_columns(3)
+TRUTH_COLUMNS = truth_columns(3)
 
 
 def atomic_write(path: Path, write) -> None:
@@ -54,7 +68,7 @@ def atomic_write(path: Path, write) -> None:
 
 @dataclass(frozen=True, eq=False)
 class Recording:
-    """One session, one row per sample (all arrays (N, 3) except ``time``).
+    """One session, one row per sample (all arrays (N, n) except ``time``; n = 3 for the paper's robot).
 
     Attributes
     ----------
@@ -93,6 +107,11 @@ class Recording:
         return float(np.median(np.diff(self.time))) if self.n_samples > 1 else float("nan")
 
     @property
+    def n_joints(self) -> int:
+        """Number of joints n (the columns of ``q``)."""
+        return int(self.q.shape[1]) if np.ndim(self.q) == 2 else 3
+
+    @property
     def has_truth(self) -> bool:
         return self.tau_int is not None
 
@@ -108,17 +127,20 @@ class Recording:
         """DataFrame with the documented columns (measured, then ground truth)."""
         import pandas as pd
 
+        n = self.n_joints
         data = {"time": self.time}
         for name in ("q", "dq", "tau_a"):
             arr = getattr(self, name)
             if arr is not None:
-                for i in range(3):
+                _check_columns(name, arr, n)
+                for i in range(n):
                     data[f"{name}{i + 1}"] = arr[:, i]
         if truth:
             for name, col in (("q_true", "q{}_true"), ("dq_true", "dq{}_true"), ("tau_int", "tau_int{}")):
                 arr = getattr(self, name)
                 if arr is not None:
-                    for i in range(3):
+                    _check_columns(name, arr, n)
+                    for i in range(n):
                         data[col.format(i + 1)] = arr[:, i]
         return pd.DataFrame(data)
 
@@ -144,6 +166,12 @@ class Recording:
                 df.to_parquet(tmp, index=False)
             tmp_meta.write_text(json.dumps(self.metadata, indent=2, default=_json_default))
         return path
+
+
+def _check_columns(name, arr, n) -> None:
+    if np.ndim(arr) != 2 or arr.shape[1] != n:
+        raise ValueError(f"Recording.{name}: expected shape (N, {n}) (one column per joint, as q), got "
+                         f"{np.shape(arr)}")
 
 
 def _json_default(o):

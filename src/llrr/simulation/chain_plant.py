@@ -1,0 +1,713 @@
+r"""The n-joint plant: any :class:`~llrr.robot.Robot` in closed loop, compiled (numba) or on MuJoCo.
+
+One sample k (t_k = k Ts), the same steps on either engine::
+
+    q_m, dq_m      = q(t_k) + sigma_q n_q,  dq(t_k) + sigma_dq n_dq          sensors (SNR in dB)
+    v              = ddq_d + Kp (q_d - q_m) + Kd (dq_d - dq_m)
+    u              = M_c(q_m) v + h_c(q_m, dq_m)                            computed torque, controller model
+    tau_a          = clip(u, -limit, limit)                                 the robot's torque limits
+    [t_k, t_k+Ts]  : (M + diag(a)) ddq + C dq + G + F_v dq + F_c tanh(dq / v_c) + o = tau_a + tau_int(t_k)
+
+The plant is a :class:`~llrr.chain_model.ChainModel` (its rigid body, rotor inertia ``a``, viscous and
+Coulomb friction, offset); the controller's is another of the same robot whose links differ
+(:func:`perturbed_links`: each link's mass and its inertia about the centre of mass scaled by seeded draws
+within ±``uncertainty``, the centre of mass kept, so each link stays physically consistent), with the
+robot's nominal viscous friction and no Coulomb, rotor inertia or offset (the paper's controller).
+tau_a and tau_int are held over the sample (zero-order hold); RK4 with ``substeps`` steps per sample.
+
+Coulomb friction is the *smooth* law of :mod:`llrr.chain_model`, ``F_c tanh(dq / coulomb_velocity)``
+(the model the estimators assume), not the three-joint plant's stick-slip: a smooth sign slides slowly
+where a Karnopp joint would stick (docs/conventions.md, "The n-joint plant").
+
+The desired trajectory is a finite Fourier series per joint (:func:`fourier_excitation`, Swevers et al.
+1997) inside the joint ranges with a margin and below a velocity limit; the patient's torque a smooth
+seeded sum of sinusoids per joint with a smooth onset (:func:`smooth_interaction`).  Both are evaluated
+once, before the loop, into the record.  Sensor noise is the three-joint simulator's
+(:mod:`llrr.simulation.simulate`): ``sigma^2 = mean(x^2) / 10^(SNR/10)`` per channel with the power of
+the noise-free run's signal, q and dq noise inside the loop, tau_a's added to the record afterwards.
+Every draw comes from one ``numpy.random.default_rng(seed)`` in a fixed order (links, trajectory,
+interaction, noise q, dq, tau_a): same seed, same numbers.
+
+Engines (:class:`Plant`: ``simulate(plan) -> Recording``): :class:`CompiledChainPlant` runs the whole loop
+in one compiled function (:func:`chain_loop_kernel`); :class:`MujocoChainPlant` reads ``robot.to_urdf()``
+into MuJoCo (damping = F_v, armature = a, the Coulomb law as a passive force through ``mjcb_passive``,
+the offset and tau_int through ``qfrc_applied``, no contacts or limits, RK4 at ``Ts / substeps``) and
+calls the same compiled sensors-and-controller step each sample.  :class:`PaperScenarioPlant` puts the
+three-joint :func:`llrr.simulation.simulate` behind the same protocol, numbers unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Literal, Optional, Protocol, Union, runtime_checkable
+
+import numpy as np
+from numba import njit
+from pydantic import Field, field_validator
+
+from .._jit import loop_jit
+from .._version import __version__
+from ..backends import chain_kernels as CK
+from ..chain_model import JP_ARM, JP_FC, JP_FV, JP_OFF, JP_VS, ChainModel, forward_into
+from ..robot import Robot, link_inertia_at_com, link_parameters, load_robot
+from .recording import Recording
+from .scenario import ScenarioError, _Model, validated
+from .simulate import TRACKING_LIMIT_RAD, _sigma, noise_sigma
+
+__all__ = [
+    "ChainScenario", "ChainPlan", "FourierExcitation", "SmoothInteraction", "Plant", "CompiledChainPlant",
+    "MujocoChainPlant", "PaperScenarioPlant", "simulate_chain", "fourier_excitation", "smooth_interaction",
+    "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "FIELDS", "CTL_ROWS",
+    "WORK_ROWS", "STATE_BLOCKS",
+]
+
+# ----------------------------------------------------------------------------
+# packed layouts (named: no literal offsets below)
+# ----------------------------------------------------------------------------
+#: rows of the (len(FIELDS), N, n) record, in order
+FIELDS = ("q_true", "dq_true", "q_meas", "dq_meas", "tau_a", "tau_int", "qd", "dqd", "ddqd", "ddq_true")
+R_QT, R_DQT, R_QM, R_DQM, R_TAU, R_INT, R_QD, R_DQD, R_DDQD, R_DDQ = range(len(FIELDS))
+#: rows of the controller array ``ctl`` (CTL_ROWS, n): saturation [N m], Kp [1/s²], Kd [1/s], sigma_q [rad],
+#: sigma_dq [rad/s]
+C_SAT, C_KP, C_KD, C_SIGQ, C_SIGDQ = range(5)
+CTL_ROWS = 5
+#: blocks of the carried state (STATE_BLOCKS n,): q, dq
+S_Q, S_DQ = 0, 1
+STATE_BLOCKS = 2
+#: rows of the loop's scratch ``work`` (WORK_ROWS, n): the controller's v, u (then the measured q, dq),
+#: the held torque, h, the four RK4 accelerations, the stage's q, the stage velocities 2-4, q and dq
+(W_V, W_U, W_QM, W_DQM, W_TAU, W_H, W_A1, W_A2, W_A3, W_A4, W_QS, W_V2, W_V3, W_V4, W_Q, W_DQ) = range(16)
+WORK_ROWS = 16
+#: the noise array ``noise`` (NOISE_ROWS, N, n): standard-normal draws of q, dq
+N_Q, N_DQ = 0, 1
+NOISE_ROWS = 2
+
+
+# ----------------------------------------------------------------------------
+# compiled steps
+# ----------------------------------------------------------------------------
+@njit(cache=True, nogil=True, inline="always")
+def _controller_into(dyn, q, dq, v, u):
+    """``u = M(q) v + C(q, dq) dq + G(q) + a v + F_v dq + F_c tanh(dq / v_c) + o`` of the model ``dyn``: one
+    RNEA (no mass matrix) plus the joint terms."""
+    parent, geo, theta, g, jp, ws = dyn
+    n = q.shape[0]
+    CK.rnea_into(parent, geo, theta, g, q, dq, v, ws, u)
+    vs = jp[4 * n + JP_VS]
+    for j in range(n):
+        f = jp[JP_ARM * n + j] * v[j] + jp[JP_FV * n + j] * dq[j] + jp[JP_OFF * n + j]
+        fc = jp[JP_FC * n + j]
+        if fc != 0.0:
+            f += fc * np.tanh(dq[j] / vs)
+        u[j] += f
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
+    """Sensors and computed-torque control of sample k from the true state (q, dq): writes row k of the
+    record's q_true, dq_true, q_meas, dq_meas and tau_a (saturated) rows; the desired rows are filled."""
+    n = q.shape[0]
+    v = work[W_V]
+    u = work[W_U]
+    qm = work[W_QM]
+    dqm = work[W_DQM]
+    for j in range(n):
+        rec[R_QT, k, j] = q[j]
+        rec[R_DQT, k, j] = dq[j]
+        qm[j] = q[j] + ctl[C_SIGQ, j] * noise[N_Q, k, j]
+        dqm[j] = dq[j] + ctl[C_SIGDQ, j] * noise[N_DQ, k, j]
+        rec[R_QM, k, j] = qm[j]
+        rec[R_DQM, k, j] = dqm[j]
+        v[j] = (rec[R_DDQD, k, j] + ctl[C_KP, j] * (rec[R_QD, k, j] - qm[j])
+                + ctl[C_KD, j] * (rec[R_DQD, k, j] - dqm[j]))
+    _controller_into(dyn_c, qm, dqm, v, u)
+    for j in range(n):
+        x = u[j]
+        s = ctl[C_SAT, j]
+        if x > s:
+            x = s
+        elif x < -s:
+            x = -s
+        rec[R_TAU, k, j] = x
+
+
+@njit(cache=True, nogil=True)
+def sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work):
+    """:func:`_sense_control` as a call of its own (the MuJoCo engine's per-sample step)."""
+    _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _plant_step(dyn_p, substeps, dt, q, dq, tau, M, work, ddq_first):
+    """Advance the plant one sample under the held torque ``tau`` (RK4, ``substeps`` steps); ``ddq_first``
+    gets the acceleration at the sample's start.  False if the mass matrix stopped being positive definite."""
+    n = q.shape[0]
+    h = work[W_H]
+    a1, a2, a3, a4 = work[W_A1], work[W_A2], work[W_A3], work[W_A4]
+    qs, v2, v3, v4 = work[W_QS], work[W_V2], work[W_V3], work[W_V4]
+    hs = dt / substeps
+    ok = True
+    for s in range(substeps):
+        ok &= forward_into(dyn_p, q, dq, tau, M, h, a1)
+        if s == 0:
+            for j in range(n):
+                ddq_first[j] = a1[j]
+        for j in range(n):
+            qs[j] = q[j] + 0.5 * hs * dq[j]
+            v2[j] = dq[j] + 0.5 * hs * a1[j]
+        ok &= forward_into(dyn_p, qs, v2, tau, M, h, a2)
+        for j in range(n):
+            qs[j] = q[j] + 0.5 * hs * v2[j]
+            v3[j] = dq[j] + 0.5 * hs * a2[j]
+        ok &= forward_into(dyn_p, qs, v3, tau, M, h, a3)
+        for j in range(n):
+            qs[j] = q[j] + hs * v3[j]
+            v4[j] = dq[j] + hs * a3[j]
+        ok &= forward_into(dyn_p, qs, v4, tau, M, h, a4)
+        for j in range(n):
+            q[j] += hs / 6.0 * (dq[j] + 2.0 * v2[j] + 2.0 * v3[j] + v4[j])
+            dq[j] += hs / 6.0 * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
+    return ok
+
+
+@loop_jit
+def chain_loop_kernel(k0, k1, dt, substeps, dyn_p, dyn_c, ctl, noise, state, rec, M, work):
+    """The closed loop over samples ``k0 <= k < k1`` (module docstring), all of it compiled.
+
+    ``dyn_p``, ``dyn_c``: the plant's and the controller's :meth:`ChainModel.dyn`; ``ctl`` (CTL_ROWS, n);
+    ``noise`` (NOISE_ROWS, N, n) standard-normal draws; ``state`` (STATE_BLOCKS n,) q, dq, carried between
+    calls; ``rec`` (len(FIELDS), N, n) the record, its qd, dqd, ddqd and tau_int rows filled beforehand;
+    ``M`` (n, n) and ``work`` (WORK_ROWS, n) scratch.  Returns -1, or the sample at which the plant's mass
+    matrix stopped being positive definite (the state is that sample's start).
+    """
+    n = M.shape[0]
+    q = work[W_Q]
+    dq = work[W_DQ]
+    tau = work[W_TAU]
+    for j in range(n):
+        q[j] = state[S_Q * n + j]
+        dq[j] = state[S_DQ * n + j]
+    bad = -1
+    for k in range(k0, k1):
+        _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
+        for j in range(n):
+            tau[j] = rec[R_TAU, k, j] + rec[R_INT, k, j]
+        if not _plant_step(dyn_p, substeps, dt, q, dq, tau, M, work, rec[R_DDQ, k]):
+            bad = k
+            break
+    for j in range(n):
+        state[S_Q * n + j] = q[j]
+        state[S_DQ * n + j] = dq[j]
+    return bad
+
+
+# ----------------------------------------------------------------------------
+# desired trajectory, interaction torque, the controller's model
+# ----------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class FourierExcitation:
+    r"""Per-joint finite Fourier series :math:`q_j(t) = o_j + \sum_{l=1}^{H} a_{jl}\sin(l\omega_f t) +
+    b_{jl}\cos(l\omega_f t)` (SI: rad, rad/s); ``a``, ``b`` (n, H)."""
+
+    offset: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    base_omega: float
+
+    def __post_init__(self):
+        for name in ("offset", "a", "b"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def evaluate(self, t):
+        """``(q, dq, ddq)`` at times ``t`` [s], each (N, n)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        w = self.base_omega * np.arange(1, self.a.shape[1] + 1)  # (H,)
+        arg = t[:, None] * w[None, :]  # (N, H)
+        s, c = np.sin(arg), np.cos(arg)
+        q = self.offset + s @ self.a.T + c @ self.b.T
+        dq = c @ (self.a * w).T - s @ (self.b * w).T
+        ddq = -(s @ (self.a * w * w).T + c @ (self.b * w * w).T)
+        return q, dq, ddq
+
+    def to_dict(self) -> dict:
+        return {"offset_rad": self.offset.tolist(), "a_rad": self.a.tolist(), "b_rad": self.b.tolist(),
+                "base_omega_rad_s": self.base_omega}
+
+
+#: a joint without mechanical limits (continuous) moves within ±this around its zero [rad]
+CONTINUOUS_RANGE = np.pi
+#: points per period at which :func:`fourier_excitation` measures a series' range and peak velocity
+_GRID = 4096
+
+
+def fourier_excitation(lower, upper, rng: np.random.Generator, *, harmonics: int = 5,
+                       base_frequency_hz: float = 0.1, max_velocity: float = 1.0,
+                       margin: float = 0.1) -> FourierExcitation:
+    """A seeded excitation inside ``[lower + margin w, upper - margin w]`` (w the joint's range, per joint;
+    a continuous joint's range is ±:data:`CONTINUOUS_RANGE`) with ``|dq| <= max_velocity`` [rad/s].
+
+    Coefficients ``N(0, 1) / l`` per harmonic l, then each joint's series scaled to the larger of its range
+    and velocity bounds and centred in its range."""
+    lo = np.where(np.isfinite(lower), lower, -CONTINUOUS_RANGE).astype(float)
+    hi = np.where(np.isfinite(upper), upper, CONTINUOUS_RANGE).astype(float)
+    n = lo.shape[0]
+    ls = np.arange(1, harmonics + 1)
+    a = rng.standard_normal((n, harmonics)) / ls
+    b = rng.standard_normal((n, harmonics)) / ls
+    wf = 2.0 * np.pi * base_frequency_hz
+    shape = FourierExcitation(np.zeros(n), a, b, wf)
+    q, dq, _ = shape.evaluate(np.arange(_GRID) * (2.0 * np.pi / wf / _GRID))
+    qmax, qmin = q.max(axis=0), q.min(axis=0)
+    half = 0.5 * (hi - lo) * (1.0 - 2.0 * margin)
+    scale = np.minimum(half / (0.5 * (qmax - qmin)), max_velocity / np.abs(dq).max(axis=0))
+    centre = 0.5 * (lo + hi) - scale * 0.5 * (qmax + qmin)
+    return FourierExcitation(centre, a * scale[:, None], b * scale[:, None], wf)
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothInteraction:
+    r"""The patient's torque per joint, :math:`\tau_{int,j}(t) = w(t)\sum_k A_{jk}\sin(\omega_{jk} t +
+    \varphi_{jk})` with the smooth onset :math:`w` (0 before ``onset_s``, 1 after ``onset_s + ramp_s``,
+    a raised cosine between) [N m]."""
+
+    amplitude: np.ndarray
+    omega: np.ndarray
+    phase: np.ndarray
+    onset_s: float
+    ramp_s: float
+
+    def __post_init__(self):
+        for name in ("amplitude", "omega", "phase"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def evaluate(self, t) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        x = np.clip((t - self.onset_s) / self.ramp_s, 0.0, 1.0)
+        w = 0.5 - 0.5 * np.cos(np.pi * x)
+        arg = t[:, None, None] * self.omega[None] + self.phase[None]
+        return w[:, None] * np.sum(self.amplitude[None] * np.sin(arg), axis=2)
+
+    def to_dict(self) -> dict:
+        return {"amplitude_nm": self.amplitude.tolist(), "omega_rad_s": self.omega.tolist(),
+                "phase_rad": self.phase.tolist(), "onset_s": self.onset_s, "ramp_s": self.ramp_s}
+
+
+def smooth_interaction(peak_nm, rng: np.random.Generator, *, components: int = 3, frequency_hz=(0.05, 0.5),
+                       onset_s: float = 1.0, ramp_s: float = 1.0) -> SmoothInteraction:
+    """A seeded patient torque: per joint ``components`` sinusoids of frequencies uniform in
+    ``frequency_hz``, their amplitudes summing to at most ``peak_nm[j]`` (n,) [N m]."""
+    peak = np.asarray(peak_nm, dtype=float)
+    n = peak.shape[0]
+    share = rng.uniform(0.3, 1.0, (n, components))
+    amp = peak[:, None] * share / components
+    omega = 2.0 * np.pi * rng.uniform(frequency_hz[0], frequency_hz[1], (n, components))
+    phase = rng.uniform(-np.pi, np.pi, (n, components))
+    return SmoothInteraction(amp, omega, phase, onset_s, ramp_s)
+
+
+def perturbed_links(links, uncertainty: float, rng: np.random.Generator):
+    """BSIP-like errors: each link's mass and its inertia about the centre of mass times ``1 + u`` with u
+    uniform in ±``uncertainty`` (two draws per link, mass then inertia), the centre of mass kept.  Returns
+    ``(links (n, 10), factors (n, 2))``; a massless link stays as it is."""
+    links = np.asarray(links, dtype=float)
+    n = links.shape[0]
+    factors = 1.0 + rng.uniform(-uncertainty, uncertainty, (n, 2))
+    out = links.copy()
+    for i in range(n):
+        if links[i, 0] > 0:
+            m, c, ic = link_inertia_at_com(links[i])
+            out[i] = link_parameters(m * factors[i, 0], c, ic * factors[i, 1])
+    return out, factors
+
+
+# ----------------------------------------------------------------------------
+# configuration (pydantic: a bad field is named) and the built plan
+# ----------------------------------------------------------------------------
+class ChainScenario(_Model):
+    """One simulated session of any robot (SI, radians)."""
+
+    robot: str = "paper"
+    height_m: Optional[float] = Field(None, gt=0.5, lt=2.5)
+    mass_kg: Optional[float] = Field(None, gt=10.0, lt=250.0)
+    duration_s: float = Field(10.0, gt=0.0, le=86400.0)
+    sample_period_s: Optional[float] = Field(None, gt=1e-5, le=0.1)  # default: the robot's
+    seed: int = Field(0, ge=0)
+    snr_db: Optional[float] = Field(40.0, ge=0.0, le=200.0)  # None: noise-free
+    noisy_channels: list[Literal["q", "dq", "tau_a"]] = ["q", "dq"]
+    uncertainty: float = Field(0.2, ge=0.0, lt=0.9)
+    substeps: int = Field(1, ge=1, le=100)
+    engine: Literal["compiled", "mujoco"] = "compiled"
+    kp: float = Field(150.0, ge=0.0, le=1e5)  # [1/s^2]
+    td: float = Field(0.1, ge=0.0, le=10.0)  # [s]
+    armature: Union[float, list[float]] = 0.0  # plant rotor inertia [kg m^2], one or per joint
+    coulomb_nm: Union[float, list[float]] = 0.0  # plant Coulomb level [N m]
+    coulomb_velocity_rad_s: float = Field(0.01, gt=0.0, le=10.0)  # the plant's tanh width [rad/s]
+    viscous_friction: Optional[Union[float, list[float]]] = None  # plant F_v; default the robot's nominal
+    harmonics: int = Field(5, ge=1, le=50)
+    base_frequency_hz: float = Field(0.1, gt=0.0, le=5.0)
+    max_velocity_rad_s: float = Field(1.0, gt=0.0, le=20.0)
+    range_margin: float = Field(0.1, ge=0.0, lt=0.5)  # fraction of each joint's range kept free per side
+    # the patient's torque per joint: at most interaction_nm [N m] (one or per joint), default the torque that
+    # alone would deflect the joint by interaction_deflection_rad under the controller's gains,
+    # kp (M(q_d(0)))_jj x deflection: large on the proximal joints, small on the distal ones
+    interaction_nm: Optional[Union[float, list[float]]] = None
+    interaction_deflection_rad: float = Field(0.05, ge=0.0, le=1.0)
+
+    @field_validator("snr_db", mode="before")
+    @classmethod
+    def _none_word(cls, v):
+        return None if isinstance(v, str) and v.strip().lower() in ("none", "off", "inf") else v
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "scenario") -> "ChainScenario":
+        return validated(cls, data, source, ScenarioError)
+
+    def build(self, robot: Optional[Robot] = None) -> "ChainPlan":
+        """The plan: models, trajectory, torque profile (all draws from ``default_rng(seed)``, in order)."""
+        robot = load_robot(self.robot) if robot is None else robot
+        rng = np.random.default_rng(self.seed)
+        if robot.subject is None and (self.height_m is not None or self.mass_kg is not None):
+            raise ScenarioError(f"height_m/mass_kg: robot {robot.name!r} carries no subject")
+        n = robot.n
+        joint = {}
+        for name in ("armature", "coulomb_nm", "viscous_friction", "interaction_nm"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            arr = np.full(n, float(v)) if np.ndim(v) == 0 else np.asarray(v, dtype=float)
+            if arr.shape != (n,) or not np.all(np.isfinite(arr) & (arr >= 0)):
+                raise ScenarioError(f"{name} = {v!r}: expected one number >= 0 or {n} (joints "
+                                    f"{', '.join(robot.joint_names)})")
+            joint[name] = arr
+        plant = ChainModel.from_robot(robot, self.height_m, self.mass_kg, armature=joint["armature"],
+                                      coulomb=joint["coulomb_nm"],
+                                      **({"viscous": joint["viscous_friction"]} if "viscous_friction" in joint
+                                         else {}),
+                                      coulomb_velocity=self.coulomb_velocity_rad_s)
+        dt = robot.sample_period if self.sample_period_s is None else self.sample_period_s
+        links, factors = perturbed_links(plant.backend.links, self.uncertainty, rng)
+        controller = ChainModel(backend=plant.backend.with_links(links), viscous=robot.viscous_friction,
+                                saturation=plant.saturation, robot=robot.name)
+        traj = fourier_excitation(robot.lower, robot.upper, rng, harmonics=self.harmonics,
+                                  base_frequency_hz=self.base_frequency_hz, max_velocity=self.max_velocity_rad_s,
+                                  margin=self.range_margin)
+        q0 = traj.evaluate([0.0])[0][0]
+        peak = joint.get("interaction_nm")
+        if peak is None:
+            peak = self.kp * np.diag(plant.mass_matrix(q0)) * self.interaction_deflection_rad
+        inter = smooth_interaction(peak, rng)
+        _check_coulomb_stiffness(plant, q0, dt / self.substeps)
+        return ChainPlan(scenario=self, robot=robot, plant=plant, controller=controller, link_factors=factors,
+                         trajectory=traj, interaction=inter, dt=float(dt),
+                         n_samples=int(round(self.duration_s / dt)), kp=self.kp, kd=self.kp * self.td,
+                         noise_state=rng.bit_generator.state)
+
+
+#: the largest step x stiffness of the tanh Coulomb law RK4 is given (its stability bound on the real axis is
+#: 2.785; beyond it a joint sliding through zero velocity chatters numerically)
+RK4_STIFFNESS_LIMIT = 2.0
+
+
+def _check_coulomb_stiffness(plant: ChainModel, q, h: float) -> None:
+    """Refuse a tanh Coulomb law too stiff for RK4 at the step ``h``: near dq = 0 joint j's velocity decays at
+    ``lambda_j = F_c,j / v_c (M^-1)_jj`` (M at ``q``, the trajectory's start)."""
+    if not np.any(plant.coulomb > 0):
+        return
+    minv = np.diag(np.linalg.inv(plant.mass_matrix(np.asarray(q, dtype=float))))
+    lam = plant.coulomb / plant.coulomb_velocity * minv
+    j = int(np.argmax(lam))
+    if lam[j] * h > RK4_STIFFNESS_LIMIT:
+        need = plant.coulomb[j] * minv[j] * h / RK4_STIFFNESS_LIMIT
+        raise ScenarioError(
+            f"coulomb_nm = {plant.coulomb[j]:g} N m on joint {plant.joint_names[j]!r} with coulomb_velocity_rad_s = "
+            f"{plant.coulomb_velocity:g}: the tanh law is too stiff for RK4 at {h:g} s (step x stiffness "
+            f"{lam[j] * h:.3g} > {RK4_STIFFNESS_LIMIT}); raise coulomb_velocity_rad_s to {need:.3g} or more, or "
+            "substeps, or add armature")
+
+
+@dataclass(frozen=True, eq=False)
+class ChainPlan:
+    """A :class:`ChainScenario` built: SI objects, ready for a :class:`Plant`.  ``noise_state``: the state of
+    the scenario's generator after the links, trajectory and torque profile (:meth:`noise_rng` continues
+    the stream there, each time afresh: the same plan simulates to the same numbers)."""
+
+    scenario: ChainScenario
+    robot: Robot
+    plant: ChainModel
+    controller: ChainModel
+    link_factors: np.ndarray  # (n, 2): mass and inertia factors of the controller's links
+    trajectory: FourierExcitation
+    interaction: SmoothInteraction
+    dt: float
+    n_samples: int
+    kp: float
+    kd: float
+    noise_state: dict
+
+    def noise_rng(self) -> np.random.Generator:
+        bg = np.random.PCG64()
+        bg.state = self.noise_state
+        return np.random.Generator(bg)
+
+    @property
+    def n(self) -> int:
+        return self.plant.n
+
+    def time(self) -> np.ndarray:
+        return np.arange(self.n_samples) * self.dt
+
+    def urdf(self) -> str:
+        """The plant's rigid body as URDF (``robot.to_urdf`` with the subject)."""
+        sc = self.scenario
+        return self.robot.to_urdf(sc.height_m, sc.mass_kg)
+
+
+# ----------------------------------------------------------------------------
+# running a plan
+# ----------------------------------------------------------------------------
+def _record(plan: ChainPlan) -> np.ndarray:
+    """The (len(FIELDS), N, n) record with the desired trajectory and tau_int filled."""
+    rec = np.zeros((len(FIELDS), plan.n_samples, plan.n))
+    t = plan.time()
+    rec[R_QD], rec[R_DQD], rec[R_DDQD] = plan.trajectory.evaluate(t)
+    rec[R_INT] = plan.interaction.evaluate(t)
+    return rec
+
+
+def _ctl(plan: ChainPlan, sig_q, sig_dq) -> np.ndarray:
+    n = plan.n
+    ctl = np.empty((CTL_ROWS, n))
+    ctl[C_SAT] = plan.plant.saturation
+    ctl[C_KP] = plan.kp
+    ctl[C_KD] = plan.kd
+    ctl[C_SIGQ] = sig_q
+    ctl[C_SIGDQ] = sig_dq
+    return ctl
+
+
+def _initial_state(plan: ChainPlan) -> np.ndarray:
+    """The plant starts on the desired trajectory: q_d(0), dq_d(0)."""
+    q0, dq0, _ = plan.trajectory.evaluate([0.0])
+    state = np.empty(STATE_BLOCKS * plan.n)
+    state[S_Q * plan.n:(S_Q + 1) * plan.n] = q0[0]
+    state[S_DQ * plan.n:(S_DQ + 1) * plan.n] = dq0[0]
+    return state
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What runs a plan: ``simulate(plan) -> Recording`` (same plan, same numbers)."""
+
+    def simulate(self, plan, *, progress: Optional[Callable[[int, int], None]] = None) -> Recording: ...
+
+
+class _ChainEngine:
+    """The noise and the record around one engine's ``_run(plan, noise, sig_q, sig_dq, progress)``."""
+
+    name = ""
+
+    def _run(self, plan, noise, sig_q, sig_dq, progress) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def simulate(self, plan, *, progress=None) -> Recording:
+        plan = plan.build() if isinstance(plan, ChainScenario) else plan
+        sc, n, N = plan.scenario, plan.n, plan.n_samples
+        rng = plan.noise_rng()
+        channels = set(sc.noisy_channels) if sc.snr_db is not None else set()
+        draws = {c: (rng.standard_normal((N, n)) if c in channels else None) for c in ("q", "dq", "tau_a")}
+        z = np.zeros(n)
+        noise = np.zeros((NOISE_ROWS, N, n))
+        sig_q, sig_dq = z.copy(), z.copy()
+        power = None
+        if draws["q"] is not None or draws["dq"] is not None:  # noise-free pass: the signal power
+            clean = self._run(plan, noise, z, z, None)
+            power = {"q": np.mean(clean[R_QT] ** 2, axis=0), "dq": np.mean(clean[R_DQT] ** 2, axis=0)}
+            if draws["q"] is not None:
+                sig_q = _sigma(power["q"], sc.snr_db)
+                noise[N_Q] = draws["q"]
+            if draws["dq"] is not None:
+                sig_dq = _sigma(power["dq"], sc.snr_db)
+                noise[N_DQ] = draws["dq"]
+        rec = self._run(plan, noise, sig_q, sig_dq, progress)
+        if power is None:
+            power = {"q": np.mean(rec[R_QT] ** 2, axis=0), "dq": np.mean(rec[R_DQT] ** 2, axis=0)}
+        tau_true = rec[R_TAU]
+        tau_meas = tau_true.copy()
+        sig_tau = z.copy()
+        if draws["tau_a"] is not None:
+            sig_tau = noise_sigma(tau_true, sc.snr_db)
+            tau_meas += sig_tau * draws["tau_a"]
+        err = np.abs(rec[R_QT] - rec[R_QD]).max(axis=0)
+        robot = plan.robot
+        meta = {
+            "robot": robot.name,
+            "joint_names": list(robot.joint_names),
+            "source": "simulation",
+            "engine": self.name,
+            "llrr_version": __version__,
+            "seed": sc.seed,
+            "sample_period_s": plan.dt,
+            "scenario": sc.model_dump(mode="json"),
+            "max_tracking_error_rad": err.tolist(),
+            "tracking_lost": bool(err.max() > TRACKING_LIMIT_RAD),
+            "coulomb_law": "tanh",
+            "true_model": plan.plant.to_dict(),
+            "controller_model": plan.controller.to_dict(),
+            "controller_link_factors": plan.link_factors.tolist(),
+            "trajectory": plan.trajectory.to_dict(),
+            "interaction": plan.interaction.to_dict(),
+            "noise_sigma": {"q": sig_q.tolist(), "dq": sig_dq.tolist(), "tau_a": sig_tau.tolist()},
+            "signal_power": {k: v.tolist() for k, v in power.items()},
+        }
+        if robot.subject is not None:
+            s = robot.subject
+            meta["subject"] = {"height_m": sc.height_m if sc.height_m is not None else s.reference_height,
+                               "mass_kg": sc.mass_kg if sc.mass_kg is not None else s.reference_mass}
+        return Recording(time=plan.time(), q=rec[R_QM], dq=rec[R_DQM], tau_a=tau_meas, q_true=rec[R_QT],
+                         dq_true=rec[R_DQT], tau_int=rec[R_INT], tau_a_true=tau_true, q_d=rec[R_QD],
+                         dq_d=rec[R_DQD], ddq_d=rec[R_DDQD], ddq_true=rec[R_DDQ], metadata=meta)
+
+
+class CompiledChainPlant(_ChainEngine):
+    """llrr's compiled plant: the whole loop in :func:`chain_loop_kernel`."""
+
+    name = "compiled"
+
+    def __init__(self, chunk: int = 50_000):
+        self.chunk = int(chunk)
+
+    def _run(self, plan, noise, sig_q, sig_dq, progress) -> np.ndarray:
+        rec = _record(plan)
+        n, N = plan.n, plan.n_samples
+        ctl = _ctl(plan, sig_q, sig_dq)
+        state = _initial_state(plan)
+        dyn_p, dyn_c = plan.plant.dyn(), plan.controller.dyn()
+        M, work = np.zeros((n, n)), np.zeros((WORK_ROWS, n))
+        for k0 in range(0, N, self.chunk):
+            k1 = min(N, k0 + self.chunk)
+            bad = chain_loop_kernel(k0, k1, plan.dt, plan.scenario.substeps, dyn_p, dyn_c, ctl, noise, state, rec,
+                                    M, work)
+            if bad >= 0:
+                raise FloatingPointError(f"robot {plan.robot.name!r}: the plant's mass matrix is not positive "
+                                         f"definite at sample {bad} (t = {bad * plan.dt:.3f} s)")
+            if not np.all(np.isfinite(state)):
+                raise FloatingPointError(f"robot {plan.robot.name!r}: the plant diverged before sample {k1}")
+            if progress is not None:
+                progress(k1, N)
+        return rec
+
+
+# ----------------------------------------------------------------------------
+# MuJoCo
+# ----------------------------------------------------------------------------
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError as exc:  # pragma: no cover - exercised without the extra only
+        raise ImportError("the MuJoCo plant needs the 'mujoco' package: pip install 'llrr[mujoco]'") from exc
+    return mujoco
+
+
+def mujoco_chain_model(plan: ChainPlan, urdf: Optional[str] = None):
+    """``(MjModel, dof)``: the plan's plant read by MuJoCo from its URDF; ``dof[j]`` is llrr joint j's dof.
+
+    Set on the model: RK4 at ``dt / substeps``, the robot's gravity, ``dof_damping`` = F_v,
+    ``dof_armature`` = the rotor inertia, no frictionloss, contacts and constraints (joint limits) off."""
+    mujoco = _mujoco()
+    m = mujoco.MjModel.from_xml_string(plan.urdf() if urdf is None else urdf)
+    names = plan.plant.joint_names
+    if m.nv != len(names):
+        raise ValueError(f"MuJoCo read {m.nv} dofs from the URDF, the plant has {len(names)}")
+    dof = np.array([m.joint(j).dofadr[0] for j in names], dtype=np.int64)
+    qadr = np.array([m.joint(j).qposadr[0] for j in names], dtype=np.int64)
+    if not (np.array_equal(dof, qadr) and np.array_equal(np.sort(dof), np.arange(len(names)))):
+        raise ValueError("MuJoCo's joints are not one hinge each")
+    m.opt.timestep = plan.dt / plan.scenario.substeps
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    m.opt.gravity[:] = plan.plant.backend.chain.gravity
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    m.dof_damping[dof] = plan.plant.viscous
+    m.dof_armature[dof] = plan.plant.armature
+    m.dof_frictionloss[:] = 0.0
+    return m, dof
+
+
+class MujocoChainPlant(_ChainEngine):
+    """MuJoCo as the plant (module docstring); the sensors and the controller are the compiled step."""
+
+    name = "mujoco"
+
+    def _run(self, plan, noise, sig_q, sig_dq, progress) -> np.ndarray:
+        mujoco = _mujoco()
+        m, dof = mujoco_chain_model(plan)
+        d = mujoco.MjData(m)
+        rec = _record(plan)
+        n, N = plan.n, plan.n_samples
+        ctl = _ctl(plan, sig_q, sig_dq)
+        state = _initial_state(plan)
+        dyn_c = plan.controller.dyn()
+        work = np.zeros((WORK_ROWS, n))
+        d.qpos[dof] = state[S_Q * n:(S_Q + 1) * n]
+        d.qvel[dof] = state[S_DQ * n:(S_DQ + 1) * n]
+        fc, vs, off = plan.plant.coulomb, plan.plant.coulomb_velocity, plan.plant.offset
+        q, dq = np.empty(n), np.empty(n)
+        substeps = plan.scenario.substeps
+        rk4 = mujoco.mj_RungeKutta
+        forward = mujoco.mj_forward
+        ddq = rec[R_DDQ]
+
+        def coulomb(m_, d_):  # the compiled plant's law, at every RK4 stage
+            d_.qfrc_passive[dof] -= fc * np.tanh(d_.qvel[dof] / vs)
+
+        previous = mujoco.get_mjcb_passive()
+        if np.any(fc != 0.0):
+            mujoco.set_mjcb_passive(coulomb)
+        try:
+            for k in range(N):
+                q[:] = d.qpos[dof]
+                dq[:] = d.qvel[dof]
+                sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work)
+                d.qfrc_applied[dof] = rec[R_TAU, k] + rec[R_INT, k] - off
+                forward(m, d)
+                ddq[k] = d.qacc[dof]
+                rk4(m, d, 4)
+                for _ in range(substeps - 1):
+                    forward(m, d)
+                    rk4(m, d, 4)
+                if progress is not None and (k + 1) % 50_000 == 0:
+                    progress(k + 1, N)
+        finally:
+            mujoco.set_mjcb_passive(previous)
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise FloatingPointError(f"robot {plan.robot.name!r}: the MuJoCo plant diverged")
+        if progress is not None:
+            progress(N, N)
+        return rec
+
+
+class PaperScenarioPlant:
+    """The three-joint closed loop (:func:`llrr.simulation.simulate`, stick-slip Coulomb, actuator lag) behind
+    the :class:`Plant` protocol: ``simulate(scenario)``, numbers unchanged."""
+
+    name = "paper"
+
+    def simulate(self, plan, *, progress=None) -> Recording:
+        from .simulate import simulate
+
+        return simulate(plan, progress=progress)
+
+
+ENGINES = {"compiled": CompiledChainPlant, "mujoco": MujocoChainPlant}
+
+
+def simulate_chain(scenario: Union[ChainScenario, ChainPlan, dict], *, robot: Optional[Robot] = None,
+                   progress: Optional[Callable[[int, int], None]] = None) -> Recording:
+    """Simulate a :class:`ChainScenario` (or its plan, or a dict of its fields) on its engine."""
+    if isinstance(scenario, dict):
+        scenario = ChainScenario.from_dict(scenario)
+    plan = scenario if isinstance(scenario, ChainPlan) else scenario.build(robot)
+    return ENGINES[plan.scenario.engine]().simulate(plan, progress=progress)
