@@ -104,46 +104,92 @@ def _progress():
 
 @app.command()
 def simulate(
-    exercise: Exercise = typer.Option(..., help="Which of the paper's scenarios to simulate."),
+    exercise: Optional[Exercise] = typer.Option(None, help="Which of the paper's scenarios to simulate (the paper's "
+                                                           "robot; not with --robot)."),
     out: Path = typer.Option(..., help="Output recording, .csv or .parquet (plus a .json metadata sidecar)."),
+    robot: Optional[str] = typer.Option(None, help="Any robot: a shipped name (paper, exo4) or the path of a URDF / "
+                                                   "TOML / robot folder; a seeded Fourier excitation in closed loop "
+                                                   "(llrr.simulation.chain_plant)."),
     config: Optional[Path] = typer.Option(None, help="Scenario TOML (replaces the built-in one)."),
-    seed: Optional[int] = typer.Option(None, help="Noise seed."),
-    snr_db: Optional[str] = typer.Option(None, "--snr-db", help="Sensor SNR [dB], or 'none'."),
-    uncertainty: Optional[float] = typer.Option(None, help="BSIP uncertainty of the nominal model (0.2 = +20 %)."),
+    duration: Optional[float] = typer.Option(None, help="Duration [s] (default: the scenario's; 10 s with --robot)."),
+    seed: Optional[int] = typer.Option(None, help="Noise seed (with --robot: of every draw)."),
+    snr_db: Optional[str] = typer.Option(None, "--snr-db", "--snr", help="Sensor SNR [dB], or 'none'."),
+    uncertainty: Optional[float] = typer.Option(None, help="BSIP uncertainty of the nominal model (0.2 = +20 %; "
+                                                           "with --robot: each link within +-20 %)."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] (anthropometric model)."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] (anthropometric model)."),
-    plant: Optional[Plant] = typer.Option(None, help="True plant: llrr's compiled one or MuJoCo (needs llrr[mujoco]); "
-                                                     "default: the scenario's [plant] engine."),
+    plant: Optional[Plant] = typer.Option(None, "--plant", "--engine",
+                                          help="True plant: llrr's compiled one or MuJoCo (needs llrr[mujoco]); "
+                                               "default: the scenario's [plant] engine."),
     allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's 1.44-1.85 m, "
                                                         "85 kg range."),
     max_memory_gb: float = typer.Option(4.0, min=0.001, max=1e6, help="Refuse a scenario that would need more "
                                                                       "memory [GiB]."),
 ):
     """Simulate one closed-loop session and save the recording."""
+    from .robot import RobotError
     from .simulation import Scenario, load_scenario
     from .simulation import simulate as run
 
+    if robot is None and exercise is None:
+        raise typer.BadParameter("Missing option '--exercise' (or give --robot)", param_hint="'--exercise'")
     try:
         check_output(out, inputs=[config], suffixes=(".csv", ".parquet"), kind="recording")
         check_output(out.with_name(out.name + ".json"), inputs=[config], kind="recording's sidecar")
-        sc = Scenario.from_toml(config) if config else load_scenario(exercise.value)
-        sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass,
-                               plant=None if plant is None else {"engine": plant.value},
-                               allow_out_of_range=allow_out_of_range or None)
-        with _progress() as prog:
-            task = prog.add_task(f"simulating {sc.name}", total=1.0)
-            rec = run(sc, progress=lambda done, total: prog.update(task, completed=done / total),
-                      max_memory_gb=max_memory_gb)
+        if robot is not None:
+            rec, joints = _simulate_robot(robot, exercise, config, duration, seed, snr_db, uncertainty, height, mass,
+                                          plant, allow_out_of_range, max_memory_gb)
+        else:
+            joints = "hip/knee/ankle"
+            sc = Scenario.from_toml(config) if config else load_scenario(exercise.value)
+            sc = sc.with_overrides(seed=seed, snr_db=_snr(snr_db), uncertainty=uncertainty, height=height, mass=mass,
+                                   duration=duration, plant=None if plant is None else {"engine": plant.value},
+                                   allow_out_of_range=allow_out_of_range or None)
+            with _progress() as prog:
+                task = prog.add_task(f"simulating {sc.name}", total=1.0)
+                rec = run(sc, progress=lambda done, total: prog.update(task, completed=done / total),
+                          max_memory_gb=max_memory_gb)
         rec.save(out)
-    except _user_errors() as exc:
+    except (*_user_errors(), RobotError) as exc:
         _fail(exc)
     err_deg = np.degrees(rec.metadata["max_tracking_error_rad"])
     if rec.metadata["tracking_lost"]:
         console.print(f"warning: the robot lost the trajectory (max tracking error "
-                      f"{', '.join(f'{x:.1f}' for x in err_deg)} deg, hip/knee/ankle): the recording does not "
+                      f"{', '.join(f'{x:.1f}' for x in err_deg)} deg, {joints}): the recording does not "
                       "show the exercise; recorded as 'tracking_lost' in the sidecar", highlight=False)
     console.print(f"wrote {out} ({rec.n_samples} samples, {rec.time[-1] + rec.sample_period:.1f} s); "
                   f"max tracking error {', '.join(f'{x:.2f}' for x in err_deg)} deg")
+
+
+def _simulate_robot(robot, exercise, config, duration, seed, snr_db, uncertainty, height, mass, plant,
+                    allow_out_of_range, max_memory_gb):
+    """``llrr simulate --robot``: the n-joint closed loop (llrr.simulation.chain_plant); (recording, joints)."""
+    from .robot import load_robot
+    from .simulation import ScenarioError
+    from .simulation.chain_plant import ChainScenario, simulate_chain
+
+    if exercise is not None or config is not None:
+        raise ScenarioError("--exercise/--config are the paper's scenarios; with --robot the desired trajectory "
+                            "is a seeded Fourier excitation (drop --robot for the paper's exercises)")
+    if allow_out_of_range:
+        raise ScenarioError("--allow-out-of-range: not available with --robot")
+    rb = load_robot(robot)
+    fields = {"robot": robot, "height_m": height, "mass_kg": mass, "duration_s": duration, "seed": seed,
+              "uncertainty": uncertainty, "engine": None if plant is None else plant.value}
+    d = {k: v for k, v in fields.items() if v is not None}
+    snr = _snr(snr_db)
+    if snr is not ...:
+        d["snr_db"] = snr
+    sc = ChainScenario.from_dict(d, source="llrr simulate --robot")
+    b = sc.build(rb)
+    need = b.n_samples * b.n * 8 * 30
+    if not need <= max_memory_gb * 2**30:
+        raise ScenarioError(f"duration = {sc.duration_s:g} s: {b.n_samples} samples need about {need / 2**30:.1f} "
+                            f"GiB, more than --max-memory-gb {max_memory_gb:g}")
+    with _progress() as prog:
+        task = prog.add_task(f"simulating {rb.name}", total=1.0)
+        rec = simulate_chain(b, progress=lambda done, total: prog.update(task, completed=done / total))
+    return rec, "/".join(rb.joint_names)
 
 
 @app.command()

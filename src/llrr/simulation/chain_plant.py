@@ -57,7 +57,7 @@ from .simulate import TRACKING_LIMIT_RAD, _sigma, noise_sigma
 __all__ = [
     "ChainScenario", "ChainPlan", "FourierExcitation", "SmoothInteraction", "Plant", "CompiledChainPlant",
     "MujocoChainPlant", "PaperScenarioPlant", "simulate_chain", "fourier_excitation", "smooth_interaction",
-    "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "FIELDS", "CTL_ROWS",
+    "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "mujoco_replay", "FIELDS", "CTL_ROWS",
     "WORK_ROWS", "STATE_BLOCKS",
 ]
 
@@ -353,9 +353,9 @@ class ChainScenario(_Model):
     range_margin: float = Field(0.1, ge=0.0, lt=0.5)  # fraction of each joint's range kept free per side
     # the patient's torque per joint: at most interaction_nm [N m] (one or per joint), default the torque that
     # alone would deflect the joint by interaction_deflection_rad under the controller's gains,
-    # kp (M(q_d(0)))_jj x deflection: large on the proximal joints, small on the distal ones
+    # kp deflection / (M(q_d(0))^-1)_jj: large on the proximal joints, small on the distal ones
     interaction_nm: Optional[Union[float, list[float]]] = None
-    interaction_deflection_rad: float = Field(0.05, ge=0.0, le=1.0)
+    interaction_deflection_rad: float = Field(0.02, ge=0.0, le=1.0)
 
     @field_validator("snr_db", mode="before")
     @classmethod
@@ -398,7 +398,7 @@ class ChainScenario(_Model):
         q0 = traj.evaluate([0.0])[0][0]
         peak = joint.get("interaction_nm")
         if peak is None:
-            peak = self.kp * np.diag(plant.mass_matrix(q0)) * self.interaction_deflection_rad
+            peak = self.kp * self.interaction_deflection_rad / np.diag(np.linalg.inv(plant.mass_matrix(q0)))
         inter = smooth_interaction(peak, rng)
         _check_coulomb_stiffness(plant, q0, dt / self.substeps)
         return ChainPlan(scenario=self, robot=robot, plant=plant, controller=controller, link_factors=factors,
@@ -687,6 +687,38 @@ class MujocoChainPlant(_ChainEngine):
         if progress is not None:
             progress(N, N)
         return rec
+
+
+def mujoco_replay(plan: ChainPlan, q0, dq0, tau):
+    """MuJoCo driven open loop by the total joint torque ``tau`` (N, n) held over each sample (no controller, no
+    saturation; the plan's Coulomb law and offset act as in :class:`MujocoChainPlant`).  Returns ``(q, dq)``
+    (N, n), row k the state at t_k before sample k's torque acts (a Recording's rows)."""
+    mujoco = _mujoco()
+    m, dof = mujoco_chain_model(plan)
+    d = mujoco.MjData(m)
+    tau = np.asarray(tau, dtype=float)
+    N, n = tau.shape
+    d.qpos[dof] = q0
+    d.qvel[dof] = dq0
+    fc, vs, off = plan.plant.coulomb, plan.plant.coulomb_velocity, plan.plant.offset
+    q, dq = np.empty((N, n)), np.empty((N, n))
+
+    def coulomb(m_, d_):
+        d_.qfrc_passive[dof] -= fc * np.tanh(d_.qvel[dof] / vs)
+
+    previous = mujoco.get_mjcb_passive()
+    if np.any(fc != 0.0):
+        mujoco.set_mjcb_passive(coulomb)
+    try:
+        for k in range(N):
+            q[k] = d.qpos[dof]
+            dq[k] = d.qvel[dof]
+            d.qfrc_applied[dof] = tau[k] - off
+            for _ in range(plan.scenario.substeps):
+                mujoco.mj_step(m, d)
+    finally:
+        mujoco.set_mjcb_passive(previous)
+    return q, dq
 
 
 class PaperScenarioPlant:
