@@ -242,6 +242,25 @@ CONTINUOUS_RANGE = np.pi
 _GRID = 4096
 
 
+def _derivative(a, b, wf, t, p):
+    """The p-th time derivative of ``sum_l a_l sin(l wf t) + b_l cos(l wf t)`` at ``t`` (one joint)."""
+    w = wf * np.arange(1, a.shape[0] + 1)
+    arg = np.multiply.outer(np.atleast_1d(t), w) + 0.5 * np.pi * p  # d^p sin(x) = sin(x + p pi / 2)
+    return (np.sin(arg) @ (a * w**p) + np.cos(arg) @ (b * w**p)).reshape(np.shape(t))
+
+
+def _refined(a, b, wf, t0, p, iterations: int = 8) -> float:
+    """The p-th derivative at the stationary point nearest ``t0`` (a grid's extreme point): Newton on the
+    (p+1)-th derivative's zero, so that the bounds hold between grid points too."""
+    t = float(t0)
+    for _ in range(iterations):
+        d2 = float(_derivative(a, b, wf, t, p + 2))
+        if d2 == 0.0:
+            break
+        t -= float(_derivative(a, b, wf, t, p + 1)) / d2
+    return float(_derivative(a, b, wf, t, p))
+
+
 def fourier_excitation(lower, upper, rng: np.random.Generator, *, harmonics: int = 5,
                        base_frequency_hz: float = 0.1, max_velocity: float = 1.0,
                        margin: float = 0.1) -> FourierExcitation:
@@ -257,11 +276,16 @@ def fourier_excitation(lower, upper, rng: np.random.Generator, *, harmonics: int
     a = rng.standard_normal((n, harmonics)) / ls
     b = rng.standard_normal((n, harmonics)) / ls
     wf = 2.0 * np.pi * base_frequency_hz
-    shape = FourierExcitation(np.zeros(n), a, b, wf)
-    q, dq, _ = shape.evaluate(np.arange(_GRID) * (2.0 * np.pi / wf / _GRID))
-    qmax, qmin = q.max(axis=0), q.min(axis=0)
+    t = np.arange(_GRID) * (2.0 * np.pi / wf / _GRID)
+    qmax, qmin, vpeak = np.empty(n), np.empty(n), np.empty(n)
+    for j in range(n):
+        x, v = _derivative(a[j], b[j], wf, t, 0), _derivative(a[j], b[j], wf, t, 1)
+        i_max, i_min, i_v = np.argmax(x), np.argmin(x), np.argmax(np.abs(v))
+        qmax[j] = max(x[i_max], _refined(a[j], b[j], wf, t[i_max], 0))
+        qmin[j] = min(x[i_min], _refined(a[j], b[j], wf, t[i_min], 0))
+        vpeak[j] = max(abs(v[i_v]), abs(_refined(a[j], b[j], wf, t[i_v], 1)))
     half = 0.5 * (hi - lo) * (1.0 - 2.0 * margin)
-    scale = np.minimum(half / (0.5 * (qmax - qmin)), max_velocity / np.abs(dq).max(axis=0))
+    scale = np.minimum(half / (0.5 * (qmax - qmin)), max_velocity / vpeak)
     centre = 0.5 * (lo + hi) - scale * 0.5 * (qmax + qmin)
     return FourierExcitation(centre, a * scale[:, None], b * scale[:, None], wf)
 
