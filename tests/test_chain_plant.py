@@ -14,7 +14,7 @@ from llrr.cli import app
 from llrr.robot import Actuation, load_robot, paper_robot
 from llrr.simulation import Recording, Scenario, ScenarioError, load_scenario, measured_snr_db, simulate
 from llrr.simulation.chain_plant import (
-    ChainScenario, CompiledChainPlant, MujocoChainPlant, PaperScenarioPlant, Plant, simulate_chain,
+    ABA_WS, ChainScenario, aba_batch, CompiledChainPlant, MujocoChainPlant, PaperScenarioPlant, Plant, simulate_chain,
 )
 from llrr.simulation.recording import MEASURED_COLUMNS, TRUTH_COLUMNS, measured_columns, truth_columns
 
@@ -61,8 +61,9 @@ def test_three_joint_file_is_the_documented_layout_byte_for_byte(tmp_path):
 # ---------------------------------------------------------------------------- dynamics: Pinocchio's ABA
 @pytest.mark.parametrize("name", ROBOTS)
 def test_plant_dynamics_equal_pinocchio_aba(name):
-    """The compiled forward dynamics (CRBA + RNEA + Cholesky, with armature, viscous, tanh Coulomb and offset)
-    equal Pinocchio's articulated-body algorithm on the same URDF at random states (independent code)."""
+    """The compiled forward dynamics, the plant's articulated-body kernel and the model's CRBA + RNEA +
+    Cholesky (with armature, viscous, tanh Coulomb and offset), equal Pinocchio's articulated-body algorithm
+    on the same URDF at random states (independent code)."""
     pin = pytest.importorskip("pinocchio")
     rb = load_robot(name)
     n = rb.n
@@ -74,12 +75,16 @@ def test_plant_dynamics_equal_pinocchio_aba(name):
     pm.gravity.linear = rb.gravity
     pm.armature = terms["armature"]
     data = pm.createData()
+    dyn, aw = plant.dyn(), np.zeros((n, ABA_WS))
     for _ in range(30):
         q, dq = rng.uniform(-np.pi, np.pi, n), rng.uniform(-3.0, 3.0, n)
         tau = rng.uniform(-50.0, 50.0, n)
-        ours = plant.forward(q, dq, tau)
         theirs = pin.aba(pm, data, q, dq, tau - plant.friction(dq))
-        np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-8 * (1.0 + np.abs(theirs).max()))
+        tol = 1e-8 * (1.0 + np.abs(theirs).max())
+        np.testing.assert_allclose(plant.forward(q, dq, tau), theirs, rtol=1e-9, atol=tol)  # CRBA + Cholesky
+        out = np.empty((1, n))
+        assert aba_batch(dyn, aw, q[None], dq[None], tau[None], out) == 0  # the plant's own ABA
+        np.testing.assert_allclose(out[0], theirs, rtol=1e-9, atol=tol)
 
 
 # ---------------------------------------------------------------------------- compiled vs MuJoCo
