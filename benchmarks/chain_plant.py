@@ -6,8 +6,8 @@
 Noise-free closed loop at the robot's 1 kHz (computed torque on a ±20 % controller model, saturation, armature
 0.02 kg m², viscous friction, tanh Coulomb 0.5 N m per joint), ``--seconds`` of simulated time, best of
 ``--repeat`` after compilation, as samples per second of wall-clock time and of CPU time (the loop's cost on a
-shared machine; ``load_average_1min`` says how shared).  ``compiled_loop``: the compiled kernel alone (``chain_loop_kernel``, the
-desired trajectory and torque profile evaluated beforehand, as in a simulation); ``compiled_end_to_end``:
+shared machine; ``load_average_1min`` says how shared).  ``compiled_loop``: the compiled kernel alone
+(``chain_loop_kernel``, the desired trajectory and torque profile evaluated beforehand, as in a simulation); ``compiled_end_to_end``:
 ``CompiledChainPlant._run`` with that evaluation; ``mujoco``: the same loop with MuJoCo's RK4 as the plant
 (one Python-level step per sample: the compiled controller, ``mj_forward``, ``mj_RungeKutta``, the Coulomb law
 as a Python ``mjcb_passive`` at each stage).  ``mujoco_frictionless``: the same without the callback.

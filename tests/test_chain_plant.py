@@ -231,6 +231,15 @@ def test_cli_simulate_robot_writes_n_joint_columns(tmp_path):
     assert meta["scenario"]["snr_db"] == 30.0 and meta["seed"] == 2 and meta["subject"]["height_m"] == 1.6
 
 
+def test_cli_simulate_robot_subject_outside_the_range_with_allow_out_of_range(tmp_path):
+    out = tmp_path / "small.csv"
+    r = runner.invoke(app, ["simulate", "--robot", "exo4", "--height", "1.2", "--mass", "40", "--allow-out-of-range",
+                            "--duration", "0.5", "--snr", "none", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    meta = json.loads(out.with_name("small.csv.json").read_text())
+    assert meta["subject"] == {"height_m": 1.2, "mass_kg": 40.0} and meta["noise_sigma"]["q"] == [0.0] * 4
+
+
 def test_cli_simulate_robot_on_mujoco(tmp_path):
     pytest.importorskip("mujoco")
     out = tmp_path / "p.parquet"

@@ -121,8 +121,8 @@ def simulate(
     plant: Optional[Plant] = typer.Option(None, "--plant", "--engine",
                                           help="True plant: llrr's compiled one or MuJoCo (needs llrr[mujoco]); "
                                                "default: the scenario's [plant] engine."),
-    allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's 1.44-1.85 m, "
-                                                        "85 kg range."),
+    allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's range (the paper's: "
+                                                        "1.44-1.85 m, 85 kg)."),
     max_memory_gb: float = typer.Option(4.0, min=0.001, max=1e6, help="Refuse a scenario that would need more "
                                                                       "memory [GiB]."),
 ):
@@ -171,11 +171,10 @@ def _simulate_robot(robot, exercise, config, duration, seed, snr_db, uncertainty
     if exercise is not None or config is not None:
         raise ScenarioError("--exercise/--config are the paper's scenarios; with --robot the desired trajectory "
                             "is a seeded Fourier excitation (drop --robot for the paper's exercises)")
-    if allow_out_of_range:
-        raise ScenarioError("--allow-out-of-range: not available with --robot")
     rb = load_robot(robot)
     fields = {"robot": robot, "height_m": height, "mass_kg": mass, "duration_s": duration, "seed": seed,
-              "uncertainty": uncertainty, "engine": None if plant is None else plant.value}
+              "uncertainty": uncertainty, "engine": None if plant is None else plant.value,
+              "allow_out_of_range": allow_out_of_range or None}
     d = {k: v for k, v in fields.items() if v is not None}
     snr = _snr(snr_db)
     if snr is not ...:

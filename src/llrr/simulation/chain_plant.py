@@ -57,8 +57,8 @@ from .simulate import TRACKING_LIMIT_RAD, _sigma, noise_sigma
 __all__ = [
     "ChainScenario", "ChainPlan", "FourierExcitation", "SmoothInteraction", "Plant", "CompiledChainPlant",
     "MujocoChainPlant", "PaperScenarioPlant", "simulate_chain", "fourier_excitation", "smooth_interaction",
-    "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "mujoco_replay", "FIELDS", "CTL_ROWS",
-    "WORK_ROWS", "STATE_BLOCKS", "aba_into", "aba_batch", "ABA_WS",
+    "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "mujoco_replay", "FIELDS",
+    "CTL_ROWS", "WORK_ROWS", "STATE_BLOCKS", "aba_into", "aba_batch", "ABA_WS",
 ]
 
 # ----------------------------------------------------------------------------
@@ -582,6 +582,7 @@ class ChainScenario(_Model):
     robot: str = "paper"
     height_m: Optional[float] = Field(None, gt=0.5, lt=2.5)
     mass_kg: Optional[float] = Field(None, gt=10.0, lt=250.0)
+    allow_out_of_range: bool = False  # a subject outside the robot's design range
     duration_s: float = Field(10.0, gt=0.0, le=86400.0)
     sample_period_s: Optional[float] = Field(None, gt=1e-5, le=0.1)  # default: the robot's
     seed: int = Field(0, ge=0)
@@ -632,7 +633,8 @@ class ChainScenario(_Model):
                 raise ScenarioError(f"{name} = {v!r}: expected one number >= 0 or {n} (joints "
                                     f"{', '.join(robot.joint_names)})")
             joint[name] = arr
-        plant = ChainModel.from_robot(robot, self.height_m, self.mass_kg, armature=joint["armature"],
+        plant = ChainModel.from_robot(robot, self.height_m, self.mass_kg, allow_out_of_range=self.allow_out_of_range,
+                                      armature=joint["armature"],
                                       coulomb=joint["coulomb_nm"],
                                       **({"viscous": joint["viscous_friction"]} if "viscous_friction" in joint
                                          else {}),
@@ -712,7 +714,7 @@ class ChainPlan:
     def urdf(self) -> str:
         """The plant's rigid body as URDF (``robot.to_urdf`` with the subject)."""
         sc = self.scenario
-        return self.robot.to_urdf(sc.height_m, sc.mass_kg)
+        return self.robot.to_urdf(sc.height_m, sc.mass_kg, allow_out_of_range=sc.allow_out_of_range)
 
 
 # ----------------------------------------------------------------------------
