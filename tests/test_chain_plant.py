@@ -91,7 +91,8 @@ def test_plant_dynamics_equal_pinocchio_aba(name):
 @pytest.fixture(scope="module", params=["paper", "exo4"])
 def both_engines(request):
     pytest.importorskip("mujoco")
-    sc = ChainScenario(robot=request.param, duration_s=5.0, seed=4, substeps=2, **TERMS[request.param])
+    sc = ChainScenario(robot=request.param, duration_s=5.0, seed=4, substeps=2, actuator_lag_s=0.005,
+                       **TERMS[request.param])
     plan = sc.build()
     return plan, CompiledChainPlant().simulate(plan), MujocoChainPlant().simulate(plan)
 
@@ -192,6 +193,18 @@ def test_actuators_saturate_at_the_robot_torque_limits():
     tau = rec.tau_a_true
     assert np.all(np.abs(tau) <= low)
     assert np.all(np.isclose(np.abs(tau), low, rtol=0, atol=1e-12).any(axis=0))  # every joint hits its limit
+
+
+def test_actuator_lag_is_the_first_order_filter_of_the_command():
+    """tau_applied[k] = f tau_applied[k-1] + (1 - f) tau_a[k], f = exp(-Ts / T), from the first command."""
+    lag = np.array([0.002, 0.005, 0.01, 0.0])
+    rec = simulate_chain(ChainScenario(robot="exo4", duration_s=2.0, snr_db=None, actuator_lag_s=lag.tolist()))
+    f = np.where(lag > 0, np.exp(-1e-3 / np.where(lag > 0, lag, 1.0)), 0.0)
+    u, app = rec.tau_a, rec.tau_a_true
+    np.testing.assert_array_equal(app[0], u[0])
+    np.testing.assert_allclose(app[1:], f * app[:-1] + (1 - f) * u[1:], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(app[:, 3], u[:, 3])  # no lag on the ankle
+    assert np.abs(app[:, :3] - u[:, :3]).max() > 1e-3
 
 
 def test_a_coulomb_law_too_stiff_for_rk4_is_refused_with_the_field_named():

@@ -14,6 +14,8 @@ Coulomb friction, offset); the controller's is another of the same robot whose l
 within ±``uncertainty``, the centre of mass kept, so each link stays physically consistent), with the
 robot's nominal viscous friction and no Coulomb, rotor inertia or offset (the paper's controller).
 tau_a and tau_int are held over the sample (zero-order hold); RK4 with ``substeps`` steps per sample.
+An optional first-order actuator lag (``actuator_lag_s``, as the three-joint plant's) filters tau_a into the
+torque that acts (``Recording.tau_a_true``); the record's tau_a is the command.
 
 Coulomb friction is the *smooth* law of :mod:`llrr.chain_model`, ``F_c tanh(dq / coulomb_velocity)``
 (the model the estimators assume), not the three-joint plant's stick-slip: a smooth sign slides slowly
@@ -65,12 +67,14 @@ __all__ = [
 # packed layouts (named: no literal offsets below)
 # ----------------------------------------------------------------------------
 #: rows of the (len(FIELDS), N, n) record, in order
-FIELDS = ("q_true", "dq_true", "q_meas", "dq_meas", "tau_a", "tau_int", "qd", "dqd", "ddqd", "ddq_true")
-R_QT, R_DQT, R_QM, R_DQM, R_TAU, R_INT, R_QD, R_DQD, R_DDQD, R_DDQ = range(len(FIELDS))
+#: (``tau_a``: the saturated command; ``tau_applied``: what acts on the plant, the command after the actuator lag)
+FIELDS = ("q_true", "dq_true", "q_meas", "dq_meas", "tau_a", "tau_int", "qd", "dqd", "ddqd", "ddq_true",
+          "tau_applied")
+R_QT, R_DQT, R_QM, R_DQM, R_TAU, R_INT, R_QD, R_DQD, R_DDQD, R_DDQ, R_APP = range(len(FIELDS))
 #: rows of the controller array ``ctl`` (CTL_ROWS, n): saturation [N m], Kp [1/s²], Kd [1/s], sigma_q [rad],
-#: sigma_dq [rad/s]
-C_SAT, C_KP, C_KD, C_SIGQ, C_SIGDQ = range(5)
-CTL_ROWS = 5
+#: sigma_dq [rad/s], the actuator lag's factor exp(-Ts / T) (0: none)
+C_SAT, C_KP, C_KD, C_SIGQ, C_SIGDQ, C_LAG = range(6)
+CTL_ROWS = 6
 #: blocks of the carried state (STATE_BLOCKS n,): q, dq
 S_Q, S_DQ = 0, 1
 STATE_BLOCKS = 2
@@ -329,8 +333,9 @@ def _controller_into(dyn, q, dq, v, u):
 
 @njit(cache=True, nogil=True, inline="always")
 def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
-    """Sensors and computed-torque control of sample k from the true state (q, dq): writes row k of the
-    record's q_true, dq_true, q_meas, dq_meas and tau_a (saturated) rows; the desired rows are filled."""
+    """Sensors, computed-torque control and the actuator of sample k from the true state (q, dq): writes row k
+    of the record's q_true, dq_true, q_meas, dq_meas, tau_a (saturated) and tau_applied (lagged) rows; the
+    desired rows are filled, and row k - 1's tau_applied (the lag's memory, also across calls)."""
     n = q.shape[0]
     v = work[W_V]
     u = work[W_U]
@@ -354,6 +359,9 @@ def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
         elif x < -s:
             x = -s
         rec[R_TAU, k, j] = x
+        # first-order actuator lag; it starts from the first command (the robot holds its posture at t = 0)
+        lag = ctl[C_LAG, j]
+        rec[R_APP, k, j] = x if k == 0 else lag * rec[R_APP, k - 1, j] + (1.0 - lag) * x
 
 
 @njit(cache=True, nogil=True)
@@ -416,7 +424,7 @@ def chain_loop_kernel(k0, k1, dt, substeps, dyn_p, dyn_c, ctl, noise, state, rec
     for k in range(k0, k1):
         _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
         for j in range(n):
-            tau[j] = rec[R_TAU, k, j] + rec[R_INT, k, j]
+            tau[j] = rec[R_APP, k, j] + rec[R_INT, k, j]
         if not _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, rec[R_DDQ, k]):
             bad = k
             break
@@ -596,6 +604,7 @@ class ChainScenario(_Model):
     armature: Union[float, list[float]] = 0.0  # plant rotor inertia [kg m^2], one or per joint
     coulomb_nm: Union[float, list[float]] = 0.0  # plant Coulomb level [N m]
     coulomb_velocity_rad_s: float = Field(0.01, gt=0.0, le=10.0)  # the plant's tanh width [rad/s]
+    actuator_lag_s: Union[float, list[float]] = 0.0  # first-order actuator time constant [s], one or per joint
     viscous_friction: Optional[Union[float, list[float]]] = None  # plant F_v; default the robot's nominal
     harmonics: int = Field(5, ge=1, le=50)
     base_frequency_hz: float = Field(0.1, gt=0.0, le=5.0)
@@ -624,7 +633,7 @@ class ChainScenario(_Model):
             raise ScenarioError(f"height_m/mass_kg: robot {robot.name!r} carries no subject")
         n = robot.n
         joint = {}
-        for name in ("armature", "coulomb_nm", "viscous_friction", "interaction_nm"):
+        for name in ("armature", "coulomb_nm", "viscous_friction", "interaction_nm", "actuator_lag_s"):
             v = getattr(self, name)
             if v is None:
                 continue
@@ -655,6 +664,7 @@ class ChainScenario(_Model):
         return ChainPlan(scenario=self, robot=robot, plant=plant, controller=controller, link_factors=factors,
                          trajectory=traj, interaction=inter, dt=float(dt),
                          n_samples=int(round(self.duration_s / dt)), kp=self.kp, kd=self.kp * self.td,
+                         actuator_lag_s=joint["actuator_lag_s"],
                          noise_state=rng.bit_generator.state)
 
 
@@ -697,6 +707,7 @@ class ChainPlan:
     n_samples: int
     kp: float
     kd: float
+    actuator_lag_s: np.ndarray  # (n,) [s], 0: none
     noise_state: dict
 
     def noise_rng(self) -> np.random.Generator:
@@ -737,6 +748,8 @@ def _ctl(plan: ChainPlan, sig_q, sig_dq) -> np.ndarray:
     ctl[C_KD] = plan.kd
     ctl[C_SIGQ] = sig_q
     ctl[C_SIGDQ] = sig_dq
+    lag = plan.actuator_lag_s
+    ctl[C_LAG] = np.where(lag > 0, np.exp(-plan.dt / np.where(lag > 0, lag, 1.0)), 0.0)
     return ctl
 
 
@@ -786,11 +799,10 @@ class _ChainEngine:
         rec = self._run(plan, noise, sig_q, sig_dq, progress)
         if power is None:
             power = {"q": np.mean(rec[R_QT] ** 2, axis=0), "dq": np.mean(rec[R_DQT] ** 2, axis=0)}
-        tau_true = rec[R_TAU]
-        tau_meas = tau_true.copy()
+        tau_meas = rec[R_TAU].copy()
         sig_tau = z.copy()
         if draws["tau_a"] is not None:
-            sig_tau = noise_sigma(tau_true, sc.snr_db)
+            sig_tau = noise_sigma(rec[R_TAU], sc.snr_db)
             tau_meas += sig_tau * draws["tau_a"]
         err = np.abs(rec[R_QT] - rec[R_QD]).max(axis=0)
         robot = plan.robot
@@ -819,7 +831,7 @@ class _ChainEngine:
             meta["subject"] = {"height_m": sc.height_m if sc.height_m is not None else s.reference_height,
                                "mass_kg": sc.mass_kg if sc.mass_kg is not None else s.reference_mass}
         return Recording(time=plan.time(), q=rec[R_QM], dq=rec[R_DQM], tau_a=tau_meas, q_true=rec[R_QT],
-                         dq_true=rec[R_DQT], tau_int=rec[R_INT], tau_a_true=tau_true, q_d=rec[R_QD],
+                         dq_true=rec[R_DQT], tau_int=rec[R_INT], tau_a_true=rec[R_APP], q_d=rec[R_QD],
                          dq_d=rec[R_DQD], ddq_d=rec[R_DDQD], ddq_true=rec[R_DDQ], metadata=meta)
 
 
@@ -922,7 +934,7 @@ class MujocoChainPlant(_ChainEngine):
                 q[:] = d.qpos[dof]
                 dq[:] = d.qvel[dof]
                 sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work)
-                d.qfrc_applied[dof] = rec[R_TAU, k] + rec[R_INT, k] - off
+                d.qfrc_applied[dof] = rec[R_APP, k] + rec[R_INT, k] - off
                 forward(m, d)
                 ddq[k] = d.qacc[dof]
                 rk4(m, d, 4)
