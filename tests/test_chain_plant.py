@@ -100,7 +100,7 @@ def both_engines(request):
 def test_compiled_and_mujoco_closed_loops_agree(both_engines):
     """Same ODE (rigid body + armature + damping + the tanh Coulomb law), same RK4, same compiled controller and
     noise: the two closed loops differ only by the floating-point order of two dynamics codes (measured
-    2e-16 rad in q, 3e-13 N m in tau_a over 5 s); 1e-9 rad / 1e-6 N m leaves room for other platforms and
+    2e-16 rad in q, 4e-13 N m in tau_a over 5 s); 1e-9 rad / 1e-6 N m leaves room for other platforms and
     compilers, far below any modelling difference."""
     plan, a, b = both_engines
     np.testing.assert_allclose(b.q_true, a.q_true, rtol=0, atol=1e-9)

@@ -1006,3 +1006,45 @@ def simulate_chain(scenario: Union[ChainScenario, ChainPlan, dict], *, robot: Op
         scenario = ChainScenario.from_dict(scenario)
     plan = scenario if isinstance(scenario, ChainPlan) else scenario.build(robot)
     return ENGINES[plan.scenario.engine]().simulate(plan, progress=progress)
+
+
+def _main() -> None:  # python -m llrr.simulation.chain_plant: the numbers of docs/conventions.md
+    terms = {"paper": dict(armature=[0.3, 0.2, 0.05], coulomb_nm=[5.0, 3.0, 1.0]),
+             "exo4": dict(armature=[0.05, 0.05, 0.03, 0.01], coulomb_nm=[2.0, 2.0, 1.0, 0.3])}
+    for name, kw in terms.items():
+        plan = ChainScenario(robot=name, duration_s=5.0, seed=4, substeps=2, actuator_lag_s=0.005, **kw).build()
+        a, b = CompiledChainPlant().simulate(plan), MujocoChainPlant().simulate(plan)
+        q, _ = mujoco_replay(plan, a.q_true[0], a.dq_true[0], a.tau_a_true + a.tau_int)
+        print(f"{name}, 5 s, SNR 40 dB, armature, Coulomb, 5 ms lag, 2 substeps: closed loop max|q_c - q_m| "
+              f"{np.abs(a.q_true - b.q_true).max():.1e} rad, max|tau_a,c - tau_a,m| {np.abs(a.tau_a - b.tau_a).max():.1e} N m; "
+              f"MuJoCo open loop under the compiled torque: max|q_c - q_m| {np.abs(q - a.q_true).max():.1e} rad")
+    try:
+        import pinocchio as pin
+    except ImportError:  # pragma: no cover
+        return
+    import os
+
+    names = ["paper", "exo4"] + [p for p in (os.environ.get("LLRR_UR10E_URDF", ""),) if p]
+    for name in names:
+        rb = load_robot(name)
+        n = rb.n
+        rng = np.random.default_rng(3)
+        terms_ = dict(armature=rng.uniform(0.0, 0.1, n), viscous=rng.uniform(0.0, 2.0, n),
+                      coulomb=rng.uniform(0.0, 3.0, n), offset=rng.uniform(-1.0, 1.0, n))
+        plant = ChainModel.from_robot(rb, **terms_)
+        pm = pin.buildModelFromXML(rb.to_urdf())
+        pm.gravity.linear = rb.gravity
+        pm.armature = terms_["armature"]
+        data = pm.createData()
+        q, dq = rng.uniform(-np.pi, np.pi, (1000, n)), rng.uniform(-3.0, 3.0, (1000, n))
+        tau = rng.uniform(-50.0, 50.0, (1000, n))
+        ref = np.array([pin.aba(pm, data, q[k], dq[k], tau[k] - plant.friction(dq[k])) for k in range(1000)])
+        out = np.empty_like(q)
+        aba_batch(plant.dyn(), np.zeros((n, ABA_WS)), q, dq, tau, out)
+        print(f"{rb.name}: max|ddq_aba_into - pinocchio.aba| {np.abs(out - ref).max():.1e} rad/s^2 over 1000 random "
+              f"states (max|ddq| {np.abs(ref).max():.0f})")
+
+
+if __name__ == "__main__":
+    _main()
+
