@@ -6,6 +6,12 @@ in degrees), plus optional ground truth ``q*_true, dq*_true, tau_int*`` and a
 JSON sidecar ``<file>.json`` with metadata (subject height and mass, robot,
 sample period).  Every problem raises :class:`RecordingError` naming the
 problem, the column and the row or time.
+
+Any robot (``robot=``, a :class:`~llrr.robot.Robot`): n joints, numbered ``q1..qn, dq1..dqn, tau_a1..tau_an``
+or named after the robot's joints ``q_<joint>, dq_<joint>, tau_a_<joint>``; a current-driven robot's log
+holds ``current_<joint>`` (or ``i1..in``) [A], converted once to joint torque (:meth:`Robot.to_model_torque`),
+and the robot's sign and zero offset are applied once (:meth:`Robot.to_model_angles`).  Without a robot, a
+log of numbered columns with n != 3 joints is read as it is (no range or torque checks unless given).
 """
 
 from __future__ import annotations
@@ -59,6 +65,9 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 #: a median sample interval above this [s] looks like a time column in ms (robots log at >= 10 Hz)
 SLOW_LOG_S = 0.1
 _JOINT = ("hip", "knee", "ankle")
+#: a robot's log may lie this far [rad] outside its URDF joint ranges (encoder noise at a hard stop) before its
+#: angles are refused as a wrong unit, offset or wrapped encoder
+RANGE_MARGIN_RAD = np.radians(5.0)
 
 
 def _finite_number(v) -> float | None:
@@ -217,15 +226,90 @@ def _velocity_spikes(w: np.ndarray) -> np.ndarray:
         return np.abs(w - med) > MAX_VELOCITY_SPIKE
 
 
-def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, resample: bool = False,
+def _numbered(cols, prefix) -> int:
+    """How many consecutive numbered columns ``<prefix>1, <prefix>2, ...`` the header has."""
+    n = 0
+    while f"{prefix}{n + 1}" in cols:
+        n += 1
+    return n
+
+
+class _Layout:
+    """Which columns of a log hold what, for n joints: ``q, dq (or None), u`` (torque or current) column names,
+    ``kind`` of ``u`` ("torque", "current"), the joints' labels for messages, and the truth columns."""
+
+    def __init__(self, q, dq, u, kind, labels, truth, required):
+        self.q, self.dq, self.u, self.kind, self.labels, self.truth = q, dq, u, kind, labels, truth
+        self.required = required
+
+    @property
+    def n(self) -> int:
+        return len(self.q)
+
+
+def _truth_columns(n):
+    return {"q_true": [f"q{i}_true" for i in range(1, n + 1)], "dq_true": [f"dq{i}_true" for i in range(1, n + 1)],
+            "tau_int": [f"tau_int{i}" for i in range(1, n + 1)]}
+
+
+def _layout(cols, path, robot) -> _Layout:
+    """The column layout of a log (module docstring); refuses a log whose joints are not the robot's."""
+    if robot is None:
+        n = _numbered(cols, "q")
+        if n in (0, 3) or _numbered(cols, "tau_a") in (0, 3):  # the paper robot's log (and its messages)
+            return _Layout(["q1", "q2", "q3"], OPTIONAL_COLUMNS, ["tau_a1", "tau_a2", "tau_a3"], "torque", _JOINT,
+                           TRUTH, REQUIRED_COLUMNS)
+        labels = tuple(f"joint {i}" for i in range(1, n + 1))
+        num = lambda p: [f"{p}{i}" for i in range(1, n + 1)]  # noqa: E731
+        return _Layout(num("q"), num("dq"), num("tau_a"), "torque", labels, _truth_columns(n),
+                       ["time", *num("q"), *num("tau_a")])
+    joints = tuple(robot.joint_names)
+    n = len(joints)
+    named = any(f"q_{j}" in cols for j in joints)
+    num_n = _numbered(cols, "q")
+    log_named = sorted(c[2:] for c in cols if c.startswith("q_") and not c.endswith("_true"))
+    if named or (log_named and not num_n):
+        extra = [j for j in log_named if j not in joints]
+        if extra:
+            raise RecordingError(f"{path}: joint column(s) {', '.join('q_' + j for j in extra)} name joints robot "
+                                 f"{robot.name!r} does not have; its {n} joints are {', '.join(joints)} (columns: "
+                                 f"{', '.join(cols)})")
+        q = [f"q_{j}" for j in joints]
+        dq = [f"dq_{j}" for j in joints]
+        tau, cur = [f"tau_a_{j}" for j in joints], [f"current_{j}" for j in joints]
+    else:
+        if num_n != n:
+            raise RecordingError(f"{path}: the log has {num_n} joint angle column(s) "
+                                 f"({', '.join(f'q{i}' for i in range(1, num_n + 1)) or 'none'}) but robot "
+                                 f"{robot.name!r} has {n} joints ({', '.join(joints)}); columns: {', '.join(cols)}")
+        q = [f"q{i}" for i in range(1, n + 1)]
+        dq = [f"dq{i}" for i in range(1, n + 1)]
+        tau, cur = [f"tau_a{i}" for i in range(1, n + 1)], [f"i{i}" for i in range(1, n + 1)]
+    has_cur = any(c in cols for c in cur)
+    if robot.actuation.kind == "current" and (has_cur or not any(c in cols for c in tau)):
+        u, kind = cur, "current"
+    else:
+        u, kind = tau, "torque"
+    return _Layout(q, dq, u, kind, joints, _truth_columns(n), ["time", *q, *u])
+
+
+_DEFAULT = object()
+
+
+def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | None = None, resample: bool = False,
                    jitter_tolerance: float = 0.1, sample_period: float | None = None, max_gap_s: float = 0.05,
-                   max_resample_growth: float = 1.5, saturation=ROBOT_SATURATION, torque_tolerance: float = 0.05,
-                   mechanical_range=MECHANICAL_RANGE_RAD) -> Recording:
+                   max_resample_growth: float = 1.5, saturation=_DEFAULT, torque_tolerance: float = 0.05,
+                   mechanical_range=_DEFAULT) -> Recording:
     """Load and validate a robot log.
 
     Parameters
     ----------
     path : str or Path
+    robot : Robot, optional
+        The robot whose log it is (module docstring): its joints name the columns, its drive gains convert
+        currents, its sign and zero offset map the log's angles to the model's, its joint ranges and actuator
+        limits are the defaults of ``mechanical_range`` and ``saturation``.  None: the paper robot's log (or
+        numbered columns of any n, read as they are).
     angles : {"rad", "deg"}
         Unit of the angle (and angular velocity) columns; degrees are converted once, here.
     time_unit : {"s", "ms", "us"}, optional
@@ -244,10 +328,13 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         ``resample`` refuses a gap longer than this [s]: nothing is invented over it.
     max_resample_growth : float
         ``resample`` refuses to grow the number of rows by more than this factor.
-    saturation : (3,) [N m] or None
-        The robot's actuator limits; a torque beyond ``(1 + torque_tolerance)`` of them is refused.
-    mechanical_range : (3, 2) [rad] or None
-        What the joints can reach; an angle outside is refused.
+    saturation : (n,) [N m] or None
+        The robot's actuator limits (default: the robot's, the paper's for its 3-joint log); a torque beyond
+        ``(1 + torque_tolerance)`` of them is refused.
+    mechanical_range : (n, 2) [rad] or None
+        What the joints can reach in the model's angles (default: the robot's joint ranges widened by
+        :data:`RANGE_MARGIN_RAD`, the paper's :data:`MECHANICAL_RANGE_RAD` for its 3-joint log); an angle
+        outside is refused.
     """
     path = Path(path)
     if angles not in ("rad", "deg"):
@@ -260,26 +347,41 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
             raise RecordingError(f"{name} = {v!r}: must be a number > {lo:g}")
     df = _read_table(path)
     cols = list(df.columns)
-    missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+    lay = _layout(cols, path, robot)
+    nj = lay.n
+    paper_log = robot is None and lay.required is REQUIRED_COLUMNS
+    if saturation is _DEFAULT:
+        saturation = ROBOT_SATURATION if paper_log else (None if robot is None else robot.actuation.torque_limit)
+    if mechanical_range is _DEFAULT:
+        mechanical_range = MECHANICAL_RANGE_RAD if paper_log else (
+            None if robot is None else np.column_stack([robot.lower - RANGE_MARGIN_RAD, robot.upper + RANGE_MARGIN_RAD]))
+    for name, v, shape in (("saturation", saturation, (nj,)), ("mechanical_range", mechanical_range, (nj, 2))):
+        if v is not None and np.shape(v) != shape:
+            raise RecordingError(f"{name}: expected shape {shape} (one entry per joint: {', '.join(lay.labels)}), got "
+                                 f"{np.shape(v)}")
+    required = lay.required
+    known = set(required) | set(lay.dq) | set(sum(lay.truth.values(), []))
+    missing = [c for c in required if c not in cols]
     if missing:
         hints = []
         for c in missing:
-            close = difflib.get_close_matches(c, [x for x in cols if x not in KNOWN], n=1, cutoff=0.6)
+            close = difflib.get_close_matches(c, [x for x in cols if x not in known], n=1, cutoff=0.6)
             hints.append(f"'{c}'" + (f" (found '{close[0]}': misspelled?)" if close else ""))
         sep = ""
         if len(cols) == 1 and (";" in cols[0] or "\t" in cols[0]):
             sep = f"; the header is one column {cols[0][:60]!r}: is the file separated by " \
                   f"{'semicolons' if ';' in cols[0] else 'tabs'}? llrr reads comma-separated CSV"
-        raise RecordingError(f"{path}: missing column(s) {', '.join(hints)}; required: {', '.join(REQUIRED_COLUMNS)}"
-                             + sep)
-    has_dq = [c in cols for c in OPTIONAL_COLUMNS]
+        unit = " (motor currents [A]: the robot is current-driven)" if lay.kind == "current" else ""
+        raise RecordingError(f"{path}: missing column(s) {', '.join(hints)}; required: {', '.join(required)}"
+                             + unit + sep)
+    has_dq = [c in cols for c in lay.dq]
     if any(has_dq) and not all(has_dq):
-        absent = [c for c, h in zip(OPTIONAL_COLUMNS, has_dq) if not h]
+        absent = [c for c, h in zip(lay.dq, has_dq) if not h]
         raise RecordingError(f"{path}: velocity columns must be all present or all absent; missing {absent}")
     if len(df) < 3:
         raise RecordingError(f"{path}: {len(df)} rows; a recording needs at least 3 samples")
-    use = REQUIRED_COLUMNS + (OPTIONAL_COLUMNS if all(has_dq) else [])
-    truth_cols = [c for group in TRUTH.values() for c in group if c in cols]
+    use = required + (lay.dq if all(has_dq) else [])
+    truth_cols = [c for group in lay.truth.values() for c in group if c in cols]
     conv = np.pi / 180 if angles == "deg" else 1.0
     drop = np.zeros(len(df), dtype=bool)  # glitches --resample drops and interpolates over
     glitch_hint = ("; pass --resample (resample=True) to drop such samples and interpolate over them (their "
@@ -297,7 +399,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
             i = int(np.flatnonzero(num.isna() & df[c].notna())[0]) if (num.isna() & df[c].notna()).any() else 0
             raise RecordingError(f"{path}: column '{c}' is not numeric: {df[c].iloc[i]!r} at row {i + 2}") from None
         bad = ~np.isfinite(v)
-        if c in OPTIONAL_COLUMNS:
+        if c in lay.dq:
             with np.errstate(invalid="ignore", over="ignore"):
                 fast = np.abs(v * conv) > MAX_JOINT_VELOCITY
                 spike = _velocity_spikes(np.where(fast, np.nan, v * conv))
@@ -366,8 +468,13 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
     def arr(names, scale=1.0):
         return np.column_stack([df[c].to_numpy(dtype=float) for c in names]) * scale
 
-    q = arr(["q1", "q2", "q3"], conv)
-    tau = arr(["tau_a1", "tau_a2", "tau_a3"])
+    q = arr(lay.q, conv)
+    tau = arr(lay.u)
+    if robot is not None:  # the log's convention -> the model's, once: angles, then torque or current -> N m
+        q = robot.to_model_angles(q)
+        tau = robot.to_model_torque(tau)
+    u_unit = "A" if lay.kind == "current" else "N m"
+    gain = robot.actuation.drive_gain * robot.sign if robot is not None else np.ones(nj)
     late = np.zeros(len(t), dtype=bool)  # isolated impossible angles or torques: glitches that --resample drops
 
     def refuse_or_drop(bad_rows, message):
@@ -381,7 +488,7 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if big.any():
             i = int(np.flatnonzero(big)[0])
             j = int(np.argmax(np.abs(q[i])))
-            refuse_or_drop(big, f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) looks "
+            refuse_or_drop(big, f"{path}: column '{lay.q[j]}' = {q[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) looks "
                                 "like degrees in a radians file; pass angles='deg' (--angles deg)")
     if mechanical_range is not None:
         lim = np.asarray(mechanical_range, dtype=float)
@@ -389,8 +496,8 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if out.any():
             i, j = (int(x[0]) for x in np.nonzero(out))
             refuse_or_drop(out.any(axis=1), (
-                f"{path}: column 'q{j + 1}' = {q[i, j]:.4g} rad at row {rows[i] + 2} (time {t[i]}) is outside the "
-                f"{_JOINT[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
+                f"{path}: column '{lay.q[j]}' = {q[i, j]:.4g} rad at row {rows[i] + 2} (time {t[i]}) is outside the "
+                f"{lay.labels[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
                 "wrapped encoder?"))
     if saturation is not None:
         lim = np.asarray(saturation, dtype=float) * (1.0 + torque_tolerance)
@@ -398,12 +505,15 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if over.any():
             i, j = (int(x[0]) for x in np.nonzero(over))
             refuse_or_drop(over.any(axis=1), (
-                f"{path}: column 'tau_a{j + 1}' = {tau[i, j]:.4g} N m at row {rows[i] + 2} (time {t[i]}) exceeds the "
-                f"{_JOINT[j]} actuator's limit {lim[j] / (1 + torque_tolerance):.6g} N m by more than "
+                f"{path}: column '{lay.u[j]}' = {tau[i, j] / gain[j]:.4g} {u_unit} at row {rows[i] + 2} (time {t[i]})"
+                + (f" ({tau[i, j]:.4g} N m)" if lay.kind == "current" else "") + " exceeds the "
+                f"{lay.labels[j]} actuator's limit {lim[j] / (1 + torque_tolerance):.6g} N m by more than "
                 f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)"))
-    dq = arr(OPTIONAL_COLUMNS, conv) if all(has_dq) else None
+    dq = arr(lay.dq, conv) if all(has_dq) else None
+    if dq is not None and robot is not None:
+        dq = robot.sign * dq
     truth = {k: (arr(v, conv if k != "tau_int" else 1.0) if all(c in cols for c in v) else None)
-             for k, v in TRUTH.items()}
+             for k, v in lay.truth.items()}
     if late.any():  # drop the glitches found now; the resampling below interpolates over them
         keep = ~late
         drop[rows[late]] = True
@@ -424,7 +534,8 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
                 f"{path}: resampling at {dt:.6g} s would grow {len(t)} rows to {n_new} (more than "
                 f"{max_resample_growth:g}x): is the sample period (sidecar 'sample_period_s', time unit) right?")
         grid = t[0] + dt * np.arange(n_new)
-        interp = lambda a: None if a is None else np.column_stack([np.interp(grid, t, a[:, j]) for j in range(3)])
+        interp = lambda a: None if a is None else np.column_stack([np.interp(grid, t, a[:, j])  # noqa: E731
+                                                                   for j in range(a.shape[1])])
         q, tau, dq = interp(q), interp(tau), interp(dq)
         truth = {k: interp(v) for k, v in truth.items()}
         # a grid point is measured where a sample lies within the jitter tolerance of it
@@ -439,5 +550,10 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         dq = np.gradient(q, t, axis=0)
     meta = {**meta, "source_file": str(path), "sample_period_s": dt, "dq_derived_from_q": derived,
             "angles_unit_in_file": angles, "time_unit_in_file": unit}
+    if robot is not None:
+        if meta.get("robot") not in (None, robot.name):
+            raise RecordingError(f"{path}: the sidecar says robot {meta['robot']!r}, not {robot.name!r}")
+        meta = {**meta, "robot": robot.name, "joint_names": list(robot.joint_names), "columns": list(use),
+                "command_unit_in_file": u_unit}
     return Recording(time=t, q=q, dq=dq, tau_a=tau, q_true=truth["q_true"], dq_true=truth["dq_true"],
                      tau_int=truth["tau_int"], interpolated=interpolated, metadata=meta)

@@ -23,8 +23,8 @@ from ..io import MAX_JOINT_VELOCITY
 from ..model import JOINTS, THETA_NAMES, ModelError, RobotModel
 from ..parameters import ParameterError, Parameters
 
-__all__ = ["EstimateResult", "CalibrationResult", "CalibrationFileError", "ROM_GRID", "check_model_physics",
-           "content_hash"]
+__all__ = ["EstimateResult", "CalibrationResult", "ChainCalibrationResult", "CalibrationFileError", "ROM_GRID",
+           "check_model_physics", "content_hash", "CHAIN_FORMAT", "CHAIN_SCHEMA_VERSION"]
 
 #: configurations on which a loaded model must have a positive definite M(q): q1 in [-pi, pi],
 #: q2 (knee) in [-2.4, 0.1] rad, q3 (ankle) in [0.5, 2.7] rad, 13 x 25 x 23 points (M does not depend on
@@ -670,6 +670,9 @@ def _format_errors(exc: ValidationError, limit: int = 3) -> str:
 
 
 def _validate_calibration_dict(d) -> _Validated:
+    if isinstance(d, dict) and d.get("format") == CHAIN_FORMAT:
+        raise CalibrationFileError(f"an n-joint calibration (robot {d.get('robot')!r}), not the paper robot's: load "
+                                   "it with ChainCalibrationResult.load(path, robot) (CLI: --robot NAME)")
     if not isinstance(d, dict) or d.get("format") != "llrr-calibration":
         raise CalibrationFileError("not an llrr calibration file (missing 'format': 'llrr-calibration')")
     ver = d.get("llrr_version")
@@ -739,3 +742,250 @@ def _check_hash(d: dict) -> None:
             "calibration file: content_sha256 does not match the content: the file was edited after llrr wrote it; "
             "a calibration is the fit of a log, not edited by hand: calibrate again (llrr calibrate LOG --out "
             "CAL.json)")
+
+
+# ----------------------------------------------------------------------------
+# n-joint calibrations (llrr.estimators.chain_calibration): any robot
+# ----------------------------------------------------------------------------
+#: the file format of an n-joint calibration and its schema version (3-joint files keep "llrr-calibration")
+CHAIN_FORMAT = "llrr-chain-calibration"
+CHAIN_SCHEMA_VERSION = 1
+#: configurations within the robot's joint ranges on which a loaded n-joint model's M(q) must be positive definite
+CHAIN_CHECK_STATES = 200
+
+
+def _chain_model_or_none(m, robot, subject):
+    from ..chain_model import ChainModel
+
+    if m is None or isinstance(m, ChainModel):
+        return m
+    if robot is None:
+        raise TypeError("a ChainModel dict needs the robot to rebuild it on")
+    return ChainModel.from_dict(m, robot, **subject)
+
+
+@dataclass(frozen=True, eq=False)
+class ChainCalibrationResult:
+    """Outcome of an n-joint batch calibration (:class:`~llrr.estimators.chain_calibration.ChainCalibrator`).
+
+    Attributes
+    ----------
+    robot : str
+        The robot's name (a file for another robot is refused on load, naming both).
+    model, model_initial, model_true : ChainModel (model_true: simulation only, else None)
+    fitted : names of the fitted theta parameters, in order (:attr:`ChainModel.theta_names`)
+    standard_error, relative_standard_error : (len(fitted),) sandwich (Newey-West) standard errors
+    folded : ``{parameter fixed at nominal: the fitted combination it folds into}`` (structurally unidentifiable)
+    condition_number : of the column-scaled, weighted regressor of the fitted parameters
+    residual_rms, residual_relative : (n,) filtered regression residual per joint [N m] and relative to the
+        filtered torque RMS
+    min_mass_eigenvalue : smallest eigenvalue of M(q) on the log's configurations [kg m^2]
+    consistency : what the physical-consistency test found (links, projection, chi-square)
+    """
+
+    robot: str
+    model: object
+    model_initial: object
+    fitted: tuple
+    standard_error: np.ndarray
+    relative_standard_error: np.ndarray
+    folded: dict
+    condition_number: float
+    residual_rms: np.ndarray
+    residual_relative: np.ndarray
+    min_mass_eigenvalue: float
+    consistency: dict
+    settings: dict
+    metadata: dict = field(default_factory=dict)
+    model_true: object = None
+    method: str = "chain-batch"
+
+    def __post_init__(self):
+        s = object.__setattr__
+        s(self, "fitted", tuple(self.fitted))
+        for name in ("standard_error", "relative_standard_error", "residual_rms", "residual_relative"):
+            s(self, name, np.asarray(getattr(self, name), dtype=float))
+        for name in ("standard_error", "relative_standard_error"):
+            if getattr(self, name).shape != (len(self.fitted),):
+                raise ValueError(f"{name}: expected one value per fitted parameter ({len(self.fitted)})")
+        unknown = [x for x in self.fitted if x not in self.model.theta_names]
+        if unknown:
+            raise ValueError(f"fitted: unknown parameter(s) {unknown}")
+
+    @property
+    def joint_names(self) -> tuple:
+        return self.model.joint_names
+
+    def index(self, name) -> int:
+        """Position of theta parameter ``name`` in :attr:`ChainModel.theta`."""
+        return self.model.theta_names.index(name)
+
+    def estimate(self) -> np.ndarray:
+        """The fitted parameters' values (len(fitted),)."""
+        return self.model.theta[[self.index(x) for x in self.fitted]]
+
+    def to_pandas(self):
+        """One row per fitted parameter: ``parameter, initial, estimated, standard_error,
+        relative_standard_error`` and with a truth ``true, error``."""
+        import pandas as pd
+
+        idx = [self.index(x) for x in self.fitted]
+        d = {"parameter": list(self.fitted), "initial": self.model_initial.theta[idx], "estimated": self.estimate(),
+             "standard_error": self.standard_error, "relative_standard_error": self.relative_standard_error}
+        if self.model_true is not None:
+            d["true"] = self.model_true.theta[idx]
+            d["error"] = d["estimated"] - d["true"]
+        return pd.DataFrame(d)
+
+    def to_dict(self) -> dict:
+        lst = lambda v: [float(x) for x in v]  # noqa: E731
+        d = {
+            "format": CHAIN_FORMAT,
+            "schema_version": CHAIN_SCHEMA_VERSION,
+            "llrr_version": __version__,
+            "method": self.method,
+            "robot": self.robot,
+            "joint_names": list(self.model.joint_names),
+            "base_names": list(self.model.backend.base_names),
+            "model": self.model.to_dict(),
+            "model_initial": self.model_initial.to_dict(),
+            "model_true": None if self.model_true is None else self.model_true.to_dict(),
+            "fitted": list(self.fitted),
+            "standard_error": lst(self.standard_error),
+            "relative_standard_error": lst(self.relative_standard_error),
+            "folded": dict(self.folded),
+            "condition_number": float(self.condition_number),
+            "residual_rms": lst(self.residual_rms),
+            "residual_relative": lst(self.residual_relative),
+            "min_mass_eigenvalue": float(self.min_mass_eigenvalue),
+            "consistency": self.consistency,
+            "settings": self.settings,
+            "metadata": self.metadata,
+        }
+        d["content_sha256"] = content_hash(d)
+        return d
+
+    def save(self, path) -> Path:
+        """JSON, written atomically."""
+        from ..simulation.recording import _json_default, atomic_write
+
+        path = Path(path)
+        text = json.dumps(self.to_dict(), indent=1, default=_json_default)
+        atomic_write(path, lambda tmp: tmp.write_text(text))
+        return path
+
+    @classmethod
+    def from_dict(cls, d, robot) -> "ChainCalibrationResult":
+        """Validated inverse of :meth:`to_dict` on ``robot`` (:class:`~llrr.robot.Robot`); raises
+        :class:`CalibrationFileError` naming the field: schema (closed), version, the robot (a calibration of
+        another robot is refused naming both), its joints and base parameters, the content hash, M(q) > 0 at
+        configurations within the robot's joint ranges."""
+        from ..chain_model import ChainModel  # noqa: F401  (the models are rebuilt on the robot)
+
+        if isinstance(d, dict) and d.get("format") == "llrr-calibration":
+            raise CalibrationFileError("a calibration of the paper's 3-joint robot (format 'llrr-calibration'): load "
+                                       "it with CalibrationResult.load (CLI: without --robot)")
+        if not isinstance(d, dict) or d.get("format") != CHAIN_FORMAT:
+            raise CalibrationFileError(f"not an llrr n-joint calibration file (missing 'format': '{CHAIN_FORMAT}')")
+        ver = d.get("llrr_version")
+        vt, mine = _version_tuple(ver) if isinstance(ver, str) else None, _version_tuple(__version__)
+        if vt is None:
+            raise CalibrationFileError(f"calibration file: llrr_version = {_short(ver)}: expected a version string "
+                                       f"such as {__version__!r}")
+        if mine is not None and vt > mine:
+            raise CalibrationFileError(f"calibration file written by llrr {ver}, newer than this llrr {__version__}: "
+                                       "upgrade llrr to read it")
+        try:
+            f = _ChainCalibrationFile.model_validate(d)
+        except ValidationError as exc:
+            raise CalibrationFileError("calibration file: " + _format_errors(exc)) from None
+        if f.robot != robot.name:
+            raise CalibrationFileError(f"calibration file: made for robot {f.robot!r}, not {robot.name!r} (the robot "
+                                       "of this session): calibrate this robot, or pass --robot " + repr(f.robot))
+        if list(f.joint_names) != list(robot.joint_names):
+            raise CalibrationFileError(f"calibration file: joints {f.joint_names} differ from robot {robot.name!r}'s "
+                                       f"{list(robot.joint_names)}")
+        sub = (f.metadata or {}).get("subject") or {}
+        subject = {"height": sub.get("height_m"), "mass": sub.get("mass_kg")} \
+            if robot.carries_subject and sub.get("height_m") is not None else {}
+        models = {}
+        for k in ("model", "model_initial", "model_true"):
+            try:
+                models[k] = _chain_model_or_none(getattr(f, k), robot, subject)
+            except (ModelError, TypeError, ValueError) as exc:
+                raise CalibrationFileError(f"calibration file: {k}: {exc}") from None
+        if list(f.base_names) != list(models["model"].backend.base_names):
+            raise CalibrationFileError(f"calibration file: base_names differ from robot {robot.name!r}'s")
+        _check_hash(d)
+        try:
+            res = cls(robot=f.robot, model=models["model"], model_initial=models["model_initial"],
+                      model_true=models["model_true"], fitted=tuple(f.fitted), standard_error=f.standard_error,
+                      relative_standard_error=f.relative_standard_error, folded=f.folded,
+                      condition_number=float(f.condition_number), residual_rms=f.residual_rms,
+                      residual_relative=f.residual_relative, min_mass_eigenvalue=f.min_mass_eigenvalue,
+                      consistency=f.consistency, settings=f.settings, metadata=f.metadata, method=f.method)
+        except ValueError as exc:
+            raise CalibrationFileError(f"calibration file: {exc}") from None
+        rng = np.random.default_rng(0)
+        lo, hi = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+        qs = rng.uniform(lo, hi, (CHAIN_CHECK_STATES, robot.n))
+        lam = float(np.min(np.linalg.eigvalsh(res.model.mass_matrix(qs))))
+        if not lam > 0:
+            raise CalibrationFileError(f"calibration file: the mass matrix M(q) is not positive definite within the "
+                                       f"joint ranges (min eigenvalue {lam:.4g} kg m^2): not a physical robot")
+        return res
+
+    @classmethod
+    def load(cls, path, robot) -> "ChainCalibrationResult":
+        from .._files import read_structured
+
+        d = read_structured(path, json.loads, json.JSONDecodeError, CalibrationFileError, "calibration", "JSON")
+        try:
+            return cls.from_dict(d, robot)
+        except CalibrationFileError as exc:  # name the user's file
+            msg = str(exc).removeprefix("calibration file: ")
+            raise CalibrationFileError(f"{path}: {msg}") from None
+
+
+def _same_length(names_field, *fields):
+    def check(self):
+        n = len(getattr(self, names_field))
+        for f in fields:
+            v = getattr(self, f)
+            if len(v) != n:
+                raise ValueError(f"{f}: {len(v)} values for {n} {names_field}")
+        return self
+    return check
+
+
+class _ChainCalibrationFile(_Strict):
+    format: Literal["llrr-chain-calibration"]
+    schema_version: Literal[1]
+    llrr_version: StrictStr
+    method: Literal["chain-batch"]
+    robot: StrictStr
+    joint_names: Annotated[list[StrictStr], Field(min_length=1)]
+    base_names: Annotated[list[StrictStr], Field(min_length=1)]
+    model: dict[str, Any]
+    model_initial: dict[str, Any]
+    model_true: Optional[dict[str, Any]] = None
+    fitted: Annotated[list[StrictStr], Field(min_length=1)]
+    standard_error: list[_NonNeg]
+    relative_standard_error: list[_NonNeg]
+    folded: dict[str, StrictStr]
+    condition_number: _Positive
+    residual_rms: list[_NonNeg]
+    residual_relative: list[_NonNeg]
+    min_mass_eigenvalue: _Finite
+    consistency: dict[str, Any]
+    settings: dict[str, Any]
+    metadata: dict[str, Any]
+    content_sha256: StrictStr
+
+    @model_validator(mode="after")
+    def _lengths(self):
+        _same_length("fitted", "standard_error", "relative_standard_error")(self)
+        _same_length("joint_names", "residual_rms", "residual_relative")(self)
+        if len(set(self.fitted)) != len(self.fitted):
+            raise ValueError("fitted: repeated parameter names")
+        return self
