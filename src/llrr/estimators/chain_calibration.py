@@ -17,6 +17,14 @@ same zero-phase 2nd-order Butterworth at ``filter_hz`` (forward-backward, even r
 periods: the 3-joint calibrator's filter), so ``filt(Y) theta = filt(tau)`` holds, and are decimated to
 ``decimate_hz`` (default 4 x ``filter_hz``).
 
+Stiction
+--------
+Rows of joint j are dropped (per joint equation) within ``stiction_window`` (default one filter time
+constant, ``1 / (2 pi filter_hz)``) of any sample with ``|dq_j| < stiction_velocity`` (default 0.02 rad/s), as
+the 3-joint calibrator does: near rest the friction is stick-slip, not the model's smooth sign, and velocity
+noise across a zero crossing biases the smooth sign's column (measured on the UR10e at 60 dB without the
+rule: the elbow's rotor inertia 3.2 standard errors off).
+
 Fit: weighted least squares per joint
 -------------------------------------
 The rows of joint j are weighted by ``1 / sigma_j^2``, sigma_j its residual RMS (three passes from an
@@ -68,7 +76,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from ..chain_model import GROUPS, ChainModel
 from ..robot import pseudo_inertia
-from .batch_calibration import CalibrationError
+from .batch_calibration import CalibrationError, _dilate
 from .results import ChainCalibrationResult
 
 __all__ = ["ChainCalibrator", "CalibrationError", "CHAIN_GROUPS", "structural_dependencies", "Realisation",
@@ -278,7 +286,8 @@ class ChainCalibrator:
                  identify=CHAIN_GROUPS, torque_timing: str = "hold", consistency: str = "project",
                  max_condition: float = DEFAULT_MAX_CONDITION, decimate_hz: float | None = None,
                  hac_lags: int | None = None, confidence: float = 0.999, saturation_samples: int = 3,
-                 consistency_tol: float = 1e-6, seed: int = 0):
+                 consistency_tol: float = 1e-6, stiction_velocity: float | None = 0.02,
+                 stiction_window: float | None = None, seed: int = 0):
         if not isinstance(nominal, ChainModel):
             raise TypeError("nominal must be a ChainModel (llrr.chain_model.ChainModel.from_robot(robot))")
         self.nominal = nominal
@@ -314,6 +323,10 @@ class ChainCalibrator:
         self.confidence = float(confidence)
         self.saturation_samples = int(saturation_samples)
         self.consistency_tol = float(consistency_tol)
+        self.stiction_velocity = 0.0 if stiction_velocity is None else float(stiction_velocity)
+        if not (np.isfinite(self.stiction_velocity) and self.stiction_velocity >= 0):
+            raise ValueError(f"stiction_velocity = {stiction_velocity}: must be >= 0 rad/s or None")
+        self.stiction_window = 1.0 / (2 * np.pi * self.filter_hz) if stiction_window is None else float(stiction_window)
         self.seed = int(seed)
         self._sos = butter(2, self.filter_hz, fs=1.0 / self.sample_period, output="sos")
         dep, F = structural_dependencies(nominal, np.random.default_rng(self.seed))
@@ -329,6 +342,7 @@ class ChainCalibrator:
                 "consistency": self.consistency, "max_condition": self.max_condition,
                 "decimate_hz": self.decimate_hz, "hac_lags": self.hac_lags, "confidence": self.confidence,
                 "saturation_samples": self.saturation_samples, "consistency_tol": self.consistency_tol,
+                "stiction_velocity": self.stiction_velocity, "stiction_window_s": self.stiction_window,
                 "seed": self.seed}
 
     def folded(self) -> dict:
@@ -429,7 +443,20 @@ class ChainCalibrator:
         for g, col in (("armature", nb), ("viscous", nb + 1), ("coulomb", nb + 2)):
             X[:, r, m.theta_groups()[g].start + r] = f[:, :, col]
         X[:, r, m.theta_groups()["offset"].start + r] = 1.0
-        return X, f[:, :, nb + 3]
+        # the samples each row is made of: k, k+1 (hold) or k-1, k, k+1 (sample)
+        return X, f[:, :, nb + 3], dec, dec + (1 if self.torque_timing == "hold" else 2)
+
+    def _keep(self, dq, first, last):
+        """(nd, n) bool: rows of joint j kept, i.e. not within ``stiction_window`` of a sample with ``|dq_j| <
+        stiction_velocity`` (near rest friction is stick-slip, not the model's smooth sign, and velocity noise
+        across a zero crossing biases the smooth sign's column: the 3-joint calibrator's rule, per joint)."""
+        keep = np.ones((first.size, dq.shape[1]), bool)
+        if self.stiction_velocity > 0:
+            w = int(round(self.stiction_window / self.sample_period))
+            for j in range(dq.shape[1]):
+                stuck = _dilate(np.abs(dq[:, j]) < self.stiction_velocity, w)
+                keep[:, j] = ~(stuck[first] | stuck[last])
+        return keep
 
     def _excitation(self, Xw, names):
         """Refuse a log that does not excite the fitted parameters (module docstring); returns the condition
@@ -470,15 +497,20 @@ class ChainCalibrator:
         q, dq, tau = self._signals(recording)
         t = np.asarray(recording.time, dtype=float)
         self._check_saturation(tau, t)
-        X, y = self._rows(q, dq, tau)
+        X, y, first, last = self._rows(q, dq, tau)
+        keep = self._keep(dq, first, last)
+        X *= keep[:, :, None]  # a dropped row weighs nothing
+        y = y * keep
         nd, n = y.shape
+        n_rows = keep.sum(axis=0)
         fit = self.fitted
         fixed = np.setdiff1d(np.arange(m.n_theta), fit)
         names = [m.theta_names[i] for i in fit]
         th_nom = m.theta
         y_adj = y - X[:, :, fixed] @ th_nom[fixed]
         Xf = np.ascontiguousarray(X[:, :, fit])
-        tau_rms = np.sqrt(np.mean(y ** 2, axis=0))
+        rms = lambda a: np.sqrt(np.sum(a ** 2, axis=0) / np.maximum(n_rows, 1))  # noqa: E731  (kept rows)
+        tau_rms = rms(y)
         sig_floor = np.maximum(1e-4 * tau_rms, 1e-9)
 
         def solve(wj):
@@ -493,15 +525,15 @@ class ChainCalibrator:
         x, A = solve(wj)
         for _ in range(3):
             r = y_adj - np.einsum("kjp,p->kj", Xf, x)
-            sig = np.maximum(np.sqrt(np.mean(r ** 2, axis=0)), sig_floor)
+            sig = np.maximum(rms(r), sig_floor)
             wj = 1.0 / sig ** 2
             x, A = solve(wj)
         cond = self._excitation(A, names)
         x_ls = x
         r = y_adj - np.einsum("kjp,p->kj", Xf, x_ls)
-        res_rms = np.sqrt(np.mean(r ** 2, axis=0))
+        res_rms = rms(r)
         # sandwich covariance (Newey-West); residuals floored at the model's accuracy
-        rr = r * np.maximum(1.0, sig_floor / np.maximum(res_rms, 1e-300))
+        rr = r * np.maximum(1.0, sig_floor / np.maximum(res_rms, 1e-300)) * keep
         H = A.T @ A
         G = np.einsum("kjp,kj->kp", Xf, rr * wj)
         Hi = np.linalg.pinv(H, hermitian=True)
@@ -551,7 +583,7 @@ class ChainCalibrator:
                         f"errors)")
                 theta[fit] = xp
                 r = y_adj - np.einsum("kjp,p->kj", Xf, xp)
-                res_rms = np.sqrt(np.mean(r ** 2, axis=0))
+                res_rms = rms(r)
         else:
             for k in nonneg:
                 if x_ls[k] < 0:
@@ -565,7 +597,8 @@ class ChainCalibrator:
         rel_se = se / np.maximum(np.abs(theta[fit]), 1e-300)
         meta = dict(getattr(recording, "metadata", {}) or {})
         keep_meta = {k: meta[k] for k in ("subject", "seed", "source_file", "robot") if k in meta}
-        diag = {"weights_sigma": (1.0 / np.sqrt(wj)).tolist(), "rows_per_joint": nd, "decimation": self.step,
+        diag = {"weights_sigma": (1.0 / np.sqrt(wj)).tolist(), "rows_per_joint": n_rows.tolist(),
+                "rows_dropped_stiction": (nd - n_rows).tolist(), "decimation": self.step,
                 "theta_unconstrained": x_ls.tolist(), "tau_filtered_rms": tau_rms.tolist(),
                 "run_time_s": _time.perf_counter() - t0}
         return ChainCalibrationResult(
