@@ -361,4 +361,47 @@ def test_per_joint_checks_apply_to_every_joint_of_an_n_joint_log(exo4, tmp_path)
     refused(lambda df: df.__setitem__("dq4", np.where(np.arange(len(df)) == 50, 40.0, df["dq4"])),
             r"column 'dq4' = 40 rad/s at row 52 .* faster than any joint")
     refused(lambda df: df.__setitem__("i2", df["i2"] > 0), r"column 'i2' holds booleans")
-    refused(lambda df: df.drop(columns=["i4"], inplace=True), r"missing column\(s\) 'i4'.*motor currents")
+    refused(lambda df: df.pop("i4"), r"missing column\(s\) 'i4'.*motor currents")
+
+
+# ----------------------------------------------------------------------------
+# the command line
+# ----------------------------------------------------------------------------
+def _exo4_log_csv(exo4, path, seed=1, duration=20.0):
+    """A current-driven exo4 calibration log with named columns (the robot's convention), from a true model."""
+    true = true_model(exo4, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 1)
+    t, q, dq, ddq = fourier_trajectory(exo4, rng, duration=duration)
+    tau = true.torque(q, dq, ddq)
+    cols = {"time": t}
+    cur = tau / (exo4.sign * exo4.actuation.drive_gain)
+    for j, name in enumerate(exo4.joint_names):
+        cols[f"q_{name}"], cols[f"dq_{name}"], cols[f"current_{name}"] = q[:, j], dq[:, j], cur[:, j]
+    pd.DataFrame(cols).to_csv(path, index=False, float_format="%.17g")
+    return true
+
+
+def test_cli_calibrates_any_robot_and_refuses_a_log_of_another_with_exit_2(exo4, tmp_path):
+    from typer.testing import CliRunner
+
+    from llrr.cli import app
+
+    runner = CliRunner()
+    log = tmp_path / "exo4_cal.csv"
+    true = _exo4_log_csv(exo4, log)
+    r = runner.invoke(app, ["calibrate", str(log), "--robot", "exo4", "--out", str(tmp_path / "cal.json")],
+                      env={"COLUMNS": "200"})
+    assert r.exit_code == 0, r.output
+    assert "chain-batch" in r.output and "mcz[thigh_link]" in r.output
+    res = ChainCalibrationResult.load(tmp_path / "cal.json", exo4)
+    k = res.index("mcz[thigh_link]")
+    assert res.model.theta[k] == pytest.approx(true.theta[k], rel=0.02)
+    # the same log as the paper robot's: refused, naming the columns it lacks (exit 2)
+    r = runner.invoke(app, ["calibrate", str(log)])
+    assert r.exit_code == 2 and "missing column(s) 'q1'" in r.output
+    # an unknown robot, and a log of other joints
+    r = runner.invoke(app, ["calibrate", str(log), "--robot", "nosuchrobot"])
+    assert r.exit_code == 2 and "unknown robot 'nosuchrobot'" in r.output
+    pd.read_csv(log).rename(columns={"q_knee": "q_elbow"}).to_csv(tmp_path / "other.csv", index=False)
+    r = runner.invoke(app, ["calibrate", str(tmp_path / "other.csv"), "--robot", "exo4"])
+    assert r.exit_code == 2 and "other.csv: joint column(s) q_elbow name joints robot 'exo4' does not have" in r.output

@@ -329,8 +329,14 @@ def calibrate(
     max_gap: float = _MAX_GAP,
     torque_tolerance: float = _TORQUE_TOL,
     seed: Optional[int] = typer.Option(None, help="Noise seed (simulated calibration only)."),
+    robot: Optional[str] = typer.Option(None, help="The robot whose log it is: a shipped robot's name (`llrr robots`) "
+                                                   "or the path of its URDF + TOML; default the paper's 3-joint robot. "
+                                                   "Any other robot is calibrated by the n-joint batch calibration "
+                                                   "(docs/calibration.md, 'Any robot')."),
 ):
     """Identify the robot + subject model from a calibration log and print each parameter with its error."""
+    from rich.markup import escape  # "Izz[shoulder_link]" is a parameter, not markup
+
     from .workflows import NO_FRICTION, calibrate_recording, calibrate_simulated
 
     try:
@@ -338,7 +344,22 @@ def calibrate(
             raise ValueError("--max-condition and --max-relative-se must be finite numbers")
         if out:
             check_output(out, inputs=[recording], suffixes=(".json",), kind="calibration file")
-        if recording is None:
+        if robot is not None and robot != "paper":
+            from .robot import load_robot
+
+            rb = load_robot(robot)
+            if recording is None:
+                raise ValueError(f"--robot {robot}: give the calibration log of robot {rb.name!r} (LOG); the "
+                                 "simulated calibration is the paper robot's")
+            if method != CalibrationMethod.batch:
+                raise ValueError(f"--method {method.value}: robot {rb.name!r} is calibrated by the batch "
+                                 "calibration only")
+            res = calibrate_recording(recording, height=height, mass=mass, robot=rb, max_condition=max_condition,
+                                      allow_out_of_range=allow_out_of_range,
+                                      identify=None if friction else NO_FRICTION,
+                                      load_options=_load_options(angles, time_unit, resample, max_gap,
+                                                                 torque_tolerance))
+        elif recording is None:
             res = calibrate_simulated(seed=seed, height=height, mass=mass)
         else:
             extra = {}
@@ -368,7 +389,7 @@ def calibrate(
     for _, r in df.iterrows():
         t.add_row(*["" if isinstance(r[c], float) and not np.isfinite(r[c]) else
                     f"{100 * r[c]:.2g} %" if c == "relative_standard_error" else
-                    f"{r[c]:.5g}" if isinstance(r[c], float) else str(r[c]) for c in cols])
+                    f"{r[c]:.5g}" if isinstance(r[c], float) else escape(str(r[c])) for c in cols])
     out_console.print(t)
     if out:
         console.print(f"wrote {out}")

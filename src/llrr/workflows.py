@@ -81,7 +81,7 @@ NO_FRICTION = ("chi", "armature")
 
 def calibrate_recording(path_or_recording, *, height=None, mass=None, method="batch", identify=None,
                         max_relative_se=0.2, max_condition=1e3, min_duration=MIN_CALIBRATION_S, load_options=None,
-                        allow_out_of_range=False, **calibrator_options) -> CalibrationResult:
+                        allow_out_of_range=False, robot=None, **calibrator_options) -> CalibrationResult:
     """Identify the model from a calibration-phase log (subject relaxed, exciting trajectory).
 
     ``method="batch"`` (default): :class:`~llrr.estimators.batch_calibration.BatchCalibrator`, filtered least
@@ -89,9 +89,25 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
     it raises :class:`~llrr.estimators.batch_calibration.CalibrationError` when the fit is not consistent,
     not confident or leaves a residual the sensor noise does not explain.  ``method="online"``: the paper's
     Riani estimator (chi only).  ``load_options`` go to :func:`llrr.io.load_recording`.
+
+    ``robot`` (a :class:`~llrr.robot.Robot`, or a name or path for :func:`llrr.robot.load_robot`; None or
+    ``"paper"``: the paper's robot as above): any robot's log, calibrated by
+    :class:`~llrr.estimators.chain_calibration.ChainCalibrator` (batch only; ``identify`` groups of
+    ``beta, armature, viscous, coulomb, offset``, or :data:`NO_FRICTION`; ``max_condition`` is the limit of the
+    column-scaled regressor's condition number; ``max_relative_se`` does not apply: a parameter whose truth is 0
+    has no relative error).  Returns a :class:`~llrr.estimators.results.ChainCalibrationResult`.
     """
     from .estimators.batch_calibration import DEFAULT_IDENTIFY, BatchCalibrator, CalibrationError
 
+    if robot is not None:
+        from .robot import Robot, load_robot
+
+        rb = robot if isinstance(robot, Robot) else load_robot(robot)
+        if rb.parameters is None or rb.n != 3 or rb.name != "paper":
+            return _calibrate_chain(path_or_recording, rb, height=height, mass=mass, method=method,
+                                    identify=identify, max_condition=max_condition, min_duration=min_duration,
+                                    load_options=load_options, allow_out_of_range=allow_out_of_range,
+                                    **calibrator_options)
     rec = _load(path_or_recording, load_options)
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:
@@ -127,6 +143,53 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
     meta = dict(res.metadata)
     meta.update({"subject": subject, "robot": rec.metadata.get("robot", ROBOT_NAME), "llrr_version": __version__,
                  "nominal_parameters": p.to_dict(), "source": rec.metadata.get("source_file", "in-process")})
+    return dataclasses.replace(res, metadata=meta)
+
+
+#: ``identify`` of the 3-joint calibration -> the n-joint calibration's groups
+_CHAIN_GROUP = {"chi": "beta", "armature": "armature", "viscous": "viscous", "coulomb": "coulomb", "offset": "offset",
+                "beta": "beta"}
+
+
+def _calibrate_chain(path_or_recording, robot, *, height, mass, method, identify, max_condition, min_duration,
+                     load_options, allow_out_of_range, **calibrator_options):
+    """:func:`calibrate_recording` for any robot (its docstring)."""
+    from .chain_model import ChainModel
+    from .estimators.batch_calibration import CalibrationError
+    from .estimators.chain_calibration import CHAIN_GROUPS, ChainCalibrator
+
+    if method != "batch":
+        raise ValueError(f"method = {method!r}: robot {robot.name!r} is calibrated by the n-joint batch calibration "
+                         "only (method 'batch')")
+    if isinstance(path_or_recording, Recording):
+        rec = path_or_recording
+    else:
+        rec = load_recording(path_or_recording, robot, **(load_options or {}))
+    where = _where(path_or_recording, rec)
+    duration = rec.time[-1] - rec.time[0]
+    if duration < min_duration:
+        raise RecordingError(f"{where}: calibration log too short: {duration:.2f} s < {min_duration} s needed to "
+                             f"excite the parameters of robot {robot.name!r}")
+    subj = rec.metadata.get("subject") or {}
+    if (height is None) != (mass is None):
+        raise RecordingError("give both --height and --mass for the nominal model")
+    if height is None and robot.carries_subject and subj.get("height_m") and subj.get("mass_kg"):
+        height, mass = subj["height_m"], subj["mass_kg"]
+    nominal = ChainModel.from_robot(robot, height, mass, allow_out_of_range=allow_out_of_range)
+    groups = CHAIN_GROUPS if identify is None else tuple(
+        _CHAIN_GROUP.get(g, g) for g in ((identify,) if isinstance(identify, str) else identify))
+    cal = ChainCalibrator(nominal, rec.sample_period, identify=groups, max_condition=max_condition,
+                          **calibrator_options)
+    try:
+        res = cal.run(rec)
+    except CalibrationError as exc:
+        if isinstance(path_or_recording, Recording):
+            raise
+        raise CalibrationError(f"{path_or_recording}: {exc}") from None
+    meta = dict(res.metadata)
+    meta.update({"robot": robot.name, "llrr_version": __version__,
+                 "subject": {"height_m": height, "mass_kg": mass} if robot.carries_subject else None,
+                 "source": rec.metadata.get("source_file", "in-process")})
     return dataclasses.replace(res, metadata=meta)
 
 
