@@ -405,3 +405,16 @@ def test_cli_calibrates_any_robot_and_refuses_a_log_of_another_with_exit_2(exo4,
     pd.read_csv(log).rename(columns={"q_knee": "q_elbow"}).to_csv(tmp_path / "other.csv", index=False)
     r = runner.invoke(app, ["calibrate", str(tmp_path / "other.csv"), "--robot", "exo4"])
     assert r.exit_code == 2 and "other.csv: joint column(s) q_elbow name joints robot 'exo4' does not have" in r.output
+
+
+def test_without_a_robot_a_log_of_numbered_columns_is_read_with_its_joint_count(exo4, tmp_path):
+    t, q, dq, tau = _exo4_frame(exo4, 300)
+    cols = {"time": t, **{f"q{j + 1}": q[:, j] for j in range(4)}, **{f"dq{j + 1}": dq[:, j] for j in range(4)},
+            **{f"tau_a{j + 1}": tau[:, j] for j in range(4)}}
+    pd.DataFrame(cols).to_csv(tmp_path / "four.csv", index=False, float_format="%.17g")
+    rec = load_recording(tmp_path / "four.csv")
+    assert rec.q.shape == rec.dq.shape == rec.tau_a.shape == (300, 4)
+    np.testing.assert_allclose(rec.tau_a, tau, rtol=1e-15)
+    # the per-joint checks with limits given: the fourth joint's
+    with pytest.raises(RecordingError, match=r"column 'tau_a4' = .* exceeds the joint 4 actuator's limit 1 N m"):
+        load_recording(tmp_path / "four.csv", saturation=[1e3, 1e3, 1e3, 1.0])

@@ -169,8 +169,17 @@ def _std_scales(backend) -> np.ndarray:
     return np.maximum(L, 1e-3 * np.maximum(L.max(axis=1, keepdims=True), 1e-9)).reshape(-1)
 
 
+def _cvxpy():
+    try:
+        import cvxpy as cp
+    except ImportError as exc:  # pragma: no cover - optional dependency
+        raise ImportError("the physical-consistency test needs cvxpy and clarabel (pip install 'llrr[design]'), or "
+                          "pass consistency='off'") from exc
+    return cp
+
+
 def _solve(prob):
-    import cvxpy as cp
+    cp = _cvxpy()
 
     status = None
     with _SOLVE_LOCK:
@@ -187,7 +196,7 @@ def _solve(prob):
 
 def realise(backend, beta, *, tol: float = 1e-6) -> Realisation:
     """The per-link realisability SDP of base parameters ``beta`` on ``backend`` (module docstring)."""
-    import cvxpy as cp
+    cp = _cvxpy()
 
     n = backend.n
     K = np.asarray(backend.base_map)
@@ -220,7 +229,7 @@ def project_consistent(backend, x_ls, H, beta_of_x, nonneg=(), *, tol: float = 1
     ``nonneg``: indices of x that must be >= 0.  Solves ``min (x - x_ls)^T H (x - x_ls)`` s.t.
     ``beta = K theta_std``, every pseudo-inertia PSD.  Returns ``(x, links, status)``.
     """
-    import cvxpy as cp
+    cp = _cvxpy()
 
     n = backend.n
     K = np.asarray(backend.base_map)
