@@ -499,120 +499,128 @@ class ChainCalibrator:
         return 0.5 * (S + S.T)
 
     # ------------------------------------------------------------------ run
+    def _fit(self, Xf, y_adj, keep):
+        """Weighted least squares (module docstring): returns ``(x, A, wj, rms)`` with A the stacked weighted
+        regressor and ``rms`` the per-joint RMS over the kept rows."""
+        nd, n = y_adj.shape
+        n_rows = np.maximum(keep.sum(axis=0), 1)
+        rms = lambda a: np.sqrt(np.sum(a ** 2, axis=0) / n_rows)  # noqa: E731
+        sig_floor = np.maximum(1e-4 * rms(y_adj), 1e-9)  # the model's discretisation accuracy
+
+        def solve(wj):
+            sw = np.sqrt(wj)
+            A = (Xf * sw[None, :, None]).reshape(nd * n, -1)
+            c = np.maximum(np.linalg.norm(A, axis=0), 1e-300)  # column scaling
+            return np.linalg.lstsq(A / c, (y_adj * sw).reshape(-1), rcond=None)[0] / c, A
+
+        wj = np.ones(n)
+        x, A = solve(wj)
+        for _ in range(3):  # weights 1 / sigma_j^2 from the residuals
+            wj = 1.0 / np.maximum(rms(y_adj - np.einsum("kjp,p->kj", Xf, x)), sig_floor) ** 2
+            x, A = solve(wj)
+        return x, A, wj, rms, sig_floor
+
+    def _covariance(self, Xf, r, keep, A, wj, res_rms, sig_floor):
+        """Sandwich covariance ``H^-1 S H^-1`` (Newey-West S; residuals floored at the model's accuracy)."""
+        rr = r * np.maximum(1.0, sig_floor / np.maximum(res_rms, 1e-300)) * keep
+        H = A.T @ A
+        Hi = np.linalg.pinv(H, hermitian=True)
+        cov = Hi @ self._newey_west(np.einsum("kjp,kj->kp", Xf, rr * wj)) @ Hi
+        return H, 0.5 * (cov + cov.T)
+
+    def _consistent(self, x_ls, H, cov, names):
+        """The physical-consistency stage (module docstring): returns ``(x, report)``, x the fitted parameters
+        (projected if need be)."""
+        m = self.nominal
+        fit, nb = self.fitted, m.backend.n_base
+        groups = m.theta_groups()
+        nonneg = [k for k, i in enumerate(fit) if groups["armature"].start <= i < groups["coulomb"].stop]
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        cons = {"mode": self.consistency, "checked": self.consistency != "off"}
+        if self.consistency == "off":
+            x = x_ls.copy()
+            for k in nonneg:
+                if x[k] < -3.0 * se[k]:
+                    raise CalibrationError(f"not physically consistent: {names[k]} = {x[k]:.4g} < 0 "
+                                           f"({x[k] / se[k]:+.3g} standard errors; consistency='off' does not "
+                                           "project)")
+                x[k] = max(x[k], 0.0)  # compatible with 0: at the bound
+            return x, cons
+        real = realise(m.backend, x_ls[:nb], tol=self.consistency_tol)  # beta leads the fitted parameters
+        neg = [names[k] for k in nonneg if x_ls[k] < 0]
+        cons.update(consistent_fit=bool(real.ok and not neg), inconsistent_links=list(real.inconsistent),
+                    negative_parameters=neg, link_violation=real.violation.tolist(),
+                    link_min_eigenvalue=real.min_eigenvalue.tolist(), projected=False, chi2=0.0)
+        if real.ok and not neg:
+            return x_ls, cons
+        what = "; ".join(filter(None, [
+            f"link(s) {', '.join(real.inconsistent)}: no mass distribution (PSD pseudo-inertia) has the fitted base "
+            "parameters" if real.inconsistent else "", f"{', '.join(neg)} < 0" if neg else ""]))
+        if self.consistency == "check":
+            raise CalibrationError(f"not physically consistent: {what}")
+        Ab = np.zeros((nb, fit.size))  # beta = Ab x
+        Ab[np.arange(nb), np.arange(nb)] = 1.0
+        xp, _, status = project_consistent(m.backend, x_ls, H, (Ab, np.zeros(nb)), nonneg, tol=self.consistency_tol)
+        d = xp - x_ls
+        chi2 = float(d @ np.linalg.pinv(cov, hermitian=True) @ d)
+        from scipy.stats import chi2 as _chi2
+
+        thr = float(_chi2.ppf(self.confidence, fit.size))
+        after = realise(m.backend, xp[:nb], tol=max(10 * self.consistency_tol, 1e-5))
+        cons.update(projected=True, chi2=chi2, chi2_limit=thr, solver_status=status,
+                    link_min_eigenvalue_projected=after.min_eigenvalue.tolist())
+        if chi2 > thr:
+            k = int(np.argmax(np.abs(d) / np.maximum(se, 1e-300)))
+            raise CalibrationError(
+                f"not physically consistent: {what}; the nearest consistent parameters are {chi2:.3g} (chi-square) "
+                f"from the fit, above the {self.confidence:g} quantile {thr:.3g}; most moved: {names[k]} from "
+                f"{x_ls[k]:.5g} to {xp[k]:.5g} ({d[k] / max(se[k], 1e-300):+.3g} standard errors)")
+        return xp, cons
+
     def run(self, recording, model_true: ChainModel | None = None) -> ChainCalibrationResult:
-        """Calibrate on a whole log (subject relaxed); raises :class:`CalibrationError` naming the cause."""
+        """Calibrate on a whole log (subject relaxed); raises :class:`CalibrationError` naming the cause.
+
+        Stages: signals and saturation, filtered rows, stiction rows, weighted fit, excitation, sandwich
+        covariance, physical consistency, M(q) > 0."""
         t0 = _time.perf_counter()
         m = self.nominal
         q, dq, tau = self._signals(recording)
-        t = np.asarray(recording.time, dtype=float)
-        self._check_saturation(tau, t)
+        self._check_saturation(tau, np.asarray(recording.time, dtype=float))
         X, y, first, last = self._rows(q, dq, tau)
         keep = self._keep(dq, first, last)
         X *= keep[:, :, None]  # a dropped row weighs nothing
         y = y * keep
-        nd, n = y.shape
-        n_rows = keep.sum(axis=0)
         fit = self.fitted
         fixed = np.setdiff1d(np.arange(m.n_theta), fit)
         names = [m.theta_names[i] for i in fit]
         th_nom = m.theta
         y_adj = y - X[:, :, fixed] @ th_nom[fixed]
         Xf = np.ascontiguousarray(X[:, :, fit])
-        rms = lambda a: np.sqrt(np.sum(a ** 2, axis=0) / np.maximum(n_rows, 1))  # noqa: E731  (kept rows)
-        tau_rms = rms(y)
-        sig_floor = np.maximum(1e-4 * tau_rms, 1e-9)
-
-        def solve(wj):
-            sw = np.sqrt(wj)
-            A = (Xf * sw[None, :, None]).reshape(nd * n, -1)
-            b = (y_adj * sw).reshape(-1)
-            c = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
-            x = np.linalg.lstsq(A / c, b, rcond=None)[0] / c
-            return x, A
-
-        wj = np.ones(n)
-        x, A = solve(wj)
-        for _ in range(3):
-            r = y_adj - np.einsum("kjp,p->kj", Xf, x)
-            sig = np.maximum(rms(r), sig_floor)
-            wj = 1.0 / sig ** 2
-            x, A = solve(wj)
+        x_ls, A, wj, rms, sig_floor = self._fit(Xf, y_adj, keep)
         cond = self._excitation(A, names)
-        x_ls = x
-        r = y_adj - np.einsum("kjp,p->kj", Xf, x_ls)
-        res_rms = rms(r)
-        # sandwich covariance (Newey-West); residuals floored at the model's accuracy
-        rr = r * np.maximum(1.0, sig_floor / np.maximum(res_rms, 1e-300)) * keep
-        H = A.T @ A
-        G = np.einsum("kjp,kj->kp", Xf, rr * wj)
-        Hi = np.linalg.pinv(H, hermitian=True)
-        cov = Hi @ self._newey_west(G) @ Hi
-        cov = 0.5 * (cov + cov.T)
+        res_rms = rms(y_adj - np.einsum("kjp,p->kj", Xf, x_ls))
+        H, cov = self._covariance(Xf, y_adj - np.einsum("kjp,p->kj", Xf, x_ls), keep, A, wj, res_rms, sig_floor)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-
+        x, cons = self._consistent(x_ls, H, cov, names)
+        res_rms = rms(y_adj - np.einsum("kjp,p->kj", Xf, x))
         theta = th_nom.copy()
-        theta[fit] = x_ls
-        groups = m.theta_groups()
-        nonneg = [k for k, i in enumerate(fit) if groups["armature"].start <= i < groups["coulomb"].stop]
-        nb = m.backend.n_base
-        cons = {"mode": self.consistency, "checked": self.consistency != "off"}
-        if self.consistency != "off":
-            real = realise(m.backend, theta[:nb], tol=self.consistency_tol)
-            neg = [names[k] for k in nonneg if x_ls[k] < 0]
-            cons.update(consistent_fit=bool(real.ok and not neg), inconsistent_links=list(real.inconsistent),
-                        negative_parameters=neg, link_violation=real.violation.tolist(),
-                        link_min_eigenvalue=real.min_eigenvalue.tolist(), projected=False, chi2=0.0)
-            if not (real.ok and not neg):
-                what = "; ".join(filter(None, [
-                    f"link(s) {', '.join(real.inconsistent)}: no mass distribution (PSD pseudo-inertia) has the "
-                    f"fitted base parameters" if real.inconsistent else "",
-                    f"{', '.join(neg)} < 0" if neg else ""]))
-                if self.consistency == "check":
-                    raise CalibrationError(f"not physically consistent: {what}")
-                # beta = A_b x + b_b (beta is always fitted: its indices are fit[:nb])
-                Ab = np.zeros((nb, fit.size))
-                Ab[np.arange(nb), np.arange(nb)] = 1.0
-                info = np.linalg.pinv(cov, hermitian=True)
-                xp, links, status = project_consistent(m.backend, x_ls, H, (Ab, np.zeros(nb)), nonneg,
-                                                       tol=self.consistency_tol)
-                d = xp - x_ls
-                chi2 = float(d @ info @ d)
-                from scipy.stats import chi2 as _chi2
-
-                thr = float(_chi2.ppf(self.confidence, fit.size))
-                after = realise(m.backend, xp[:nb], tol=max(10 * self.consistency_tol, 1e-5))
-                cons.update(projected=True, chi2=chi2, chi2_limit=thr, solver_status=status,
-                            link_min_eigenvalue_projected=after.min_eigenvalue.tolist())
-                if chi2 > thr:
-                    k = int(np.argmax(np.abs(d) / np.maximum(se, 1e-300)))
-                    raise CalibrationError(
-                        f"not physically consistent: {what}; the nearest consistent parameters are {chi2:.3g} "
-                        f"(chi-square) from the fit, above the {self.confidence:g} quantile {thr:.3g}; most moved: "
-                        f"{names[k]} from {x_ls[k]:.5g} to {xp[k]:.5g} ({d[k] / max(se[k], 1e-300):+.3g} standard "
-                        f"errors)")
-                theta[fit] = xp
-                r = y_adj - np.einsum("kjp,p->kj", Xf, xp)
-                res_rms = rms(r)
-        else:
-            for k in nonneg:
-                if x_ls[k] < 0:
-                    raise CalibrationError(f"not physically consistent: {names[k]} = {x_ls[k]:.4g} < 0 "
-                                           f"(consistency='off' does not project)")
+        theta[fit] = x
         model = m.with_theta(theta)
         lam = float(np.min(np.linalg.eigvalsh(model.mass_matrix(q[::max(1, q.shape[0] // 500)]))))
         if not lam > 0:
             raise CalibrationError(f"mass matrix of the calibrated model not positive definite on the log's "
                                    f"configurations (min eigenvalue {lam:.3g} kg m^2)")
-        rel_se = se / np.maximum(np.abs(theta[fit]), 1e-300)
+        tau_rms = rms(y)
         meta = dict(getattr(recording, "metadata", {}) or {})
         keep_meta = {k: meta[k] for k in ("subject", "seed", "source_file", "robot") if k in meta}
+        n_rows = keep.sum(axis=0)
         diag = {"weights_sigma": (1.0 / np.sqrt(wj)).tolist(), "rows_per_joint": n_rows.tolist(),
-                "rows_dropped_stiction": (nd - n_rows).tolist(), "decimation": self.step,
+                "rows_dropped_stiction": (keep.shape[0] - n_rows).tolist(), "decimation": self.step,
                 "theta_unconstrained": x_ls.tolist(), "tau_filtered_rms": tau_rms.tolist(),
                 "run_time_s": _time.perf_counter() - t0}
         return ChainCalibrationResult(
             robot=m.robot, model=model, model_initial=m, model_true=model_true,
-            fitted=tuple(names), standard_error=se, relative_standard_error=rel_se,
+            fitted=tuple(names), standard_error=se, relative_standard_error=se / np.maximum(np.abs(x), 1e-300),
             folded=self.folded(), condition_number=cond, residual_rms=res_rms,
             residual_relative=res_rms / np.maximum(tau_rms, 1e-300), min_mass_eigenvalue=lam,
             consistency=cons, settings=self.settings(), metadata={**keep_meta, "diagnostics": diag})
