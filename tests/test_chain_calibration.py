@@ -86,7 +86,7 @@ def ur10e_cal(ur10e):
 #: Issue 19's done-when criterion as written fails, for a reason of statistics: a base parameter whose truth is 0
 #: (the URDF's symmetric links: products of inertia, off-axis first moments) has no 2 % band, so it needs its error
 #: within one standard error, which an honest standard error allows only 68 % of the time.  Every failure below is
-#: such a parameter, at 1.0 to 1.6 SE (exo4: 2 of its 8 zero parameters; UR10e: 6 of 19, the expected third); every
+#: such a parameter, at 1.0 to 1.6 SE (exo4: 2 of its 8 zero parameters; UR10e: 6 of 17, the expected third); every
 #: nonzero base parameter passes.  Kept as strict xfails with the seed fixed, so that a change shows.
 ZERO_TRUTH = ("fails only on base parameters whose truth is 0 by the URDF's symmetry (no 2 % band): {}, at 1.0 to "
               "1.6 standard errors, as honest standard errors do a third of the time")
