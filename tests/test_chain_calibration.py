@@ -400,6 +400,8 @@ def test_cli_calibrates_any_robot_and_refuses_a_log_of_another_with_exit_2(exo4,
     r = runner.invoke(app, ["calibrate", str(log)])
     assert r.exit_code == 2 and "missing column(s) 'q1'" in r.output
     # an unknown robot, and a log of other joints
+    r = runner.invoke(app, ["calibrate", str(log), "--robot", "exo4", "--torque-timing", "later"])
+    assert r.exit_code == 2 and "--torque-timing 'later': allowed 'hold', 'sample'" in r.output
     r = runner.invoke(app, ["calibrate", str(log), "--robot", "nosuchrobot"])
     assert r.exit_code == 2 and "unknown robot 'nosuchrobot'" in r.output
     pd.read_csv(log).rename(columns={"q_knee": "q_elbow"}).to_csv(tmp_path / "other.csv", index=False)

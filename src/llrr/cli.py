@@ -333,6 +333,9 @@ def calibrate(
                                                    "or the path of its URDF + TOML; default the paper's 3-joint robot. "
                                                    "Any other robot is calibrated by the n-joint batch calibration "
                                                    "(docs/calibration.md, 'Any robot')."),
+    torque_timing: str = typer.Option("hold", help="With --robot: 'hold' (a controller's log: the torque held "
+                                                   "over the sample) or 'sample' (a torque sampled at the instant, "
+                                                   "e.g. computed from a model)."),
 ):
     """Identify the robot + subject model from a calibration log and print each parameter with its error."""
     from rich.markup import escape  # "Izz[shoulder_link]" is a parameter, not markup
@@ -344,6 +347,10 @@ def calibrate(
             raise ValueError("--max-condition and --max-relative-se must be finite numbers")
         if out:
             check_output(out, inputs=[recording], suffixes=(".json",), kind="calibration file")
+        if torque_timing not in ("hold", "sample"):
+            raise ValueError(f"--torque-timing {torque_timing!r}: allowed 'hold', 'sample'")
+        if torque_timing != "hold" and (robot is None or robot == "paper"):
+            raise ValueError("--torque-timing is an option of the n-joint calibration (--robot NAME|PATH)")
         if robot is not None and robot != "paper":
             from .robot import load_robot
 
@@ -356,7 +363,7 @@ def calibrate(
                                  "calibration only")
             res = calibrate_recording(recording, height=height, mass=mass, robot=rb, max_condition=max_condition,
                                       allow_out_of_range=allow_out_of_range,
-                                      identify=None if friction else NO_FRICTION,
+                                      identify=None if friction else NO_FRICTION, torque_timing=torque_timing,
                                       load_options=_load_options(angles, time_unit, resample, max_gap,
                                                                  torque_tolerance))
         elif recording is None:
