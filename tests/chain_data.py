@@ -33,8 +33,9 @@ def fourier_trajectory(robot, rng, *, duration=60.0, dt=1e-3, f0=0.1, harmonics=
 
 
 def true_model(robot, rng, *, spread=0.2, **over) -> ChainModel:
-    """The nominal model with every link's mass, centre of mass and principal inertias scaled by 1 + U(-spread,
-    spread) (the principal second moments of its mass distribution: a physical robot: the base parameters move by up to ~±20 %), and nonzero joint terms."""
+    """The nominal model with every link's mass, centre of mass and the principal second moments of its mass
+    distribution scaled by 1 + U(-spread, spread) (a physical robot; the base parameters move by up to ~±20 %), and
+    nonzero joint terms."""
     from llrr.robot import link_parameters, link_inertia_at_com
 
     nom = ChainModel.from_robot(robot)

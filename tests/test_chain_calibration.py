@@ -420,3 +420,16 @@ def test_without_a_robot_a_log_of_numbered_columns_is_read_with_its_joint_count(
     # the per-joint checks with limits given: the fourth joint's
     with pytest.raises(RecordingError, match=r"column 'tau_a4' = .* exceeds the joint 4 actuator's limit 1 N m"):
         load_recording(tmp_path / "four.csv", saturation=[1e3, 1e3, 1e3, 1.0])
+
+
+def test_an_angle_outside_the_range_names_the_files_value_and_the_models(exo4, tmp_path):
+    robot = exo4.replace(sign=[1.0, -1.0, 1.0, 1.0], zero_offset=[0.0, 0.1, 0.0, 0.0])
+    t, q, dq, tau = _exo4_frame(robot, 200)
+    q_log = robot.to_log_angles(q)
+    q_log[20, 1] = -1.0  # model angle 1.1 rad: beyond hip abduction's 0.52 rad (+5 deg)
+    cols = {"time": t, **{f"q{j + 1}": q_log[:, j] for j in range(4)},
+            **{f"i{j + 1}": tau[:, j] / (robot.sign[j] * robot.actuation.drive_gain[j]) for j in range(4)}}
+    pd.DataFrame(cols).to_csv(tmp_path / "log.csv", index=False)
+    with pytest.raises(RecordingError, match=r"column 'q2' = -1 rad \(model angle 1.1 rad\) at row 22 .* outside the "
+                                             r"hip_abduction's mechanical range"):
+        load_recording(tmp_path / "log.csv", robot)

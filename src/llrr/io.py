@@ -353,8 +353,8 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
     if saturation is _DEFAULT:
         saturation = ROBOT_SATURATION if paper_log else (None if robot is None else robot.actuation.torque_limit)
     if mechanical_range is _DEFAULT:
-        mechanical_range = MECHANICAL_RANGE_RAD if paper_log else (
-            None if robot is None else np.column_stack([robot.lower - RANGE_MARGIN_RAD, robot.upper + RANGE_MARGIN_RAD]))
+        mechanical_range = MECHANICAL_RANGE_RAD if paper_log else None if robot is None else \
+            np.column_stack([robot.lower - RANGE_MARGIN_RAD, robot.upper + RANGE_MARGIN_RAD])
     for name, v, shape in (("saturation", saturation, (nj,)), ("mechanical_range", mechanical_range, (nj, 2))):
         if v is not None and np.shape(v) != shape:
             raise RecordingError(f"{name}: expected shape {shape} (one entry per joint: {', '.join(lay.labels)}), got "
@@ -468,11 +468,14 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
     def arr(names, scale=1.0):
         return np.column_stack([df[c].to_numpy(dtype=float) for c in names]) * scale
 
-    q = arr(lay.q, conv)
+    q = q_log = arr(lay.q, conv)
     tau = arr(lay.u)
     if robot is not None:  # the log's convention -> the model's, once: angles, then torque or current -> N m
-        q = robot.to_model_angles(q)
+        q = robot.to_model_angles(q_log)
         tau = robot.to_model_torque(tau)
+
+    def angle(i, j):  # the file's value (and the model's angle when the robot's convention moves it)
+        return f"{q_log[i, j]:.4g} rad" + ("" if q[i, j] == q_log[i, j] else f" (model angle {q[i, j]:.4g} rad)")
     u_unit = "A" if lay.kind == "current" else "N m"
     gain = robot.actuation.drive_gain * robot.sign if robot is not None else np.ones(nj)
     late = np.zeros(len(t), dtype=bool)  # isolated impossible angles or torques: glitches that --resample drops
@@ -484,19 +487,19 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
             raise RecordingError(message + (glitch_hint if bad_rows.sum() <= MAX_GLITCH_FRACTION * len(t) else ""))
 
     if angles == "rad":
-        big = np.abs(q).max(axis=1) > DEGREES_SUSPECT_RAD
+        big = np.abs(q_log).max(axis=1) > DEGREES_SUSPECT_RAD
         if big.any():
             i = int(np.flatnonzero(big)[0])
-            j = int(np.argmax(np.abs(q[i])))
-            refuse_or_drop(big, f"{path}: column '{lay.q[j]}' = {q[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) looks "
-                                "like degrees in a radians file; pass angles='deg' (--angles deg)")
+            j = int(np.argmax(np.abs(q_log[i])))
+            refuse_or_drop(big, f"{path}: column '{lay.q[j]}' = {q_log[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) "
+                                "looks like degrees in a radians file; pass angles='deg' (--angles deg)")
     if mechanical_range is not None:
         lim = np.asarray(mechanical_range, dtype=float)
         out = ((q < lim[:, 0]) | (q > lim[:, 1])) & ~late[:, None]
         if out.any():
             i, j = (int(x[0]) for x in np.nonzero(out))
             refuse_or_drop(out.any(axis=1), (
-                f"{path}: column '{lay.q[j]}' = {q[i, j]:.4g} rad at row {rows[i] + 2} (time {t[i]}) is outside the "
+                f"{path}: column '{lay.q[j]}' = {angle(i, j)} at row {rows[i] + 2} (time {t[i]}) is outside the "
                 f"{lay.labels[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
                 "wrapped encoder?"))
     if saturation is not None:
