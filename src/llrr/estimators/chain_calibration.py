@@ -34,8 +34,8 @@ noise-normalised, so that a 330 N m shoulder does not drown a 54 N m wrist.  No 
 Identifiability
 ---------------
 *Structural*: a joint-term column in the span of the base columns at generic states cannot be told from
-them (the rotor inertia of a first joint about a fixed vertical axis is ``Izz`` of its link; an offset
-on a joint that gravity does not load ... is not: a constant column lies in no span).  Found numerically
+them (the rotor inertia of a first joint about a fixed vertical axis is ``Izz`` of its link; an offset never
+is: no base column is constant in q).  Found numerically
 (:func:`structural_dependencies`: the whole regressor at random states, each joint column projected on the
 base columns and the independent joint columns before it, relative residual < ``rank_tol``); such a
 parameter is fixed to its nominal value and reported with the combination it folds into
