@@ -36,7 +36,8 @@ from numba import njit
 from ._jit import loop_jit
 from .backends.chain import ChainBackend
 from .backends import chain_kernels as CK
-from .model import COULOMB_SIGN_FILTER_S, COULOMB_VELOCITY, STICTION_VELOCITY, ModelError
+from .model import (COULOMB_SIGN_FILTER_S, COULOMB_VELOCITY, HOLD_SMOOTHING, STICK_RELEASE_SAMPLES, STICTION_VELOCITY,
+                    ModelError)
 from .robot import Robot
 
 __all__ = [
@@ -53,6 +54,8 @@ __all__ = [
     "momentum_terms_vc_into",
     "forward_into",
     "cholesky_solve_into",
+    "coulomb_sign_filter_into",
+    "stiction_hold_into",
 ]
 
 #: block offsets of ``jp`` in units of n (``jp[JP_FC * n + j]`` is joint j's Coulomb level); the three
@@ -123,6 +126,55 @@ def _gravity_add(parent, geo, theta, g, q, ws, out):
     CK.gravity_into(parent, geo, theta, g, q, ws, ws[:, col])
     for j in range(n):
         out[j] += ws[j, col]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def coulomb_sign_filter_into(jp, dq, dt, st, at, flag):
+    """The n-joint :func:`llrr.model.coulomb_sign_filter`: the velocity whose sign an observer's Coulomb term
+    takes, ``st[at:at + n]``, a first-order low-pass of ``dq`` with the model's ``coulomb_sign_filter_s``, started
+    at the first velocity seen (``st[flag]``: started)."""
+    n = dq.shape[0]
+    if st[flag] == 0.0:
+        for j in range(n):
+            st[at + j] = dq[j]
+        st[flag] = 1.0
+    a = dt / (jp[4 * n + JP_TF] + dt)
+    for j in range(n):
+        st[at + j] += a * (dq[j] - st[at + j])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def stiction_hold_into(jp, dq, st, held, stuck, out, corr):
+    """The n-joint :func:`llrr.model.stiction_hold` (its docstring: the observers' output stage for joints with
+    Coulomb friction that may be stuck): ``st[held:held + n]`` the held values, ``st[stuck:stuck + n]`` the
+    stuck counters; the per-joint correction made on release goes into ``corr`` (n,) (0 otherwise)."""
+    n = dq.shape[0]
+    vh = jp[4 * n + JP_VH]
+    for j in range(n):
+        fc = jp[JP_FC * n + j]
+        c = 0.0
+        if fc > 0.0 and np.isfinite(out[j]):  # a non-finite estimate passes through: it is never held
+            if abs(dq[j]) < vh:
+                st[stuck + j] = 1.0
+            elif st[stuck + j] != 0.0:
+                st[stuck + j] += 1.0  # consecutive fast samples while held
+                if st[stuck + j] > STICK_RELEASE_SAMPLES:
+                    c = min(max(st[held + j] - out[j], -fc), fc)  # restart from the held value, within +-F_c
+                    out[j] += c
+                    st[stuck + j] = 0.0
+            if st[stuck + j] != 0.0:
+                h = st[held + j]
+                if h < out[j] - fc:
+                    h = out[j] - fc
+                elif h > out[j] + fc:
+                    h = out[j] + fc
+                st[held + j] = h
+                out[j] = h
+            elif c == 0.0:
+                st[held + j] += HOLD_SMOOTHING * (out[j] - st[held + j])  # what a stick will hold: the recent mean
+            else:
+                st[held + j] = out[j]
+        corr[j] = c
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -106,9 +106,10 @@ def butterworth2(cutoff_hz, dt, name="cutoff_hz") -> np.ndarray:
     return np.array([b[0], b[1], b[2], a[1], a[2]])
 
 
-def _signals(recording):
-    """q, dq, tau_a of a recording as contiguous (N, 3) float arrays of one length (the compiled loops do not
-    check their indices, so a log whose channels differ in length is refused here)."""
+def _signals(recording, n_joints: int = 3, model_name: str = "the paper's chain"):
+    """q, dq, tau_a of a recording as contiguous (N, n) float arrays of one length, n = ``n_joints`` the model's
+    joint count (the compiled loops do not check their indices, so a log whose channels differ in length or whose
+    joint count is not the model's is refused here)."""
     q = np.ascontiguousarray(recording.q, dtype=float)
     dq = recording.dq
     if dq is None:
@@ -117,8 +118,12 @@ def _signals(recording):
     tau = np.ascontiguousarray(recording.tau_a, dtype=float)
     n = np.asarray(recording.time).shape[0]
     for name, x in (("q", q), ("dq", dq), ("tau_a", tau)):
-        if x.shape != (n, 3):
-            raise ValueError(f"recording {name} has shape {x.shape}; expected ({n}, 3) like its {n} time stamps")
+        if x.ndim == 2 and x.shape[0] == n and x.shape[1] != n_joints:
+            raise ValueError(f"recording {name} has {x.shape[1]} joint columns, but the model ({model_name}) has "
+                             f"{n_joints} joints: a log of another robot")
+        if x.shape != (n, n_joints):
+            raise ValueError(f"recording {name} has shape {x.shape}; expected ({n}, {n_joints}) like its {n} time "
+                             "stamps")
     return q, dq, tau
 
 
@@ -145,13 +150,14 @@ def valid_samples(recording, tau_hat, saturation=None) -> np.ndarray:
     the warm-up."""
     t = np.ascontiguousarray(recording.time, dtype=float)
     n = t.shape[0]
-    bound = np.full(3, np.inf) if saturation is None else \
-        np.broadcast_to(PHYSICAL_BOUND * np.asarray(saturation, dtype=float), (3,)).copy()
+    m = np.shape(tau_hat)[1] if np.ndim(tau_hat) == 2 else 3  # joints
+    bound = np.full(m, np.inf) if saturation is None else \
+        np.broadcast_to(PHYSICAL_BOUND * np.asarray(saturation, dtype=float), (m,)).copy()
     interp = getattr(recording, "interpolated", None)
     interp = np.zeros(0, dtype=np.bool_) if interp is None else np.ascontiguousarray(interp, dtype=np.bool_)
     tau_hat = np.ascontiguousarray(tau_hat, dtype=float)
-    if tau_hat.shape != (n, 3) or interp.shape not in ((0,), (n,)):
-        raise ValueError(f"tau_hat {tau_hat.shape} and interpolated {interp.shape} must be ({n}, 3) and ({n},) "
+    if tau_hat.shape != (n, m) or interp.shape not in ((0,), (n,)):
+        raise ValueError(f"tau_hat {tau_hat.shape} and interpolated {interp.shape} must be ({n}, {m}) and ({n},) "
                          f"like the {n} time stamps")
     ok = np.empty(n, dtype=np.bool_)
     _valid_into(t, tau_hat, bound, WARMUP_S, interp, ok)
@@ -166,7 +172,7 @@ def _valid_into(t, tau_hat, bound, warmup, interp, ok):
     start = t[0] + warmup
     for k in range(t.shape[0]):
         good = t[k] >= start and not (interp.shape[0] > 0 and interp[k])
-        for j in range(3):
+        for j in range(tau_hat.shape[1]):
             x = tau_hat[k, j]
             if not (np.isfinite(x) and abs(x) <= bound[j]):
                 good = False
@@ -660,17 +666,23 @@ def _indo_factory(model, sample_period=1e-3, Y=1.0 / PAPER_X, calibrator_options
 
 
 _STATIC = "no dynamics of its own (one backward difference): nothing converges"
+#: why the two-phase methods refuse a ChainModel
+_TWO_PHASE_NOTE = ("its online calibration (Riani, eq. 17) identifies the paper's nine chi through the planar "
+                   "three-joint chain's own regressor (chi-specific); an n-joint model is calibrated offline (a batch fit of "
+                   "ChainModel.regressor) and ID, GMO, KF or STO run on it")
+_NDO_ANY_NOTE = "its n-joint version is not written yet (the momentum observers GMO, KF, STO need no M^-1)"
 _NDO_NOTE = "exponential convergence of the NDO (Theorem 1, Mohammadi et al.)"
 register(MethodSpec("ID", "inverse dynamics on the nominal model (Saadatzi)", "paper eq. 2", _id_factory,
-                    model="nominal", convergence="static", convergence_note=_STATIC, paper=True, color="tab:orange"))
+                    model="nominal", convergence="static", convergence_note=_STATIC, paper=True, color="tab:orange",
+                    any_robot="llrr.estimators.chain_observers:id_factory"))
 register(MethodSpec("IID", "identified inverse dynamics: online calibration, then ID (the paper)",
                     "paper eqs. 20-21", _iid_factory, model="two-phase", convergence="exponential",
                     convergence_note="the calibration converges exponentially (Riani); the ID has no dynamics",
-                    paper=True, streaming_method="ID", color="tab:blue"))
+                    paper=True, streaming_method="ID", color="tab:blue", any_robot_note=_TWO_PHASE_NOTE))
 register(MethodSpec("NDO", "nonlinear disturbance observer on the nominal model (Saadatzi)", "paper eqs. 6-8",
                     _ndo_factory, model="nominal", convergence="exponential", convergence_note=_NDO_NOTE,
-                    paper=True, color="tab:red"))
+                    paper=True, color="tab:red", any_robot_note=_NDO_ANY_NOTE))
 register(MethodSpec("INDO", "identified NDO: online calibration, then the NDO (the paper)", "paper eqs. 22-23",
                     _indo_factory, model="two-phase", convergence="exponential",
                     convergence_note=_NDO_NOTE + "; the calibration exponentially (Riani)", paper=True,
-                    streaming_method="NDO", color="tab:green"))
+                    streaming_method="NDO", color="tab:green", any_robot_note=_TWO_PHASE_NOTE))

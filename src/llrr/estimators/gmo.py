@@ -100,4 +100,5 @@ register(MethodSpec(
     name="GMO", title="generalized momentum observer (De Luca et al.), on the calibrated model",
     equations="docs/estimators.md#gmo", factory=_factory, model="calibrated", convergence="exponential",
     convergence_note="r' = K_O (tau_int - r): exponential with rate K_O (De Luca and Mattone 2003)",
-    color="tab:purple"))
+    color="tab:purple",
+    any_robot="llrr.estimators.chain_observers:gmo_factory"))

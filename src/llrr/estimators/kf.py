@@ -190,4 +190,5 @@ register(MethodSpec(
     equations="docs/estimators.md#kf", factory=_factory, model="calibrated", convergence="exponential",
     convergence_note="a steady-state Kalman filter of a detectable, stabilisable linear model: its error "
                      "converges exponentially (Kalman 1960; Anderson and Moore, Optimal Filtering, ch. 4)",
-    color="tab:cyan"))
+    color="tab:cyan",
+    any_robot="llrr.estimators.chain_observers:kf_factory"))

@@ -28,6 +28,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..chain_model import ChainModel
+
 __all__ = ["Estimator", "MethodSpec", "register", "get", "names", "specs", "paper_names", "make_estimator",
            "run_all", "UnknownMethodError"]
 
@@ -77,6 +79,10 @@ class MethodSpec:
     streaming_method : the method whose kernel runs in the estimation phase (two-phase methods:
         ID for IID, NDO for INDO; else the method itself)
     color : colour in the figures
+    any_robot : where the method's n-joint version is, ``"module:factory"`` (a factory with the same options,
+        taking a :class:`~llrr.chain_model.ChainModel`), which :func:`make_estimator` builds when given a
+        ChainModel; ``None``: the method runs only on the paper's three-joint closed form
+    any_robot_note : why a method without an n-joint version has none (the message that refuses a ChainModel)
     """
 
     name: str
@@ -89,6 +95,8 @@ class MethodSpec:
     paper: bool = False
     streaming_method: str | None = None
     color: str = "tab:gray"
+    any_robot: str | None = None
+    any_robot_note: str = ""
     options: tuple = field(default=(), compare=False)
 
     def __post_init__(self):
@@ -98,6 +106,15 @@ class MethodSpec:
             raise ValueError(f"{self.name}: convergence = {self.convergence!r}")
         sig = inspect.signature(self.factory)
         object.__setattr__(self, "options", tuple(p for p in sig.parameters if p not in ("model", "sample_period")))
+
+    @property
+    def any_robot_factory(self) -> Callable | None:
+        """The n-joint factory (:attr:`any_robot`), imported on first use (its module imports the closed-form
+        method's module for the shared defaults, so the spec names it instead of importing it)."""
+        if self.any_robot is None:
+            return None
+        module, _, name = self.any_robot.partition(":")
+        return getattr(importlib.import_module(module), name)
 
     @property
     def needs_calibration(self) -> bool:
@@ -162,15 +179,24 @@ def make_estimator(method: str, model, sample_period: float = 1e-3, *, strict: b
     ``options`` are passed to the method's factory; options that the method does not take are ignored
     (so that one settings dict can serve every method) unless ``strict``, where they are an error.
     For two-phase methods ``model`` is the nominal model they calibrate; for ``"calibrated"`` methods it
-    should be a calibrated model (:func:`llrr.estimators.calibrated_model`).
+    should be a calibrated model (:func:`llrr.estimators.calibrated_model`).  A
+    :class:`~llrr.chain_model.ChainModel` (any robot, n joints) builds the method's n-joint version
+    (:attr:`MethodSpec.any_robot`); a method without one refuses it, saying why.
     """
     spec = get(method)
+    factory = spec.factory
+    if isinstance(model, ChainModel):
+        if spec.any_robot is None:
+            raise ValueError(f"method {spec.name} runs only on the paper's three-joint chain, not on the "
+                             f"{model.n}-joint model of {model.robot or 'a chain'}: {spec.any_robot_note}; methods for "
+                             f"any robot: {', '.join(s.name for s in specs() if s.any_robot)}")
+        factory = spec.any_robot_factory
     unknown = sorted(set(options) - set(spec.options))
     if unknown and strict:
         raise ValueError(f"method {spec.name}: unknown option(s) {', '.join(unknown)}; it takes "
                          f"{', '.join(spec.options) or 'none'}")
     kw = {k: v for k, v in options.items() if k in spec.options}
-    return spec.factory(model, sample_period=sample_period, **kw)
+    return factory(model, sample_period=sample_period, **kw)
 
 
 def run_all(estimators: dict, recording, calibration=None) -> dict:

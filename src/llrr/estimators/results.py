@@ -46,13 +46,16 @@ class EstimateResult:
     Attributes
     ----------
     method : str
-        ``ID``, ``NDO``, ``IID`` or ``INDO``.
+        The registered method (``ID``, ``NDO``, ``IID``, ``INDO``, ``GMO``, ...).
     time : (N,) [s]
-    tau_int_hat : (N, 3) [N m]
+    tau_int_hat : (N, n) [N m], one column per joint (n = 3 for the paper's chain)
     valid : (N,) bool
         False where the estimate must not be shown (e.g. during calibration).
+    chi : the rigid body's base parameters used (the paper's nine chi; an n-joint model's beta)
     internals : dict of arrays
         Quantities worth inspecting (``ddq`` for ID, ``chi`` used, ...).
+    joint_names : (n,) names of the columns, from the model; by default the paper's hip, knee, ankle for three
+        columns (``joint1..n`` otherwise)
     """
 
     method: str
@@ -62,12 +65,28 @@ class EstimateResult:
     chi: np.ndarray
     internals: dict = field(default_factory=dict)
     calibration: "CalibrationResult | None" = None
+    joint_names: tuple | None = None
+
+    def __post_init__(self):
+        n = np.shape(self.tau_int_hat)[1] if np.ndim(self.tau_int_hat) == 2 else None
+        names = self.joint_names
+        if names is None:
+            names = JOINTS if n == 3 else tuple(f"joint{i + 1}" for i in range(n or 0))
+        names = tuple(str(x) for x in names)
+        if n is None or len(names) != n:
+            raise ValueError(f"tau_int_hat {np.shape(self.tau_int_hat)}: expected (N, {len(names)}), one column "
+                             f"per joint ({', '.join(names)})")
+        object.__setattr__(self, "joint_names", names)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
 
     def to_pandas(self):
         import pandas as pd
 
         d = {"time": self.time}
-        for i in range(3):
+        for i in range(self.n_joints):
             d[f"tau_int_hat{i + 1}"] = self.tau_int_hat[:, i]
         d["valid"] = self.valid
         return pd.DataFrame(d)
@@ -79,6 +98,7 @@ class EstimateResult:
             "tau_int_hat": self.tau_int_hat.tolist(),
             "valid": self.valid.tolist(),
             "chi": self.chi.tolist(),
+            **({} if self.n_joints == 3 and self.joint_names == JOINTS else {"joint_names": list(self.joint_names)}),
         }
 
 

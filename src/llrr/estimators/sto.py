@@ -154,4 +154,5 @@ register(MethodSpec(
     convergence_note="finite-time convergence for |d tau_int/dt| <= L with k2 = 2L, k1 = sqrt(12L) (Levant's "
                      "sufficient condition, Levant 1998; strict Lyapunov function: Moreno and Osorio 2012, "
                      "IEEE TAC 57(4))",
-    color="tab:brown"))
+    color="tab:brown",
+    any_robot="llrr.estimators.chain_observers:sto_factory"))
