@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 from numba import njit
 
+from llrr.backends import chain_kernels as CK
 from llrr.chain_model import ChainModel, momentum_terms_vc_into
 from llrr.model import ModelError, RobotModel
 from llrr.model import momentum_terms_vc_into as closed_form_momentum
 from llrr.robot import load_robot, paper_robot
+from robot_helpers import UR10E
 
 JOINT_TERMS = dict(coulomb=[1.0, 2.0, 0.5], offset=[0.1, -0.2, 0.3], armature=[0.1, 0.2, 0.05])
 
@@ -82,3 +84,37 @@ def test_a_model_of_another_robot_is_refused():
 def test_joint_terms_are_checked_per_joint():
     with pytest.raises(ModelError, match=r"coulomb\[2\] \(knee\)"):
         ChainModel.from_robot(load_robot("exo4"), coulomb=[0.0, 0.0, -1.0, 0.0])
+
+
+@njit
+def _fused(parent, geo, theta, g, q, dq, ws, M, p, ct, G):
+    CK.momentum_terms_into(parent, geo, theta, g, q, dq, ws, M, p, ct, G)
+
+
+@pytest.mark.parametrize("which", ["exo4", "ur10e"])
+def test_fused_momentum_terms_equal_the_three_passes(which):
+    """chain_kernels.momentum_terms_into (one rotation pass, G from the CRBA's composites) against crba_into,
+    momentum_into and gravity_into, on random states."""
+
+    if which == "ur10e":
+        if not UR10E.is_file():
+            pytest.skip(f"the UR10e URDF is not at {UR10E}")
+        from llrr.robot import robot_from_urdf
+
+        b = ChainModel.from_robot(robot_from_urdf(UR10E)).backend
+    else:
+        b = ChainModel.from_robot(load_robot("exo4"), 1.68, 66.0).backend
+    parent, geo, theta, g = b.kernel_arrays()
+    n = b.n
+    rng = np.random.default_rng(5)
+    ws = np.empty((n, CK.WS))
+    for _ in range(20):
+        q, dq = rng.uniform(-np.pi, np.pi, n), rng.uniform(-3, 3, n)
+        got = [np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n)]
+        _fused(parent, geo, theta, g, q, dq, ws, *got)
+        np.testing.assert_allclose(got[0], b.mass_matrix(q), rtol=0, atol=1e-12)
+        p, ct = b.momentum(q, dq)
+        np.testing.assert_allclose(got[1], p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[2], ct, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[3], b.gravity(q), rtol=0, atol=1e-11)
+        assert np.max(np.abs(got[3])) > 1.0

@@ -103,29 +103,19 @@ def terms_vc_into(dyn, q, dq, vc, M, h):
 def momentum_terms_vc_into(dyn, q, dq, vc, M, p, beta):
     r"""Whole-model ``M``, the momentum ``p = M dq`` and its drift
     :math:`\beta = G - C^T\dot q + F(\dot q)` (:math:`\dot p = \tau_a + \tau_{int} - \beta`), the Coulomb
-    term at ``vc``.  ``p`` from the O(n) momentum pass plus the armature's ``a dq``."""
+    term at ``vc``.  ``p`` from the O(n) momentum pass plus the armature's ``a dq``; M, p, C^T dq and G in one fused
+    pass (:func:`llrr.backends.chain_kernels.momentum_terms_into`: one evaluation of the rotations, G from the
+    CRBA's composite moments; 2x faster than the three passes, docs/benchmarks.md)."""
     parent, geo, theta, g, jp, ws = dyn
     n = q.shape[0]
-    CK.crba_into(parent, geo, theta, q, ws, M)
-    CK.momentum_into(parent, geo, theta, g, q, dq, ws, p, beta)  # beta <- C^T dq
+    col = ws.shape[1] - 1  # the workspace's last column holds G for the moment
+    CK.momentum_terms_into(parent, geo, theta, g, q, dq, ws, M, p, beta, ws[:, col])  # beta <- C^T dq
     for j in range(n):
-        beta[j] = -beta[j]
-    _gravity_add(parent, geo, theta, g, q, ws, beta)
-    for j in range(n):
+        beta[j] = ws[j, col] - beta[j]
         a = jp[JP_ARM * n + j]
         M[j, j] += a
         p[j] += a * dq[j]
     _joint_terms_into(jp, n, dq, vc, beta)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _gravity_add(parent, geo, theta, g, q, ws, out):
-    """``out += G(q)`` (the workspace's last column holds G for the moment)."""
-    n = q.shape[0]
-    col = ws.shape[1] - 1
-    CK.gravity_into(parent, geo, theta, g, q, ws, ws[:, col])
-    for j in range(n):
-        out[j] += ws[j, col]
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -60,7 +60,7 @@ from .._jit import loop_jit
 
 __all__ = [
     "GEO", "GEO_R", "GEO_P", "GEO_AX", "WS", "BLK_ROWS",
-    "rnea_into", "gravity_into", "crba_into", "momentum_into",
+    "rnea_into", "gravity_into", "crba_into", "momentum_into", "momentum_terms_into",
     "regressor_into", "momentum_regressor_into", "select_into",
 ]
 
@@ -276,8 +276,14 @@ def gravity_into(parent, geo, theta, g, q, ws, out):
 @njit(cache=True, nogil=True)
 def crba_into(parent, geo, theta, q, ws, M):
     r"""The joint-space inertia matrix M(q) (CRBA, Featherstone Table 6.2), full and symmetric, into ``M``."""
-    n = q.shape[0]
     _rotations_into(geo, q, ws)
+    _crba_rotated(parent, geo, theta, ws, M)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _crba_rotated(parent, geo, theta, ws, M):
+    """:func:`crba_into` after :func:`_rotations_into`; leaves the composite inertias (W_CM, W_CC, W_CI) in ws."""
+    n = M.shape[0]
     for i in range(n):
         ws[i, W_CM] = theta[i, 0]
         ws[i, W_CC] = theta[i, 1]
@@ -368,8 +374,14 @@ def crba_into(parent, geo, theta, q, ws, M):
 def momentum_into(parent, geo, theta, g, q, dq, ws, p_out, ctdq):
     r"""The generalized momentum :math:`p = M\dot q` into ``p_out`` and :math:`C^T\dot q = \partial_q T`
     into ``ctdq`` (module docstring), one O(n) pass each way."""
-    n = q.shape[0]
     _kinematics_into(parent, geo, g, q, dq, dq, True, False, ws)
+    _momentum_passes(parent, geo, theta, dq, ws, p_out, ctdq)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _momentum_passes(parent, geo, theta, dq, ws, p_out, ctdq):
+    """:func:`momentum_into` after the link velocities (W_W, W_V) and rotations are in ``ws``."""
+    n = dq.shape[0]
     for i in range(n):
         m = theta[i, 0]
         cx, cy, cz = theta[i, 1], theta[i, 2], theta[i, 3]
@@ -404,6 +416,63 @@ def momentum_into(parent, geo, theta, g, q, dq, ws, p_out, ctdq):
             ws[p, W_N] += mx
             ws[p, W_N + 1] += my
             ws[p, W_N + 2] += mz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _velocities_into(parent, geo, dq, ws):
+    """The forward pass of :func:`_kinematics_into` for the velocities only (W_W, W_V), rotations already in ws."""
+    for i in range(dq.shape[0]):
+        p = parent[i]
+        if p < 0:
+            wx = wy = wz = 0.0
+            vx = vy = vz = 0.0
+        else:
+            wx, wy, wz = ws[p, W_W], ws[p, W_W + 1], ws[p, W_W + 2]
+            tx, ty, tz = _cross(wx, wy, wz, geo[i, GEO_P], geo[i, GEO_P + 1], geo[i, GEO_P + 2])
+            vx = ws[p, W_V] + tx  # v_p + w_p x p
+            vy = ws[p, W_V + 1] + ty
+            vz = ws[p, W_V + 2] + tz
+        lx, ly, lz = _rt(ws, i, wx, wy, wz)
+        qd = dq[i]
+        ws[i, W_W] = lx + geo[i, GEO_AX] * qd
+        ws[i, W_W + 1] = ly + geo[i, GEO_AX + 1] * qd
+        ws[i, W_W + 2] = lz + geo[i, GEO_AX + 2] * qd
+        vx_, vy_, vz_ = _rt(ws, i, vx, vy, vz)
+        ws[i, W_V] = vx_
+        ws[i, W_V + 1] = vy_
+        ws[i, W_V + 2] = vz_
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gravity_from_composites(parent, geo, g, ws, out):
+    r"""G(q) from the CRBA's composite first moments (W_CC, subtree i's about origin i, frame i): every link of the
+    subtree has the base's acceleration :math:`-g`, so the subtree's moment about origin i is
+    :math:`mc^C_i 	imes (-g_i)` and :math:`G_i = a_i\cdot(mc^C_i	imes(-g_i))`, with :math:`g_i = R_i^T g_p` the
+    gravity in link i's frame (into W_A)."""
+    for i in range(out.shape[0]):
+        p = parent[i]
+        if p < 0:
+            gx, gy, gz = _rt(ws, i, -g[0], -g[1], -g[2])
+        else:
+            gx, gy, gz = _rt(ws, i, ws[p, W_A], ws[p, W_A + 1], ws[p, W_A + 2])
+        ws[i, W_A] = gx
+        ws[i, W_A + 1] = gy
+        ws[i, W_A + 2] = gz
+        nx, ny, nz = _cross(ws[i, W_CC], ws[i, W_CC + 1], ws[i, W_CC + 2], gx, gy, gz)
+        out[i] = geo[i, GEO_AX] * nx + geo[i, GEO_AX + 1] * ny + geo[i, GEO_AX + 2] * nz
+
+
+@njit(cache=True, nogil=True)
+def momentum_terms_into(parent, geo, theta, g, q, dq, ws, M, p_out, ctdq, grav):
+    r"""What a momentum observer needs of the rigid body in one fused pass: M(q) (CRBA), :math:`p = M\dot q`,
+    :math:`C^T\dot q` (:func:`momentum_into`) and G(q) (from the CRBA's composites, no RNEA), with one evaluation
+    of the rotations: :func:`crba_into`, :func:`momentum_into` and :func:`gravity_into` give the same to rounding
+    (tests/test_chain_model.py)."""
+    _rotations_into(geo, q, ws)
+    _crba_rotated(parent, geo, theta, ws, M)
+    _gravity_from_composites(parent, geo, g, ws, grav)
+    _velocities_into(parent, geo, dq, ws)
+    _momentum_passes(parent, geo, theta, dq, ws, p_out, ctdq)
 
 
 # ----------------------------------------------------------------------------

@@ -237,6 +237,14 @@ def gmo_update(jp, par, st, dq, dt, M, v, out):
 
 
 @loop_jit
+def gmo_run(dyn, af, par, st, q, dq, tau_a, dt, M, v, out):
+    """:func:`gmo_step` over every sample of a log (input stage and update per sample: no stored inputs)."""
+    for k in range(q.shape[0]):
+        momentum_input_into(dyn, af, st, q[k], dq[k], tau_a[k], dt, M, v)
+        gmo_update(dyn[4], par, st, dq[k], dt, M, v, out[k])
+
+
+@loop_jit
 def gmo_batch(jp, par, st, dq, dt, X, M, v, out):
     """:func:`gmo_update` over the input stage of every sample."""
     for k in range(dq.shape[0]):
@@ -334,6 +342,14 @@ def kf_step_interpolated(dyn, af, par, st, q, dq, tau_a, tau_var, dt, M, v, out)
 
 
 @loop_jit
+def kf_run(dyn, af, par, st, q, dq, tau_a, dt, M, v, out):
+    """:func:`kf_step` over every sample of a log (input stage and update per sample: no stored inputs)."""
+    for k in range(q.shape[0]):
+        momentum_input_into(dyn, af, st, q[k], dq[k], tau_a[k], dt, M, v)
+        kf_update(dyn[4], par, st, dq[k], dt, M, v, out[k])
+
+
+@loop_jit
 def kf_batch(jp, par, st, dq, dt, X, M, v, out):
     """:func:`kf_update` over the input stage of every sample."""
     for k in range(dq.shape[0]):
@@ -400,6 +416,14 @@ def sto_step_interpolated(dyn, af, par, st, q, dq, tau_a, tau_var, dt, M, v, out
     for j in range(n):
         st[o + S_P * n + j] += dt * (v[V_U * n + j] + st[o + S_T * n + j])
     return True
+
+
+@loop_jit
+def sto_run(dyn, af, par, st, q, dq, tau_a, dt, M, v, out):
+    """:func:`sto_step` over every sample of a log (input stage and update per sample: no stored inputs)."""
+    for k in range(q.shape[0]):
+        momentum_input_into(dyn, af, st, q[k], dq[k], tau_a[k], dt, M, v)
+        sto_update(dyn[4], par, st, dq[k], dt, M, v, out[k])
 
 
 @loop_jit
@@ -513,8 +537,9 @@ class _ChainEstimator:
 
 class ChainMomentumEstimator(_ChainEstimator):
     """Base of the n-joint momentum observers (:class:`llrr.estimators.momentum.MomentumEstimator` for any chain):
-    the model, the angle filter and the sensor noise (per joint), compiled ``_kernel`` (one sample) and ``_batch``
-    (the update over :meth:`inputs`), so that ``run`` and repeated ``step`` agree exactly."""
+    the model, the angle filter and the sensor noise (per joint), compiled ``_kernel`` (one sample), ``_run`` (the
+    same over a whole log) and ``_batch`` (the update over shared :meth:`inputs`), so that ``run`` and repeated
+    ``step`` agree exactly."""
 
     STATE_BLOCKS = 0  # the method's state: blocks of n and one flag
     _kernel_interpolated = None
@@ -587,12 +612,16 @@ class ChainMomentumEstimator(_ChainEstimator):
         of this log from an observer with the same :meth:`input_key`."""
         q, dq, tau = self._signals(recording)
         _check_dt(recording, self.sample_period)
-        X = self.inputs(recording) if inputs is None else inputs
-        if X.shape != (q.shape[0], input_size(self.n)):
-            raise ValueError(f"inputs {X.shape}: expected ({q.shape[0]}, {input_size(self.n)}) for this recording")
-        out = np.empty((q.shape[0], self.n))
-        self._batch(self.dyn[4], self.par, self._initial_state(), dq, self.sample_period, X,
-                    np.zeros((self.n, self.n)), np.zeros(V_BLOCKS * self.n), out)
+        n = self.n
+        out = np.empty((q.shape[0], n))
+        M, v = np.zeros((n, n)), np.zeros(V_BLOCKS * n)
+        if inputs is None:  # input stage and update sample by sample (no (N, n^2 + 4 n) array of inputs)
+            self._run(self.model.dyn(), self.af, self.par, self._initial_state(), q, dq, tau, self.sample_period, M,
+                      v, out)
+        else:
+            if inputs.shape != (q.shape[0], input_size(n)):
+                raise ValueError(f"inputs {inputs.shape}: expected ({q.shape[0]}, {input_size(n)}) for this recording")
+            self._batch(self.dyn[4], self.par, self._initial_state(), dq, self.sample_period, inputs, M, v, out)
         return self._result(recording, out, {"settings": self.settings()})
 
 
@@ -603,6 +632,7 @@ class ChainGMO(ChainMomentumEstimator):
     STATE_BLOCKS = G_BLOCKS
     _kernel = staticmethod(gmo_step)
     _batch = staticmethod(gmo_batch)
+    _run = staticmethod(gmo_run)
 
     def __init__(self, model, sample_period: float = 1e-3, gain=DEFAULT_GMO_GAIN, sigma_q=None, sigma_dq=None,
                  angle_filter: bool = True):
@@ -627,6 +657,7 @@ class ChainKF(ChainMomentumEstimator):
     _kernel = staticmethod(kf_step)
     _kernel_interpolated = staticmethod(kf_step_interpolated)
     _batch = staticmethod(kf_batch)
+    _run = staticmethod(kf_run)
 
     def __init__(self, model, sample_period: float = 1e-3, torque_rate=DEFAULT_TORQUE_RATE,
                  input_noise_nm=DEFAULT_INPUT_NOISE_NM, sigma_q=None, sigma_dq=None, angle_filter: bool = True):
@@ -657,6 +688,7 @@ class ChainSTO(ChainMomentumEstimator):
     _kernel = staticmethod(sto_step)
     _kernel_interpolated = staticmethod(sto_step_interpolated)
     _batch = staticmethod(sto_batch)
+    _run = staticmethod(sto_run)
 
     def __init__(self, model, sample_period: float = 1e-3, bound=DEFAULT_STO_BOUND, sigma_q=None, sigma_dq=None,
                  angle_filter: bool = True):
