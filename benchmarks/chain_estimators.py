@@ -4,7 +4,9 @@
 * batch: ``run(recording)`` of GMO and KF (input stage and update, validity mask and result included) over a
   synthetic log of N samples, samples/s (issue 19's target: >= 0.5 M samples/s);
 * the input stage alone (``inputs``: angle filter, M, p, beta per sample, what GMO, KF and STO share) and llrr's
-  model terms (``chain_model.momentum_terms_vc_into``: M, p = M dq, beta = G - C^T dq + F) in a compiled loop;
+  model terms (``chain_model.momentum_terms_vc_into``: M, p = M dq, beta = G - C^T dq + F) in a compiled loop, and
+  their rigid-body part as one fused pass (``chain_kernels.momentum_terms_into``, now) against the three
+  separate passes (CRBA, momentum, gravity) it replaced;
 * one ``step()`` from Python, µs (target <= 10 µs);
 * Pinocchio's own per-sample cost of the same terms from its Python bindings: ``crba`` + ``nonLinearEffects``
   (M and C dq + G) and ``crba`` + ``computeCoriolisMatrix`` + ``computeGeneralizedGravity`` (M, C, G).
@@ -22,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from llrr.chain_model import ChainModel, momentum_terms_vc_into  # llrr first: it sets numba's cache folder
+from llrr.backends import chain_kernels as CK  # llrr first: it sets numba's cache folder
+from llrr.chain_model import ChainModel, momentum_terms_vc_into
 from llrr.estimators import make_estimator
 from llrr.robot import load_robot, robot_from_urdf
 from llrr.simulation.recording import Recording
@@ -61,6 +64,23 @@ from numba import njit  # noqa: E402
 def _terms_loop(dyn, q, dq, M, p, beta):
     for k in range(q.shape[0]):
         momentum_terms_vc_into(dyn, q[k], dq[k], dq[k], M, p, beta)
+
+
+@njit(nogil=True)
+def _three_passes_loop(dyn, q, dq, M, p, beta, G):
+    """The rigid-body part of momentum_terms_vc_into as it was before the fused pass: CRBA, momentum, gravity."""
+    parent, geo, theta, g, jp, ws = dyn
+    for k in range(q.shape[0]):
+        CK.crba_into(parent, geo, theta, q[k], ws, M)
+        CK.momentum_into(parent, geo, theta, g, q[k], dq[k], ws, p, beta)
+        CK.gravity_into(parent, geo, theta, g, q[k], ws, G)
+
+
+@njit(nogil=True)
+def _fused_loop(dyn, q, dq, M, p, beta, G):
+    parent, geo, theta, g, jp, ws = dyn
+    for k in range(q.shape[0]):
+        CK.momentum_terms_into(parent, geo, theta, g, q[k], dq[k], ws, M, p, beta, G)
 
 
 def robot_and_urdf(ur10e: Path):
@@ -109,7 +129,12 @@ def main(argv=None):
     dyn = model.dyn()
     M, p, beta = np.empty((n, n)), np.empty(n), np.empty(n)
     t = _best(lambda: _terms_loop(dyn, rec.q, rec.dq, M, p, beta), args.repeat) / N
-    rows.append(("momentum_terms_vc_into", t * 1e9, 1e-6 / t, "M, p = M dq, beta (CRBA + momentum + gravity)"))
+    rows.append(("momentum_terms_vc_into", t * 1e9, 1e-6 / t, "M, p = M dq, beta: the whole model's terms"))
+    G = np.empty(n)
+    t = _best(lambda: _fused_loop(dyn, rec.q, rec.dq, M, p, beta, G), args.repeat) / N
+    rows.append(("  rigid body, fused pass", t * 1e9, 1e-6 / t, "chain_kernels.momentum_terms_into (now)"))
+    t = _best(lambda: _three_passes_loop(dyn, rec.q, rec.dq, M, p, beta, G), args.repeat) / N
+    rows.append(("  rigid body, three passes", t * 1e9, 1e-6 / t, "crba_into + momentum_into + gravity_into (before)"))
     k = min(args.calls, N)
     states = [(rec.q[i], rec.dq[i], rec.tau_a[i]) for i in range(k)]
     steps = {}

@@ -18,7 +18,7 @@ from robot_helpers import UR10E, needs_ur10e
 DT = 1e-3
 #: nonzero joint terms on the paper robot (Coulomb, offsets, armature), as tests/test_chain_model.py
 JOINT_TERMS = dict(coulomb=[1.0, 2.0, 0.5], offset=[0.1, -0.2, 0.3], armature=[0.1, 0.2, 0.05])
-ANY_ROBOT = ("ID", "GMO", "KF", "STO")
+ANY_ROBOT = ("ID", "NDO", "GMO", "KF", "STO")
 
 
 # ----------------------------------------------------------------------------------------------- helpers
@@ -100,7 +100,7 @@ def paper_pair():
 def test_paper_robot_chain_estimators_give_the_closed_form_numbers(paper_pair, method):
     rec, closed, chain = paper_pair
     assert np.any(np.abs(rec.dq) < chain.stiction_velocity), "the log must exercise the stiction hold"
-    opts = {} if method == "ID" else {"angle_filter": True}
+    opts = {} if method in ("ID", "NDO") else {"angle_filter": True}
     a = make_estimator(method, closed, DT, **opts).run(rec)
     b = make_estimator(method, chain, DT, **opts).run(rec)
     assert type(make_estimator(method, chain, DT)).__module__ == "llrr.estimators.chain_observers"

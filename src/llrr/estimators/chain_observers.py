@@ -1,7 +1,7 @@
-r"""The estimators on any robot: GMO, KF, STO and ID on an n-joint :class:`~llrr.chain_model.ChainModel`.
+r"""The estimators on any robot: GMO, KF, STO, ID and NDO on an n-joint :class:`~llrr.chain_model.ChainModel`.
 
 The same equations, state semantics and defaults as the paper chain's closed-form versions
-(:mod:`~llrr.estimators.gmo`, :mod:`~llrr.estimators.kf`, :mod:`~llrr.estimators.sto`, the ID of
+(:mod:`~llrr.estimators.gmo`, :mod:`~llrr.estimators.kf`, :mod:`~llrr.estimators.sto`, the ID and NDO of
 :mod:`~llrr.estimators.estimators`; their docstrings and docs/estimators.md have the equations), with the
 model's terms from its chain backend (:func:`llrr.chain_model.momentum_terms_vc_into`,
 :func:`~llrr.chain_model.terms_vc_into`) and the joint count a value: ``n = q.shape[0]``, every array
@@ -23,7 +23,8 @@ these when :func:`~llrr.estimators.registry.make_estimator` gets a ``ChainModel`
 * the input stage of a whole log ``X`` (N, :func:`input_size`): M row-major, then v.
 * GMO state ``[s (n), started]``; KF state ``[p_hat, d_hat, P00, P01, P11 (n each), started]``, parameters
   ``[Q_p, Q_d, sigma_dq^2 (n each), P_d0]``; STO state ``[p_hat, tau_hat (n each), started]``, parameters
-  ``[k1, k2 (n each)]``; ID state ``[dq_prev (n), biquad states (2 n), n_seen]``.
+  ``[k1, k2 (n each)]``; ID state ``[dq_prev (n), biquad states (2 n), n_seen]``; NDO state
+  ``[z, held, stuck, vf (n each), vf started]``.
 """
 
 from __future__ import annotations
@@ -32,9 +33,9 @@ import numpy as np
 from numba import njit
 
 from .._jit import loop_jit
-from ..chain_model import (ChainModel, coulomb_sign_filter_into, momentum_terms_vc_into, stiction_hold_into,
-                           terms_vc_into)
-from .estimators import _check_dt, _period, _signals, butterworth2, valid_samples
+from ..chain_model import (ChainModel, cholesky_solve_into, coulomb_sign_filter_into, momentum_terms_vc_into,
+                           stiction_hold_into, terms_vc_into)
+from .estimators import PAPER_X, _check_dt, _period, _signals, butterworth2, valid_samples
 from .gmo import DEFAULT_GMO_GAIN
 from .kernels import biquad_step
 from .kf import DEFAULT_INPUT_NOISE_NM, DEFAULT_TORQUE_RATE, INITIAL_TORQUE_SD_NM, R_MIN
@@ -42,8 +43,8 @@ from .momentum import ANGLE_TAU_MAX_S, DEFAULT_SIGMA_DQ, DEFAULT_SIGMA_Q
 from .results import EstimateResult
 from .sto import DEFAULT_STO_BOUND
 
-__all__ = ["ChainMomentumEstimator", "ChainGMO", "ChainKF", "ChainSTO", "ChainID", "in_size", "input_size",
-           "gmo_factory", "kf_factory", "sto_factory", "id_factory"]
+__all__ = ["ChainMomentumEstimator", "ChainGMO", "ChainKF", "ChainSTO", "ChainID", "ChainNDO", "in_size",
+           "input_size", "gmo_factory", "kf_factory", "sto_factory", "id_factory", "ndo_factory"]
 
 # ----------------------------------------------------------------------------
 # layouts (module docstring)
@@ -76,6 +77,9 @@ SP_K1, SP_K2 = 0, 1
 #: ID's differentiator state: dq_prev (n), biquad states (2 n), then n_seen at ``A_BLOCKS * n``
 A_DQP, A_BQ = 0, 1
 A_BLOCKS = 3
+#: NDO state: blocks z, held, stuck, vf, then vf's started flag at ``Z_BLOCKS * n`` (the 3-joint ``z``'s layout)
+Z_Z, Z_HELD, Z_STUCK, Z_VF = 0, 1, 2, 3
+Z_BLOCKS = 4
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -483,6 +487,63 @@ def id_batch(dyn, q, dq, tau_a, acc, dt, coef, M, h, out, ddq_out):
 
 
 # ----------------------------------------------------------------------------
+# NDO (llrr.estimators.kernels.ndo_step)
+# ----------------------------------------------------------------------------
+@njit(cache=True, nogil=True, inline="always")
+def ndo_update(dyn, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
+    r"""The disturbance observer (paper eqs. 6-8, :func:`llrr.estimators.kernels.ndo_step`), backward Euler:
+    ``z+ = z + Ts Y (M + Ts Y)^-1 (u - z)`` with ``u = C dq + G + F - tau_a - Y dq``, ``out = z+ + Y dq``, then the
+    stiction stage; the Coulomb term at the filtered velocity."""
+    n = q.shape[0]
+    jp = dyn[4]
+    flag = Z_BLOCKS * n
+    if z[flag] == 0.0:  # (re)start: the estimate starts at 0, not at Y dq
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += Y[i, j] * dq[j]
+            z[Z_Z * n + i] = -s
+    coulomb_sign_filter_into(jp, dq, dt, z, Z_VF * n, flag)
+    terms_vc_into(dyn, q, dq, z[Z_VF * n:(Z_VF + 1) * n], M, h)
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += Y[i, j] * dq[j]
+        out[i] = s  # p = Y dq
+        r[i] = h[i] - tau_a[i] - s - z[Z_Z * n + i]  # u - z
+    for i in range(n):
+        for j in range(n):
+            M[i, j] += dt * Y[i, j]
+    if not cholesky_solve_into(M, r, w):  # M + Ts Y not positive definite: no estimate
+        for i in range(n):
+            out[i] = np.nan
+        return
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += Y[i, j] * w[j]
+        z[Z_Z * n + i] += dt * s
+        out[i] += z[Z_Z * n + i]
+    stiction_hold_into(jp, dq, z, Z_HELD * n, Z_STUCK * n, out, r)  # r: the corrections
+    for i in range(n):
+        z[Z_Z * n + i] += r[i]
+
+
+@njit(cache=True, nogil=True)
+def ndo_step(dyn, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
+    if not _sizes_ok(M, q, dq, tau_a):
+        return False
+    ndo_update(dyn, Y, q, dq, tau_a, z, dt, M, h, r, w, out)
+    return True
+
+
+@loop_jit
+def ndo_batch(dyn, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
+    for k in range(q.shape[0]):
+        ndo_update(dyn, Y, q[k], dq[k], tau_a[k], z, dt, M, h, r, w, out[k])
+
+
+# ----------------------------------------------------------------------------
 # the objects
 # ----------------------------------------------------------------------------
 def _chain_model(model) -> ChainModel:
@@ -738,6 +799,53 @@ class ChainID(_ChainEstimator):
         return self._result(recording, out, {"ddq": ddq})
 
 
+class ChainNDO(_ChainEstimator):
+    """The nonlinear disturbance observer (paper eqs. 6-8; :class:`llrr.estimators.DisturbanceObserver`) on any
+    chain; ``Y`` = X^-1 a positive number (Y I) or a symmetric positive definite (n, n) matrix."""
+
+    method = "NDO"
+
+    def __init__(self, model: ChainModel, Y=1.0 / PAPER_X, sample_period: float = 1e-3):
+        super().__init__(model, sample_period)
+        n = self.n
+        Y = np.asarray(Y, dtype=float)
+        Y = Y * np.eye(n) if Y.ndim == 0 else Y
+        if Y.shape != (n, n) or not np.all(np.isfinite(Y)) or not np.allclose(Y, Y.T) \
+                or np.linalg.eigvalsh(Y).min() <= 0:
+            raise ValueError(f"Y must be a positive number or a symmetric positive definite {n}x{n} matrix (one "
+                             f"row per joint of {self.model.robot})")
+        self.Y = np.ascontiguousarray(Y)
+        self._M, self._h, self._r, self._w = np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n)
+        self.reset()
+
+    def reset(self, z0=None) -> None:
+        """Observer state; by default the first sample starts the estimate at 0; ``z0`` (n,) gives z instead."""
+        n = self.n
+        self.z = np.zeros(Z_BLOCKS * n + 1)
+        if z0 is not None:
+            z0 = np.asarray(z0, dtype=float)
+            if z0.shape != (n,) or not np.all(np.isfinite(z0)):
+                raise ValueError(f"z0: expected {n} finite numbers")
+            self.z[Z_Z * n:(Z_Z + 1) * n] = z0
+            self.z[Z_BLOCKS * n] = 1.0
+        self.estimate = np.zeros(n)
+
+    def step(self, q, dq, tau_a) -> np.ndarray:
+        if not ndo_step(self.dyn, self.Y, q, dq, tau_a, self.z, self.sample_period, self._M, self._h, self._r,
+                        self._w, self.estimate):
+            raise self._size_error(q, dq, tau_a)
+        return self.estimate
+
+    def run(self, recording, calibration=None) -> EstimateResult:
+        q, dq, tau = self._signals(recording)
+        _check_dt(recording, self.sample_period)
+        N, n = q.shape
+        out = np.empty((N, n))
+        ndo_batch(self.model.dyn(), self.Y, q, dq, tau, np.zeros(Z_BLOCKS * n + 1), self.sample_period,
+                  np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), out)
+        return self._result(recording, out, {"Y": self.Y.copy()})
+
+
 # ----------------------------------------------------------------------------
 # factories (MethodSpec.any_robot): the same option names as the closed-form methods' factories
 # ----------------------------------------------------------------------------
@@ -757,3 +865,7 @@ def sto_factory(model, sample_period=1e-3, sto_bound=DEFAULT_STO_BOUND, sigma_q=
 
 def id_factory(model, sample_period=1e-3, accel_cutoff_hz=None):
     return ChainID(model, sample_period, accel_cutoff_hz)
+
+
+def ndo_factory(model, sample_period=1e-3, Y=1.0 / PAPER_X):
+    return ChainNDO(model, Y, sample_period)

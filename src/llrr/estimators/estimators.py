@@ -668,9 +668,8 @@ def _indo_factory(model, sample_period=1e-3, Y=1.0 / PAPER_X, calibrator_options
 _STATIC = "no dynamics of its own (one backward difference): nothing converges"
 #: why the two-phase methods refuse a ChainModel
 _TWO_PHASE_NOTE = ("its online calibration (Riani, eq. 17) identifies the paper's nine chi through the planar "
-                   "three-joint chain's own regressor (chi-specific); an n-joint model is calibrated offline (a batch fit of "
-                   "ChainModel.regressor) and ID, GMO, KF or STO run on it")
-_NDO_ANY_NOTE = "its n-joint version is not written yet (the momentum observers GMO, KF, STO need no M^-1)"
+                   "three-joint chain's own regressor (chi-specific); an n-joint model is calibrated offline (a "
+                   "batch fit of ChainModel.regressor) and ID, NDO, GMO, KF or STO run on it")
 _NDO_NOTE = "exponential convergence of the NDO (Theorem 1, Mohammadi et al.)"
 register(MethodSpec("ID", "inverse dynamics on the nominal model (Saadatzi)", "paper eq. 2", _id_factory,
                     model="nominal", convergence="static", convergence_note=_STATIC, paper=True, color="tab:orange",
@@ -681,7 +680,7 @@ register(MethodSpec("IID", "identified inverse dynamics: online calibration, the
                     paper=True, streaming_method="ID", color="tab:blue", any_robot_note=_TWO_PHASE_NOTE))
 register(MethodSpec("NDO", "nonlinear disturbance observer on the nominal model (Saadatzi)", "paper eqs. 6-8",
                     _ndo_factory, model="nominal", convergence="exponential", convergence_note=_NDO_NOTE,
-                    paper=True, color="tab:red", any_robot_note=_NDO_ANY_NOTE))
+                    paper=True, color="tab:red", any_robot="llrr.estimators.chain_observers:ndo_factory"))
 register(MethodSpec("INDO", "identified NDO: online calibration, then the NDO (the paper)", "paper eqs. 22-23",
                     _indo_factory, model="two-phase", convergence="exponential",
                     convergence_note=_NDO_NOTE + "; the calibration exponentially (Riani)", paper=True,
