@@ -47,6 +47,19 @@ def _best(fn, repeat):
     return min(ts)
 
 
+def _best_pair(f1, f2, repeat):
+    """Best seconds of two functions timed alternately (a shared machine's load changes within seconds: sequential
+    blocks would compare two different machines)."""
+    f1(), f2()
+    t1, t2 = [], []
+    for _ in range(repeat):
+        for f, ts in ((f1, t1), (f2, t2)):
+            t0 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t0)
+    return min(t1), min(t2)
+
+
 def _per_call(fn, states, repeat=3):
     best = float("inf")
     for _ in range(repeat):
@@ -131,10 +144,12 @@ def main(argv=None):
     t = _best(lambda: _terms_loop(dyn, rec.q, rec.dq, M, p, beta), args.repeat) / N
     rows.append(("momentum_terms_vc_into", t * 1e9, 1e-6 / t, "M, p = M dq, beta: the whole model's terms"))
     G = np.empty(n)
-    t = _best(lambda: _fused_loop(dyn, rec.q, rec.dq, M, p, beta, G), args.repeat) / N
-    rows.append(("  rigid body, fused pass", t * 1e9, 1e-6 / t, "chain_kernels.momentum_terms_into (now)"))
-    t = _best(lambda: _three_passes_loop(dyn, rec.q, rec.dq, M, p, beta, G), args.repeat) / N
-    rows.append(("  rigid body, three passes", t * 1e9, 1e-6 / t, "crba_into + momentum_into + gravity_into (before)"))
+    t_fused, t_three = _best_pair(lambda: _fused_loop(dyn, rec.q, rec.dq, M, p, beta, G),
+                                  lambda: _three_passes_loop(dyn, rec.q, rec.dq, M, p, beta, G), 2 * args.repeat)
+    rows.append(("  rigid body, fused pass", t_fused / N * 1e9, 1e-6 * N / t_fused,
+                 "chain_kernels.momentum_terms_into (now)"))
+    rows.append(("  rigid body, three passes", t_three / N * 1e9, 1e-6 * N / t_three,
+                 "crba_into + momentum_into + gravity_into (before); timed alternately with the row above"))
     k = min(args.calls, N)
     states = [(rec.q[i], rec.dq[i], rec.tau_a[i]) for i in range(k)]
     steps = {}
