@@ -2,7 +2,7 @@
 "Estimators on any robot").
 
 * batch: ``run(recording)`` of GMO and KF (input stage and update, validity mask and result included) over a
-  synthetic log of N samples, samples/s (issue 19's target: >= 0.5 M samples/s);
+  synthetic log of N samples, samples/s (issue 19's target: >= 0.5 M samples/s), and of STO, ID, NDO;
 * the input stage alone (``inputs``: angle filter, M, p, beta per sample, what GMO, KF and STO share) and llrr's
   model terms (``chain_model.momentum_terms_vc_into``: M, p = M dq, beta = G - C^T dq + F) in a compiled loop, and
   their rigid-body part as one fused pass (``chain_kernels.momentum_terms_into``, now) against the three
@@ -13,7 +13,10 @@
 
 Without the UR10e URDF (../shared/datasets/ur10e) it says so and falls back to the four-joint exo4.
 
-Run:  python benchmarks/chain_estimators.py [--samples 50000] [--calls 20000] [--repeat 5] [--ur10e PATH]
+Every row is timed in turn, round after round, and the best round kept (the machine is shared: its load changes
+within seconds; ``python benchmarks/machine_speed.py`` beside it says how loaded it was).
+
+Run:  python benchmarks/chain_estimators.py [--samples 20000] [--calls 2000] [--rounds 25] [--ur10e PATH]
 """
 
 from __future__ import annotations
@@ -35,39 +38,6 @@ UR10E = next((c for c in (p / "shared" / "datasets" / "ur10e" / "urdf" / "ur10e.
                                                                                               _ROOT.parents[1]))
               if c.is_file()), _ROOT.parent / "shared" / "datasets" / "ur10e" / "urdf" / "ur10e.urdf")
 DT = 1e-3
-
-
-def _best(fn, repeat):
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
-
-
-def _best_pair(f1, f2, repeat):
-    """Best seconds of two functions timed alternately (a shared machine's load changes within seconds: sequential
-    blocks would compare two different machines)."""
-    f1(), f2()
-    t1, t2 = [], []
-    for _ in range(repeat):
-        for f, ts in ((f1, t1), (f2, t2)):
-            t0 = time.perf_counter()
-            f()
-            ts.append(time.perf_counter() - t0)
-    return min(t1), min(t2)
-
-
-def _per_call(fn, states, repeat=3):
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for s in states:
-            fn(*s)
-        best = min(best, (time.perf_counter() - t0) / len(states))
-    return best
 
 
 from numba import njit  # noqa: E402
@@ -119,11 +89,31 @@ def log(n, samples, seed=0) -> Recording:
     return Recording(time=t, q=q, dq=dq, tau_a=tau)
 
 
+def _round_robin(fns: dict, rounds: int) -> dict:
+    """Best seconds of each function, timed in turn for ``rounds`` rounds: on a shared machine whose load changes
+    within seconds, every row then has the same chances of a quiet moment (sequential blocks would compare two
+    different machines)."""
+    for f in fns.values():
+        f()  # compile / warm up
+    best = {k: float("inf") for k in fns}
+    for _ in range(rounds):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            f()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best
+
+
+def _steps(est, states):
+    for s in states:
+        est.step(*s)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=50_000, help="samples of the batch log")
-    ap.add_argument("--calls", type=int, default=20_000, help="step() calls timed from Python")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--samples", type=int, default=20_000, help="samples of the batch log")
+    ap.add_argument("--calls", type=int, default=2_000, help="step() calls a round, timed from Python")
+    ap.add_argument("--rounds", type=int, default=25, help="rounds of the round-robin timing (best kept)")
     ap.add_argument("--ur10e", type=Path, default=UR10E, help="the UR10e URDF (default: ../shared/datasets/ur10e)")
     args = ap.parse_args(argv)
     import pinocchio as pin
@@ -131,49 +121,58 @@ def main(argv=None):
     name, model, urdf, gravity = robot_and_urdf(args.ur10e)
     n, N = model.n, args.samples
     rec = log(n, N)
-    rows = []
-    for method in ("GMO", "KF"):
-        est = make_estimator(method, model, DT)
-        t = _best(lambda: est.run(rec), args.repeat) / N
-        rows.append((f"{method} run(), batch", t * 1e9, 1e-6 / t, "input stage + update + result"))
-    est = make_estimator("GMO", model, DT)
-    t = _best(lambda: est.inputs(rec), args.repeat) / N
-    rows.append(("input stage (inputs())", t * 1e9, 1e-6 / t, "angle filter + M, p, beta"))
     dyn = model.dyn()
-    M, p, beta = np.empty((n, n)), np.empty(n), np.empty(n)
-    t = _best(lambda: _terms_loop(dyn, rec.q, rec.dq, M, p, beta), args.repeat) / N
-    rows.append(("momentum_terms_vc_into", t * 1e9, 1e-6 / t, "M, p = M dq, beta: the whole model's terms"))
-    G = np.empty(n)
-    t_fused, t_three = _best_pair(lambda: _fused_loop(dyn, rec.q, rec.dq, M, p, beta, G),
-                                  lambda: _three_passes_loop(dyn, rec.q, rec.dq, M, p, beta, G), 2 * args.repeat)
-    rows.append(("  rigid body, fused pass", t_fused / N * 1e9, 1e-6 * N / t_fused,
-                 "chain_kernels.momentum_terms_into (now)"))
-    rows.append(("  rigid body, three passes", t_three / N * 1e9, 1e-6 * N / t_three,
-                 "crba_into + momentum_into + gravity_into (before); timed alternately with the row above"))
+    M, p, beta, G = np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n)
+    ests = {m: make_estimator(m, model, DT) for m in ("GMO", "KF", "STO", "ID", "NDO")}
     k = min(args.calls, N)
     states = [(rec.q[i], rec.dq[i], rec.tau_a[i]) for i in range(k)]
-    steps = {}
-    for method in ("GMO", "KF", "STO", "ID"):
-        e = make_estimator(method, model, DT)
-        steps[method] = _per_call(e.step, states) * 1e6
     pm = pin.buildModelFromXML(urdf)
     pm.gravity = pin.Motion(np.r_[np.asarray(gravity, dtype=float), 0, 0, 0])
     data = pm.createData()
-    pin_nle = _per_call(lambda q, dq, _: (pin.crba(pm, data, q), pin.nonLinearEffects(pm, data, q, dq)), states)
-    pin_cor = _per_call(lambda q, dq, _: (pin.crba(pm, data, q), pin.computeCoriolisMatrix(pm, data, q, dq),
-                                          pin.computeGeneralizedGravity(pm, data, q)), states)
 
-    print(f"{name}, {N} samples at 1 kHz, best of {args.repeat}")
+    def pin_nle():
+        for q, dq, _ in states:
+            pin.crba(pm, data, q)
+            pin.nonLinearEffects(pm, data, q, dq)
+
+    def pin_cor():
+        for q, dq, _ in states:
+            pin.crba(pm, data, q)
+            pin.computeCoriolisMatrix(pm, data, q, dq)
+            pin.computeGeneralizedGravity(pm, data, q)
+
+    batch = {
+        "GMO run(), batch": (lambda: ests["GMO"].run(rec), "input stage + update + validity + result"),
+        "KF run(), batch": (lambda: ests["KF"].run(rec), "input stage + update + validity + result"),
+        "STO run(), batch": (lambda: ests["STO"].run(rec), "input stage + super-twisting update"),
+        "ID run(), batch": (lambda: ests["ID"].run(rec), "CRBA + RNEA + M ddq"),
+        "NDO run(), batch": (lambda: ests["NDO"].run(rec), "CRBA + RNEA + n x n Cholesky"),
+        "input stage (inputs())": (lambda: ests["GMO"].inputs(rec), "angle filter + M, p, beta (shared by run_all)"),
+        "momentum_terms_vc_into": (lambda: _terms_loop(dyn, rec.q, rec.dq, M, p, beta),
+                                   "M, p = M dq, beta: the whole model's terms"),
+        "  rigid body, fused pass": (lambda: _fused_loop(dyn, rec.q, rec.dq, M, p, beta, G),
+                                     "chain_kernels.momentum_terms_into (now)"),
+        "  rigid body, three passes": (lambda: _three_passes_loop(dyn, rec.q, rec.dq, M, p, beta, G),
+                                       "crba_into + momentum_into + gravity_into (before)"),
+    }
+    calls = {f"{m} step()": (lambda e=e: _steps(e, states)) for m, e in ests.items()}
+    calls["Pinocchio crba + nonLinearEffects"] = pin_nle
+    calls["Pinocchio crba + computeCoriolisMatrix + computeGeneralizedGravity"] = pin_cor
+    best = _round_robin({**{k_: f for k_, (f, _) in batch.items()}, **calls}, args.rounds)
+
+    print(f"{name}, batch over {N} samples at 1 kHz; one call from Python over {k} states; best of {args.rounds} "
+          "rounds, every row timed in turn")
     print(f"{'':28}{'ns/sample':>11}{'M samples/s':>13}  what")
-    for what, ns, ms, note in rows:
-        print(f"{what:28}{ns:11.0f}{ms:13.2f}  {note}")
-    print("one step() from Python [µs]: " + ", ".join(f"{m} {v:.2f}" for m, v in steps.items()))
-    print(f"Pinocchio (Python bindings, 1 call per state) [µs]: crba + nonLinearEffects {pin_nle * 1e6:.2f}; "
-          f"crba + computeCoriolisMatrix + computeGeneralizedGravity {pin_cor * 1e6:.2f}")
-    gmo_ok = rows[0][2] >= 0.5 and rows[1][2] >= 0.5
-    step_ok = max(steps["GMO"], steps["KF"]) <= 10.0
-    print(f"targets: batch >= 0.5 M samples/s {'met' if gmo_ok else 'MISSED'}; step() <= 10 µs "
-          f"{'met' if step_ok else 'MISSED'}")
+    for what, (_, note) in batch.items():
+        t = best[what] / N
+        print(f"{what:28}{t * 1e9:11.0f}{1e-6 / t:13.2f}  {note}")
+    print("one call from Python [µs]:")
+    for what in calls:
+        print(f"  {what:66}{best[what] / k * 1e6:6.2f}")
+    rate = min(N / best["GMO run(), batch"], N / best["KF run(), batch"]) * 1e-6
+    step = max(best["GMO step()"], best["KF step()"]) / k * 1e6
+    print(f"targets: GMO and KF batch >= 0.5 M samples/s {'met' if rate >= 0.5 else 'MISSED'} ({rate:.2f}); "
+          f"step() <= 10 µs {'met' if step <= 10.0 else 'MISSED'} ({step:.2f})")
 
 
 if __name__ == "__main__":
