@@ -235,3 +235,10 @@ def test_estimate_result_names_the_model_joints(exo4):
     assert res.to_dict()["joint_names"] == list(exo4.joint_names)
     with pytest.raises(ValueError, match=r"expected \(N, 3\)"):
         EstimateResult("KF", rec.time, res.tau_int_hat, res.valid, res.chi, joint_names=("a", "b", "c"))
+
+
+def test_a_closed_form_estimator_refuses_a_chain_model_pointing_to_make_estimator(exo4):
+    from llrr.estimators import GeneralizedMomentumObserver
+
+    with pytest.raises(TypeError, match=r"got ChainModel \(the model of any robot: make_estimator"):
+        GeneralizedMomentumObserver(exo4)

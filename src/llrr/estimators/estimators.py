@@ -59,8 +59,10 @@ PAPER_K0 = 0.0212
 
 def _model(model) -> RobotModel:
     if not isinstance(model, RobotModel):
+        hint = " (the model of any robot: make_estimator(method, chain_model) builds a method's n-joint version)" \
+            if type(model).__name__ == "ChainModel" else ""
         raise TypeError(f"model: expected a llrr.RobotModel (e.g. RobotModel.from_parameters(p)), got "
-                        f"{type(model).__name__}")
+                        f"{type(model).__name__}{hint}")
     return model
 
 

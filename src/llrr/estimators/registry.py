@@ -4,7 +4,10 @@ Every estimator module registers one :class:`MethodSpec` with :func:`register`; 
 CLI's ``--method``, :func:`make_estimator`, :class:`llrr.OnlineEstimator`, the study,
 the tables, the figures, the report and the benchmark all take their methods from
 here (:func:`names`).  Adding a method is its own module plus one line in
-:data:`_MODULES`.
+:data:`_MODULES`.  A method that also runs on any robot names its n-joint factory in its spec
+(:attr:`MethodSpec.any_robot`): :func:`make_estimator` builds it when given a
+:class:`~llrr.chain_model.ChainModel`, and refuses a ChainModel for the others with the spec's
+``any_robot_note`` (docs/estimators.md, "Any robot (n joints)").
 
 The interface every estimator implements (:class:`Estimator`):
 
