@@ -110,16 +110,21 @@ def test_paper_robot_chain_estimators_give_the_closed_form_numbers(paper_pair, m
     assert b.joint_names == ("hip", "knee", "ankle") == a.joint_names
 
 
-def test_paper_robot_chain_steps_give_the_closed_form_steps(paper_pair):
-    """The streaming path too, interpolated samples included (KF, STO)."""
+@pytest.mark.parametrize("method", ANY_ROBOT)
+def test_paper_robot_chain_steps_give_the_closed_form_steps(paper_pair, method):
+    """The streaming path too, with interpolated samples for the methods that have them (GMO's is its plain step),
+    and the KF's torque variance."""
     rec, closed, chain = paper_pair
-    for method in ("KF", "STO"):
-        a, b = make_estimator(method, closed, DT), make_estimator(method, chain, DT)
-        var = np.array([0.5, 0.2, 0.1])
-        for k in range(0, 600):
-            step = "step_interpolated" if k % 7 == 3 else "step"
-            args = (rec.q[k], rec.dq[k], rec.tau_a[k]) + ((var,) if step == "step_interpolated" else ())
-            np.testing.assert_allclose(getattr(b, step)(*args), getattr(a, step)(*args), rtol=0, atol=1e-8)
+    a, b = make_estimator(method, closed, DT), make_estimator(method, chain, DT)
+    assert hasattr(a, "step_interpolated") == hasattr(b, "step_interpolated")
+    var = np.array([0.5, 0.2, 0.1])
+    for k in range(0, 600):
+        step = "step_interpolated" if k % 7 == 3 and hasattr(a, "step_interpolated") else "step"
+        args = (rec.q[k], rec.dq[k], rec.tau_a[k]) + ((var,) if step == "step_interpolated" else ())
+        np.testing.assert_allclose(getattr(b, step)(*args), getattr(a, step)(*args), rtol=0, atol=1e-8)
+    if method == "KF":
+        np.testing.assert_allclose(b.torque_variance, a.torque_variance, rtol=1e-12, atol=0)
+        assert np.all(a.torque_variance > 0)
 
 
 # --------------------------------------------------------------------- (b) step and run bit-identical, n = 4 and 6
