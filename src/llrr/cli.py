@@ -104,8 +104,9 @@ def _progress():
 
 @app.command()
 def simulate(
-    exercise: Optional[Exercise] = typer.Option(None, help="Which of the paper's scenarios to simulate (the paper's "
-                                                           "robot; not with --robot)."),
+    exercise: Optional[Exercise] = typer.Option(None, help="Which of the paper's scenarios to simulate; with "
+                                                           "--robot only 'calibration' (the subject relaxed: no "
+                                                           "interaction torque)."),
     out: Path = typer.Option(..., help="Output recording, .csv or .parquet (plus a .json metadata sidecar)."),
     robot: Optional[str] = typer.Option(None, help="Any robot: a shipped name (paper, exo4) or the path of a URDF / "
                                                    "TOML / robot folder; a seeded Fourier excitation in closed loop "
@@ -168,13 +169,15 @@ def _simulate_robot(robot, exercise, config, duration, seed, snr_db, uncertainty
     from .simulation import ScenarioError
     from .simulation.chain_plant import ChainScenario, simulate_chain
 
-    if exercise is not None or config is not None:
-        raise ScenarioError("--exercise/--config are the paper's scenarios; with --robot the desired trajectory "
-                            "is a seeded Fourier excitation (drop --robot for the paper's exercises)")
+    calibration = exercise is not None and exercise.value == "calibration"
+    if (exercise is not None and not calibration) or config is not None:
+        raise ScenarioError("--exercise squat/leg-press and --config are the paper's scenarios; with --robot the "
+                            "desired trajectory is a seeded Fourier excitation, with the patient's torque, or "
+                            "without it for --exercise calibration (the subject relaxed)")
     rb = load_robot(robot)
     fields = {"robot": robot, "height_m": height, "mass_kg": mass, "duration_s": duration, "seed": seed,
               "uncertainty": uncertainty, "engine": None if plant is None else plant.value,
-              "allow_out_of_range": allow_out_of_range or None}
+              "allow_out_of_range": allow_out_of_range or None, "interaction_nm": 0.0 if calibration else None}
     d = {k: v for k, v in fields.items() if v is not None}
     snr = _snr(snr_db)
     if snr is not ...:
@@ -462,13 +465,17 @@ def estimate(
     max_gap: float = _MAX_GAP,
     torque_tolerance: float = _TORQUE_TOL,
     allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's range."),
+    robot: Optional[str] = typer.Option(None, help="The robot whose log it is: a shipped robot's name (`llrr robots`) "
+                                                   "or the path of its URDF + TOML; default the paper's 3-joint robot. "
+                                                   "Any other robot runs the method's n-joint version on its "
+                                                   "`llrr calibrate --robot` calibration."),
 ):
     """Estimate the interaction torque tau_int of a recording."""
     from .workflows import estimate_recording
 
     try:
         run = estimate_recording(recording, method=method.value, calibration=calibration, height=height, mass=mass,
-                                 out=out, plot=plot, allow_out_of_range=allow_out_of_range,
+                                 out=out, plot=plot, allow_out_of_range=allow_out_of_range, robot=robot,
                                  load_options=_load_options(angles, time_unit, resample, max_gap, torque_tolerance))
     except _user_errors() as exc:
         _fail(exc)

@@ -472,12 +472,17 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
     tau = arr(lay.u)
     if robot is not None:  # the log's convention -> the model's, once: angles, then torque or current -> N m
         q = robot.to_model_angles(q_log)
-        tau = robot.to_model_torque(tau)
+        # a current column through the drive gains; a torque column (e.g. a current-driven robot's simulated log)
+        # is joint torque already: its sign only
+        tau = robot.to_model_torque(tau) if lay.kind == "current" else robot.sign * tau
 
     def angle(i, j):  # the file's value (and the model's angle when the robot's convention moves it)
         return f"{q_log[i, j]:.4g} rad" + ("" if q[i, j] == q_log[i, j] else f" (model angle {q[i, j]:.4g} rad)")
     u_unit = "A" if lay.kind == "current" else "N m"
-    gain = robot.actuation.drive_gain * robot.sign if robot is not None else np.ones(nj)
+    if robot is None:
+        gain = np.ones(nj)
+    else:
+        gain = robot.sign * (robot.actuation.drive_gain if lay.kind == "current" else 1.0)
     late = np.zeros(len(t), dtype=bool)  # isolated impossible angles or torques: glitches that --resample drops
 
     def refuse_or_drop(bad_rows, message):

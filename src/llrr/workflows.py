@@ -15,6 +15,7 @@ from .estimators import CalibrationFileError, CalibrationResult, OnlineCalibrato
 from .estimators.estimators import calibrated_model, session_noise_options
 from .estimators.plausibility import check_recording
 from .estimators.registry import get as method_spec
+from .estimators.registry import specs as _specs
 from .io import RecordingError, load_recording
 from .model import RobotModel
 from .parameters import ParameterError, Parameters
@@ -187,6 +188,12 @@ def _calibrate_chain(path_or_recording, robot, *, height, mass, method, identify
             raise
         raise CalibrationError(f"{path_or_recording}: {exc}") from None
     meta = dict(res.metadata)
+    if rec.dq is not None:  # the calibration log's sensor noise, for the observers (as the 3-joint calibration's)
+        from .estimators.estimators import stored_noise
+        from .estimators.plausibility import moving_noise
+
+        m = moving_noise(rec.time, rec.q, rec.dq)
+        meta["sensor_noise"] = {"sigma_q": stored_noise(m["sigma_q"]), "sigma_dq": stored_noise(m["sigma_dq"])}
     meta.update({"robot": robot.name, "llrr_version": __version__,
                  "subject": {"height_m": height, "mass_kg": mass} if robot.carries_subject else None,
                  "source": rec.metadata.get("source_file", "in-process")})
@@ -292,13 +299,20 @@ class EstimationRun:
 
 
 def estimate_recording(path_or_recording, *, method="INDO", calibration=None, height=None, mass=None,
-                       out=None, plot=None, load_options=None, allow_out_of_range=False):
+                       out=None, plot=None, load_options=None, allow_out_of_range=False, robot=None):
     """Estimate tau_int for a log; returns an :class:`EstimationRun`.
 
-    ``out`` (CSV/Parquet) receives ``time, tau_int_hat1..3, valid``, written
+    ``out`` (CSV/Parquet) receives ``time, tau_int_hat1..n, valid``, written
     atomically; ``plot`` a PNG against the truth when the log has it.  ``load_options`` go to
-    :func:`llrr.io.load_recording` (``angles``, ``time_unit``, ``resample``, ...).
+    :func:`llrr.io.load_recording` (``angles``, ``time_unit``, ``resample``, ...).  ``robot`` (a
+    :class:`~llrr.robot.Robot`, a name or a path; None or ``"paper"``: the paper's robot): any robot's log,
+    with a calibration of ``llrr calibrate --robot`` (:func:`_estimate_chain`).
     """
+    rb = _other_robot(robot)
+    if rb is not None:
+        return _estimate_chain(path_or_recording, rb, method=method, calibration=calibration, height=height,
+                               mass=mass, out=out, plot=plot, load_options=load_options,
+                               allow_out_of_range=allow_out_of_range)
     rec = _load(path_or_recording, load_options)
     src = None if isinstance(path_or_recording, Recording) else path_or_recording
     if out is not None:
@@ -342,6 +356,12 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
         if cal is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")
         res = make_estimator(m, model, rec.sample_period).run(rec)
+    _write_estimates(res, rec, m, out, plot)
+    return EstimationRun(res, rec, warnings)
+
+
+def _write_estimates(res, rec, m, out, plot) -> None:
+    """The estimates (CSV/Parquet) and the plot, together or not at all."""
     targets = [p for p in (out, plot) if p is not None]
     with transaction(*targets) as tmps:  # the estimates and the plot appear together or not at all
         tmp = dict(zip([id(p) for p in targets], tmps))
@@ -358,4 +378,70 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
             plot_estimate(res, tmp[id(plot)], truth=rec.tau_int,
                           title=f"{m} estimate of {Path(str(rec.metadata.get('source_file', '')))}",
                           format=Path(plot).suffix[1:].lower())
+
+
+def _other_robot(robot):
+    """The :class:`~llrr.robot.Robot` of ``robot`` (a Robot, name or path) unless it is the paper's (None)."""
+    if robot is None:
+        return None
+    from .robot import Robot, load_robot
+
+    rb = robot if isinstance(robot, Robot) else load_robot(robot)
+    return None if (rb.parameters is not None and rb.n == 3 and rb.name == "paper") else rb
+
+
+def _estimate_chain(path_or_recording, robot, *, method, calibration, height, mass, out, plot, load_options,
+                    allow_out_of_range) -> EstimationRun:
+    """:func:`estimate_recording` for any robot: the method's n-joint version (``MethodSpec.any_robot``) on the
+    calibration's model (``llrr calibrate --robot``), or on the robot's nominal model without one (with a
+    warning); the sensor noise of the calibration log, or the session's where the two disagree."""
+    from .chain_model import ChainModel
+    from .estimators.estimators import session_noise_options
+    from .estimators.results import ChainCalibrationResult
+
+    spec = method_spec(method)
+    m = spec.name
+    if spec.any_robot is None:
+        raise ValueError(f"--method {m} runs only on the paper's three-joint chain: {spec.any_robot_note}; methods "
+                         f"for robot {robot.name!r}: {', '.join(s.name for s in _specs() if s.any_robot)}")
+    if isinstance(path_or_recording, Recording):
+        rec = path_or_recording
+    else:
+        rec = load_recording(path_or_recording, robot, **(load_options or {}))
+    src = None if isinstance(path_or_recording, Recording) else path_or_recording
+    cal_path = calibration if calibration is not None and not isinstance(calibration, ChainCalibrationResult) \
+        else None
+    if out is not None:
+        check_output(out, inputs=[src, cal_path], suffixes=(".csv", ".parquet"), kind="estimates file")
+    if plot is not None:
+        check_output(plot, inputs=[src], suffixes=(".png", ".pdf", ".svg"), kind="plot")
+    warnings = []
+    cal = None
+    if calibration is not None:
+        cal = calibration if isinstance(calibration, ChainCalibrationResult) else \
+            ChainCalibrationResult.load(calibration, robot)
+        cal_period = cal.settings.get("sample_period_s", cal.settings.get("sample_period"))
+        if cal_period is not None and abs(float(cal_period) / rec.sample_period - 1.0) > 0.01:
+            raise RecordingError(f"{_where(path_or_recording, rec)}: sample period {rec.sample_period:.6g} s, but the "
+                                 f"calibration {cal_path or ''} was made at {float(cal_period):.6g} s")
+    if spec.needs_calibration and cal is not None:
+        model = cal.model if isinstance(cal.model, ChainModel) else ChainModel.from_dict(cal.model, robot)
+    else:
+        if (height is None) != (mass is None):
+            raise RecordingError("give both --height and --mass for the nominal model")
+        subj = rec.metadata.get("subject") or {}
+        if height is None and robot.carries_subject and subj.get("height_m") and subj.get("mass_kg"):
+            height, mass = subj["height_m"], subj["mass_kg"]
+        model = ChainModel.from_robot(robot, height, mass, allow_out_of_range=allow_out_of_range)
+        if spec.needs_calibration:
+            warnings.append(f"no --calibration: {m} uses robot {robot.name!r}'s nominal model")
+        elif cal is not None:
+            warnings.append(f"{m} uses the nominal model; the calibration is ignored")
+    opts = {}
+    if spec.model == "calibrated":
+        opts, warn = session_noise_options(cal, rec, robot.joint_names)
+        if warn:
+            warnings.append(warn)
+    res = make_estimator(m, model, rec.sample_period, **opts).run(rec)
+    _write_estimates(res, rec, m, out, plot)
     return EstimationRun(res, rec, warnings)

@@ -455,7 +455,8 @@ def noise_options(cal: CalibrationResult | None) -> dict:
     return {"sigma_q": list(sn["sigma_q"]), "sigma_dq": list(sn["sigma_dq"])}
 
 
-def session_noise_options(cal: CalibrationResult | None, recording) -> tuple[dict, str | None]:
+def session_noise_options(cal: CalibrationResult | None, recording, joint_names=("hip", "knee", "ankle")) \
+        -> tuple[dict, str | None]:
     """The sensor noise the momentum observers use on ``recording``: the calibration's (:func:`noise_options`) when
     the session's own, measured where its joints move, agrees within
     :data:`llrr.estimators.plausibility.NOISE_FACTOR` (3x) on every channel and joint; else the session's, with a
@@ -472,11 +473,13 @@ def session_noise_options(cal: CalibrationResult | None, recording) -> tuple[dic
         return mine, None
     worst, where = 1.0, ""
     for k in ("sigma_q", "sigma_dq"):
-        for j in range(3):
+        if len(opts[k]) != len(mine[k]):
+            raise ValueError(f"the calibration's {k} has {len(opts[k])} joints, the session {len(mine[k])}")
+        for j in range(len(mine[k])):
             a, b = float(opts[k][j]), float(mine[k][j])
             r = max(a, b) / max(min(a, b), NOISE_FLOOR)
             if r > worst:
-                worst, where = r, f"{k} of the {('hip', 'knee', 'ankle')[j]}: {b:.3g} in the session, {a:.3g} in " \
+                worst, where = r, f"{k} of the {joint_names[j]}: {b:.3g} in the session, {a:.3g} in " \
                                   "the calibration log"
     if worst <= NOISE_FACTOR:
         return opts, None

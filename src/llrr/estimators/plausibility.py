@@ -606,7 +606,7 @@ def moving_noise(t, q, dq) -> dict:
     white_noise_sigma`, the robust second difference), measured on the samples where that joint moves
     (:data:`MOVING_VELOCITY`), or on all samples when fewer than :data:`MIN_MOVING_SAMPLES` move.
 
-    Returns ``{"sigma_q": [3], "sigma_dq": [3], "moving_fraction": [3]}`` (``sigma_dq`` None without dq)."""
+    Returns ``{"sigma_q": [n], "sigma_dq": [n], "moving_fraction": [n]}`` (``sigma_dq`` None without dq)."""
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
     dq = None if dq is None else np.asarray(dq, dtype=float)
@@ -614,7 +614,7 @@ def moving_noise(t, q, dq) -> dict:
     dt = float(np.median(np.diff(t))) if n > 1 else 1.0
     w = max(1, int(round(MOVING_WINDOW_S / dt)) if np.isfinite(dt) and dt > 0 else 1)
     v = dq if dq is not None else (np.gradient(q, t, axis=0) if n > 2 else np.zeros_like(q))
-    c = np.concatenate([np.zeros((1, 3)), np.cumsum(v, axis=0)])
+    c = np.concatenate([np.zeros((1, q.shape[1])), np.cumsum(v, axis=0)])
     lo = np.clip(np.arange(n) - w // 2, 0, n)
     hi = np.clip(lo + w, 0, n)
     mean_v = (c[hi] - c[lo]) / np.maximum(hi - lo, 1)[:, None]
