@@ -517,6 +517,10 @@ def live(
     rep_threshold_deg: float = typer.Option(20.0, help="Excursion and return [deg] that make one repetition."),
     angles: Angles = _ANGLES,
     time_unit: Optional[TimeUnit] = _TIME_UNIT,
+    robot: Optional[str] = typer.Option(None, help="The robot: a shipped robot's name (`llrr robots`) or the path of "
+                                                   "its URDF + TOML; default the paper's 3-joint robot. Any other "
+                                                   "robot sends packet version 2 (docs/live.md) and runs the method's "
+                                                   "n-joint version on its `llrr calibrate --robot` calibration."),
 ):
     """Live biofeedback page: the patient's interaction torque in a browser, from the robot (UDP) or a replay."""
     from .live.server import LiveConfig, run_live
@@ -524,7 +528,7 @@ def live(
     try:
         cfg = LiveConfig(replay=replay, speed=speed, udp=udp, calibration=calibration, method=method.value,
                          height=height, mass=mass, host=host, port=port, token=token, log=log, udp_source=udp_source,
-                         rep_joint=rep_joint, rep_threshold_deg=rep_threshold_deg,
+                         rep_joint=rep_joint, rep_threshold_deg=rep_threshold_deg, robot=robot,
                          load_options={"angles": angles.value,
                                        "time_unit": None if time_unit is None else time_unit.value})
         run_live(cfg, warn=lambda w: console.print(w, highlight=False, markup=False))

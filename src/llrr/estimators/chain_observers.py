@@ -728,6 +728,8 @@ class ChainKF(ChainMomentumEstimator):
         self.input_noise_nm = _per_joint("input_noise_nm", input_noise_nm, self.model)
         self.par = np.concatenate([(dt * self.input_noise_nm) ** 2, self.torque_rate ** 2 * dt, self.sigma_dq ** 2,
                                    [INITIAL_TORQUE_SD_NM ** 2]])
+        #: where the torque variances (P11, n) are in ``state`` (llrr.OnlineEstimator's validity under lost samples)
+        self.TORQUE_VARIANCE = in_size(self.n) + K_P11 * self.n
         self.reset()
 
     def settings(self) -> dict:
@@ -737,7 +739,7 @@ class ChainKF(ChainMomentumEstimator):
     @property
     def torque_variance(self) -> np.ndarray:
         """Current predicted variance of the interaction-torque estimate per joint [(N m)^2] (P11)."""
-        a = in_size(self.n) + K_P11 * self.n
+        a = self.TORQUE_VARIANCE
         return self.state[a:a + self.n].copy()
 
 

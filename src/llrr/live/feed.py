@@ -185,3 +185,64 @@ def build_feed(method: str, *, calibration=None, nominal: Parameters | None = No
     z = np.zeros(warm.n)
     warm.step(z, z, z, 0.0)
     return FeedSetup(Feed(make()), m, nominal, subject, robot, float(dt), warnings)
+
+
+def build_chain_feed(method: str, robot, *, calibration=None, recording=None, height=None, mass=None,
+                     sample_period: float | None = None) -> FeedSetup:
+    """:func:`build_feed` for any robot (a :class:`~llrr.robot.Robot`): the method's n-joint version on the
+    calibration's model (``llrr calibrate --robot``), or on the robot's nominal model without one; the same rules
+    and warnings as ``llrr estimate --robot`` (:func:`llrr.workflows._estimate_chain`)."""
+    from ..chain_model import ChainModel
+    from ..estimators.estimators import noise_options, session_noise_options
+    from ..estimators.registry import specs
+    from ..estimators.results import ChainCalibrationResult
+
+    try:
+        spec = method_spec(method)
+    except ValueError:
+        raise ValueError(f"--method {method!r}: allowed {', '.join(method_names())}") from None
+    m = spec.name
+    if spec.any_robot is None:
+        raise ValueError(f"--method {m} runs only on the paper's three-joint chain: {spec.any_robot_note}; methods "
+                         f"for robot {robot.name!r}: {', '.join(s.name for s in specs() if s.any_robot)}")
+    cal = None
+    if calibration is not None:
+        cal = calibration if isinstance(calibration, ChainCalibrationResult) else \
+            ChainCalibrationResult.load(calibration, robot)
+    dt = sample_period or (cal.settings.get("sample_period_s") if cal is not None else None) or robot.sample_period
+    if cal is not None and abs(float(cal.settings.get("sample_period_s", dt)) / dt - 1.0) > 0.01:
+        raise ValueError(f"the session's sample period {dt:.6g} s differs from the calibration's "
+                         f"{float(cal.settings['sample_period_s']):.6g} s")
+    subject = {}
+    if recording is not None and height is None and mass is None:
+        subject = dict(recording.metadata.get("subject") or {})
+        height, mass = subject.get("height_m"), subject.get("mass_kg")
+    elif height is not None or mass is not None:
+        subject = {"height_m": height, "mass_kg": mass}
+    if cal is not None and height is None and mass is None:
+        subject = dict(cal.metadata.get("subject") or {})
+    warnings = []
+    if cal is not None and spec.needs_calibration:
+        model = cal.model if isinstance(cal.model, ChainModel) else ChainModel.from_dict(cal.model, robot)
+    else:
+        if (height is None) != (mass is None):
+            raise ValueError("give both --height and --mass for the nominal model")
+        model = ChainModel.from_robot(robot, height if robot.carries_subject else None,
+                                      mass if robot.carries_subject else None)
+        if spec.needs_calibration:
+            warnings.append(f"no --calibration: {m} uses robot {robot.name!r}'s nominal model")
+        elif cal is not None:
+            warnings.append(f"{m} uses the nominal model; the calibration is ignored")
+    opts = {}
+    if spec.model == "calibrated":
+        if recording is not None:
+            opts, warn = session_noise_options(cal, recording, robot.joint_names)
+            if warn:
+                warnings.append(warn)
+        else:
+            opts = noise_options(cal)
+    online = OnlineEstimator(model, m, sample_period=dt, **opts)
+    q_range = np.column_stack([robot.lower, robot.upper])
+    return feed_setup(online, robot=robot.name, subject=subject, q_range=q_range,
+                      tau_limit=robot.actuation.torque_limit, warnings=warnings)
+

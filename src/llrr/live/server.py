@@ -98,6 +98,7 @@ class LiveConfig:
     rep_threshold_deg: float = 20.0
     sample_period: float | None = None
     load_options: dict | None = None
+    robot: str | None = None  # a shipped robot's name or a URDF/TOML path; None: the paper's
 
     def check(self) -> None:
         if (self.replay is None) == (self.udp is None):
@@ -142,6 +143,16 @@ def prepare(cfg: LiveConfig):
 
     cfg.check()
     log_path = check_log_path(cfg.log or default_log_path())
+    from ..workflows import _other_robot
+
+    other = _other_robot(cfg.robot)
+    if other is not None:  # any robot: its n-joint log, model and estimator
+        from .feed import build_chain_feed
+
+        rec = None if cfg.replay is None else load_recording(cfg.replay, other, **(cfg.load_options or {}))
+        setup = build_chain_feed(cfg.method, other, calibration=cfg.calibration, recording=rec, height=cfg.height,
+                                 mass=cfg.mass, sample_period=cfg.sample_period or (rec.sample_period if rec else None))
+        return _finish(cfg, setup, rec, log_path, check=False)
     rec = None
     nominal, subject, robot, dt = None, None, None, cfg.sample_period
     if cfg.replay is not None:
@@ -156,6 +167,13 @@ def prepare(cfg: LiveConfig):
                                                                            "mass_kg": cfg.mass}
     setup = build_feed(cfg.method, calibration=cfg.calibration, nominal=nominal, subject=subject, robot=robot,
                        sample_period=dt)
+    return _finish(cfg, setup, rec, log_path, check=True)
+
+
+def _finish(cfg: LiveConfig, setup, rec, log_path, check: bool):
+    """:func:`prepare`'s checks of the session against its robot, and the log's sidecar.  ``check``: the
+    plausibility check of the replayed log against the model (``llrr.estimators.plausibility``, the paper's
+    RobotModel only so far)."""
     joints = setup.joint_names
     if cfg.rep_joint not in joints:
         raise LiveError(f"--rep-joint {cfg.rep_joint!r}: allowed {', '.join(joints)} (the joints of robot "
@@ -163,7 +181,7 @@ def prepare(cfg: LiveConfig):
     if rec is not None and rec.q.shape[1] != len(joints):  # a log of another robot
         raise LiveError(f"--replay {cfg.replay}: {rec.q.shape[1]} joints, the session's robot {setup.robot} has "
                         f"{len(joints)} ({', '.join(joints)})")
-    if rec is not None:  # a replayed log gets llrr estimate's check (the angle unit too) before the session opens
+    if rec is not None and check:  # a replayed log gets llrr estimate's check (the angle unit too) before the session opens
         from ..estimators.plausibility import check_recording
 
         check_recording(rec, setup.feed.est.estimator.model, where=str(cfg.replay))
