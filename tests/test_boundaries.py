@@ -14,6 +14,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from csv_helpers import write_csv
+
 from llrr.cli import app
 from llrr.simulation import load_scenario, simulate
 
@@ -30,7 +32,7 @@ def log(tmp_path_factory):
 
 def _write(tmp_path, df, meta, name="r.csv", raw_meta=None):
     p = tmp_path / name
-    df.to_csv(p, index=False, float_format="%.17g")
+    write_csv(df, p)
     side = tmp_path / (name + ".json")
     side.write_text(raw_meta if raw_meta is not None else json.dumps(meta))
     return p

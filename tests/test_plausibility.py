@@ -15,6 +15,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from csv_helpers import write_csv
+
 import llrr
 from llrr.cli import app
 from llrr.estimators import CalibrationResult, make_estimator
@@ -48,7 +50,7 @@ def _copy(d, src, name, edit=None, meta_edit=None, fmt="csv"):
         meta_edit(meta)
     p = d / name
     if fmt == "csv":
-        df.to_csv(p, index=False, float_format="%.17g")
+        write_csv(df, p)
     else:
         df.to_parquet(p, index=False)
     p.with_name(p.name + ".json").write_text(json.dumps(meta))
@@ -461,7 +463,7 @@ def logs_10khz(tmp_path_factory):
     fast, so the median interval is not above 0.1)."""
     d = tmp_path_factory.mktemp("tenk")
     out = {}
-    for name, dur in (("squat", 3.0), ("calibration", 12.0)):
+    for name, dur in (("squat", 3.0), ("calibration", 3.0)):  # 3 s at 10 kHz: 3000 s as read
         sc = load_scenario(name).with_overrides(duration=dur).model_dump()
         sc["sample_period_s"] = 1e-4
         rec = simulate(Scenario.from_dict(sc))
@@ -479,6 +481,27 @@ def test_case5_a_10khz_log_in_ms_without_time_unit_is_not_read_as_10hz(logs_10kh
         _refused(["estimate", p["squat"], "--method", method, "--out", d / "never.csv"], r"squat_ms\.csv",
                  r"milliseconds", r"--time-unit ms")
     _ok(["estimate", p["squat"], "--method", "NDO", "--time-unit", "ms", "--out", d / "ok.csv"])
+
+
+def test_case5_a_10khz_log_in_ms_without_dq_or_time_unit_is_refused(logs_10khz, logs):
+    """The review's F5: no velocity columns, so no velocity to check the unit against (main read it as 10 Hz).
+    Read as seconds its joints move through ~0.4 rad at under 1e-3 rad/s: refused, exit 2, naming the column, the
+    file and the way out; with --time-unit ms it is estimated."""
+    d, p = logs_10khz
+    nodq = _copy(d, p["squat"], "squat_ms_nodq.csv", lambda df: df.drop(columns=["dq1", "dq2", "dq3"]))
+    for method in ("NDO", "KF"):
+        _refused(["estimate", nodq, "--method", method, "--out", d / "never.csv"], r"squat_ms_nodq\.csv",
+                 r"column 'time' looks like milliseconds", r"'q\d' moves through", r"--time-unit ms")
+    _refused(["calibrate", nodq, "--out", d / "never.json"], r"squat_ms_nodq\.csv", r"looks like milliseconds")
+    _ok(["estimate", nodq, "--method", "NDO", "--time-unit", "ms", "--out", d / "ok_nodq.csv"])
+    _ok(["estimate", nodq, "--method", "NDO", "--time-unit", "s", "--out", d / "s_nodq.csv"])  # the user says so
+    # an honest 10 Hz log in seconds without dq (the 12 s squat, every 100th sample) is not refused
+    sq = logs[0] / "squat.csv"
+    slow = _copy(d, sq, "squat_10hz_nodq.csv", lambda df: df.iloc[::100].drop(columns=["dq1", "dq2", "dq3"]),
+                 lambda m: m.pop("sample_period_s", None))
+    from llrr.io import load_recording
+
+    assert load_recording(slow).sample_period == pytest.approx(0.1)
 
 
 def test_case14_a_10khz_calibration_log_in_ms_points_at_the_time_unit(logs_10khz):
@@ -577,3 +600,17 @@ def test_live_replay_gets_the_estimate_check_angles_deg_on_a_radians_file_is_ref
     _refused(["live", "--replay", squat, "--angles", "deg", "--calibration", cal_json, "--method", "KF", "--port",
               "0", "--log", log], r"squat\.csv", r"--angles deg", r"radians")
     assert not log.exists()
+
+
+def test_the_fast_csv_writer_is_exact(logs, tmp_path):
+    """The tests' edited logs are written by Arrow (tests/csv_helpers.py): read back, every value is the one
+    written, bit for bit, including values that need 17 digits, a NaN and an infinity."""
+    df = pd.read_csv(logs[1])
+    df.loc[3, "q1"] = 0.1 + 0.2  # 0.30000000000000004
+    df.loc[4, "tau_a2"] = np.nextafter(1.0, 2.0)
+    df.loc[5, "dq3"] = np.nan
+    df.loc[6, "tau_a3"] = np.inf
+    write_csv(df, tmp_path / "x.csv")
+    back = pd.read_csv(tmp_path / "x.csv")
+    assert list(back.columns) == list(df.columns)
+    np.testing.assert_array_equal(back.to_numpy(dtype=float), df.to_numpy(dtype=float))

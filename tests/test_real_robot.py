@@ -10,6 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from csv_helpers import write_csv
+
 import llrr
 from llrr.cli import app
 from llrr.estimators import CalibrationResult, make_estimator
@@ -67,7 +69,7 @@ def test_saturated_calibration_log_is_refused(friction_logs):
     lim = 0.8 * df.tau_a1.abs().max()
     df["tau_a1"] = df.tau_a1.clip(-lim, lim)  # what a robot at its actuator limit logs
     p = d / "clipped.csv"
-    df.to_csv(p, index=False, float_format="%.17g")
+    write_csv(df, p)
     (d / "clipped.csv.json").write_text((d / "cal.csv.json").read_text())
     r = runner.invoke(app, ["calibrate", str(p), "--out", str(d / "clipped.json")])
     assert r.exit_code == 2, r.output

@@ -217,6 +217,52 @@ def _velocity_spikes(w: np.ndarray) -> np.ndarray:
         return np.abs(w - med) > MAX_VELOCITY_SPIKE
 
 
+#: the motion test of a log without dq and without a declared time unit (:func:`_motion_looks_like_ms`): every
+#: joint that moves through more than MS_MOTION_RANGE_RAD (6 deg) does so never faster than MS_MOTION_SPEED
+#: [rad/s] (0.6 deg/s) from one MS_MOTION_BLOCK_S block of the time as read to the next: no exercise moves a joint
+#: that slowly (the simulated squat peaks at 0.56 rad/s, a passive-motion device's slowest setting is about
+#: 0.5 deg/s), while read as milliseconds the same log moves 1000x faster, as a human joint does (a 10 kHz log
+#: in ms read as s: 10 Hz, its motion 1000x slower).  The sensor noise is taken out: the block means' noise
+#: (the angle's white noise from its second differences, over the block's samples) is subtracted at 5 standard
+#: deviations.  Only logs read at 5-50 Hz are tested (in ms: a robot at 5-50 kHz; slower reads are refused as
+#: ms by the median interval)
+MS_MOTION_RANGE_RAD = 0.1
+MS_MOTION_SPEED = 0.01
+MS_MOTION_BLOCK_S = 2.0
+MS_MOTION_MIN_INTERVAL_S = 0.02
+MS_MOTION_Z = 5.0
+
+
+def _motion_looks_like_ms(t: np.ndarray, q: np.ndarray):
+    """For a log without velocity columns (its dq would be differentiated on the misread time column and agree
+    with it): ``(joint, range, speed)`` of the fastest moving joint when every joint that moves does so only as a
+    human joint does if the time column is in milliseconds (:data:`MS_MOTION_SPEED`), else None."""
+    d = np.diff(t)
+    if t.size < 3 or not float(np.median(d)) >= MS_MOTION_MIN_INTERVAL_S or t[-1] - t[0] < 3 * MS_MOTION_BLOCK_S:
+        return None
+    block = np.floor((t - t[0]) / MS_MOTION_BLOCK_S).astype(np.int64)
+    count = np.bincount(block).astype(float)
+    full = count >= 5  # blocks of at least 5 samples
+    found = None
+    for j in range(q.shape[1]):
+        x = q[:, j]
+        d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+        sigma = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0)
+        mean = np.bincount(block, weights=x) / np.maximum(count, 1.0)
+        m, n = mean[full], count[full]
+        if m.size < 3:
+            return None
+        if np.ptp(m) - MS_MOTION_Z * sigma * np.sqrt(2.0 / n.min()) <= MS_MOTION_RANGE_RAD:
+            continue  # this joint does not move (or its noise hides it): no evidence
+        step = np.abs(np.diff(m)) - MS_MOTION_Z * sigma * np.sqrt(1.0 / n[1:] + 1.0 / n[:-1])
+        speed = float(max(step.max(), 0.0)) / MS_MOTION_BLOCK_S
+        if speed >= MS_MOTION_SPEED:
+            return None  # a joint that moves as a human one does in the time as read
+        if found is None or speed > found[2]:
+            found = (j, float(np.ptp(m)), speed)
+    return found
+
+
 def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, resample: bool = False,
                    jitter_tolerance: float = 0.1, sample_period: float | None = None, max_gap_s: float = 0.05,
                    max_resample_growth: float = 1.5, saturation=ROBOT_SATURATION, torque_tolerance: float = 0.05,
@@ -353,6 +399,17 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
         if abs(median / dt - 1e-3) < 0.5e-3:
             raise RecordingError(f"{path}: column 'time' has a median interval of {median:.6g} s against the "
                                  f"sidecar's period {dt:.6g} s: microseconds? pass --time-unit")
+        slow = None if all(has_dq) or sample_period is not None or "sample_period_s" in meta else \
+            _motion_looks_like_ms(t, df[["q1", "q2", "q3"]].to_numpy(dtype=float) * conv)
+        if slow is not None:
+            j, rng, speed = slow
+            raise RecordingError(
+                f"{path}: column 'time' looks like milliseconds (median interval {median:.6g}, no velocity columns to "
+                f"check it against): 'q{j + 1}' moves through {rng:.3g} rad, but never faster than {speed:.2g} rad/s "
+                f"(beyond its noise) from one {MS_MOTION_BLOCK_S:g} s of the time as read to the next, and no other "
+                f"joint faster: no exercise moves a joint that slowly, read as ms it moves 1000x faster; pass "
+                "--time-unit ms (library: time_unit='ms', or \"time_unit\": \"ms\" in the sidecar), or --time-unit s "
+                "if it really is seconds")
     dev = np.abs(d - dt) / dt
     off = np.flatnonzero(dev > jitter_tolerance)
     if off.size and not resample:
