@@ -5,6 +5,8 @@ A 36 s squat at 40 dB, the batch calibration of the same simulated patient (1 kH
 
 * every sample at 1 kHz (the clean baseline);
 * a 500 Hz robot (its controller, sensors and torques at 2 ms: ``sample_period_s = 0.002``);
+* a robot 0.9 % slower or faster than the calibration (1.009 ms, 0.991 ms: inside the 1 % rate rule, so shown;
+  the estimator steps with the stream's own period);
 * the 1 kHz robot with 10 % and 25 % of its packets lost at random (their torques are unknown);
 * every other sample of the 1 kHz robot (half of its packets lost), with its sequence numbers (as ``llrr live
   --udp`` has them) and without (a replay: a sender whose every other sample is lost then looks like a 500 Hz one).
@@ -54,9 +56,13 @@ def main():
     squat = load_scenario("squat").model_copy(update={"duration_s": a.seconds})
     rec = simulate(squat)
     r500 = simulate(squat.model_copy(update={"sample_period_s": 0.002}))
+    r_slow = simulate(squat.model_copy(update={"sample_period_s": 1.009e-3}))  # inside the 1 % rate rule
+    r_fast = simulate(squat.model_copy(update={"sample_period_s": 0.991e-3}))
     n = rec.n_samples
     rng = np.random.default_rng(1)
     cases = {"1 kHz, every sample": (rec, np.arange(n), True), "500 Hz robot": (r500, np.arange(r500.n_samples), True),
+             "sender 0.9 % slow (1.009 ms)": (r_slow, np.arange(r_slow.n_samples), True),
+             "sender 0.9 % fast (0.991 ms)": (r_fast, np.arange(r_fast.n_samples), True),
              "1 kHz, 10 % random loss": (rec, np.flatnonzero(rng.random(n) >= 0.1), True),
              "1 kHz, 25 % random loss": (rec, np.flatnonzero(np.random.default_rng(3).random(n) >= 0.25), True),
              "1 kHz, every other sample": (rec, np.arange(0, n, 2), True),

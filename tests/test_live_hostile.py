@@ -57,6 +57,35 @@ def test_case1_a_500hz_robot_on_a_1khz_estimator_is_near_the_clean_run(squat_1kh
     assert o.n_interpolated >= slow.n_samples - 2 and "every 2 ms" in o.notice  # and said loudly, once a window
 
 
+@pytest.mark.parametrize("period", [1.009e-3, 0.991e-3])
+def test_case1_a_sender_just_inside_the_rate_tolerance_is_estimated_at_its_own_period(squat_1khz, period):
+    """The second review: a sender 0.9 % off the calibration's period passes the 1 % rule and was stepped at the
+    calibration's: 2-2.5x the clean KF error, shown valid.  The estimator now steps with the stream's own steady
+    period (the running mean of its intervals, once it is more than 0.3 % off); its error is near the clean one."""
+    rec, model = squat_1khz
+    clean, ok_c = _run(OnlineEstimator.from_model(model, method="KF"), rec, np.arange(rec.n_samples))
+    off, _ = _squat(8.0, period=period)
+    o = OnlineEstimator.from_model(model, method="KF")
+    out, ok = _run(o, off, np.arange(off.n_samples))
+    mae_c, mae = _mae(clean, ok_c, rec.tau_int), _mae(out, ok, off.tau_int)
+    assert mae[0] <= 1.2 * mae_c[0] and mae[1] <= 1.2 * mae_c[1], (mae, mae_c)
+    assert ok.mean() >= ok_c.mean() - 0.01
+    assert o.estimator.sample_period == pytest.approx(period, rel=1e-3) and o.sample_period == 1e-3
+
+
+def test_case1_a_clean_or_jittered_1khz_stream_keeps_the_calibrations_period_exactly(squat_1khz):
+    """The estimator follows a sender's period only when it is steadily off: +-4 % random jitter about 1 ms, or
+    exact 1 ms stamps, keep the calibration's period bit for bit (the clean run equals the batch estimator)."""
+    rec, model = squat_1khz
+    rng = np.random.default_rng(5)
+    t = rec.time + rng.uniform(-0.04e-3, 0.04e-3, rec.n_samples)
+    jit = Recording(time=t, q=rec.q, dq=rec.dq, tau_a=rec.tau_a, metadata={"sample_period_s": 1e-3})
+    for r in (rec, jit):
+        o = OnlineEstimator.from_model(model, method="KF")
+        _run(o, r, np.arange(r.n_samples))
+        assert o.estimator.sample_period == 1e-3
+
+
 @pytest.mark.parametrize("period", [1.05e-3, 0.96e-3])
 def test_case1_a_sender_steadily_a_few_percent_off_the_period_is_not_shown(squat_1khz, period):
     """The hostile review: a robot at 1.05 ms (or 0.96 ms) on a 1 kHz calibration was stepped at 1 ms, every

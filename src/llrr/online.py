@@ -99,6 +99,14 @@ RATIO_MIN_N = 100
 #: (the estimator would integrate at the wrong period: 1.05 ms on a 1 ms calibration gave the KF 1.50 N m at the hip,
 #: 14x the clean run, shown valid): the 1 % that ``llrr estimate`` allows between a log's and a calibration's period
 RATIO_TOL = 0.01
+#: the estimator steps with the sender's own steady period (RATIO x the calibration's, RATIO over the last
+#: RATIO_N regular intervals) once the two differ by more than this fraction, and at most RATIO_TOL: a sender 0.9 %
+#: off the period was stepped at the calibration's and gave the KF 2-2.5x its clean error, shown valid (the second
+#: review).  +-4 % random timestamp jitter moves RATIO by 0.1 % (one standard error over 500 intervals), so a stream
+#: that matches the calibration within jitter keeps its period bit for bit
+PERIOD_FOLLOW = 0.003
+#: samples between two looks at the sender's period (one Python comparison per sample otherwise)
+FOLLOW_EVERY = 100
 #: intervals over which REPEAT is averaged; above one half the sender is slower than the period (its torque held
 #: over the sub-steps) when the caller does not say what was lost: a 500 Hz robot repeats k = 2, random loss
 #: rarely repeats (10 % loss: 1 % of the intervals)
@@ -410,6 +418,7 @@ class OnlineEstimator:
         spec = method_spec(method)
         self.method = spec.name
         self.sample_period = _period(sample_period)
+        self._make = (spec.stream_name, Y, options)  # the estimator at another period (_follow_period)
         self.estimator = make_estimator(spec.stream_name, self.model, self.sample_period, strict=False, Y=Y,
                                         **options)
         self.display_filter = BiofeedbackFilter(self.sample_period, display_order, display_cutoff_hz)
@@ -471,6 +480,9 @@ class OnlineEstimator:
         return cls(calibrated_model(cal), method, **kw)
 
     def reset(self) -> None:
+        if self.estimator.sample_period != self.sample_period:  # a new stream starts at the calibration's period
+            self._retime(self.sample_period)
+        self._follow_in = FOLLOW_EVERY
         self._st = np.zeros(_ST)
         self._st[BOUND:LOSS_MAX + 1] = self._post
         self.plausibility.reset()
@@ -548,7 +560,40 @@ class OnlineEstimator:
         v = _online_post(self._st, t, e, f.sos, f._zi, f._st, f.output, self._vst)
         self.valid = valid = v == VALID
         self.reason = self._verdict[v] if v != OFFRATE else self._offrate()
+        self._follow_in -= 1
+        if self._follow_in <= 0:
+            self._follow_period()
         return e, valid
+
+    def _follow_period(self) -> None:
+        """Step the estimator with the sender's own steady period when it is off the calibration's by more than
+        :data:`PERIOD_FOLLOW` and at most :data:`RATIO_TOL` (beyond, the estimates are not shown), else with the
+        calibration's, exactly."""
+        self._follow_in = FOLLOW_EVERY
+        st = self._st
+        if st[N_RATIO] < RATIO_N:
+            return
+        r = st[RATIO]
+        target = self.sample_period * r if PERIOD_FOLLOW < abs(r - 1.0) <= RATIO_TOL else self.sample_period
+        cur = self.estimator.sample_period
+        if target == cur or (target != self.sample_period and abs(target / cur - 1.0) < 0.5 * PERIOD_FOLLOW):
+            return
+        self._retime(target)
+
+    def _retime(self, dt: float) -> None:
+        """The same estimator at the period ``dt``, its state carried over (the states do not depend on the
+        period; the gains and noise terms that do are the new estimator's)."""
+        name, Y, options = self._make
+        new = make_estimator(name, self.model, dt, strict=False, Y=Y, **options)
+        old = self.estimator
+        for k in ("state", "z", "acc_state", "ddq", "estimate"):
+            a, b = getattr(old, k, None), getattr(new, k, None)
+            if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape:
+                b[...] = a
+        self.estimator = new
+        self._interp = getattr(new, "step_interpolated", None)
+        if self._var_at >= 0:
+            self._vst = new.state
 
     def _implausible(self, e):
         """The stream contradicts the model (:class:`llrr.estimators.plausibility.PlausibilityMonitor`): not shown."""
@@ -603,6 +648,9 @@ class OnlineEstimator:
             self.reason = f"irregular interval {_ms(st[INTERVAL])} (period {_ms(self.sample_period)})"
         else:
             self.reason = self._verdict[v] if v != OFFRATE else self._offrate()
+        self._follow_in -= 1
+        if self._follow_in <= 0:
+            self._follow_period()
         return e, self.valid
 
     def _offrate(self) -> str:
