@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 
 def _cache_dir(env):
     r = subprocess.run([sys.executable, "-c", "import llrr, os; print(os.environ.get('NUMBA_CACHE_DIR', ''))"],
@@ -12,6 +14,7 @@ def _cache_dir(env):
     return r.stdout.strip()
 
 
+@pytest.mark.slow  # two fresh interpreters that import llrr (8 s): in the full suite (CI), not in the quick subset
 def test_cache_folder_is_keyed_by_the_sources_and_user_setting_wins(tmp_path):
     from llrr._numba_cache import _sources_hash
 

@@ -485,6 +485,7 @@ def test_lock_never_writes_through_a_symlink_or_over_a_foreign_file(tmp_path):
 
 @pytest.mark.skipif(os.geteuid() != 0 or not __import__("shutil").which("setpriv"),
                     reason="needs root to run the second attempt as another user")
+@pytest.mark.slow  # a fresh interpreter as another user (3.5 s): in the full suite (CI), not in the quick subset
 def test_another_users_run_is_named_too():
     """The lock file of another user's run cannot be opened for writing: its holder is still named."""
     import shutil
