@@ -7,6 +7,7 @@ The cases are the issue's, on shorter logs (12 s instead of 36 s); the numbers o
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 
@@ -118,6 +119,68 @@ def test_case2_a_velocity_scaled_within_the_old_factor_2_is_refused(logs, factor
     bad = _copy(d, squat, f"dq_x{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
     _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
              rf"dq_x{factor}\.csv", r"'dq\d' is .* times the rate of change")
+
+
+@pytest.mark.parametrize("factor", [1.1, 0.9])
+def test_f3_a_velocity_scaled_by_10_percent_is_refused_by_its_scale(logs, factor):
+    """The second review: dq x1.1 gave the KF 4.9 N m at the hip, 99 % valid (inside the 0.9-1.11 band of the
+    0.1 s windows).  The slope over 2 s windows is sharp enough at 40 dB: refused, exit 2, naming the column, its
+    scale with its interval, the file and what to check; the live stream of the same log turns invalid."""
+    d, squat, _, cal_json, sq, _ = logs
+    bad = _copy(d, squat, f"dq_s{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
+    text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+                    rf"dq_s{factor}\.csv", r"'dq\d' is [\d.]+ times the rate of change of 'q\d' \(between",
+                    r"windows of 2 s", r"scale error of the velocity")
+    assert re.search(rf"'dq2' is {factor:.2f}\d* times", text) or re.search(rf"'dq1' is {factor:.2f}\d* times", text), text
+    o = OnlineEstimator.from_calibration(cal_json, method="KF")
+    for k in range(sq.n_samples):
+        _, ok = o.step(sq.q[k], factor * sq.dq[k], sq.tau_a[k], sq.time[k])
+    assert not ok and "a few % off the rate of change" in o.reason, o.reason
+
+
+@pytest.fixture(scope="module")
+def squat_36s():
+    """The issue's session: a 36 s squat at 40 dB, and its nominal model."""
+    rec = simulate(load_scenario("squat").with_overrides(duration=36.0))
+    return rec, llrr.RobotModel.from_parameters(llrr.Parameters.from_dict(rec.metadata["nominal_parameters"]))
+
+
+def _lagged(dq, tau, dt=1e-3):
+    """A velocity through a first-order low-pass of time constant ``tau``: a robot's filtered derivative."""
+    out = np.empty_like(dq)
+    out[0] = dq[0]
+    a = dt / (tau + dt)
+    for k in range(1, len(dq)):
+        out[k] = out[k - 1] + a * (dq[k] - out[k - 1])
+    return out
+
+
+@pytest.mark.parametrize("factor", [1.05, 0.95])
+def test_f3_a_velocity_scaled_by_5_percent_is_refused_on_the_issues_session(squat_36s, factor):
+    """dq x1.05 gave the KF 2.5 N m at the hip (23x its 0.106 N m), 99 % valid: on the 36 s squat at 40 dB the
+    scale's interval excludes 1 +- 3 %."""
+    from llrr.estimators.plausibility import SCALE
+
+    rec, model = squat_36s
+    v = llrr.estimators.plausibility.check_recording(dataclasses.replace(rec, dq=factor * rec.dq), model,
+                                                      raise_error=False)
+    assert v.code == SCALE and v.stats["velocity_scale"][1] == pytest.approx(factor, abs=0.01), v.message
+    assert f"{factor:.3g}" in v.message and "scale error of the velocity" in v.message
+
+
+@pytest.mark.parametrize("lag", ["none", "shift 5 ms", "shift 10 ms", "low-pass 5 ms", "low-pass 10 ms"])
+def test_f3_an_honest_velocity_lagged_or_filtered_is_not_refused(squat_36s, lag):
+    """A robot whose dq is a filtered derivative lags by 5-10 ms: the scale stays within 2 % of 1 and nothing is
+    refused, at 40 dB (the paper's) and noise-free."""
+    rec, model = squat_36s
+    n = int(lag.split()[-2]) if lag != "none" else 0
+    dq = rec.dq if n == 0 else np.vstack([np.repeat(rec.dq[:1], n, 0), rec.dq[:-n]]) if lag.startswith("shift") \
+        else _lagged(rec.dq, n * 1e-3)
+    for r in (dataclasses.replace(rec, dq=dq), dataclasses.replace(rec, q=rec.q_true, dq=rec.dq_true if n == 0 else
+                                                                     _lagged(rec.dq_true, max(n, 1) * 1e-3))):
+        v = llrr.estimators.plausibility.check_recording(r, model, raise_error=False)
+        assert v.code == 0, v.message
+        assert np.allclose(v.stats["velocity_scale"][:2], 1.0, atol=0.02), v.stats["velocity_scale"]
 
 
 def test_case2_angles_deg_on_a_radians_file_is_refused(logs):

@@ -17,6 +17,15 @@ time column is in ms and read as s.  Refused when its confidence interval ``s +-
 (``se = sqrt(residual variance / sum(I^2))``) lies outside [0.9, 1/0.9] (:data:`VELOCITY_RATIO`): the noise of the angle only widens the
 interval, so a joint that hardly moves gives no verdict rather than a false one.
 
+**Velocity scale.**  The same slope over windows of :data:`SCALE_WINDOW_S` (2 s: consecutive 0.1 s windows summed,
+over the whole log) is 20x as precise where the joints move: the angle's noise enters ``D`` once per window while
+the motion grows with its length (on the 36 s squat at 40 dB the 3-sigma interval is +-1-2 % instead of +-5-8 %).
+Refused when its interval, ``s +- t se`` with ``t`` the Student quantile of the same confidence as 3 sigma for the
+windows counted (at least :data:`SCALE_MIN_WINDOWS`), lies outside [0.97, 1/0.97] (:data:`SCALE_RATIO`): a
+velocity scaled by 5-10 % (a gear ratio or an encoder resolution applied to dq and not to q; the second review: dq x1.1
+gave the KF 4.9 N m at the hip, shown valid).  A velocity that is a filtered derivative, lagging by 5-10 ms, leaves
+the slope within 2 % (the lag's error changes sign with the acceleration and averages out over the windows).
+
 **Torque against the model.**  The window mean of the actuator torque ``a`` against the model's torque for the
 window's motion ``m = M(q_bar) ddq_bar + C + G + F`` at the window means of q and dq and
 ``ddq_bar = (dq(end) - dq(start)) / T`` (one model evaluation per window, no differentiated noise).  With the
@@ -64,7 +73,7 @@ from .momentum import white_noise_sigma
 
 __all__ = ["ImplausibleRecordingError", "PlausibilityMonitor", "Verdict", "check_recording", "moving_noise",
            "WINDOW_S", "MIN_WINDOWS", "RECENT_S", "BETTER_FACTOR", "FLOOR_FRACTION", "VELOCITY_RATIO", "NOISE_FACTOR", "OK",
-           "VELOCITY", "SIGN", "ANGLES", "NOISE"]
+           "VELOCITY", "SIGN", "ANGLES", "NOISE", "SCALE", "SCALE_RATIO", "SCALE_WINDOW_S", "SCALE_MIN_WINDOWS"]
 
 #: window length [s] of the log's own timestamps
 WINDOW_S = 0.1
@@ -98,8 +107,22 @@ MOVING_VELOCITY_CHECK = 0.01
 #: calibration and squat: a simulated SNR scales the noise with each log's signal power; docs/calibration.md); a
 #: noise-free calibration on a 40 dB session by 10^4
 NOISE_FACTOR = 3.0
+#: the velocity scale's windows [s] (consecutive windows of WINDOW_S summed), the windows a verdict needs, and the
+#: range of the slope (rate of change of q per unit of dq) that a velocity may surely not leave: +-3 % (dq x1.05
+#: gave the KF 2.5 N m at the hip, x1.10 4.9 N m; an honest log, noise-free or at 40 dB, with dq measured, lagging
+#: by 5-10 ms or filtered, measures 1 within 2 % on 2 s windows: docs/recordings.md)
+SCALE_WINDOW_S = 2.0
+SCALE_MIN_WINDOWS = 5
+SCALE_RATIO = (0.97, 1.0 / 0.97)
+#: Student's t quantile of the confidence of Z standard errors (two-sided 99.73 %) for 1..60 degrees of freedom
+#: (beyond: Z): the scale's verdict rests on a few windows, whose residual variance is itself uncertain
+_T_CRIT = np.array([235.8, 19.21, 9.219, 6.62, 5.507, 4.904, 4.53, 4.277, 4.094, 3.957, 3.85, 3.764, 3.694, 3.636,
+                    3.586, 3.544, 3.507, 3.475, 3.447, 3.422, 3.4, 3.38, 3.361, 3.345, 3.33, 3.316, 3.303, 3.291, 3.28,
+                    3.27, 3.261, 3.252, 3.244, 3.236, 3.229, 3.222, 3.216, 3.21, 3.204, 3.199, 3.194, 3.189, 3.184,
+                    3.18, 3.176, 3.172, 3.168, 3.164, 3.161, 3.157, 3.154, 3.151, 3.148, 3.145, 3.142, 3.14, 3.137,
+                    3.135, 3.132, 3.13])
 #: verdict codes
-OK, VELOCITY, SIGN, ANGLES, NOISE = 0, 1, 2, 3, 4
+OK, VELOCITY, SIGN, ANGLES, NOISE, SCALE = 0, 1, 2, 3, 4, 5
 
 # ---------------------------------------------------------------- state and parameter layouts
 # the open window
@@ -122,13 +145,20 @@ E_M = E_H + 6 * N_READINGS
 E_NOISY, E_NMOV = E_M + 6, E_M + 12
 E_SIZE = E_M + 15
 S_E, N_BANKS = 52, 2
-ST_SIZE = S_E + N_BANKS * E_SIZE
+# the velocity scale's open long window: D (3), I (3), its start, the end of the last short window added, measured;
+# then its evidence over the whole log: windows per joint (3), the sums I^2, D I, D^2 per joint (9)
+S_L = S_E + N_BANKS * E_SIZE
+S_LD, S_LI, S_LT0, S_LLAST, S_LMEAS = S_L, S_L + 3, S_L + 6, S_L + 7, S_L + 8
+S_LNV = S_L + 9
+S_LV = S_LNV + 3
+ST_SIZE = S_LV + 9
 P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR, P_MOVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11
 P_SIGMA, P_NOISE = 12, 18  # the estimator's sigma_q (3), sigma_dq (3) (0: not checked); the factor
 P_DECAY = 19  # per bank: the weight a window's evidence keeps per later window (1; exp(-WINDOW_S / RECENT_S))
 P_BMIN = 21  # per bank: the weighted windows a verdict needs
 P_QMAX, P_VMAX, P_TMAX = 23, 24, 25  # a sample beyond these is skipped: |q| [rad], |dq| [rad/s], |tau_a| (3) [N m]
-PAR_SIZE = 28
+P_LWIN, P_LMIN, P_LLO, P_LHI = 28, 29, 30, 31  # the velocity scale: window [s], windows needed, range
+PAR_SIZE = 32
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -228,6 +258,7 @@ def _close(chi, jp, par, st, M, h, x):
                 st[e + E_V + 3 * j] += I * I
                 st[e + E_V + 3 * j + 1] += D * I
                 st[e + E_V + 3 * j + 2] += D * D
+    _scale_window(par, st)
     for b in range(N_BANKS):
         code, j = _rules(par, st, S_E + b * E_SIZE, par[P_BMIN + b])
         if code != 0:
@@ -236,7 +267,67 @@ def _close(chi, jp, par, st, M, h, x):
             st[S_TIME] = st[S_TL]
             st[S_BANK] = b
             return code
+    j = _scale_rule(par, st)
+    if j >= 0:
+        st[S_CODE] = SCALE
+        st[S_JOINT] = j
+        st[S_TIME] = st[S_TL]
+        st[S_BANK] = 0
+        return SCALE
     return 0
+
+
+@njit(cache=True, nogil=True)
+def _scale_window(par, st):
+    """Add the closing short window to the velocity scale's long window (consecutive windows only: after a gap or
+    a skipped sample a new one starts); close the long window after SCALE_WINDOW_S."""
+    if st[S_LLAST] != st[S_T0]:
+        for j in range(3):
+            st[S_LD + j] = 0.0
+            st[S_LI + j] = 0.0
+        st[S_LT0] = st[S_T0]
+        st[S_LMEAS] = 0.0
+    for j in range(3):
+        st[S_LD + j] += st[S_QL + j] - st[S_Q0 + j]
+        st[S_LI + j] += st[S_INT + j]
+    if st[S_MEAS] == 0.0:
+        st[S_LMEAS] = 1.0  # (S_LMEAS: 1 when a window of it had no measured velocity)
+    st[S_LLAST] = st[S_TL]
+    T = st[S_TL] - st[S_LT0]
+    if T < par[P_LWIN]:
+        return
+    if st[S_LMEAS] == 0.0:
+        for j in range(3):
+            I = st[S_LI + j]
+            D = st[S_LD + j]
+            if abs(I) < par[P_MOVE] * T and abs(D) < par[P_MOVE] * T:
+                continue
+            st[S_LNV + j] += 1.0
+            st[S_LV + 3 * j] += I * I
+            st[S_LV + 3 * j + 1] += D * I
+            st[S_LV + 3 * j + 2] += D * D
+    for j in range(3):
+        st[S_LD + j] = 0.0
+        st[S_LI + j] = 0.0
+    st[S_LT0] = st[S_TL]
+    st[S_LMEAS] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _scale_rule(par, st):
+    """The first joint whose velocity scale is surely outside [P_LLO, P_LHI], else -1."""
+    for j in range(3):
+        nv = st[S_LNV + j]
+        sxx = st[S_LV + 3 * j]
+        if nv >= par[P_LMIN] and nv >= 2.0 and sxx > 0.0:
+            s = st[S_LV + 3 * j + 1] / sxx
+            res = st[S_LV + 3 * j + 2] - s * st[S_LV + 3 * j + 1]
+            se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
+            k = int(nv) - 2
+            z = _T_CRIT[k] if k < _T_CRIT.shape[0] else par[P_Z]
+            if s + z * se < par[P_LLO] or s - z * se > par[P_LHI]:
+                return j
+    return -1
 
 
 @njit(cache=True, nogil=True)
@@ -345,6 +436,8 @@ def _parameters(model: RobotModel, angle_factor, noise=None) -> np.ndarray:
     lam = np.exp(-WINDOW_S / RECENT_S)
     par[P_DECAY], par[P_DECAY + 1] = 1.0, lam
     par[P_BMIN], par[P_BMIN + 1] = MIN_WINDOWS, min(MIN_WINDOWS, 0.9 / (1.0 - lam))  # (it saturates at 1/(1-lam))
+    par[P_LWIN], par[P_LMIN] = SCALE_WINDOW_S, SCALE_MIN_WINDOWS
+    par[P_LLO], par[P_LHI] = SCALE_RATIO
     return par
 
 
@@ -372,6 +465,17 @@ def _velocity_hint(s: float, se: float, dt_read: float) -> str:
         if s - Z * se <= 1.0 / r <= s + Z * se:
             return hint
     return "check the units and signs of the q, dq and time columns (docs/recordings.md)"
+
+
+def _scale_slope(st, j):
+    """The velocity scale's slope of joint j, its standard error and the t quantile of its interval."""
+    sxx, sxy, syy = st[S_LV + 3 * j], st[S_LV + 3 * j + 1], st[S_LV + 3 * j + 2]
+    nv = st[S_LNV + j]
+    if not sxx > 0 or nv < 2:
+        return float("nan"), float("inf"), Z
+    s = sxy / sxx
+    k = int(nv) - 2
+    return s, float(np.sqrt(max(syy - s * sxy, 0.0) / (nv - 1.0) / sxx)), float(_T_CRIT[k] if k < _T_CRIT.size else Z)
 
 
 def _slope(st, j, e):
@@ -416,6 +520,8 @@ def _stats(st, e=S_E) -> dict:
         nm = np.maximum(st[e + E_NMOV:e + E_NMOV + 3], 1.0)
         out["noisy_window_fraction_q"] = (st[e + E_NOISY:e + E_NOISY + 6:2] / nm).tolist()
         out["noisy_window_fraction_dq"] = (st[e + E_NOISY + 1:e + E_NOISY + 6:2] / nm).tolist()
+        out["velocity_scale"] = (st[S_LV:S_LV + 9:3] / st[S_LV + 1:S_LV + 9:3]).tolist()  # dq / rate of q, 2 s windows
+        out["velocity_scale_windows"] = st[S_LNV:S_LNV + 3].tolist()
     return out
 
 
@@ -440,6 +546,19 @@ def _message(code, st, where, flagged, bank, dt_read=0.0) -> str:
         parts = [_velocity_part(st, j, e) for j in flagged]
         return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected ({over}, on the time column "
                 "as read): " + _velocity_hint(*_slope(st, flagged[0], e), dt_read))
+    if code == SCALE:
+        parts = []
+        for j in flagged:
+            sl, se, z = _scale_slope(st, j)
+            a, b = sorted((1.0 / (sl + z * se), 1.0 / (sl - z * se))) if sl - z * se > 0 else (0.0, float("inf"))
+            parts.append(f"'dq{j + 1}' is {1.0 / sl:.4g} times the rate of change of 'q{j + 1}' (between {a:.4g} and "
+                         f"{b:.4g}, over {int(st[S_LNV + j])} windows of {SCALE_WINDOW_S:g} s in which it moves)")
+        lo, hi = SCALE_RATIO
+        return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected (surely within "
+                f"{1 / hi:.3g} to {1 / lo:.3g}; up to t = {st[S_TL]:.4g} s of the log): a scale error of the velocity "
+                "column? (a gear ratio or encoder resolution applied to dq but not to q, or another unit); the "
+                "estimators integrate dq, so a velocity 5-10 % off gives errors of several N m: fix the scale of "
+                "the dq columns, or drop them (llrr then differentiates q)")
     if code == NOISE:
         parts = [f"{JOINTS[j]}: q in {100 * s['noisy_window_fraction_q'][j]:.0f} %, dq in "
                  f"{100 * s['noisy_window_fraction_dq'][j]:.0f} % of the windows" for j in flagged]
@@ -466,7 +585,11 @@ def _flagged(code, st, par, bank, fallback=-1) -> list:
     nw = st[e + E_NW]
     out = []
     for j in range(3):
-        if code == VELOCITY:
+        if code == SCALE:
+            s, se, z = _scale_slope(st, j)
+            if st[S_LNV + j] >= SCALE_MIN_WINDOWS and (s + z * se < SCALE_RATIO[0] or s - z * se > SCALE_RATIO[1]):
+                out.append(j)
+        elif code == VELOCITY:
             s, se = _slope(st, j, e)
             if st[e + E_NV + j] >= nmin and (s + Z * se < VELOCITY_RATIO[0] or s - Z * se > VELOCITY_RATIO[1]):
                 out.append(j)
@@ -487,6 +610,8 @@ def _flagged(code, st, par, bank, fallback=-1) -> list:
 _REASONS = {VELOCITY: "implausible stream: the {joint}'s velocity is not the rate of change of its angle (units?)",
             SIGN: "implausible stream: the {joint}'s actuator torque has the wrong sign?",
             ANGLES: "implausible stream: the angles look like radians read as degrees",
+            SCALE: "implausible stream: the {joint}'s velocity is a few % off the rate of change of its angle (its "
+                   "scale?)",
             NOISE: "implausible stream: the {joint}'s sensor noise is more than 3x what the estimator assumes (the "
                    "calibration's: recalibrate with this session's sensors)"}
 
@@ -574,6 +699,7 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
     def evidence(k):
         full = PlausibilityMonitor(model, angle_factor, noise)
         full.par[P_BMIN:P_BMIN + N_BANKS] = np.inf
+        full.par[P_LMIN] = np.inf
         _check_batch(full.chi, full._jp, full.par, full.state, t[:k], q[:k], dq[:k], tau[:k], measured, full._M,
                      full._h, full._x)
         return full.state
