@@ -256,6 +256,7 @@ def test_a_scenario_too_big_for_memory_is_refused_before_allocating(tmp_path):
     assert not (tmp_path / "d.csv").exists()
 
 
+@pytest.mark.slow  # two closed-loop simulations through the CLI, 3 s and 25 s (3.7 s): in the full suite (CI), not in the quick subset
 def test_a_lost_trajectory_is_reported_and_recorded(tmp_path):
     cfg = tmp_path / "limp.toml"
     cfg.write_text('name = "limp"\nexercise = "squat"\nduration_s = 3.0\n[trajectory]\nkind = "squat"\n'
@@ -272,6 +273,7 @@ def test_a_lost_trajectory_is_reported_and_recorded(tmp_path):
     assert json.loads((tmp_path / "ok.csv.json").read_text())["tracking_lost"] is False
 
 
+@pytest.mark.slow  # a 25 s closed-loop simulation through the CLI (2 s): in the full suite (CI), not in the quick subset
 def test_out_of_range_subject_can_be_allowed_from_the_cli(tmp_path):
     out = tmp_path / "small.csv"
     _refused(["simulate", "--exercise", "leg-press", "--height", "1.3", "--mass", "40", "--out", str(out)],

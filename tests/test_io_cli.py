@@ -28,7 +28,7 @@ def sim_files(tmp_path_factory):
     return d, cal, sq, paths
 
 
-@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+@pytest.mark.parametrize("suffix", [".csv", pytest.param(".parquet", marks=pytest.mark.slow)])  # (2.4 s each)
 def test_cli_calibrate_and_estimate_equal_in_process(sim_files, suffix, tmp_path):
     d, cal_rec, sq, paths = sim_files
     cal_json = tmp_path / "cal.json"
