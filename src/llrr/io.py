@@ -406,8 +406,8 @@ def load_recording(path, *, angles: str = "rad", time_unit: str | None = None, r
             raise RecordingError(
                 f"{path}: column 'time' looks like milliseconds (median interval {median:.6g}, no velocity columns to "
                 f"check it against): 'q{j + 1}' moves through {rng:.3g} rad, but never faster than {speed:.2g} rad/s "
-                f"(beyond its noise) from one {MS_MOTION_BLOCK_S:g} s of the time as read to the next, and no other "
-                f"joint faster: no exercise moves a joint that slowly, read as ms it moves 1000x faster; pass "
+                f"beyond its sensor noise from one {MS_MOTION_BLOCK_S:g} s block of the time as read to the next, and "
+                f"no other joint faster: no exercise moves a joint that slowly, read as ms it moves 1000x faster; pass "
                 "--time-unit ms (library: time_unit='ms', or \"time_unit\": \"ms\" in the sidecar), or --time-unit s "
                 "if it really is seconds")
     dev = np.abs(d - dt) / dt
