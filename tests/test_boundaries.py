@@ -14,6 +14,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from csv_helpers import write_csv
+
 from llrr.cli import app
 from llrr.simulation import load_scenario, simulate
 
@@ -30,7 +32,7 @@ def log(tmp_path_factory):
 
 def _write(tmp_path, df, meta, name="r.csv", raw_meta=None):
     p = tmp_path / name
-    df.to_csv(p, index=False, float_format="%.17g")
+    write_csv(df, p)
     side = tmp_path / (name + ".json")
     side.write_text(raw_meta if raw_meta is not None else json.dumps(meta))
     return p
@@ -254,6 +256,7 @@ def test_a_scenario_too_big_for_memory_is_refused_before_allocating(tmp_path):
     assert not (tmp_path / "d.csv").exists()
 
 
+@pytest.mark.slow  # two closed-loop simulations through the CLI, 3 s and 25 s (3.7 s): in the full suite (CI), not in the quick subset
 def test_a_lost_trajectory_is_reported_and_recorded(tmp_path):
     cfg = tmp_path / "limp.toml"
     cfg.write_text('name = "limp"\nexercise = "squat"\nduration_s = 3.0\n[trajectory]\nkind = "squat"\n'
@@ -270,6 +273,7 @@ def test_a_lost_trajectory_is_reported_and_recorded(tmp_path):
     assert json.loads((tmp_path / "ok.csv.json").read_text())["tracking_lost"] is False
 
 
+@pytest.mark.slow  # a 25 s closed-loop simulation through the CLI (2 s): in the full suite (CI), not in the quick subset
 def test_out_of_range_subject_can_be_allowed_from_the_cli(tmp_path):
     out = tmp_path / "small.csv"
     _refused(["simulate", "--exercise", "leg-press", "--height", "1.3", "--mass", "40", "--out", str(out)],

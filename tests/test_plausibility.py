@@ -7,6 +7,7 @@ The cases are the issue's, on shorter logs (12 s instead of 36 s); the numbers o
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 
@@ -14,6 +15,8 @@ import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
+
+from csv_helpers import write_csv
 
 import llrr
 from llrr.cli import app
@@ -48,7 +51,7 @@ def _copy(d, src, name, edit=None, meta_edit=None, fmt="csv"):
         meta_edit(meta)
     p = d / name
     if fmt == "csv":
-        df.to_csv(p, index=False, float_format="%.17g")
+        write_csv(df, p)
     else:
         df.to_parquet(p, index=False)
     p.with_name(p.name + ".json").write_text(json.dumps(meta))
@@ -116,6 +119,68 @@ def test_case2_a_velocity_scaled_within_the_old_factor_2_is_refused(logs, factor
     bad = _copy(d, squat, f"dq_x{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
     _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
              rf"dq_x{factor}\.csv", r"'dq\d' is .* times the rate of change")
+
+
+@pytest.mark.parametrize("factor", [1.1, 0.9])
+def test_f3_a_velocity_scaled_by_10_percent_is_refused_by_its_scale(logs, factor):
+    """The second review: dq x1.1 gave the KF 4.9 N m at the hip, 99 % valid (inside the 0.9-1.11 band of the
+    0.1 s windows).  The slope over 2 s windows is sharp enough at 40 dB: refused, exit 2, naming the column, its
+    scale with its interval, the file and what to check; the live stream of the same log turns invalid."""
+    d, squat, _, cal_json, sq, _ = logs
+    bad = _copy(d, squat, f"dq_s{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
+    text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+                    rf"dq_s{factor}\.csv", r"'dq\d' is [\d.]+ times the rate of change of 'q\d' \(between",
+                    r"windows of 2 s", r"scale error of the velocity")
+    assert re.search(rf"'dq2' is {factor:.2f}\d* times", text) or re.search(rf"'dq1' is {factor:.2f}\d* times", text), text
+    o = OnlineEstimator.from_calibration(cal_json, method="KF")
+    for k in range(sq.n_samples):
+        _, ok = o.step(sq.q[k], factor * sq.dq[k], sq.tau_a[k], sq.time[k])
+    assert not ok and "a few % off the rate of change" in o.reason, o.reason
+
+
+@pytest.fixture(scope="module")
+def squat_36s():
+    """The issue's session: a 36 s squat at 40 dB, and its nominal model."""
+    rec = simulate(load_scenario("squat").with_overrides(duration=36.0))
+    return rec, llrr.RobotModel.from_parameters(llrr.Parameters.from_dict(rec.metadata["nominal_parameters"]))
+
+
+def _lagged(dq, tau, dt=1e-3):
+    """A velocity through a first-order low-pass of time constant ``tau``: a robot's filtered derivative."""
+    out = np.empty_like(dq)
+    out[0] = dq[0]
+    a = dt / (tau + dt)
+    for k in range(1, len(dq)):
+        out[k] = out[k - 1] + a * (dq[k] - out[k - 1])
+    return out
+
+
+@pytest.mark.parametrize("factor", [1.05, 0.95])
+def test_f3_a_velocity_scaled_by_5_percent_is_refused_on_the_issues_session(squat_36s, factor):
+    """dq x1.05 gave the KF 2.5 N m at the hip (23x its 0.106 N m), 99 % valid: on the 36 s squat at 40 dB the
+    scale's interval excludes 1 +- 3 %."""
+    from llrr.estimators.plausibility import SCALE
+
+    rec, model = squat_36s
+    v = llrr.estimators.plausibility.check_recording(dataclasses.replace(rec, dq=factor * rec.dq), model,
+                                                      raise_error=False)
+    assert v.code == SCALE and v.stats["velocity_scale"][1] == pytest.approx(factor, abs=0.01), v.message
+    assert f"{factor:.3g}" in v.message and "scale error of the velocity" in v.message
+
+
+@pytest.mark.parametrize("lag", ["none", "shift 5 ms", "shift 10 ms", "low-pass 5 ms", "low-pass 10 ms"])
+def test_f3_an_honest_velocity_lagged_or_filtered_is_not_refused(squat_36s, lag):
+    """A robot whose dq is a filtered derivative lags by 5-10 ms: the scale stays within 2 % of 1 and nothing is
+    refused, at 40 dB (the paper's) and noise-free."""
+    rec, model = squat_36s
+    n = int(lag.split()[-2]) if lag != "none" else 0
+    dq = rec.dq if n == 0 else np.vstack([np.repeat(rec.dq[:1], n, 0), rec.dq[:-n]]) if lag.startswith("shift") \
+        else _lagged(rec.dq, n * 1e-3)
+    for r in (dataclasses.replace(rec, dq=dq), dataclasses.replace(rec, q=rec.q_true, dq=rec.dq_true if n == 0 else
+                                                                     _lagged(rec.dq_true, max(n, 1) * 1e-3))):
+        v = llrr.estimators.plausibility.check_recording(r, model, raise_error=False)
+        assert v.code == 0, v.message
+        assert np.allclose(v.stats["velocity_scale"][:2], 1.0, atol=0.02), v.stats["velocity_scale"]
 
 
 def test_case2_angles_deg_on_a_radians_file_is_refused(logs):
@@ -461,7 +526,7 @@ def logs_10khz(tmp_path_factory):
     fast, so the median interval is not above 0.1)."""
     d = tmp_path_factory.mktemp("tenk")
     out = {}
-    for name, dur in (("squat", 3.0), ("calibration", 12.0)):
+    for name, dur in (("squat", 3.0), ("calibration", 3.0)):  # 3 s at 10 kHz: 3000 s as read
         sc = load_scenario(name).with_overrides(duration=dur).model_dump()
         sc["sample_period_s"] = 1e-4
         rec = simulate(Scenario.from_dict(sc))
@@ -479,6 +544,27 @@ def test_case5_a_10khz_log_in_ms_without_time_unit_is_not_read_as_10hz(logs_10kh
         _refused(["estimate", p["squat"], "--method", method, "--out", d / "never.csv"], r"squat_ms\.csv",
                  r"milliseconds", r"--time-unit ms")
     _ok(["estimate", p["squat"], "--method", "NDO", "--time-unit", "ms", "--out", d / "ok.csv"])
+
+
+def test_case5_a_10khz_log_in_ms_without_dq_or_time_unit_is_refused(logs_10khz, logs):
+    """The review's F5: no velocity columns, so no velocity to check the unit against (main read it as 10 Hz).
+    Read as seconds its joints move through ~0.4 rad at under 1e-3 rad/s: refused, exit 2, naming the column, the
+    file and the way out; with --time-unit ms it is estimated."""
+    d, p = logs_10khz
+    nodq = _copy(d, p["squat"], "squat_ms_nodq.csv", lambda df: df.drop(columns=["dq1", "dq2", "dq3"]))
+    for method in ("NDO", "KF"):
+        _refused(["estimate", nodq, "--method", method, "--out", d / "never.csv"], r"squat_ms_nodq\.csv",
+                 r"column 'time' looks like milliseconds", r"'q\d' moves through", r"--time-unit ms")
+    _refused(["calibrate", nodq, "--out", d / "never.json"], r"squat_ms_nodq\.csv", r"looks like milliseconds")
+    _ok(["estimate", nodq, "--method", "NDO", "--time-unit", "ms", "--out", d / "ok_nodq.csv"])
+    _ok(["estimate", nodq, "--method", "NDO", "--time-unit", "s", "--out", d / "s_nodq.csv"])  # the user says so
+    # an honest 10 Hz log in seconds without dq (the 12 s squat, every 100th sample) is not refused
+    sq = logs[0] / "squat.csv"
+    slow = _copy(d, sq, "squat_10hz_nodq.csv", lambda df: df.iloc[::100].drop(columns=["dq1", "dq2", "dq3"]),
+                 lambda m: m.pop("sample_period_s", None))
+    from llrr.io import load_recording
+
+    assert load_recording(slow).sample_period == pytest.approx(0.1)
 
 
 def test_case14_a_10khz_calibration_log_in_ms_points_at_the_time_unit(logs_10khz):
@@ -577,3 +663,17 @@ def test_live_replay_gets_the_estimate_check_angles_deg_on_a_radians_file_is_ref
     _refused(["live", "--replay", squat, "--angles", "deg", "--calibration", cal_json, "--method", "KF", "--port",
               "0", "--log", log], r"squat\.csv", r"--angles deg", r"radians")
     assert not log.exists()
+
+
+def test_the_fast_csv_writer_is_exact(logs, tmp_path):
+    """The tests' edited logs are written by Arrow (tests/csv_helpers.py): read back, every value is the one
+    written, bit for bit, including values that need 17 digits, a NaN and an infinity."""
+    df = pd.read_csv(logs[1])
+    df.loc[3, "q1"] = 0.1 + 0.2  # 0.30000000000000004
+    df.loc[4, "tau_a2"] = np.nextafter(1.0, 2.0)
+    df.loc[5, "dq3"] = np.nan
+    df.loc[6, "tau_a3"] = np.inf
+    write_csv(df, tmp_path / "x.csv")
+    back = pd.read_csv(tmp_path / "x.csv")
+    assert list(back.columns) == list(df.columns)
+    np.testing.assert_array_equal(back.to_numpy(dtype=float), df.to_numpy(dtype=float))
