@@ -38,12 +38,16 @@ __all__ = [
     "potential_energy",
     "momentum_regressor",
     "N_BASE",
+    "N3",
     "sincos_step",
     "trig_from",
 ]
 
 #: number of base inertial parameters (eq. 15)
 N_BASE = 9
+#: joints of the planar chain's closed form (hip, knee, ankle): the joint count of every 3-joint kernel's
+#: per-joint block (``X0 + j`` for ``j in range(N3)``)
+N3 = 3
 
 
 def base_parameters(p: Parameters) -> np.ndarray:
