@@ -2,8 +2,8 @@
 
     python benchmarks/closed_loop.py            # prints one JSON object
 
-A 50 s squat session, noise-free (one pass of the compiled loop, ``llrr.simulation.simulate._run``), best of
-20 runs after compilation; "stick-slip": the same with Coulomb friction 0.3 N m at every joint (breakaway =
+A 50 s squat session, noise-free (one pass of the compiled loop, ``llrr.simulation.plant.run_loop``),
+best of 20 runs after compilation; "stick-slip": the same with Coulomb friction 0.3 N m at every joint (breakaway =
 kinetic), the plant's stiction path.
 """
 
@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from llrr.simulation import Scenario, load_scenario
-from llrr.simulation.simulate import _run
+from llrr.simulation.plant import run_loop
 
 
 def throughput(coulomb_nm: float, repeat: int = 20) -> float:
@@ -23,11 +23,11 @@ def throughput(coulomb_nm: float, repeat: int = 20) -> float:
     b = Scenario.from_dict(d).build()
     n = b.n_samples
     z, z3 = np.zeros((n, 3)), np.zeros(3)
-    _run(b, z, z, z3, z3, None)
+    run_loop(b, z, z, z3, z3, None)
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
-        _run(b, z, z, z3, z3, None)
+        run_loop(b, z, z, z3, z3, None)
         best = min(best, time.perf_counter() - t0)
     return n / best
 

@@ -21,7 +21,7 @@ from llrr.simulation.mujoco_plant import (  # noqa: E402
     STIFF_FRICTION, _scenario, compare_plants, mjcf_from_model, mujoco_model, mujoco_terms, replay_torque,
 )
 from llrr.simulation.scenario import PlantConfig  # noqa: E402
-from llrr.simulation.simulate import _run  # noqa: E402
+from llrr.simulation.plant import run_loop  # noqa: E402
 
 Z3 = np.zeros(3)
 COULOMB = (15.0, 7.0, 2.0)
@@ -29,7 +29,7 @@ COULOMB = (15.0, 7.0, 2.0)
 
 def _noise_free_run(b):
     z = np.zeros((b.n_samples, 3))
-    return _run(b, z, z, Z3, Z3, None)
+    return run_loop(b, z, z, Z3, Z3, None)
 
 
 # ---------------------------------------------------------------------------- the model itself

@@ -13,14 +13,14 @@ implicitly only in its Euler and implicit integrators), exactly like llrr's
 compiled plant, so frictionless the two integrate the same ODE with the same
 scheme.
 
-:func:`run_mujoco` is the closed loop of
+:class:`MujocoPlant` is the :class:`~llrr.simulation.plant.Plant` of MuJoCo: the closed loop of
 :func:`~llrr.simulation.closed_loop.closed_loop_kernel` with MuJoCo in place of
 :func:`~llrr.simulation.closed_loop.plant_step`: each sample calls the compiled
 ``sense_control_step`` (trajectory, interaction torque, sensors, controller) and
 ``actuator_step`` (lag), sets ``ctrl`` = the applied actuator torque and
 ``qfrc_applied`` = tau_int - offset, then steps MuJoCo ``substeps`` times.
 A scenario with ``[plant] engine = "mujoco"`` runs through it from
-:func:`llrr.simulation.simulate`.
+:func:`llrr.simulation.simulate` (:func:`llrr.simulation.plant.plant_for`).
 
 What MuJoCo cannot express: a breakaway level above the kinetic one
 (``plant.static_nm`` > ``coulomb_nm``) and ``stick_velocity``; MuJoCo's
@@ -42,11 +42,14 @@ from numba import njit
 from ..dynamics import base_parameters
 from ..model import ModelError, RobotModel
 from ..parameters import Parameters
-from .closed_loop import (CONTROL_CTC, CONTROL_NONE, FIELDS, STATE_SIZE, actuator_step, fill_desired, pack_inputs,
+from ..dynamics import N3
+from .closed_loop import (C_LAG, R_APP, R_DDQ, R_INT, R_TAU, S_DQ, S_Q, SCRATCH_ROWS, SN_OFFSET, X_FREE, actuator_step,
                           sense_control_step)
+from .plant import CompiledPlant, LoopArrays, run_loop
 from .scenario import BuiltScenario, PlantConfig
 
-__all__ = ["mjcf_from_model", "mujoco_model", "run_mujoco", "replay_torque", "mujoco_terms", "compare_plants"]
+__all__ = ["mjcf_from_model", "mujoco_model", "MujocoPlant", "run_mujoco", "replay_torque", "mujoco_terms",
+           "compare_plants"]
 
 JOINT_NAMES = ("hip", "knee", "ankle")
 BODY_NAMES = ("thigh", "shank", "foot")
@@ -147,7 +150,7 @@ def mjcf_from_model(model, plant: PlantConfig | None = None, dt: float | None = 
         '  <worldbody>',
     ]
     indent = "    "
-    for i in range(3):
+    for i in range(N3):
         pos = "0 0 0" if i == 0 else f"{_f(params.lengths[i - 1])} 0 0"
         izz = params.inertia[i]
         lines += [
@@ -161,7 +164,7 @@ def mjcf_from_model(model, plant: PlantConfig | None = None, dt: float | None = 
             f'{indent}  <geom name="{BODY_NAMES[i]}" fromto="0 0 0 {_f(params.lengths[i])} 0 0"/>',
         ]
         indent += "  "
-    for i in reversed(range(3)):
+    for i in reversed(range(N3)):
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
     lines += ["  </worldbody>", "  <actuator>"]
@@ -245,18 +248,19 @@ def _sample_inputs(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, v
                    ctrl, qfrc):
     """Row k of the loop up to the plant: sensors, control, lag; writes MuJoCo's ``ctrl`` and ``qfrc_applied``.
 
-    Packed arrays as :func:`llrr.simulation.closed_loop.sense_control_step`; ``scratch`` (8, 3).
+    Packed arrays as :func:`llrr.simulation.closed_loop.sense_control_step`; ``scratch`` (SCRATCH_ROWS, 3), its
+    free row ``X_FREE`` the torque acting over the sample.
     """
-    tau_int = rec[5]
-    tmp = scratch[5]
+    tau_int = rec[R_INT]
+    tmp = scratch[X_FREE]
     sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
                        scratch)
-    actuator_step(ctl[4], state, rec[4][k], tau_int[k], tmp)
-    for j in range(3):
+    actuator_step(ctl[C_LAG], state, rec[R_TAU][k], tau_int[k], tmp)
+    for j in range(N3):
         u = tmp[j] - tau_int[k, j]
-        rec[10][k, j] = u
+        rec[R_APP][k, j] = u
         ctrl[j] = u
-        qfrc[j] = tau_int[k, j] - sens[3][j]
+        qfrc[j] = tau_int[k, j] - sens[SN_OFFSET][j]
 
 
 def _check_plant(pl: PlantConfig) -> None:
@@ -266,55 +270,44 @@ def _check_plant(pl: PlantConfig) -> None:
                       stacklevel=3)
 
 
-def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
-               progress: Callable[[int, int], None] | None = None, chunk: int = 50_000, *,
-               xml: str | None = None, desired: Callable | None = None):
-    """The closed loop of ``closed_loop_kernel`` with MuJoCo as the plant; returns ``simulate._Buffers``.
+class MujocoPlant:
+    """MuJoCo as the true plant (:class:`llrr.simulation.plant.Plant`); ``xml`` replaces the plant's MJCF
+    (default :func:`mjcf_from_model` of the scenario).
 
-    Same arguments as ``simulate._run``: standard-normal noise (n, 3) and the
-    sigmas.  Row k of each record is the state at t_k before sample k's
-    torque acts; ``ddq_true[k]`` is MuJoCo's ``qacc`` at t_k (the first stage
-    of the first RK4 substep), ``tau_applied[k]`` the lagged actuator torque
-    held over the sample.  ``desired(qd)``, if given, sees the desired trajectory before the loop.
-    ``xml`` replaces the plant's MJCF (default
-    :func:`mjcf_from_model` of ``b``).
+    Row k of each record is the state at t_k before sample k's torque acts; ``ddq_true[k]`` is MuJoCo's ``qacc``
+    at t_k (the first stage of the first RK4 substep), ``tau_applied[k]`` the lagged actuator torque held over the
+    sample.
     """
-    from .simulate import _Buffers
 
-    mujoco = _mujoco()
-    pl = b.scenario.plant
-    _check_plant(pl)
-    m = mujoco.MjModel.from_xml_string(xml if xml is not None else mjcf_from_model(b))
-    d = mujoco.MjData(m)
-    n = b.n_samples
-    substeps = pl.substeps
-    if not np.isclose(m.opt.timestep * substeps, b.dt, rtol=1e-12, atol=0.0):
-        raise ValueError(f"MJCF timestep {m.opt.timestep} x substeps {substeps} != sample period {b.dt}")
+    name = "mujoco"
 
-    chi_c, jp_c = b.nominal_model.kernel_arrays()
-    traj, ctl, noise, sens = pack_inputs(b, noise_q, noise_dq, sig_q, sig_dq)
-    ctrl_mode = CONTROL_CTC if b.scenario.controller.kind == "computed_torque" else CONTROL_NONE
-    vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
-    tr = b.trajectory
-    seg = b.interaction.segments
+    def __init__(self, xml: str | None = None):
+        self.xml = xml
 
-    q0, _, _ = tr.evaluate([0.0])
-    state = np.zeros(STATE_SIZE)
-    state[:3] = q0[0]  # the robot starts at rest at q_d(0)
-    d.qpos[:] = q0[0]
-    d.qvel[:] = 0.0
-    rec = np.empty((len(FIELDS), n, 3))
-    fill_desired(traj, b.dt, rec)
-    if desired is not None:  # simulate's ROM check, before the loop
-        desired(rec[FIELDS.index("qd")])
-    scratch = np.empty((8, 3))
-    q, dq, ctrl, qfrc, qacc = d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.qacc
-    ddq = rec[FIELDS.index("ddq_true")]
-    # mj_step = checks + mj_forward + integrator; calling the two directly records qacc at t_k
-    forward, integrate = mujoco.mj_forward, _integrator(mujoco, m)
-    dt = b.dt
-    for k0 in range(0, n, chunk):
-        k1 = min(n, k0 + chunk)
+    def start(self, loop: LoopArrays) -> None:
+        mujoco = _mujoco()
+        b = loop.built
+        pl = b.scenario.plant
+        _check_plant(pl)
+        m = mujoco.MjModel.from_xml_string(self.xml if self.xml is not None else mjcf_from_model(b))
+        if not np.isclose(m.opt.timestep * pl.substeps, b.dt, rtol=1e-12, atol=0.0):
+            raise ValueError(f"MJCF timestep {m.opt.timestep} x substeps {pl.substeps} != sample period {b.dt}")
+        d = mujoco.MjData(m)
+        d.qpos[:] = loop.state[S_Q:S_Q + N3]
+        d.qvel[:] = loop.state[S_DQ:S_DQ + N3]
+        self._m, self._d, self._substeps = m, d, pl.substeps
+        self._scratch = np.empty((SCRATCH_ROWS, N3))
+        # mj_step = checks + mj_forward + integrator; calling the two directly records qacc at t_k
+        self._forward, self._integrate = mujoco.mj_forward, _integrator(mujoco, m)
+
+    def advance(self, loop: LoopArrays, k0: int, k1: int) -> None:
+        m, d, substeps = self._m, self._d, self._substeps
+        q, dq, ctrl, qfrc, qacc = d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.qacc
+        forward, integrate = self._forward, self._integrate
+        rec, state, scratch, dt = loop.rec, loop.state, self._scratch, loop.dt
+        traj, seg, chi_c, jp_c, ctl, ctrl_mode = loop.traj, loop.seg, loop.chi_c, loop.jp_c, loop.ctl, loop.ctrl_mode
+        noise, sens, vel_mode = loop.noise, loop.sens, loop.vel_mode
+        ddq = rec[R_DDQ]
         for k in range(k0, k1):
             _sample_inputs(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sens, vel_mode, state, q, dq, rec,
                            scratch, ctrl, qfrc)
@@ -326,11 +319,16 @@ def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
                 integrate(m, d)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
             raise FloatingPointError(f"MuJoCo plant diverged before sample {k1} (t = {k1 * dt:.3f} s)")
-        if progress is not None:
-            progress(k1, n)
-    state[:3] = q
-    state[3:6] = dq
-    return _Buffers(n, rec)
+        state[S_Q:S_Q + N3] = q
+        state[S_DQ:S_DQ + N3] = dq
+
+
+def run_mujoco(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq,
+               progress: Callable[[int, int], None] | None = None, chunk: int = 50_000, *,
+               xml: str | None = None, desired: Callable | None = None):
+    """One pass of the closed loop with MuJoCo as the plant (:func:`llrr.simulation.plant.run_loop` on a
+    :class:`MujocoPlant`); returns its :class:`~llrr.simulation.plant.Buffers`."""
+    return run_loop(b, noise_q, noise_dq, sig_q, sig_dq, progress, chunk, plant=MujocoPlant(xml), desired=desired)
 
 
 def compare_plants(scenario, *, solref_friction=None, solimp_friction=None) -> dict:
@@ -351,23 +349,21 @@ def compare_plants(scenario, *, solref_friction=None, solimp_friction=None) -> d
     """
     import time
 
-    from .simulate import _run
-
     b = scenario.build() if not isinstance(scenario, BuiltScenario) else scenario
     n = b.n_samples
     z, z3 = np.zeros((n, 3)), np.zeros(3)
     t = time.perf_counter()
-    a = _run(b, z, z, z3, z3, None)
+    a = run_loop(b, z, z, z3, z3, None, plant=CompiledPlant())
     t_c = time.perf_counter() - t
     xml = mjcf_from_model(b, solref_friction=solref_friction, solimp_friction=solimp_friction)
     t = time.perf_counter()
-    r = run_mujoco(b, z, z, z3, z3, None, xml=xml)
+    r = run_loop(b, z, z, z3, z3, None, plant=MujocoPlant(xml))
     t_m = time.perf_counter() - t
     stuck = (a.dq_true == 0.0) & (b.true_model.coulomb > 0)
     stuck[0] = False  # both start at rest
     creep_med = np.full(3, np.nan)
     creep_max = np.full(3, np.nan)
-    for j in range(3):
+    for j in range(N3):
         if stuck[:, j].any():
             v = np.abs(r.dq_true[stuck[:, j], j])
             creep_med[j], creep_max[j] = np.median(v), v.max()

@@ -1,4 +1,8 @@
-"""Run a scenario through the compiled closed loop and return a :class:`Recording`.
+"""Run a scenario through the closed loop and return a :class:`Recording`.
+
+The loop runs on the scenario's plant (``[plant] engine``: :func:`llrr.simulation.plant.plant_for`, one
+:class:`~llrr.simulation.plant.Plant` interface for the compiled plant and MuJoCo); the noise and the recording
+below are the same for every engine.
 
 Sensor noise follows MATLAB's ``awgn(x, snr, 'measured')``: per channel
 ``sigma^2 = mean(x^2) / 10^(SNR/10)`` with ``mean(x^2)`` the power of the true
@@ -19,8 +23,7 @@ import numpy as np
 
 from .._version import __version__
 from ..dynamics import base_parameters
-from .closed_loop import (CONTROL_CTC, CONTROL_NONE, FIELDS, LOOP_WORK, STATE_SIZE, closed_loop_kernel,
-                          fill_desired, pack_inputs)
+from .plant import run_loop
 from .recording import Recording
 from .scenario import BuiltScenario, Scenario, ScenarioError
 
@@ -53,56 +56,6 @@ def noise_free_key(scenario: Scenario) -> str:
     d["seed"] = 0
     d["sensors"] = {**d["sensors"], "snr_db": None, "noisy_channels": []}
     return json.dumps(d, sort_keys=True)
-
-
-class _Buffers:
-    """The loop's record: one (11, n, 3) array (order ``closed_loop.FIELDS``) and a view per field."""
-
-    def __init__(self, n, rec=None):
-        self.rec = np.empty((len(FIELDS), n, 3)) if rec is None else rec
-        for i, name in enumerate(FIELDS):
-            setattr(self, name, self.rec[i])
-
-
-def plant_arrays(b: BuiltScenario):
-    """Flat arrays of the compiled plant: chi, joint array (no Coulomb), F_c, F_s, lag factors."""
-    pl = b.scenario.plant
-    chi_p, jp = b.true_model.replace(coulomb=(0.0, 0.0, 0.0)).kernel_arrays()
-    fc = np.array(pl.coulomb_nm, dtype=float)
-    fs = np.array(pl.breakaway_nm, dtype=float)
-    lag_s = np.array(pl.actuator_lag_s, dtype=float)
-    lag = np.where(lag_s > 0, np.exp(-b.dt / np.where(lag_s > 0, lag_s, 1.0)), 0.0)
-    return chi_p, jp, fc, fs, lag
-
-
-def _run(b: BuiltScenario, noise_q, noise_dq, sig_q, sig_dq, progress, chunk=50_000, desired=None) -> _Buffers:
-    """One pass of the closed loop; ``desired(qd)``, if given, sees the desired trajectory before the loop runs
-    (the ROM check: a refused trajectory costs no simulation)."""
-    if b.scenario.plant.engine == "mujoco":  # optional dependency: imported only when asked for
-        from .mujoco_plant import run_mujoco
-        return run_mujoco(b, noise_q, noise_dq, sig_q, sig_dq, progress, chunk, desired=desired)
-    n = b.n_samples
-    out = _Buffers(n)
-    chi_p, jp_p, fc_p, fs_p, _ = plant_arrays(b)
-    chi_c, jp_c = b.nominal_model.kernel_arrays()
-    traj, ctl, noise, sens = pack_inputs(b, noise_q, noise_dq, sig_q, sig_dq)
-    ctrl = CONTROL_CTC if b.scenario.controller.kind == "computed_torque" else CONTROL_NONE
-    q0, dq0, _ = b.trajectory.evaluate([0.0])
-    state = np.zeros(STATE_SIZE)
-    state[:3] = q0[0]  # the robot starts at rest at q_d(0)
-    vel_mode = 0 if b.scenario.sensors.velocity == "measured" else 1
-    fill_desired(traj, b.dt, out.rec)
-    if desired is not None:
-        desired(out.qd)
-    work = np.zeros((LOOP_WORK, 3))
-    for k0 in range(0, n, chunk):
-        k1 = min(n, k0 + chunk)
-        closed_loop_kernel(k0, k1, b.dt, b.scenario.plant.substeps, traj, b.interaction.segments,
-                           chi_p, jp_p, fc_p, fs_p, b.scenario.plant.stick_velocity, chi_c, jp_c, ctl, ctrl,
-                           noise, sens, vel_mode, state, out.rec, work)
-        if progress is not None:
-            progress(k1, n)
-    return out
 
 
 #: (N, 3) float64 arrays alive at once in a simulation with noise (two passes, noise, the recording)
@@ -167,7 +120,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
     if noise_q is not None or noise_dq is not None:
         # noise-free pass: the signal power that awgn(..., 'measured') would use
         if signal_power is None:
-            clean = _run(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None, desired=rom)
+            clean = run_loop(b, np.zeros((n, 3)), np.zeros((n, 3)), zeros3, zeros3, None, desired=rom)
             check_rom = False
             power = {"q": np.mean(clean.q_true ** 2, axis=0), "dq": np.mean(clean.dq_true ** 2, axis=0)}
         else:
@@ -178,7 +131,7 @@ def simulate(scenario: Scenario | BuiltScenario, *, progress: Callable[[int, int
             sig_q = _sigma(power["q"], snr)
         if noise_dq is not None:
             sig_dq = _sigma(power["dq"], snr)
-    out = _run(b, np.zeros((n, 3)) if noise_q is None else noise_q,
+    out = run_loop(b, np.zeros((n, 3)) if noise_q is None else noise_q,
                np.zeros((n, 3)) if noise_dq is None else noise_dq, sig_q, sig_dq, progress, desired=rom)
     tau_meas = out.tau_a.copy()
     sig_tau = zeros3.copy()
