@@ -32,7 +32,7 @@ def stick_slip_squat():
 
 @pytest.mark.slow
 def test_the_closed_loop_has_no_reference_counting_and_the_same_numbers(stick_slip_squat, monkeypatch):
-    sim = importlib.import_module("llrr.simulation.simulate")
+    sim = importlib.import_module("llrr.simulation.plant")  # the compiled plant calls the kernel from here
     sc, fast = stick_slip_squat
     sig = sim.closed_loop_kernel.signatures[0]
     ref_kernel = njit(nogil=True)(sim.closed_loop_kernel.py_func)  # numba's default: reference counted
