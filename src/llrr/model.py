@@ -60,6 +60,10 @@ JOINTS = ("hip", "knee", "ankle")
 #: layout of the flat joint array of the kernels
 J_FV, J_FC, J_OFF, J_ARM, J_VS, J_VH, J_TF = 0, 3, 6, 9, 12, 13, 14
 JOINT_SIZE = 15
+#: state sizes of the observers' two shared stages: :func:`coulomb_sign_filter` [vf (3), started] and
+#: :func:`stiction_hold` [held (3), stuck (3)]
+SIGN_FILTER_SIZE = 4
+HOLD_SIZE = 6
 
 THETA_GROUPS = {
     "chi": slice(0, 9),
