@@ -6,13 +6,15 @@ so ``run(recording)`` and repeated ``step()`` give bit-identical numbers.
 Every kernel takes the model as the two flat arrays of
 :meth:`llrr.model.RobotModel.kernel_arrays`: ``chi`` (9,) and ``jp`` (joint terms).
 
-State vectors (flat float64 arrays, owned by the estimator objects):
+State vectors (flat float64 arrays, owned by the estimator objects), each with its layout table below
+(named offsets; a per-joint block is ``X0 + j``):
 
-* acceleration differentiator ``acc``: ``[dq_prev(3), biquad states(6), n_seen]``
-* calibration regression filter ``fst``: 2 biquad states x (3 torque + 27 regressor channels)
-* NDO ``z``: the observer state (3), the stiction output stage [held (3), stuck (3)], and the
+* acceleration differentiator ``acc`` (``A_*``): ``[dq_prev(3), biquad states(6), n_seen]``
+* calibration regression filter ``fst`` (``F_*``): 2 biquad states x (3 torque + 27 regressor channels)
+* NDO ``z`` (``Z_*``): the observer state (3), the stiction output stage [held (3), stuck (3)], and the
   filtered velocity of the Coulomb term [vf (3), started]
-* calibration ``cal``: ``[Gamma_tilde(3), chi_hat(9), P(81)]`` with ``P = K^{-1}``
+* calibration ``cal`` (``CAL_*``): ``[Gamma_tilde(3), chi_hat(9), P(81)]`` with ``P = K^{-1}``, and its sample
+  pairing ``pair`` (``PR_*``): ``[q_prev(3), dq_prev(3), tau_prev(3), n_seen]``
 """
 
 from __future__ import annotations
@@ -22,14 +24,59 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from ..dynamics import regressor_into, solve_spd3_into
-from ..model import coulomb_sign_filter, joint_torque, model_terms_into, model_terms_vc_into, stiction_hold
+from ..dynamics import N3, N_BASE, regressor_into, solve_spd3_into
+from ..model import (HOLD_SIZE, SIGN_FILTER_SIZE, coulomb_sign_filter, joint_torque, model_terms_into,
+                     model_terms_vc_into, stiction_hold)
 
-ACC_SIZE = 10
+# ----------------------------------------------------------------------------
+# layout tables (docs/conventions.md, "Packed arrays"); module-level ints are compile-time constants to numba
+# ----------------------------------------------------------------------------
+#: biquad coefficients ``coef`` [b0, b1, b2, a1, a2] and its delay states ``st`` (BQ_STATES,)
+BQ_B0, BQ_B1, BQ_B2, BQ_A1, BQ_A2 = 0, 1, 2, 3, 4
+BQ_SIZE = 5
+BQ_S1, BQ_S2 = 0, 1  # the two delay states of the transposed direct form II
+BQ_STATES = 2
+#: the identity filter (raw signal)
 RAW = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
-CAL_SIZE = 3 + 9 + 81
-PAIR_SIZE = 10
-NDO_SIZE = 13
+
+#: acceleration differentiator ``acc`` (ACC_SIZE,)
+A_DQ_PREV = 0  # the previous velocity (N3) [rad/s]
+A_FILTER = A_DQ_PREV + N3  # joint j's biquad states at A_FILTER + BQ_STATES j (BQ_STATES N3)
+A_SEEN = A_FILTER + BQ_STATES * N3  # 1.0 once a sample has been seen
+ACC_SIZE = A_SEEN + 1  # 10
+
+#: NDO state ``z`` (NDO_SIZE,)
+Z_Z = 0  # the observer state z = tau_int_hat - Y dq (N3) [N m]
+Z_HOLD = Z_Z + N3  # the stiction output stage (HOLD_SIZE: held (N3), stuck (N3))
+Z_VF = Z_HOLD + HOLD_SIZE  # the Coulomb term's filtered velocity (SIGN_FILTER_SIZE: vf (N3), started)
+Z_STARTED = Z_VF + N3  # the sign filter's started flag: 0.0 (re)starts the observer
+NDO_SIZE = Z_VF + SIGN_FILTER_SIZE  # 13
+
+#: online calibration state ``cal`` (CAL_SIZE,)
+CAL_GAMMA = 0  # Gamma_tilde (N3) [N m s]
+CAL_CHI = CAL_GAMMA + N3  # chi_hat (N_BASE)
+CAL_P = CAL_CHI + N_BASE  # P = K^{-1}, row-major (N_BASE x N_BASE)
+CAL_SIZE = CAL_P + N_BASE * N_BASE  # 93
+
+#: the calibration's sample pairing ``pair`` (PAIR_SIZE,)
+PR_Q = 0  # the previous sample's q (N3)
+PR_DQ = PR_Q + N3  # its dq (N3)
+PR_TAU = PR_DQ + N3  # its tau_a (N3)
+PR_SEEN = PR_TAU + N3  # samples seen
+PAIR_SIZE = PR_SEEN + 1  # 10
+
+#: the calibration's regression filter ``fst`` (FST_SIZE,): BQ_STATES per channel
+F_TAU = 0  # torque channel i at F_TAU + BQ_STATES i (N3 channels)
+F_W = F_TAU + BQ_STATES * N3  # regressor entry (i, j) at F_W + BQ_STATES (N_BASE i + j) (N3 N_BASE channels)
+FST_SIZE = F_W + BQ_STATES * N3 * N_BASE  # 60
+
+#: cal_step's scratch ``x`` (N_BASE,): the regression row's state, then W^T r
+CX_Q = 0  # q of the row (N3)
+CX_DQ = CX_Q + N3  # dq of the row (N3)
+#: cal_step's scratch ``r`` (CAL_R_SIZE,)
+CR_RES = 0  # the residual Gamma~ + tau - W chi_hat (N3)
+CR_STEP = CR_RES + N3  # P^{-1} W^T r (N_BASE)
+CAL_R_SIZE = CR_STEP + N_BASE  # 12
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -39,20 +86,20 @@ def biquad_step(coef, st, x, init):
     ``st`` holds the two delay states.  With ``init`` the filter starts in the
     steady state for a constant input ``x`` (no start-up transient).
     """
-    b0 = coef[0]
-    b1 = coef[1]
-    b2 = coef[2]
-    a1 = coef[3]
-    a2 = coef[4]
+    b0 = coef[BQ_B0]
+    b1 = coef[BQ_B1]
+    b2 = coef[BQ_B2]
+    a1 = coef[BQ_A1]
+    a2 = coef[BQ_A2]
     if init:
         # steady state for constant x: y = x * sum(b) / (1 + a1 + a2)
         g = (b0 + b1 + b2) / (1.0 + a1 + a2)
         y = g * x
-        st[1] = b2 * x - a2 * y
-        st[0] = b1 * x - a1 * y + st[1]
-    y = b0 * x + st[0]
-    st[0] = b1 * x - a1 * y + st[1]
-    st[1] = b2 * x - a2 * y
+        st[BQ_S2] = b2 * x - a2 * y
+        st[BQ_S1] = b1 * x - a1 * y + st[BQ_S2]
+    y = b0 * x + st[BQ_S1]
+    st[BQ_S1] = b1 * x - a1 * y + st[BQ_S2]
+    st[BQ_S2] = b2 * x - a2 * y
     return y
 
 
@@ -64,15 +111,16 @@ def accel_step(acc, dq, dt, coef, ddq):
     ``acc`` = [dq_prev(3), filter states(6), n_seen].  The first sample has no
     predecessor: its derivative is 0.
     """
-    first = acc[9] == 0.0
+    first = acc[A_SEEN] == 0.0
     if first:
-        for j in range(3):
-            acc[j] = dq[j]
-        acc[9] = 1.0
-    for j in range(3):
-        raw = (dq[j] - acc[j]) / dt
-        ddq[j] = biquad_step(coef, acc[3 + 2 * j:5 + 2 * j], raw, first)
-        acc[j] = dq[j]
+        for j in range(N3):
+            acc[A_DQ_PREV + j] = dq[j]
+        acc[A_SEEN] = 1.0
+    for j in range(N3):
+        raw = (dq[j] - acc[A_DQ_PREV + j]) / dt
+        f = A_FILTER + BQ_STATES * j
+        ddq[j] = biquad_step(coef, acc[f:f + BQ_STATES], raw, first)
+        acc[A_DQ_PREV + j] = dq[j]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -85,7 +133,7 @@ def id_step(chi, jp, q, dq, tau_a, acc, dt, coef, M, h, ddq, out):
     """
     accel_step(acc, dq, dt, coef, ddq)
     model_terms_into(chi, jp, q, dq, M, h)
-    for j in range(3):
+    for j in range(N3):
         out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j] - tau_a[j]
 
 
@@ -103,32 +151,32 @@ def ndo_step(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
     ``Y`` (errata E10).  ``z`` is updated in place; ``out`` gets ``z+ + p``, then the
     stiction output stage (:func:`llrr.model.stiction_hold`; inactive without Coulomb friction).
     """
-    if z[12] == 0.0:  # (re)start: the estimate starts at 0, not at Y dq
-        for j in range(3):
-            z[j] = -(Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2])
-    coulomb_sign_filter(jp, dq, dt, z[9:13])
-    model_terms_vc_into(chi, jp, q, dq, z[9:12], M, h)  # Coulomb at the filtered velocity
-    for j in range(3):
+    if z[Z_STARTED] == 0.0:  # (re)start: the estimate starts at 0, not at Y dq
+        for j in range(N3):
+            z[Z_Z + j] = -(Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2])
+    coulomb_sign_filter(jp, dq, dt, z[Z_VF:Z_VF + SIGN_FILTER_SIZE])
+    model_terms_vc_into(chi, jp, q, dq, z[Z_VF:Z_VF + N3], M, h)  # Coulomb at the filtered velocity
+    for j in range(N3):
         p = Y[j, 0] * dq[0] + Y[j, 1] * dq[1] + Y[j, 2] * dq[2]
         out[j] = p
-        r[j] = h[j] - tau_a[j] - p - z[j]  # u - z
-    for i in range(3):
-        for j in range(3):
+        r[j] = h[j] - tau_a[j] - p - z[Z_Z + j]  # u - z
+    for i in range(N3):
+        for j in range(N3):
             M[i, j] += dt * Y[i, j]
     solve_spd3_into(M, r, w)
-    for j in range(3):
-        z[j] += dt * (Y[j, 0] * w[0] + Y[j, 1] * w[1] + Y[j, 2] * w[2])
-        out[j] += z[j]
-    c0, c1, c2 = stiction_hold(jp, dq, z[3:9], out)
-    z[0] += c0
-    z[1] += c1
-    z[2] += c2
+    for j in range(N3):
+        z[Z_Z + j] += dt * (Y[j, 0] * w[0] + Y[j, 1] * w[1] + Y[j, 2] * w[2])
+        out[j] += z[Z_Z + j]
+    c0, c1, c2 = stiction_hold(jp, dq, z[Z_HOLD:Z_HOLD + HOLD_SIZE], out)
+    z[Z_Z] += c0
+    z[Z_Z + 1] += c1
+    z[Z_Z + 2] += c2
 
 
 @njit(cache=True, nogil=True)
 def _chol9_solve(P, b, L, x):
     """Solve P x = b for SPD 9x9 ``P`` (Cholesky into scratch ``L``)."""
-    n = 9
+    n = N_BASE
     for i in range(n):
         for j in range(i + 1):
             s = P[i, j]
@@ -175,70 +223,71 @@ def cal_step(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, mi
     the same biquad ``coef``; as the model is linear in chi, ``W_f chi = tau_f``
     still holds while the differentiated sensor noise is removed.  ``coef = RAW``
     disables it.  ``fst`` holds 2 states for each of the 27 + 3 channels.
-    ``pair`` = [q_prev(3), dq_prev(3), tau_prev(3), n_seen]; ``gram`` accumulates
+    ``pair`` = [q_prev(3), dq_prev(3), tau_prev(3), n_seen] (``PR_*``); ``gram`` accumulates
     :math:`\sum W_f^TW_f` for the condition number.
     """
-    n_seen = pair[9]
-    pair[9] = n_seen + 1.0
+    n_seen = pair[PR_SEEN]
+    pair[PR_SEEN] = n_seen + 1.0
     if n_seen == 0.0:
-        for j in range(3):
-            pair[j] = q[j]
-            pair[3 + j] = dq[j]
-            pair[6 + j] = tau_a[j]
+        for j in range(N3):
+            pair[PR_Q + j] = q[j]
+            pair[PR_DQ + j] = dq[j]
+            pair[PR_TAU + j] = tau_a[j]
         return
     first = n_seen == 1.0
-    for j in range(3):
-        ddq[j] = (dq[j] - pair[3 + j]) / dt
+    for j in range(N3):
+        ddq[j] = (dq[j] - pair[PR_DQ + j]) / dt
         if midpoint:
-            x[j] = 0.5 * (q[j] + pair[j])
-            x[3 + j] = 0.5 * (dq[j] + pair[3 + j])
-            g[j] = pair[6 + j] - joint_torque(jp, j, x[3 + j])
+            x[CX_Q + j] = 0.5 * (q[j] + pair[PR_Q + j])
+            x[CX_DQ + j] = 0.5 * (dq[j] + pair[PR_DQ + j])
+            g[j] = pair[PR_TAU + j] - joint_torque(jp, j, x[CX_DQ + j])
         else:
-            x[j] = q[j]
-            x[3 + j] = dq[j]
+            x[CX_Q + j] = q[j]
+            x[CX_DQ + j] = dq[j]
             g[j] = tau_a[j] - joint_torque(jp, j, dq[j])
-        pair[j] = q[j]
-        pair[3 + j] = dq[j]
-        pair[6 + j] = tau_a[j]
-    regressor_into(x[0:3], x[3:6], ddq, W)
-    filt = coef[0] != 1.0 or coef[1] != 0.0
+        pair[PR_Q + j] = q[j]
+        pair[PR_DQ + j] = dq[j]
+        pair[PR_TAU + j] = tau_a[j]
+    regressor_into(x[CX_Q:CX_Q + N3], x[CX_DQ:CX_DQ + N3], ddq, W)
+    filt = coef[BQ_B0] != 1.0 or coef[BQ_B1] != 0.0
     if filt:
-        for i in range(3):
-            for j in range(9):
-                c = 6 + 2 * (9 * i + j)
-                W[i, j] = biquad_step(coef, fst[c:c + 2], W[i, j], first)
+        for i in range(N3):
+            for j in range(N_BASE):
+                c = F_W + BQ_STATES * (N_BASE * i + j)
+                W[i, j] = biquad_step(coef, fst[c:c + BQ_STATES], W[i, j], first)
     # residual r = Gamma~ + tau - W chi_hat ;  tau - W chi_hat stored in g
-    for i in range(3):
+    for i in range(N3):
         s = g[i]
         if filt:
-            s = biquad_step(coef, fst[2 * i:2 * i + 2], s, first)
-        for j in range(9):
-            s -= W[i, j] * cal[3 + j]
+            c = F_TAU + BQ_STATES * i
+            s = biquad_step(coef, fst[c:c + BQ_STATES], s, first)
+        for j in range(N_BASE):
+            s -= W[i, j] * cal[CAL_CHI + j]
         g[i] = s
-        r[i] = cal[i] + s
+        r[CR_RES + i] = cal[CAL_GAMMA + i] + s
     # P+ = P_min + decay (P - P_min) + 2 Ts W^T W ;  gram += W^T W
-    for a in range(9):
+    for a in range(N_BASE):
         for b in range(a + 1):
             wtw = W[0, a] * W[0, b] + W[1, a] * W[1, b] + W[2, a] * W[2, b]
-            idx = 12 + 9 * a + b
+            idx = CAL_P + N_BASE * a + b
             pab = cal[idx]
             mn = p_min if a == b else 0.0
             v = mn + decay * (pab - mn) + 2.0 * dt * wtw
             cal[idx] = v
-            cal[12 + 9 * b + a] = v
+            cal[CAL_P + N_BASE * b + a] = v
             gram[a, b] += wtw
             if a != b:
                 gram[b, a] += wtw
     # chi_hat += Ts P^{-1} W^T r
-    for a in range(9):
-        x[a] = W[0, a] * r[0] + W[1, a] * r[1] + W[2, a] * r[2]
-    P = cal[12:].reshape((9, 9))
-    _chol9_solve(P, x, L, r[3:12])
-    for a in range(9):
-        cal[3 + a] += dt * r[3 + a]
+    for a in range(N_BASE):
+        x[a] = W[0, a] * r[CR_RES] + W[1, a] * r[CR_RES + 1] + W[2, a] * r[CR_RES + 2]
+    P = cal[CAL_P:].reshape((N_BASE, N_BASE))
+    _chol9_solve(P, x, L, r[CR_STEP:CR_STEP + N_BASE])
+    for a in range(N_BASE):
+        cal[CAL_CHI + a] += dt * r[CR_STEP + a]
     # Gamma~ += Ts (tau - W chi_hat - alpha/2 Gamma~)
-    for i in range(3):
-        cal[i] += dt * (g[i] - 0.5 * alpha * cal[i])
+    for i in range(N3):
+        cal[CAL_GAMMA + i] += dt * (g[i] - 0.5 * alpha * cal[CAL_GAMMA + i])
 
 
 # ----------------------------------------------------------------------------
@@ -261,10 +310,10 @@ def ndo_batch(chi, jp, Y, q, dq, tau_a, z, dt, M, h, r, w, out):
 @loop_jit
 def cal_batch(cal, jp, q, dq, tau_a, pair, dt, coef, fst, alpha, decay, p_min, midpoint, gram, chi_hist, every,
               W, ddq, r, g, L, x):
-    """``W`` (3, 9), ``ddq`` (3,), ``r`` (12,), ``g`` (3,), ``L`` (9, 9) zeros, ``x`` (9,): scratch."""
+    """``W`` (3, 9), ``ddq`` (3,), ``r`` (CAL_R_SIZE,), ``g`` (3,), ``L`` (9, 9) zeros, ``x`` (9,): scratch."""
     for k in range(q.shape[0]):
         cal_step(cal, jp, q[k], dq[k], tau_a[k], pair, dt, coef, fst, alpha, decay, p_min, midpoint, W, ddq, r, g, L,
                  x, gram)
         if every > 0 and k % every == 0:
-            for a in range(9):
-                chi_hist[k // every, a] = cal[3 + a]
+            for a in range(N_BASE):
+                chi_hist[k // every, a] = cal[CAL_CHI + a]
