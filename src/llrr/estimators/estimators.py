@@ -26,8 +26,10 @@ import numpy as np
 
 from .._jit import loop_jit
 from ..model import RobotModel
+from ..dynamics import N3, N_BASE
 from .kernels import (
-    ACC_SIZE, CAL_SIZE, NDO_SIZE, PAIR_SIZE, RAW, cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
+    ACC_SIZE, CAL_CHI, CAL_GAMMA, CAL_P, CAL_R_SIZE, CAL_SIZE, FST_SIZE, NDO_SIZE, PAIR_SIZE, RAW, Z_STARTED, Z_Z,
+    cal_batch, cal_step, id_batch, id_step, ndo_batch, ndo_step,
 )
 from .registry import MethodSpec, make_estimator, register
 from .results import CalibrationResult, EstimateResult
@@ -264,8 +266,8 @@ class DisturbanceObserver:
         starts at 0; ``z0`` gives it instead."""
         self.z = np.zeros(NDO_SIZE)
         if z0 is not None:
-            self.z[:3] = _vec("z0", z0)
-            self.z[12] = 1.0
+            self.z[Z_Z:Z_Z + N3] = _vec("z0", z0)
+            self.z[Z_STARTED] = 1.0
         self.estimate = np.zeros(3)
 
     def step(self, q, dq, tau_a) -> np.ndarray:
@@ -343,12 +345,12 @@ class OnlineCalibrator:
         self._lp = butterworth2(filter_hz, self.sample_period, "filter_hz")
         self._decay = float(np.exp(-self.alpha * self.sample_period))
         self._p_min = 0.0 if not np.isfinite(self.k_max) else 1.0 / self.k_max
-        self._W = np.empty((3, 9))
+        self._W = np.empty((N3, N_BASE))
         self._ddq = np.empty(3)
-        self._r = np.empty(12)
-        self._g = np.empty(3)
-        self._L = np.zeros((9, 9))
-        self._x = np.empty(9)
+        self._r = np.empty(CAL_R_SIZE)
+        self._g = np.empty(N3)
+        self._L = np.zeros((N_BASE, N_BASE))
+        self._x = np.empty(N_BASE)
         self.reset()
 
     def settings(self) -> dict:
@@ -357,14 +359,14 @@ class OnlineCalibrator:
 
     def _initial_state(self) -> np.ndarray:
         s = np.zeros(CAL_SIZE)
-        s[3:12] = self.chi0
-        s[12:] = np.linalg.inv(self.K0).ravel()
+        s[CAL_CHI:CAL_CHI + N_BASE] = self.chi0
+        s[CAL_P:CAL_P + N_BASE * N_BASE] = np.linalg.inv(self.K0).ravel()
         return s
 
     def reset(self) -> None:
         self.state = self._initial_state()
         self.pair_state = np.zeros(PAIR_SIZE)
-        self.filter_state = np.zeros(60)
+        self.filter_state = np.zeros(FST_SIZE)
         self.gram = np.zeros((9, 9))
         self.n_samples = 0
 
@@ -380,16 +382,16 @@ class OnlineCalibrator:
     @property
     def chi_hat(self) -> np.ndarray:
         """Current estimate (a view into the state)."""
-        return self.state[3:12]
+        return self.state[CAL_CHI:CAL_CHI + N_BASE]
 
     @property
     def K(self) -> np.ndarray:
         """Current gain K = P^-1 (computed on request)."""
-        return np.linalg.inv(self.state[12:].reshape(9, 9))
+        return np.linalg.inv(self.state[CAL_P:CAL_P + N_BASE * N_BASE].reshape(N_BASE, N_BASE))
 
     @property
     def gamma_tilde(self) -> np.ndarray:
-        return self.state[:3]
+        return self.state[CAL_GAMMA:CAL_GAMMA + N3]
 
     def step(self, q, dq, tau_a) -> np.ndarray:
         cal_step(self.state, self._jp, q, dq, tau_a, self.pair_state, self.sample_period, self._lp,
@@ -408,12 +410,13 @@ class OnlineCalibrator:
         every = max(1, self.history_every)
         hist = np.empty(((n + every - 1) // every, 9))
         cal_batch(state, self._jp, q, dq, tau, np.zeros(PAIR_SIZE), self.sample_period, self._lp,
-                  np.zeros(60), self.alpha, self._decay, self._p_min, self._midpoint, gram, hist, every,
-                  np.empty((3, 9)), np.empty(3), np.empty(12), np.empty(3), np.zeros((9, 9)), np.empty(9))
+                  np.zeros(FST_SIZE), self.alpha, self._decay, self._p_min, self._midpoint, gram, hist, every,
+                  np.empty((N3, N_BASE)), np.empty(N3), np.empty(CAL_R_SIZE), np.empty(N3), np.zeros((N_BASE, N_BASE)),
+                  np.empty(N_BASE))
         if chi_true is None and recording.metadata.get("chi_true") is not None:
             chi_true = recording.metadata["chi_true"]
         t_hist = np.asarray(recording.time)[::every][: hist.shape[0]]
-        return summarise_calibration(self, state[3:12].copy(), t_hist, hist, gram, chi_true, tolerance,
+        return summarise_calibration(self, state[CAL_CHI:CAL_CHI + N_BASE].copy(), t_hist, hist, gram, chi_true, tolerance,
                                      recording.metadata, _measured_noise(recording))
 
 
