@@ -24,7 +24,7 @@ Coulomb term of :math:`\beta` takes the sign of the velocity low-passed over 30 
 allow (:func:`llrr.model.stiction_hold`); on release the observer's torque state continues from the held value.
 
 State of every momentum kernel (``st``): ``[q_hat(3), P_q(3), dq_prev(3), started, vf(3), vf_started,
-held(3), stuck(3), method state...]``.
+held(3), stuck(3), method state...]`` (the ``M_*`` table below; a method's own state starts at ``AF_SIZE``).
 """
 
 from __future__ import annotations
@@ -34,61 +34,84 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from ..model import RobotModel, coulomb_sign_filter, momentum_terms_vc_into, stiction_hold
+from ..dynamics import N3
+from ..model import HOLD_SIZE, SIGN_FILTER_SIZE, RobotModel, coulomb_sign_filter, momentum_terms_vc_into, stiction_hold
 from .results import EstimateResult
 
 __all__ = ["AF_SIZE", "MomentumEstimator", "momentum_output", "sensor_noise", "white_noise_sigma", "DEFAULT_SIGMA_Q",
            "DEFAULT_SIGMA_DQ"]
 
-AF_SIZE = 20
+# ----------------------------------------------------------------------------
+# layout tables (docs/conventions.md, "Packed arrays"); module-level ints are compile-time constants to numba
+# ----------------------------------------------------------------------------
+#: the shared part of every momentum kernel's state ``st`` (AF_SIZE,); the method's own state follows
+M_QHAT = 0  # the angle filter's estimate q_hat (N3) [rad]
+M_PQ = M_QHAT + N3  # its variance P_q (N3) [rad^2]
+M_DQ_PREV = M_PQ + N3  # the previous velocity (N3), the trapezoid rule's [rad/s]
+M_STARTED = M_DQ_PREV + N3  # 1.0 once the angle filter has started
+M_VF = M_STARTED + 1  # the Coulomb term's filtered velocity (SIGN_FILTER_SIZE: vf (N3), started)
+M_HOLD = M_VF + SIGN_FILTER_SIZE  # the stiction output stage (HOLD_SIZE: held (N3), stuck (N3))
+AF_SIZE = M_HOLD + HOLD_SIZE  # 20
+
+#: the input stage's vector ``v`` (V_SIZE,)
+V_FREE = 0  # free scratch (N3): the KF's measurement variances
+V_P = V_FREE + N3  # the measured momentum p = M(q_hat) dq (N3) [N m s]
+V_U = V_P + N3  # u = tau_a - beta (N3) [N m]
+V_QHAT = V_U + N3  # the filtered angle q_hat (N3) [rad]
+V_SIZE = V_QHAT + N3  # 12
 #: default sensor noise when neither a calibration nor the user gives one: the paper's 40 dB on the
 #: squat (docs/estimators.md; ``llrr.estimators.sensor_noise`` measures it from a recording)
 DEFAULT_SIGMA_Q = 0.01  # rad
 DEFAULT_SIGMA_DQ = 0.003  # rad/s
 #: the angle filter never averages over longer than this [s]
 ANGLE_TAU_MAX_S = 5.0
-#: parameter vector of the angle filter: [sigma_q^2 (3), (Ts sigma_dq)^2 (3), k_min, on]
-AF_PAR = 8
+#: parameter vector of the angle filter ``par`` (AF_PAR,)
+AP_R = 0  # measurement noise sigma_q^2 (N3) [rad^2]
+AP_Q = AP_R + N3  # process noise (Ts sigma_dq)^2 a sample (N3) [rad^2]
+AP_K_MIN = AP_Q + N3  # the gain's floor Ts / tau_max
+AP_ON = AP_K_MIN + 1  # 1.0: the filter is on; 0.0: the angle passes through
+AF_PAR = AP_ON + 1  # 8
 
 
 @njit(cache=True, nogil=True, inline="always")
 def angle_filter_into(par, st, q, dq, dt, qh):
     """The angle filter (module docstring); writes the filtered angle into ``qh``."""
-    if par[7] == 0.0:
-        for j in range(3):
+    if par[AP_ON] == 0.0:
+        for j in range(N3):
             qh[j] = q[j]
         return
-    if st[9] == 0.0:
-        for j in range(3):
-            st[j] = q[j]
-            st[3 + j] = par[j]
-            st[6 + j] = dq[j]
-        st[9] = 1.0
+    if st[M_STARTED] == 0.0:
+        for j in range(N3):
+            st[M_QHAT + j] = q[j]
+            st[M_PQ + j] = par[AP_R + j]
+            st[M_DQ_PREV + j] = dq[j]
+        st[M_STARTED] = 1.0
     else:
-        for j in range(3):
-            st[j] += 0.5 * dt * (dq[j] + st[6 + j])
-            st[3 + j] += par[3 + j]
-            st[6 + j] = dq[j]
-            r = par[j]
-            pj = st[3 + j]
+        for j in range(N3):
+            st[M_QHAT + j] += 0.5 * dt * (dq[j] + st[M_DQ_PREV + j])
+            st[M_PQ + j] += par[AP_Q + j]
+            st[M_DQ_PREV + j] = dq[j]
+            r = par[AP_R + j]
+            pj = st[M_PQ + j]
             k = pj / (pj + r) if pj + r > 0.0 else 1.0
-            if k < par[6]:
-                k = par[6]
-            st[j] += k * (q[j] - st[j])
-            st[3 + j] = (1.0 - k) * pj
-    for j in range(3):
-        qh[j] = st[j]
+            if k < par[AP_K_MIN]:
+                k = par[AP_K_MIN]
+            st[M_QHAT + j] += k * (q[j] - st[M_QHAT + j])
+            st[M_PQ + j] = (1.0 - k) * pj
+    for j in range(N3):
+        qh[j] = st[M_QHAT + j]
 
 
 @njit(cache=True, nogil=True, inline="always")
 def momentum_input_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
-    """Angle filter, then ``M`` = M(q_hat), ``v[3:6] = p``, ``v[6:9] = tau_a - beta`` and
-    ``v[9:12] = q_hat`` (``v[0:3]`` is free scratch)."""
-    angle_filter_into(par, st, q, dq, dt, v[9:12])
-    coulomb_sign_filter(jp, dq, dt, st[10:14])
-    momentum_terms_vc_into(chi, jp, v[9:12], dq, st[10:13], M, v[3:6], v[6:9])  # Coulomb at the filtered dq
-    for j in range(3):
-        v[6 + j] = tau_a[j] - v[6 + j]
+    """Angle filter, then ``M`` = M(q_hat) and ``v`` (the ``V_*`` table): the momentum p, ``tau_a - beta`` and
+    q_hat (``V_FREE`` is free scratch)."""
+    angle_filter_into(par, st, q, dq, dt, v[V_QHAT:V_QHAT + N3])
+    coulomb_sign_filter(jp, dq, dt, st[M_VF:M_VF + SIGN_FILTER_SIZE])
+    momentum_terms_vc_into(chi, jp, v[V_QHAT:V_QHAT + N3], dq, st[M_VF:M_VF + N3], M, v[V_P:V_P + N3],
+                           v[V_U:V_U + N3])  # Coulomb at the filtered dq
+    for j in range(N3):
+        v[V_U + j] = tau_a[j] - v[V_U + j]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -96,29 +119,32 @@ def angle_predict_into(par, st, q, dq, dt, qh):
     """The angle filter's time update alone, for a sample whose angle was not measured (interpolated between two
     measured samples, which the filter has used or will use: no new information); writes ``qh``.  With the filter
     off, or not started yet, :func:`angle_filter_into` (the angle passed through, or the start)."""
-    if par[7] == 0.0 or st[9] == 0.0:
+    if par[AP_ON] == 0.0 or st[M_STARTED] == 0.0:
         angle_filter_into(par, st, q, dq, dt, qh)
         return
-    for j in range(3):
-        st[j] += 0.5 * dt * (dq[j] + st[6 + j])  # q_hat += Ts (dq + dq_prev) / 2
-        st[3 + j] += par[3 + j]  # P_q += (Ts sigma_dq)^2
-        st[6 + j] = dq[j]
-        qh[j] = st[j]
+    for j in range(N3):
+        st[M_QHAT + j] += 0.5 * dt * (dq[j] + st[M_DQ_PREV + j])  # q_hat += Ts (dq + dq_prev) / 2
+        st[M_PQ + j] += par[AP_Q + j]  # P_q += (Ts sigma_dq)^2
+        st[M_DQ_PREV + j] = dq[j]
+        qh[j] = st[M_QHAT + j]
 
 
 @njit(cache=True, nogil=True, inline="always")
 def momentum_input_interpolated_into(chi, jp, par, st, q, dq, tau_a, dt, M, v):
     """:func:`momentum_input_into` for a sample whose inputs are interpolated: the angle filter predicts only
-    (:func:`angle_predict_into`); ``v`` as there (its momentum ``v[3:6]`` is then no measurement either)."""
-    angle_predict_into(par, st, q, dq, dt, v[9:12])
-    coulomb_sign_filter(jp, dq, dt, st[10:14])
-    momentum_terms_vc_into(chi, jp, v[9:12], dq, st[10:13], M, v[3:6], v[6:9])
-    for j in range(3):
-        v[6 + j] = tau_a[j] - v[6 + j]
+    (:func:`angle_predict_into`); ``v`` as there (its momentum ``v[V_P:]`` is then no measurement either)."""
+    angle_predict_into(par, st, q, dq, dt, v[V_QHAT:V_QHAT + N3])
+    coulomb_sign_filter(jp, dq, dt, st[M_VF:M_VF + SIGN_FILTER_SIZE])
+    momentum_terms_vc_into(chi, jp, v[V_QHAT:V_QHAT + N3], dq, st[M_VF:M_VF + N3], M, v[V_P:V_P + N3],
+                           v[V_U:V_U + N3])
+    for j in range(N3):
+        v[V_U + j] = tau_a[j] - v[V_U + j]
 
 
-#: values the input stage gives each sample: M (9) and v (12), :func:`momentum_input_into`
-INPUT_SIZE = 21
+#: a row of the input stage ``X`` (INPUT_SIZE,), :func:`momentum_input_into`'s values of one sample
+IN_M = 0  # M, row-major (N3 x N3)
+IN_V = IN_M + N3 * N3  # v (V_SIZE)
+INPUT_SIZE = IN_V + V_SIZE  # 21
 
 
 @loop_jit
@@ -126,35 +152,35 @@ def momentum_inputs_batch(chi, jp, par, st, q, dq, tau_a, dt, M, v, X):
     """:func:`momentum_input_into` for every sample, into ``X`` (n, INPUT_SIZE): M row-major, then v."""
     for k in range(q.shape[0]):
         momentum_input_into(chi, jp, par, st, q[k], dq[k], tau_a[k], dt, M, v)
-        for i in range(3):
-            for j in range(3):
-                X[k, 3 * i + j] = M[i, j]
-        for i in range(12):
-            X[k, 9 + i] = v[i]
+        for i in range(N3):
+            for j in range(N3):
+                X[k, IN_M + N3 * i + j] = M[i, j]
+        for i in range(V_SIZE):
+            X[k, IN_V + i] = v[i]
 
 
 @njit(cache=True, nogil=True, inline="always")
 def load_input(X, k, M, v):
     """Sample k's input stage (:func:`momentum_inputs_batch`) into the scratch ``M``, ``v``."""
-    for i in range(3):
-        for j in range(3):
-            M[i, j] = X[k, 3 * i + j]
-    for i in range(12):
-        v[i] = X[k, 9 + i]
+    for i in range(N3):
+        for j in range(N3):
+            M[i, j] = X[k, IN_M + N3 * i + j]
+    for i in range(V_SIZE):
+        v[i] = X[k, IN_V + i]
 
 
 @njit(cache=True, nogil=True, inline="always")
 def momentum_output(jp, dq, st, out):
     """The stiction output stage; returns the per-joint corrections made on release (the caller moves its
     torque state by them)."""
-    return stiction_hold(jp, dq, st[14:20], out)
+    return stiction_hold(jp, dq, st[M_HOLD:M_HOLD + HOLD_SIZE], out)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def momentum_variance_into(M, s_dq2, R):
     """Variance of the measured momentum from the velocity noise, per joint:
     ``R_j = sum_k M_jk^2 sigma_dq_k^2`` (the cross-covariances are not used)."""
-    for j in range(3):
+    for j in range(N3):
         R[j] = M[j, 0] ** 2 * s_dq2[0] + M[j, 1] ** 2 * s_dq2[1] + M[j, 2] ** 2 * s_dq2[2]
 
 
@@ -234,9 +260,12 @@ class MomentumEstimator:
         self.sigma_dq = _sigma("sigma_dq", sigma_dq, DEFAULT_SIGMA_DQ)
         self.angle_filter = bool(angle_filter)
         dt = self.sample_period
-        self.af = np.concatenate([self.sigma_q ** 2, (dt * self.sigma_dq) ** 2,
-                                  [dt / ANGLE_TAU_MAX_S, 1.0 if self.angle_filter else 0.0]])
-        self._v = np.zeros(12)
+        self.af = np.empty(AF_PAR)
+        self.af[AP_R:AP_R + N3] = self.sigma_q ** 2
+        self.af[AP_Q:AP_Q + N3] = (dt * self.sigma_dq) ** 2
+        self.af[AP_K_MIN] = dt / ANGLE_TAU_MAX_S
+        self.af[AP_ON] = 1.0 if self.angle_filter else 0.0
+        self._v = np.zeros(V_SIZE)
         self._M = np.zeros((3, 3))
 
     def settings(self) -> dict:
@@ -283,7 +312,7 @@ class MomentumEstimator:
         q, dq, tau = _signals(recording)
         X = np.empty((q.shape[0], INPUT_SIZE))
         momentum_inputs_batch(self.chi, self._jp, self.af, self._initial_state(), q, dq, tau, self.sample_period,
-                              np.zeros((3, 3)), np.zeros(12), X)
+                              np.zeros((N3, N3)), np.zeros(V_SIZE), X)
         return X
 
     def run(self, recording, calibration=None, *, inputs: np.ndarray | None = None) -> EstimateResult:
@@ -298,8 +327,8 @@ class MomentumEstimator:
         if X.shape != (q.shape[0], INPUT_SIZE):
             raise ValueError(f"inputs {X.shape}: expected ({q.shape[0]}, {INPUT_SIZE}) for this recording")
         out = np.empty((q.shape[0], 3))
-        self._batch(self._jp, self.par, self._initial_state(), dq, self.sample_period, X, np.zeros((3, 3)),
-                    np.zeros(12), out)
+        self._batch(self._jp, self.par, self._initial_state(), dq, self.sample_period, X, np.zeros((N3, N3)),
+                    np.zeros(V_SIZE), out)
         return EstimateResult(self.method, np.asarray(recording.time), out,
                               valid_samples(recording, out, self.model.saturation), self.chi.copy(),
                               {"settings": self.settings()})
