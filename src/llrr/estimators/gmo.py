@@ -18,7 +18,8 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import AF_SIZE, MomentumEstimator, load_input, momentum_input_into, momentum_output
+from ..dynamics import N3
+from .momentum import AF_SIZE, V_P, V_U, MomentumEstimator, load_input, momentum_input_into, momentum_output
 from .registry import MethodSpec, register
 
 __all__ = ["GeneralizedMomentumObserver", "DEFAULT_GMO_GAIN"]
@@ -27,10 +28,18 @@ __all__ = ["GeneralizedMomentumObserver", "DEFAULT_GMO_GAIN"]
 #: under requirement 2's 0.1 s
 DEFAULT_GMO_GAIN = 25.0
 
+# layout tables (docs/conventions.md, "Packed arrays"): the GMO's state follows the momentum kernels' shared part
+#: the GMO's state in ``st`` (from AF_SIZE; GMO_STATE values)
+G_S = AF_SIZE  # s = the integral of tau_a - beta + r, plus p(0) (N3) [N m s]
+G_STARTED = G_S + N3  # 1.0 once started
+GMO_STATE = G_STARTED + 1 - AF_SIZE  # 4
+#: the GMO's parameter vector ``par``: K_O (N3) [1/s]
+GP_K = 0
+
 
 @njit(cache=True, nogil=True, inline="always")
 def gmo_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
-    """One sample of the GMO; ``par`` = K_O (3); ``st[AF_SIZE:]`` = [s (3), started]."""
+    """One sample of the GMO; ``par`` = K_O (3); ``st[AF_SIZE:]`` = [s (3), started] (``G_*``)."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
     gmo_update(jp, par, st, dq, dt, M, v, out)
 
@@ -38,19 +47,18 @@ def gmo_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
 @njit(cache=True, nogil=True, inline="always")
 def gmo_update(jp, par, st, dq, dt, M, v, out):
     """:func:`gmo_step` after the input stage (``M``, ``v`` from ``momentum_input_into``)."""
-    o = AF_SIZE
-    if st[o + 3] == 0.0:
-        for j in range(3):
-            st[o + j] = v[3 + j]
-        st[o + 3] = 1.0
-    for j in range(3):
-        out[j] = par[j] * (v[3 + j] - st[o + j])
+    if st[G_STARTED] == 0.0:
+        for j in range(N3):
+            st[G_S + j] = v[V_P + j]
+        st[G_STARTED] = 1.0
+    for j in range(N3):
+        out[j] = par[GP_K + j] * (v[V_P + j] - st[G_S + j])
     c0, c1, c2 = momentum_output(jp, dq, st, out)
-    st[o] -= c0 / par[0]
-    st[o + 1] -= c1 / par[1]
-    st[o + 2] -= c2 / par[2]
-    for j in range(3):
-        st[o + j] += dt * (v[6 + j] + out[j])
+    st[G_S] -= c0 / par[GP_K]
+    st[G_S + 1] -= c1 / par[GP_K + 1]
+    st[G_S + 2] -= c2 / par[GP_K + 2]
+    for j in range(N3):
+        st[G_S + j] += dt * (v[V_U + j] + out[j])
 
 
 @loop_jit
@@ -73,7 +81,7 @@ class GeneralizedMomentumObserver(MomentumEstimator):
     """
 
     method = "GMO"
-    STATE = 4
+    STATE = GMO_STATE
     _kernel = staticmethod(gmo_step)
     _batch = staticmethod(gmo_batch)
 
