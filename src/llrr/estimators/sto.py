@@ -34,13 +34,25 @@ from numba import njit
 
 from .._jit import loop_jit
 
-from .momentum import (AF_SIZE, MomentumEstimator, load_input, momentum_input_interpolated_into, momentum_input_into,
-                       momentum_output)
+from ..dynamics import N3
+from .momentum import (AF_SIZE, V_P, V_U, MomentumEstimator, load_input, momentum_input_interpolated_into,
+                       momentum_input_into, momentum_output)
 from .registry import MethodSpec, register
 
 __all__ = ["SuperTwistingObserver", "DEFAULT_STO_BOUND", "sto_gains"]
 
 DEFAULT_STO_BOUND = 50.0  # N m / s
+
+# layout tables (docs/conventions.md, "Packed arrays"): the STO's state follows the momentum kernels' shared part
+#: the STO's state in ``st`` (from AF_SIZE; STO_STATE values)
+ST_P = AF_SIZE  # the momentum estimate p_hat (N3) [N m s]
+ST_TAU = ST_P + N3  # the interaction torque estimate tau_hat (N3) [N m]
+ST_STARTED = ST_TAU + N3  # 1.0 once started
+STO_STATE = ST_STARTED + 1 - AF_SIZE  # 7
+#: the STO's parameter vector ``par`` (STO_PAR,)
+SP_K1 = 0  # k1 (N3)
+SP_K2 = SP_K1 + N3  # k2 (N3)
+STO_PAR = SP_K2 + N3  # 6
 
 
 def sto_gains(bound) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +71,8 @@ def levant_condition(k1, k2, bound) -> bool:
 
 @njit(cache=True, nogil=True, inline="always")
 def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
-    """One sample of the STO; ``par`` = [k1 (3), k2 (3)]; ``st[AF_SIZE:]`` = [p_hat (3), tau_hat (3), started]."""
+    """One sample of the STO; ``par`` = [k1 (3), k2 (3)] (``SP_*``); ``st[AF_SIZE:]`` = [p_hat (3), tau_hat (3),
+    started] (``ST_*``)."""
     momentum_input_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
     sto_update(jp, par, st, dq, dt, M, v, out)
 
@@ -67,24 +80,23 @@ def sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out):
 @njit(cache=True, nogil=True, inline="always")
 def sto_update(jp, par, st, dq, dt, M, v, out):
     """:func:`sto_step` after the input stage (``M``, ``v`` from ``momentum_input_into``)."""
-    o = AF_SIZE
-    if st[o + 6] == 0.0:
-        for j in range(3):
-            st[o + j] = v[3 + j]
-            st[o + 3 + j] = 0.0
-        st[o + 6] = 1.0
-    for j in range(3):
-        out[j] = st[o + 3 + j]
+    if st[ST_STARTED] == 0.0:
+        for j in range(N3):
+            st[ST_P + j] = v[V_P + j]
+            st[ST_TAU + j] = 0.0
+        st[ST_STARTED] = 1.0
+    for j in range(N3):
+        out[j] = st[ST_TAU + j]
     c0, c1, c2 = momentum_output(jp, dq, st, out)
-    st[o + 3] += c0
-    st[o + 4] += c1
-    st[o + 5] += c2
-    for j in range(3):
-        e = v[3 + j] - st[o + j]
+    st[ST_TAU] += c0
+    st[ST_TAU + 1] += c1
+    st[ST_TAU + 2] += c2
+    for j in range(N3):
+        e = v[V_P + j] - st[ST_P + j]
         sg = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
-        d = st[o + 3 + j]
-        st[o + j] += dt * (v[6 + j] + par[j] * np.sqrt(abs(e)) * sg + d)
-        st[o + 3 + j] = d + dt * par[3 + j] * sg
+        d = st[ST_TAU + j]
+        st[ST_P + j] += dt * (v[V_U + j] + par[SP_K1 + j] * np.sqrt(abs(e)) * sg + d)
+        st[ST_TAU + j] = d + dt * par[SP_K2 + j] * sg
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -92,19 +104,18 @@ def sto_step_interpolated(chi, jp, af, par, st, q, dq, tau_a, tau_var, dt, M, v,
     """One sample whose inputs are interpolated (docs/estimators.md, "Interpolated samples"): prediction only,
     ``p_hat += Ts (u + tau_hat)`` with tau_hat held (the momentum error of an interpolated momentum is no
     measurement: its sign would move tau_hat by k2 Ts); ``tau_var`` is not used (fixed gains)."""
-    o = AF_SIZE
-    if st[o + 6] == 0.0:
+    if st[ST_STARTED] == 0.0:
         sto_step(chi, jp, af, par, st, q, dq, tau_a, dt, M, v, out)
         return
     momentum_input_interpolated_into(chi, jp, af, st, q, dq, tau_a, dt, M, v)
-    for j in range(3):
-        out[j] = st[o + 3 + j]
+    for j in range(N3):
+        out[j] = st[ST_TAU + j]
     c0, c1, c2 = momentum_output(jp, dq, st, out)
-    st[o + 3] += c0
-    st[o + 4] += c1
-    st[o + 5] += c2
-    for j in range(3):
-        st[o + j] += dt * (v[6 + j] + st[o + 3 + j])  # p_hat += Ts (u + tau_hat)
+    st[ST_TAU] += c0
+    st[ST_TAU + 1] += c1
+    st[ST_TAU + 2] += c2
+    for j in range(N3):
+        st[ST_P + j] += dt * (v[V_U + j] + st[ST_TAU + j])  # p_hat += Ts (u + tau_hat)
 
 
 @loop_jit
@@ -127,7 +138,7 @@ class SuperTwistingObserver(MomentumEstimator):
     """
 
     method = "STO"
-    STATE = 7
+    STATE = STO_STATE
     _kernel = staticmethod(sto_step)
     _kernel_interpolated = staticmethod(sto_step_interpolated)
     _batch = staticmethod(sto_batch)
@@ -137,7 +148,9 @@ class SuperTwistingObserver(MomentumEstimator):
         super().__init__(model, sample_period, sigma_q, sigma_dq, angle_filter)
         self.k1, self.k2 = sto_gains(bound)
         self.bound = np.broadcast_to(np.asarray(bound, dtype=float), (3,)).copy()
-        self.par = np.concatenate([self.k1, self.k2])
+        self.par = np.empty(STO_PAR)
+        self.par[SP_K1:SP_K1 + N3] = self.k1
+        self.par[SP_K2:SP_K2 + N3] = self.k2
         self.reset()
 
     def settings(self) -> dict:
