@@ -114,7 +114,7 @@ import time as _time
 import numpy as np
 from scipy.signal import butter, csd, sosfiltfilt
 
-from ..dynamics import momentum_regressor
+from ..dynamics import N3, N_BASE, momentum_regressor
 from ..model import JOINTS, THETA_GROUPS, THETA_NAMES, UNIDENTIFIABLE, RobotModel
 from ..parameters import Parameters
 from .estimators import stored_noise
@@ -126,6 +126,13 @@ __all__ = ["BatchCalibrator", "CalibrationError", "DEFAULT_IDENTIFY", "segment_m
            "realizability_equalities"]
 
 N_THETA = len(THETA_NAMES)
+#: layout of theta and of a regression row's columns (llrr.model.THETA_GROUPS, docs/conventions.md): chi, then one
+#: per-joint block of N3 each (joint j's column ``X0 + j``)
+TH_CHI = THETA_GROUPS["chi"].start  # the base parameters chi (N_BASE)
+TH_ARM = THETA_GROUPS["armature"].start  # rotor inertia (N3)
+TH_FV = THETA_GROUPS["viscous"].start  # viscous friction (N3)
+TH_FC = THETA_GROUPS["coulomb"].start  # Coulomb level (N3)
+TH_OFF = THETA_GROUPS["offset"].start  # torque offset (N3)
 DEFAULT_IDENTIFY = ("chi", "armature", "viscous", "coulomb")
 _GROUPS = tuple(THETA_GROUPS)
 _UNIDENT = {THETA_NAMES.index(n) for n in UNIDENTIFIABLE}
@@ -375,14 +382,14 @@ class BatchCalibrator:
         """Unfiltered regression rows (N-1, 3, 21): forward-difference momentum + midpoint columns."""
         ts = self.sample_period
         wp, wb = momentum_regressor(q, dq)
-        rows = np.zeros((q.shape[0] - 1, 3, N_THETA))
-        rows[:, :, :9] = (wp[1:] - wp[:-1]) / ts + 0.5 * (wb[1:] + wb[:-1])
+        rows = np.zeros((q.shape[0] - 1, N3, N_THETA))
+        rows[:, :, TH_CHI:TH_CHI + N_BASE] = (wp[1:] - wp[:-1]) / ts + 0.5 * (wb[1:] + wb[:-1])
         s = np.tanh(dq / vs)
-        for j in range(3):
-            rows[:, j, 9 + j] = (dq[1:, j] - dq[:-1, j]) / ts
-            rows[:, j, 12 + j] = 0.5 * (dq[1:, j] + dq[:-1, j])
-            rows[:, j, 15 + j] = 0.5 * (s[1:, j] + s[:-1, j])
-            rows[:, j, 18 + j] = 1.0
+        for j in range(N3):
+            rows[:, j, TH_ARM + j] = (dq[1:, j] - dq[:-1, j]) / ts
+            rows[:, j, TH_FV + j] = 0.5 * (dq[1:, j] + dq[:-1, j])
+            rows[:, j, TH_FC + j] = 0.5 * (s[1:, j] + s[:-1, j])
+            rows[:, j, TH_OFF + j] = 1.0
         return rows
 
     def _filter(self, x):
@@ -394,8 +401,9 @@ class BatchCalibrator:
         """Unfiltered model torque rows (N-1, 3) at theta, without building the 21 columns."""
         ts = self.sample_period
         wp, wb = momentum_regressor(q, dq)
-        chi = theta[:9]
-        arm, fv, fc, off = theta[9:12], theta[12:15], theta[15:18], theta[18:21]
+        chi = theta[TH_CHI:TH_CHI + N_BASE]
+        arm, fv, fc, off = (theta[TH_ARM:TH_ARM + N3], theta[TH_FV:TH_FV + N3], theta[TH_FC:TH_FC + N3],
+                            theta[TH_OFF:TH_OFF + N3])
         p = wp @ chi + arm * dq
         b = wb @ chi + fv * dq + fc * np.tanh(dq / vs) + off
         return (p[1:] - p[:-1]) / ts + 0.5 * (b[1:] + b[:-1])
@@ -673,7 +681,7 @@ class BatchCalibrator:
         enc = self._torque_rows(q + nq, dq + ndq, theta, vs) - clean
         d = self._filter(np.hstack([enc, nt]))[dec]
         rms = lambda x: np.array([np.sqrt(np.mean(x[keep[:, j], j] ** 2)) for j in range(3)])  # noqa: E731
-        e, t = rms(d[:, :3]), rms(d[:, 3:])
+        e, t = rms(d[:, :N3]), rms(d[:, N3:])  # [encoder | torque] columns
         return np.hypot(e, t), e, t
 
     @staticmethod
@@ -705,22 +713,22 @@ class BatchCalibrator:
         """
         fit = self.fitted
         nf = fit.size
-        chi_pos = {int(i): k for k, i in enumerate(fit) if i < 9}
-        nonneg = [k for k, i in enumerate(fit) if THETA_GROUPS["armature"].start <= i < THETA_GROUPS["coulomb"].stop]
+        chi_pos = {int(i): k for k, i in enumerate(fit) if TH_CHI <= i < TH_CHI + N_BASE}
+        nonneg = [k for k, i in enumerate(fit) if TH_ARM <= i < TH_FC + N3]  # armature, viscous, Coulomb
         lengths = self._lengths(meta) if chi_pos else None
         C = None
         th = th_ls.copy()
-        if len(chi_pos) == 9:
+        if len(chi_pos) == N_BASE:
             null = realizability_equalities(lengths, self.gravity)  # (3, 9), rows unit norm
             C = np.zeros((null.shape[0], nf))
-            C[:, [chi_pos[i] for i in range(9)]] = null
+            C[:, [chi_pos[TH_CHI + i] for i in range(N_BASE)]] = null
             G = cov @ C.T
             th = th_ls - G @ np.linalg.solve(C @ G, C @ th_ls)
         theta = self.nominal.theta
         theta[fit] = th
         ok = all(th[k] >= 0 for k in nonneg)
         if chi_pos:
-            ok = ok and realizable(theta[:9], lengths, self.gravity, tol=1e-9)
+            ok = ok and realizable(theta[TH_CHI:TH_CHI + N_BASE], lengths, self.gravity, tol=1e-9)
         if not ok:
             th = self._project_conic(th_ls, H, cov, chi_pos, nonneg, lengths, C)
         d = th - th_ls
