@@ -106,9 +106,10 @@ def sense_control_step(k, dt, traj, seg, chi_c, jp_c, ctl, ctrl_mode, noise, sen
     whose desired-trajectory rows (``qd``, ``dqd``, ``ddqd``) :func:`fill_desired` has filled.
 
     Packed arguments (each array argument of a per-sample call costs; measured 0.5 us a sample with one
-    array each, docs/benchmarks.md): ``traj`` (4, 3, K) the desired trajectory (offset in ``traj[0, :, 0]``,
-    amplitude, omega, phase); ``ctl`` (5, 3) saturation, kp, kd, ki, lag factor; ``noise`` (2, n, 3) the
-    standard-normal noise of q and dq; ``sens`` (4, 3) sigma_q, sigma_dq, quantisation, joint offset;
+    array each, docs/benchmarks.md): ``traj`` (TRAJ_ROWS, 3, K) the desired trajectory (rows ``T_*``: offset in
+    ``traj[T_OFFSET, :, 0]``, amplitude, omega, phase); ``ctl`` (CTL_ROWS, 3) rows ``C_*`` saturation, kp, kd, ki,
+    lag factor; ``noise`` (NOISE_ROWS, n, 3) the standard-normal noise of q and dq (``N_Q``, ``N_DQ``); ``sens``
+    (SENS_ROWS, 3) rows ``SN_*`` sigma_q, sigma_dq, quantisation, joint offset;
     ``rec`` (11, n, 3) the record (order :data:`FIELDS`; ``tau_a`` gets the saturated command,
     ``tau_int`` the interaction torque); ``scratch`` (SCRATCH_ROWS, 3): rows ``X_*`` (M, C + G + F, v, free,
     and sin q, cos q of the true angles: the plant's first stage reuses them; the controller's model at the
