@@ -36,11 +36,13 @@ __all__ = ["LoopArrays", "loop_arrays", "Plant", "CompiledPlant", "plant_for", "
 
 @dataclass
 class LoopArrays:
-    """The packed arrays of one pass of the closed loop (layouts: the tables of :mod:`~llrr.simulation.closed_loop`).
+    """The packed arrays of one pass of the closed loop (layouts: the tables of
+    :mod:`~llrr.simulation.closed_loop`).
 
     ``rec`` (RECORD_ROWS, n, N3) the record, its desired-trajectory rows filled; ``state`` (STATE_SIZE,) the carried
-    state, at rest at q_d(0); ``traj``, ``ctl``, ``noise``, ``sens`` as :func:`~llrr.simulation.closed_loop.pack_inputs`;
-    ``chi_c``, ``jp_c`` the controller's model; ``seg`` the interaction torque's segments.
+    state, at rest at q_d(0); ``traj``, ``ctl``, ``noise``, ``sens`` as
+    :func:`~llrr.simulation.closed_loop.pack_inputs`; ``chi_c``, ``jp_c`` the controller's model; ``seg`` the
+    interaction torque's segments.
     """
 
     built: BuiltScenario
