@@ -179,7 +179,8 @@ def test_kf_step_on_interpolated_inputs_is_the_prediction_with_the_torques_varia
     """``step_interpolated`` (a sample whose inputs are interpolated, docs/estimators.md "Interpolated samples"):
     no measurement update, the output is the prior d, and x = F x + B u, P = F P F^T + diag(Q_p + Ts^2 var, Q_d)
     in closed form; the angle filter predicts only (trapezoid, P_q + (Ts sigma_dq)^2)."""
-    from llrr.estimators.momentum import AF_SIZE as o
+    from llrr.estimators.kf import KF_D, KF_P, KF_P00, KF_P01, KF_P11, KP_QD, KP_QP
+    from llrr.estimators.momentum import M_DQ_PREV, M_PQ, M_QHAT, V_U
 
     b, rec = noisy_squat
     kf = _after("KF", b, rec)
@@ -187,17 +188,18 @@ def test_kf_step_on_interpolated_inputs_is_the_prediction_with_the_torques_varia
     var = np.array([900.0, 200.0, 8.0])  # (N m)^2, the torque's variance over this step
     k, T = 500, b.dt
     e = kf.step_interpolated(rec.q[k], rec.dq[k], rec.tau_a[k], var).copy()
-    u = kf._v[6:9]  # the input stage's tau_a - beta at this step (scratch, readable after it)
-    p, d, P00, P01, P11 = (x0[o + 3 * i:o + 3 * i + 3] for i in range(5))
+    u = kf._v[V_U:V_U + 3]  # the input stage's tau_a - beta at this step (scratch, readable after it)
+    p, d, P00, P01, P11 = (x0[i:i + 3] for i in (KF_P, KF_D, KF_P00, KF_P01, KF_P11))
     np.testing.assert_array_equal(e, d)
-    np.testing.assert_allclose(kf.state[o:o + 3], p + T * (u + d), rtol=1e-14)
-    np.testing.assert_array_equal(kf.state[o + 3:o + 6], d)
-    np.testing.assert_allclose(kf.state[o + 6:o + 9], P00 + 2 * T * P01 + T * T * P11 + kf.par[0:3] + T * T * var,
-                               rtol=1e-14)
-    np.testing.assert_allclose(kf.state[o + 9:o + 12], P01 + T * P11, rtol=1e-14)
-    np.testing.assert_allclose(kf.state[o + 12:o + 15], P11 + kf.par[3:6], rtol=1e-14)
-    np.testing.assert_allclose(kf.state[0:3], x0[0:3] + 0.5 * T * (rec.dq[k] + x0[6:9]), rtol=1e-14)
-    np.testing.assert_allclose(kf.state[3:6], x0[3:6] + (T * kf.sigma_dq) ** 2, rtol=1e-14)
+    np.testing.assert_allclose(kf.state[KF_P:KF_P + 3], p + T * (u + d), rtol=1e-14)
+    np.testing.assert_array_equal(kf.state[KF_D:KF_D + 3], d)
+    np.testing.assert_allclose(kf.state[KF_P00:KF_P00 + 3],
+                               P00 + 2 * T * P01 + T * T * P11 + kf.par[KP_QP:KP_QP + 3] + T * T * var, rtol=1e-14)
+    np.testing.assert_allclose(kf.state[KF_P01:KF_P01 + 3], P01 + T * P11, rtol=1e-14)
+    np.testing.assert_allclose(kf.state[KF_P11:KF_P11 + 3], P11 + kf.par[KP_QD:KP_QD + 3], rtol=1e-14)
+    np.testing.assert_allclose(kf.state[M_QHAT:M_QHAT + 3],
+                               x0[M_QHAT:M_QHAT + 3] + 0.5 * T * (rec.dq[k] + x0[M_DQ_PREV:M_DQ_PREV + 3]), rtol=1e-14)
+    np.testing.assert_allclose(kf.state[M_PQ:M_PQ + 3], x0[M_PQ:M_PQ + 3] + (T * kf.sigma_dq) ** 2, rtol=1e-14)
     plain = _after("KF", b, rec)
     assert not np.array_equal(plain.step(rec.q[k], rec.dq[k], rec.tau_a[k]), e)  # the plain step measures
 
@@ -211,12 +213,14 @@ def test_a_step_on_interpolated_inputs(method, noisy_squat):
     k = 500
     hook = getattr(est, "step_interpolated", None)
     if method in ("KF", "STO"):
-        before = est.state[20 + 3:20 + 6].copy()  # the STO's tau_hat
+        from llrr.estimators.sto import ST_TAU
+
+        before = est.state[ST_TAU:ST_TAU + 3].copy()  # the STO's tau_hat
         hook(rec.q[k], rec.dq[k], rec.tau_a[k], np.full(3, 100.0))
         ref.step(rec.q[k], rec.dq[k], rec.tau_a[k])
         assert not np.array_equal(est.state, ref.state)
         if method == "STO":
-            np.testing.assert_array_equal(est.state[20 + 3:20 + 6], before)
+            np.testing.assert_array_equal(est.state[ST_TAU:ST_TAU + 3], before)
         return
     e = ref.step(rec.q[k], rec.dq[k], rec.tau_a[k])
     if hook is not None:
