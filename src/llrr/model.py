@@ -60,10 +60,14 @@ JOINTS = ("hip", "knee", "ankle")
 #: layout of the flat joint array of the kernels
 J_FV, J_FC, J_OFF, J_ARM, J_VS, J_VH, J_TF = 0, 3, 6, 9, 12, 13, 14
 JOINT_SIZE = 15
-#: state sizes of the observers' two shared stages: :func:`coulomb_sign_filter` [vf (3), started] and
-#: :func:`stiction_hold` [held (3), stuck (3)]
-SIGN_FILTER_SIZE = 4
-HOLD_SIZE = 6
+#: the state of :func:`coulomb_sign_filter` (SIGN_FILTER_SIZE,)
+VF_V = 0  # the filtered velocity (3) [rad/s]
+VF_STARTED = VF_V + 3  # 1.0 once started
+SIGN_FILTER_SIZE = VF_STARTED + 1  # 4
+#: the state of :func:`stiction_hold` (HOLD_SIZE,)
+H_HELD = 0  # the value a stick holds (3) [N m]
+H_STUCK = H_HELD + 3  # 0.0 moving; >= 1.0 held (1 + consecutive fast samples)
+HOLD_SIZE = H_STUCK + 3  # 6
 
 THETA_GROUPS = {
     "chi": slice(0, 9),
@@ -225,13 +229,13 @@ def coulomb_sign_filter(jp, dq, dt, vf):
     velocity seen.  The observers evaluate their model with the Coulomb term at ``vf[0:3]``
     (:func:`model_terms_vc_into`, :func:`momentum_terms_vc_into`).
     """
-    if vf[3] == 0.0:
+    if vf[VF_STARTED] == 0.0:
         for j in range(3):
-            vf[j] = dq[j]
-        vf[3] = 1.0
+            vf[VF_V + j] = dq[j]
+        vf[VF_STARTED] = 1.0
     a = dt / (jp[J_TF] + dt)
     for j in range(3):
-        vf[j] += a * (dq[j] - vf[j])
+        vf[VF_V + j] += a * (dq[j] - vf[VF_V + j])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -255,26 +259,27 @@ def stiction_hold(jp, dq, st, out):
         if fc > 0.0 and np.isfinite(out[j]):  # a non-finite estimate passes through: it is never held
             slow = abs(dq[j]) < jp[J_VH]
             if slow:
-                st[3 + j] = 1.0
-            elif st[3 + j] != 0.0:
-                st[3 + j] += 1.0  # consecutive fast samples while held
-                if st[3 + j] > STICK_RELEASE_SAMPLES:
+                st[H_STUCK + j] = 1.0
+            elif st[H_STUCK + j] != 0.0:
+                st[H_STUCK + j] += 1.0  # consecutive fast samples while held
+                if st[H_STUCK + j] > STICK_RELEASE_SAMPLES:
                     # restart from the held value, within the +-F_c the friction leaves open
-                    corr = min(max(st[j] - out[j], -fc), fc)
+                    corr = min(max(st[H_HELD + j] - out[j], -fc), fc)
                     out[j] += corr
-                    st[3 + j] = 0.0
-            if st[3 + j] != 0.0:
-                held = st[j]
+                    st[H_STUCK + j] = 0.0
+            if st[H_STUCK + j] != 0.0:
+                held = st[H_HELD + j]
                 if held < out[j] - fc:
                     held = out[j] - fc
                 elif held > out[j] + fc:
                     held = out[j] + fc
-                st[j] = held
+                st[H_HELD + j] = held
                 out[j] = held
             elif corr == 0.0:
-                st[j] += HOLD_SMOOTHING * (out[j] - st[j])  # what a stick will hold: the recent mean
+                # what a stick will hold: the recent mean
+                st[H_HELD + j] += HOLD_SMOOTHING * (out[j] - st[H_HELD + j])
             else:
-                st[j] = out[j]
+                st[H_HELD + j] = out[j]
         if j == 0:
             c0 = corr
         elif j == 1:
