@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from llrr import model
 from llrr.dynamics import N3, N_BASE
 from llrr.estimators import gmo, kernels, kf, momentum, sto
 from llrr.model import HOLD_SIZE, SIGN_FILTER_SIZE
@@ -33,6 +34,8 @@ TABLES = [
                                                    "B_K3Q", "B_SIN_STAGE", "B_COS_STAGE", "B_DQS")], 0, cl.B_ROWS),
     ("loop work", cl, [("W_CTL", cl.SCRATCH_ROWS), ("W_M", N3), ("W_H", 1), ("W_TMP", 1), ("W_Q", 1), ("W_DQ", 1),
                        ("W_PLANT", cl.PLANT_SCRATCH), ("W_B", cl.B_ROWS)], 0, cl.LOOP_WORK),
+    ("Coulomb-sign filter", model, [("VF_V", N3), ("VF_STARTED", 1)], 0, SIGN_FILTER_SIZE),
+    ("stiction stage", model, [("H_HELD", N3), ("H_STUCK", N3)], 0, HOLD_SIZE),
     ("biquad coefficients", kernels, [(f, 1) for f in ("BQ_B0", "BQ_B1", "BQ_B2", "BQ_A1", "BQ_A2")], 0,
      kernels.BQ_SIZE),
     ("biquad states", kernels, [("BQ_S1", 1), ("BQ_S2", 1)], 0, kernels.BQ_STATES),
@@ -69,10 +72,9 @@ def test_each_layout_table_tiles_its_array(name, module, fields, base, size):
 
 def test_the_sizes_the_estimators_allocate_are_their_tables():
     from llrr.estimators import DisturbanceObserver, OnlineCalibrator
-    from llrr.model import RobotModel
     from llrr.parameters import Parameters
 
-    m = RobotModel.from_parameters(Parameters.table2())
+    m = model.RobotModel.from_parameters(Parameters.table2())
     assert OnlineCalibrator(m).state.shape == (kernels.CAL_SIZE,)
     assert DisturbanceObserver(m).z.shape == (kernels.NDO_SIZE,)
     assert kf.MomentumKalmanFilter(m).state.shape == (AF + kf.KF_STATE,)
