@@ -267,7 +267,7 @@ def test_cli_simulate_robot_on_mujoco(tmp_path):
     (["--robot", "exo4", "--height", "3.0", "--mass", "70"], "height_m = 3.0"),
     (["--robot", "exo4", "--height", "1.2", "--mass", "70"], "is built for 1.5-1.95 m"),
     (["--robot", "exo4", "--duration", "-1"], "duration_s = -1.0"),
-    (["--robot", "exo4", "--exercise", "squat"], "--exercise/--config are the paper's scenarios"),
+    (["--robot", "exo4", "--exercise", "squat"], "--exercise squat/leg-press and --config are the paper's scenarios"),
     pytest.param(["--robot", str(UR10E), "--height", "1.7", "--mass", "70"], "carries no subject",
                  marks=needs_ur10e),
 ])
