@@ -117,3 +117,16 @@ def test_a_robot_from_a_new_urdf_and_toml_simulates_calibrates_and_estimates_wit
         assert valid.mean() > 0.9
         mae = np.abs(est[valid] - truth[valid]).mean(axis=0)
         assert np.all(mae < 0.25 * np.sqrt(np.mean(truth ** 2, axis=0))), (method, mae)
+
+
+@pytest.mark.slow
+def test_the_robot_benchmark_times_the_n_joint_path_and_pinocchio():
+    from llrr.benchmark import run_robot_benchmark
+
+    r = run_robot_benchmark(load_robot("exo4"), repeat=1, step_samples=200, calibration_s=10.0)
+    assert r["robot"] == "exo4" and r["joints"] == 4
+    assert set(r["estimators"]) == {"ID", "NDO", "GMO", "KF", "STO"}  # the methods with an n-joint version
+    for v in r["estimators"].values():
+        assert v["batch_samples_per_s"] > 0 and v["step_us"] > 0
+    assert r["closed_loop_samples_per_s"] > 0 and r["batch_calibration_10s_s"] > 0
+    assert r["pinocchio"]["crba_plus_nonlinear_effects_us"] > 0

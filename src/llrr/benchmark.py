@@ -14,7 +14,7 @@ from ._version import __version__
 from .estimators.registry import get as method_spec, make_estimator, names as method_names
 from .simulation import load_scenario, simulate
 
-__all__ = ["run_benchmark"]
+__all__ = ["run_benchmark", "run_robot_benchmark"]
 
 
 def _best(fn, repeat):
@@ -84,3 +84,67 @@ def run_benchmark(repeat: int = 5, step_samples: int = 20000) -> dict:
         "estimators": est,
         "online_estimator": online,
     }
+
+
+def _pinocchio_per_sample_us(robot, q, dq, k: int) -> dict | None:
+    """Pinocchio's own cost of the terms the observers need per sample (M; h = C dq + G), from Python."""
+    try:
+        import pinocchio as pin
+    except ImportError:
+        return None
+    model = pin.buildModelFromXML(robot.to_urdf())
+    data = model.createData()
+    k = min(k, q.shape[0])
+    pin.crba(model, data, q[0])
+    t0 = time.perf_counter()
+    for i in range(k):
+        pin.crba(model, data, q[i])
+        pin.nonLinearEffects(model, data, q[i], dq[i])
+    return {"crba_plus_nonlinear_effects_us": (time.perf_counter() - t0) / k * 1e6}
+
+
+def run_robot_benchmark(robot, repeat: int = 3, step_samples: int = 20000, calibration_s: float = 60.0) -> dict:
+    """``llrr benchmark --robot``: any robot's n-joint path (``llrr.chain_model``): the compiled closed loop, the
+    n-joint observers (batch ``run()`` and one ``step()`` from Python), a batch calibration of ``calibration_s``
+    at the robot's sample period, and Pinocchio's own per-sample cost of M and h beside them."""
+    from .chain_model import ChainModel
+    from .estimators.chain_calibration import ChainCalibrator
+    from .simulation.chain_plant import simulate_chain
+
+    name = robot.source or robot.name
+    sess = {"robot": name, "duration_s": 10.0, "seed": 1, "snr_db": None}
+    n_cl = int(round(10.0 / robot.sample_period))
+    t_cl = _best(lambda: simulate_chain(sess, robot=robot), repeat)
+    rec = simulate_chain({**sess, "snr_db": 40.0}, robot=robot)
+    model = ChainModel.from_robot(robot)
+    est = {}
+    for m in method_names():
+        spec = method_spec(m)
+        if spec.any_robot is None:
+            continue
+        e = make_estimator(m, model, robot.sample_period)
+        t = _best(lambda: e.run(rec), repeat)
+        s = make_estimator(m, model, robot.sample_period)
+        q, dq, tau = rec.q, rec.dq, rec.tau_a
+        s.step(q[0], dq[0], tau[0])
+        k = min(step_samples, rec.n_samples)
+        t0 = time.perf_counter()
+        for i in range(k):
+            s.step(q[i], dq[i], tau[i])
+        est[m] = {"batch_samples_per_s": rec.n_samples / t, "step_us": (time.perf_counter() - t0) / k * 1e6}
+    cal_rec = simulate_chain({"robot": name, "duration_s": float(calibration_s), "seed": 2, "interaction_nm": 0.0,
+                              "snr_db": 60.0}, robot=robot)
+    cal = ChainCalibrator(model, robot.sample_period)
+    t_cal = _best(lambda: cal.run(cal_rec), 1)
+    return {
+        "llrr_version": __version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "robot": robot.name,
+        "joints": robot.n,
+        "closed_loop_samples_per_s": n_cl / t_cl,
+        "estimators": est,
+        f"batch_calibration_{calibration_s:g}s_s": t_cal,
+        "pinocchio": _pinocchio_per_sample_us(robot, rec.q, rec.dq, step_samples),
+    }
+

@@ -487,11 +487,23 @@ def estimate(
 
 @app.command()
 def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON object only."),
-              repeat: int = typer.Option(5, min=1, max=100, help="Repetitions (best is reported).")):
+              repeat: int = typer.Option(5, min=1, max=100, help="Repetitions (best is reported)."),
+              robot: Optional[str] = typer.Option(None, help="Any robot (a shipped name or a URDF/TOML path): its "
+                                                             "n-joint closed loop, observers and calibration, and "
+                                                             "Pinocchio's per-sample cost beside them.")):
     """Throughput of the closed loop and of the estimators (after compilation)."""
-    from .benchmark import run_benchmark
+    from .benchmark import run_benchmark, run_robot_benchmark
 
-    r = run_benchmark(repeat=repeat)
+    if robot is not None:
+        from .robot import load_robot
+
+        try:
+            rb = load_robot(robot)
+        except _user_errors() as exc:
+            _fail(exc)
+        r = run_robot_benchmark(rb, repeat=min(repeat, 3))
+    else:
+        r = run_benchmark(repeat=repeat)
     if as_json:
         print(json.dumps(r))
     else:
