@@ -74,6 +74,10 @@ def test_the_four_joint_session_is_refused_against_the_paper_robot_and_another_r
     log = _newcomers_log(ses, rb, tmp_path / "session.csv")
     r = runner.invoke(app, ["estimate", str(log), "--method", "KF", "--out", str(tmp_path / "est.csv")])
     assert r.exit_code == 2 and "q1" in r.output, r.output
+    ses.save(tmp_path / "numbered.csv")  # numbered columns and a sidecar that names the robot: pointed to --robot
+    r = runner.invoke(app, ["estimate", str(tmp_path / "numbered.csv"), "--method", "KF",
+                            "--out", str(tmp_path / "est.csv")])
+    assert r.exit_code == 2 and "pass --robot exo4" in " ".join(r.output.split()), r.output
     arm = write_robot(tmp_path / "arm")
     r = runner.invoke(app, ["estimate", str(log), "--robot", str(arm), "--method", "KF",
                             "--out", str(tmp_path / "est.csv")])
@@ -82,17 +86,75 @@ def test_the_four_joint_session_is_refused_against_the_paper_robot_and_another_r
     assert not (tmp_path / "est.csv").exists()
 
 
-def test_a_calibration_of_another_robot_is_refused_naming_both(tmp_path):
-    cal = simulate_chain({"robot": "exo4", "duration_s": 20.0, "seed": 1, "interaction_nm": 0.0, **JOINT_TERMS})
-    rec_path = tmp_path / "cal.csv"
-    cal.save(rec_path)
-    r = runner.invoke(app, ["calibrate", str(rec_path), "--robot", "exo4", "--out", str(tmp_path / "cal.json")])
+@pytest.fixture(scope="module")
+def exo4_calibration(tmp_path_factory):
+    """An exo4 calibration file (20 s, the subject relaxed) and a 5 s session of the same subject."""
+    d = tmp_path_factory.mktemp("exo4")
+    simulate_chain({"robot": "exo4", "duration_s": 20.0, "seed": 1, "interaction_nm": 0.0, **JOINT_TERMS}).save(
+        d / "cal.csv")
+    r = runner.invoke(app, ["calibrate", str(d / "cal.csv"), "--robot", "exo4", "--out", str(d / "cal.json")])
     assert r.exit_code == 0, r.output
+    simulate_chain({"robot": "exo4", "duration_s": 5.0, "seed": 2, **JOINT_TERMS}).save(d / "session.csv")
+    return d
+
+
+def _edited(src, dst, edit):
+    """A calibration file edited by hand and its hash recomputed (anyone can: it is not a signature)."""
+    import json
+
+    from llrr.estimators.results import content_hash
+
+    d = json.loads(src.read_text())
+    edit(d)
+    d["content_sha256"] = content_hash(d)
+    dst.write_text(json.dumps(d))
+    return dst
+
+
+def test_an_exo4_calibration_of_another_subject_is_refused(exo4_calibration, tmp_path):
+    """The review's finding 1: a calibration of a 1.55 m / 50 kg subject gave a 1.75 m session a KF hip error of
+    11 N m, shown valid; here the session is another patient's (its sidecar says so), the calibration the first's."""
+    import json
+    import shutil
+
+    d = exo4_calibration
+    shutil.copy(d / "session.csv", tmp_path / "other.csv")
+    side = json.loads((d / "session.csv.json").read_text())
+    side["subject"] = {"height_m": 1.55, "mass_kg": 50.0}
+    (tmp_path / "other.csv.json").write_text(json.dumps(side))
+    for cmd in (["estimate", str(tmp_path / "other.csv"), "--out", str(tmp_path / "est.csv")],
+                ["live", "--replay", str(tmp_path / "other.csv"), "--port", "0", "--log", str(tmp_path / "l.csv")]):
+        r = runner.invoke(app, [*cmd, "--robot", "exo4", "--calibration", str(d / "cal.json"), "--method", "KF"])
+        assert r.exit_code == 2, r.output
+        assert "calibration is for another subject: height_m = 1.75 in the calibration, 1.55 for this session" in \
+            " ".join(r.output.split()), r.output
+    assert not (tmp_path / "est.csv").exists() and not (tmp_path / "l.csv").exists()
+
+
+@pytest.mark.parametrize("case, edit, message", [
+    ("no subject", lambda d: d["metadata"].pop("subject"), "calibration records no subject"),
+    ("viscous 200", lambda d: d["model"]["viscous"].__setitem__(0, 200.0), "viscous[0] (hip_flexion) = 200"),
+    ("saturation", lambda d: d["model"].update(saturation=[1e6] * 4), "actuator limits"),
+])
+def test_an_exo4_calibration_without_its_subject_or_edited_beyond_physics_is_refused(exo4_calibration, tmp_path, case,
+                                                                                    edit, message):
+    """The review's finding 9 on the n-joint path: a hand edit with its hash recomputed was accepted (viscous 200 at
+    the hip: 72.7 N m error shown valid)."""
+    d = exo4_calibration
+    cal = _edited(d / "cal.json", tmp_path / "edited.json", edit)
+    r = runner.invoke(app, ["estimate", str(d / "session.csv"), "--robot", "exo4", "--calibration", str(cal),
+                            "--method", "KF", "--out", str(tmp_path / "est.csv")])
+    assert r.exit_code == 2, (case, r.output)
+    assert message in " ".join(r.output.split()), (case, r.output)
+    assert not (tmp_path / "est.csv").exists()
+
+
+def test_a_calibration_of_another_robot_is_refused_naming_both(exo4_calibration, tmp_path):
     arm = write_robot(tmp_path / "arm")
     two = simulate_chain({"robot": str(arm), "duration_s": 1.0, "seed": 3})
     two.save(tmp_path / "arm.csv")
     r = runner.invoke(app, ["estimate", str(tmp_path / "arm.csv"), "--robot", str(arm), "--method", "KF",
-                            "--calibration", str(tmp_path / "cal.json"), "--out", str(tmp_path / "est.csv")])
+                            "--calibration", str(exo4_calibration / "cal.json"), "--out", str(tmp_path / "est.csv")])
     assert r.exit_code == 2, r.output
     assert "exo4" in r.output and "my_arm" in r.output, r.output
 

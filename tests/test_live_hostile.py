@@ -702,3 +702,23 @@ def test_case9_case11_end_to_end_on_a_real_server(squat_1khz, tmp_path):
     assert all(b.endswith(b"\n") for b in bodies)
     sizes = [b.count(b"\n") for b in bodies]
     assert sizes == sorted(sizes) and sizes[-1] > sizes[0] > 1
+
+
+def test_a_reason_with_a_comma_keeps_the_log_readable(tmp_path):
+    """The review's finding 10: the reason "sender's period off: ..., +5 %" holds a comma; written as it was, every
+    later reader (read_session, pandas, llrr estimate) failed on the row ("Expected 25 fields, saw 26")."""
+    import pandas as pd
+
+    from llrr.live.log import SessionLog, read_session
+
+    log = SessionLog(tmp_path / "s.csv", {})
+    log.start(True, 3)
+    reason = 'uncertain: sender\'s period off: 1.05 ms (per estimator step), +5 % "steady"'
+    for k in range(3):
+        log.append((k * 1e-3, *([0.1] * 9), k, 0.0, *([0.0] * 6), False, reason if k == 1 else ""))
+    log.dropped(0.0, "too short, or garbage", 7, 12)
+    log.close()
+    df = read_session(tmp_path / "s.csv")
+    assert list(df["reason"]) == ["ok", reason, "ok"]
+    dropped = pd.read_csv(tmp_path / "s.dropped.csv", header=None)
+    assert dropped.iloc[-1, 1] == "too short, or garbage"

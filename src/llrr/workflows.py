@@ -71,9 +71,17 @@ def _where(path_or_recording, rec) -> str:
 
 
 def _load(path_or_recording, load_options) -> Recording:
-    if isinstance(path_or_recording, Recording):
-        return path_or_recording
-    return load_recording(path_or_recording, **(load_options or {}))
+    """The paper robot's log (a path or a Recording); a log of another joint count is refused, pointing to
+    ``--robot`` (with the robot its sidecar names)."""
+    rec = path_or_recording if isinstance(path_or_recording, Recording) else \
+        load_recording(path_or_recording, **(load_options or {}))
+    n = rec.q.shape[1]
+    if n != 3:
+        named = rec.metadata.get("robot")
+        hint = f"--robot {named}" if named and named != ROBOT_NAME else "--robot NAME|PATH (llrr robots)"
+        raise RecordingError(f"{_where(path_or_recording, rec)}: {n} joints, but the paper's robot has 3 (hip, knee, "
+                             f"ankle): pass {hint}")
+    return rec
 
 
 #: what ``llrr calibrate --no-friction`` fits: the rigid body and rotor inertia, friction fixed at nominal
@@ -195,7 +203,7 @@ def _calibrate_chain(path_or_recording, robot, *, height, mass, method, identify
         m = moving_noise(rec.time, rec.q, rec.dq)
         meta["sensor_noise"] = {"sigma_q": stored_noise(m["sigma_q"]), "sigma_dq": stored_noise(m["sigma_dq"])}
     meta.update({"robot": robot.name, "llrr_version": __version__,
-                 "subject": {"height_m": height, "mass_kg": mass} if robot.carries_subject else None,
+                 "subject": session_subject(robot, rec, height, mass) if robot.carries_subject else None,
                  "source": rec.metadata.get("source_file", "in-process")})
     return dataclasses.replace(res, metadata=meta)
 
@@ -380,6 +388,38 @@ def _write_estimates(res, rec, m, out, plot) -> None:
                           format=Path(plot).suffix[1:].lower())
 
 
+def session_subject(robot, rec=None, height=None, mass=None) -> dict:
+    """The subject a session of ``robot`` is for: ``height``/``mass`` if given, else the log's sidecar's, else the
+    robot's reference subject; ``{}`` for a robot that carries no one."""
+    if not robot.carries_subject:
+        return {}
+    if (height is None) != (mass is None):
+        raise RecordingError("give both --height and --mass for the nominal model")
+    if height is None and rec is not None:
+        subj = rec.metadata.get("subject") or {}
+        height, mass = subj.get("height_m"), subj.get("mass_kg")
+    if height is None or mass is None:
+        height, mass = robot.subject.reference_height, robot.subject.reference_mass
+    return {"height_m": float(height), "mass_kg": float(mass)}
+
+
+def check_chain_calibration_matches(cal, robot, rec=None, height=None, mass=None) -> None:
+    """Refuse an n-joint calibration made for another subject (beyond :data:`SUBJECT_TOLERANCE`), or one of a robot
+    that carries a subject that does not say whom it was made for (the 3-joint rule, :func:`check_calibration_matches`)."""
+    if not robot.carries_subject:
+        return
+    cs = cal.metadata.get("subject") or {}
+    if cs.get("height_m") is None or cs.get("mass_kg") is None:
+        raise CalibrationFileError("calibration records no subject (metadata.subject.height_m, mass_kg): it cannot "
+                                   f"be checked against this session's subject on robot {robot.name!r}; calibrate "
+                                   "again (llrr calibrate --robot)")
+    mine = session_subject(robot, rec, height, mass)
+    for k, tol in SUBJECT_TOLERANCE.items():
+        if abs(float(cs[k]) - mine[k]) > tol:
+            raise CalibrationFileError(f"calibration is for another subject: {k} = {cs[k]} in the calibration, "
+                                       f"{mine[k]} for this session")
+
+
 def _other_robot(robot):
     """The :class:`~llrr.robot.Robot` of ``robot`` (a Robot, name or path) unless it is the paper's (None)."""
     if robot is None:
@@ -424,6 +464,12 @@ def _estimate_chain(path_or_recording, robot, *, method, calibration, height, ma
         if cal_period is not None and abs(float(cal_period) / rec.sample_period - 1.0) > 0.01:
             raise RecordingError(f"{_where(path_or_recording, rec)}: sample period {rec.sample_period:.6g} s, but the "
                                  f"calibration {cal_path or ''} was made at {float(cal_period):.6g} s")
+    if cal is not None and spec.needs_calibration:
+        try:
+            check_chain_calibration_matches(cal, robot, rec, height, mass)
+        except CalibrationFileError as exc:
+            raise CalibrationFileError(f"{cal_path or 'calibration'}: {exc} ({_where(path_or_recording, rec)})") \
+                from None
     if spec.needs_calibration and cal is not None:
         model = cal.model if isinstance(cal.model, ChainModel) else ChainModel.from_dict(cal.model, robot)
     else:

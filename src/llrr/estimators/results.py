@@ -953,6 +953,7 @@ class ChainCalibrationResult:
         if not lam > 0:
             raise CalibrationFileError(f"calibration file: the mass matrix M(q) is not positive definite within the "
                                        f"joint ranges (min eigenvalue {lam:.4g} kg m^2): not a physical robot")
+        check_chain_model_physics(res.model, robot, what="calibration file")
         return res
 
     @classmethod
@@ -965,6 +966,35 @@ class ChainCalibrationResult:
         except CalibrationFileError as exc:  # name the user's file
             msg = str(exc).removeprefix("calibration file: ")
             raise CalibrationFileError(f"{path}: {msg}") from None
+
+
+def check_chain_model_physics(model, robot, what: str = "model") -> None:
+    """Refuse an n-joint model that no robot one exercises with has (:class:`CalibrationFileError`), also when a
+    file's hash matches (anyone can compute it): the joint terms within :data:`JOINT_LIMITS` of the robot's
+    actuator limits, the actuator limits the robot's, and the base parameters realisable by links whose
+    pseudo-inertias are positive semidefinite (``llrr.estimators.chain_calibration.realise``; Wensing et al. 2017)."""
+    sat = np.asarray(robot.actuation.torque_limit, dtype=float)
+    if not np.allclose(model.saturation, sat, rtol=1e-6):
+        raise CalibrationFileError(f"{what}: actuator limits {model.saturation.tolist()} N m are not robot "
+                                   f"{robot.name!r}'s {sat.tolist()} N m")
+    for name, (k, unit, meaning) in JOINT_LIMITS.items():
+        v = getattr(model, name)
+        for j, joint in enumerate(model.joint_names):
+            if abs(v[j]) > k * sat[j]:
+                raise CalibrationFileError(
+                    f"{what}: {name}[{j}] ({joint}) = {v[j]:.6g} {unit} is not plausible for robot {robot.name!r}: "
+                    f"{meaning} the actuator limit {sat[j]:g} N m (largest plausible {k * sat[j]:.6g} {unit})")
+    from .batch_calibration import CalibrationError
+    from .chain_calibration import realise
+
+    try:
+        r = realise(model.backend, model.beta)
+    except CalibrationError as exc:
+        raise CalibrationFileError(f"{what}: {exc}") from None
+    if not r.ok:
+        raise CalibrationFileError(f"{what}: no mass distribution has its base parameters: link(s) "
+                                   f"{', '.join(r.inconsistent)} would need a pseudo-inertia that is not positive "
+                                   "semidefinite: not a physical robot")
 
 
 def _same_length(names_field, *fields):

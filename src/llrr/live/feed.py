@@ -223,6 +223,12 @@ def build_chain_feed(method: str, robot, *, calibration=None, recording=None, he
         subject = dict(cal.metadata.get("subject") or {})
     warnings = []
     if cal is not None and spec.needs_calibration:
+        from ..workflows import check_chain_calibration_matches
+
+        known = recording is not None or height is not None  # else the session is the calibration's subject's
+        cs = cal.metadata.get("subject") or {}
+        check_chain_calibration_matches(cal, robot, recording, *((height, mass) if known else
+                                                                  (cs.get("height_m"), cs.get("mass_kg"))))
         model = cal.model if isinstance(cal.model, ChainModel) else ChainModel.from_dict(cal.model, robot)
     else:
         if (height is None) != (mass is None):

@@ -16,6 +16,8 @@ raised: :attr:`SessionLog.error` says what fails (the page and the terminal show
 
 from __future__ import annotations
 
+import functools
+
 import io
 import json
 import os
@@ -50,6 +52,15 @@ def check_log_path(path) -> Path:
             raise OutputError(f"{p}: {what}; a session log and its companion files (.csv.json, .dropped.csv, "
                               ".summary.json) are never overwritten, choose another name")
     return path
+
+
+@functools.lru_cache(maxsize=256)
+def csv_field(text: str) -> str:
+    """``text`` as one CSV field (RFC 4180): quoted, with its quotes doubled, when it holds a comma, a quote or a
+    line break (a reason such as "sender's period off: 1.05 ms, +5 %" must not split the row)."""
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
 
 
 def sample_columns(has_dq: bool, n: int = len(JOINTS)) -> list[str]:
@@ -209,7 +220,7 @@ class SessionLog:
             for r in self._rows:  # floats as repr: the shortest text that reads back to the same double
                 w(",".join(map(repr, r[:-1])))
                 w(",")
-                w(r[-1] or "ok")  # the reason: a plain string without commas; "ok" when valid
+                w(csv_field(r[-1] or "ok"))  # the reason; "ok" when valid
                 w("\n")
             if self._log.write(buf.getvalue().encode()):
                 self._header = None
@@ -221,7 +232,7 @@ class SessionLog:
                 del self._rows[:cut]
                 self.n_given_up += cut
         if self._dropped:
-            if self._drop.write("".join(f"{a!r},{r},{s},{b}\n" for a, r, s, b in self._dropped).encode()):
+            if self._drop.write("".join(f"{a!r},{csv_field(r)},{s},{b}\n" for a, r, s, b in self._dropped).encode()):
                 self._dropped = []
             elif len(self._dropped) > MAX_PENDING_ROWS:
                 del self._dropped[:len(self._dropped) - MAX_PENDING_ROWS]
