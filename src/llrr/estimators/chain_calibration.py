@@ -489,13 +489,18 @@ class ChainCalibrator:
                 f"{', '.join(names[k] for k in order)}; use a richer trajectory (`llrr design`) or fewer groups")
         return cond
 
-    def _newey_west(self, G) -> np.ndarray:
-        """Long-run covariance of score rows G (nd, p), Bartlett weights over ``hac_lags`` lags."""
-        S = G.T @ G
-        for lag in range(1, min(self.hac_lags, G.shape[0] - 1) + 1):
-            w = 1.0 - lag / (self.hac_lags + 1.0)
-            C = G[lag:].T @ G[:-lag]
-            S += w * (C + C.T)
+    def _toeplitz_meat(self, Xf, u) -> np.ndarray:
+        """Covariance of the score ``sum_k X_k^T u_k`` for a stationary residual process u (nd, n) uncorrelated
+        with the regressor: ``sum_k sum_l X_k^T Gamma(k - l) X_l``, Gamma(h) the (n, n) sample autocovariance of
+        u at lag h, Bartlett-weighted over ``hac_lags`` lags (positive semidefinite).  It estimates n x n
+        matrices per lag where the score's Newey-West estimates p x p ones (module docstring)."""
+        nd = Xf.shape[0]
+        S = np.zeros((Xf.shape[2], Xf.shape[2]))
+        for h in range(0, min(self.hac_lags, nd - 1) + 1):
+            w = 1.0 - h / (self.hac_lags + 1.0)
+            G = u[h:].T @ u[:nd - h] / nd  # E[u_{k+h} u_k^T]
+            C = np.einsum("kip,ij,kjq->pq", Xf[h:], G, Xf[:nd - h], optimize=True)
+            S += w * (C if h == 0 else C + C.T)
         return 0.5 * (S + S.T)
 
     # ------------------------------------------------------------------ run
@@ -520,13 +525,43 @@ class ChainCalibrator:
             x, A = solve(wj)
         return x, A, wj, rms, sig_floor
 
-    def _covariance(self, Xf, r, keep, A, wj, res_rms, sig_floor):
-        """Sandwich covariance ``H^-1 S H^-1`` (Newey-West S; residuals floored at the model's accuracy)."""
+    def _covariance(self, Xf, r, keep, A, wj, res_rms, sig_floor, e_noise):
+        """Sandwich covariance ``c H^-1 S H^-1`` (module docstring): S the residual-autocovariance meat of the
+        fitted residuals (floored at the model's accuracy), c the fit's absorption of the residual measured on
+        ``e_noise`` (nd, n), the rows' response to synthetic sensor noise (None: the white ``rows / (rows -
+        p)``).  Returns ``(H, cov, c)``."""
         rr = r * np.maximum(1.0, sig_floor / np.maximum(res_rms, 1e-300)) * keep
         H = A.T @ A
         Hi = np.linalg.pinv(H, hermitian=True)
-        cov = Hi @ self._newey_west(np.einsum("kjp,kj->kp", Xf, rr * wj)) @ Hi
-        return H, 0.5 * (cov + cov.T)
+        S = self._toeplitz_meat(Xf, rr * wj)
+        rows, p = int(keep.sum()), Xf.shape[2]
+        c = rows / max(rows - p, 1)
+        if e_noise is not None and np.any(e_noise):
+            e = e_noise * keep
+            S_e = self._toeplitz_meat(Xf, e * wj)
+            r_e = (e - np.einsum("kjp,p->kj", Xf, Hi @ np.einsum("kjp,j,kj->p", Xf, wj, e))) * keep
+            den = float(np.trace(Hi @ self._toeplitz_meat(Xf, r_e * wj)))
+            if den > 0:
+                c = max(float(np.trace(Hi @ S_e)) / den, 1.0)
+        cov = c * (Hi @ S @ Hi)
+        return H, 0.5 * (cov + cov.T), c
+
+    def _noise_rows(self, q, dq, tau, X, x, keep):
+        """The filtered, decimated rows' response ``(X(q + n_q, dq + n_dq) - X(q, dq)) theta`` to synthetic
+        white sensor noise of the levels measured on q and dq (:func:`~llrr.estimators.momentum.white_noise_sigma`;
+        a fixed seed: the same log, the same numbers); None for noise-free signals."""
+        from .momentum import white_noise_sigma
+
+        sq, sdq = white_noise_sigma(q), white_noise_sigma(dq)
+        if not (np.any(sq > 0) or np.any(sdq > 0)):
+            return None
+        rng = np.random.default_rng(0)
+        nq = rng.standard_normal(q.shape) * sq
+        ndq = rng.standard_normal(dq.shape) * sdq
+        X2 = self._rows(q + nq, dq + ndq, tau)[0]
+        th = self.nominal.theta.copy()
+        th[self.fitted] = x
+        return np.einsum("kjp,p->kj", X2 - X, th) * keep
 
     def _consistent(self, x_ls, H, cov, names):
         """The physical-consistency stage (module docstring): returns ``(x, report)``, x the fitted parameters
@@ -599,7 +634,9 @@ class ChainCalibrator:
         x_ls, A, wj, rms, sig_floor = self._fit(Xf, y_adj, keep)
         cond = self._excitation(A, names)
         res_rms = rms(y_adj - np.einsum("kjp,p->kj", Xf, x_ls))
-        H, cov = self._covariance(Xf, y_adj - np.einsum("kjp,p->kj", Xf, x_ls), keep, A, wj, res_rms, sig_floor)
+        e_noise = self._noise_rows(q, dq, tau, X, x_ls, keep)
+        H, cov, c_fit = self._covariance(Xf, y_adj - np.einsum("kjp,p->kj", Xf, x_ls), keep, A, wj, res_rms,
+                                         sig_floor, e_noise)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         x, cons = self._consistent(x_ls, H, cov, names)
         res_rms = rms(y_adj - np.einsum("kjp,p->kj", Xf, x))
@@ -616,7 +653,7 @@ class ChainCalibrator:
         n_rows = keep.sum(axis=0)
         diag = {"weights_sigma": (1.0 / np.sqrt(wj)).tolist(), "rows_per_joint": n_rows.tolist(),
                 "rows_dropped_stiction": (keep.shape[0] - n_rows).tolist(), "decimation": self.step,
-                "theta_unconstrained": x_ls.tolist(), "tau_filtered_rms": tau_rms.tolist(),
+                "theta_unconstrained": x_ls.tolist(), "residual_absorption": c_fit, "tau_filtered_rms": tau_rms.tolist(),
                 "run_time_s": _time.perf_counter() - t0}
         return ChainCalibrationResult(
             robot=m.robot, model=model, model_initial=m, model_true=model_true,
