@@ -191,6 +191,14 @@ def _simulate_robot(robot, exercise, config, duration, seed, snr_db, uncertainty
     with _progress() as prog:
         task = prog.add_task(f"simulating {rb.name}", total=1.0)
         rec = simulate_chain(b, progress=lambda done, total: prog.update(task, completed=done / total))
+    if np.any(rb.sign != 1) or np.any(rb.zero_offset != 0):
+        # a log is in the robot's convention (load_recording maps q, dq and the torque columns back with the
+        # TOML's sign and zero_offset; the truth columns are the model's): the simulated one too
+        import dataclasses
+
+        rec = dataclasses.replace(rec, q=rb.to_log_angles(rec.q), dq=rb.sign * rec.dq, tau_a=rb.sign * rec.tau_a,
+                                  metadata={**rec.metadata, "log_convention": "robot (sign, zero_offset) for q, dq, "
+                                            "tau_a; model for the truth columns"})
     return rec, "/".join(rb.joint_names)
 
 
