@@ -44,12 +44,31 @@ parameter is fixed to its nominal value and reported with the combination it fol
 below ``max_condition`` (default 1e4); otherwise :class:`CalibrationError` naming the parameters of its
 weakest directions (a joint held still: its friction, armature and the inertias only it moves).
 
-Standard errors: sandwich (Newey-West)
---------------------------------------
+Standard errors: sandwich, residual-autocovariance meat
+-------------------------------------------------------
 The filtered, decimated residual is correlated over the filter's impulse response, so the classical
-``(X^T W X)^-1`` is optimistic.  ``cov = H^-1 S H^-1`` with ``H = sum_j w_j X_j^T X_j`` and ``S`` the
-Newey-West (Bartlett, ``hac_lags`` lags, default the decimated samples of 2 / filter_hz) long-run covariance
-of the weighted score rows ``g_k = sum_j w_j X_j[k] r_j[k]``.
+``(X^T W X)^-1`` is optimistic.  ``cov = c kappa H^-1 S H^-1`` with ``H = sum_j w_j X_j^T X_j`` and
+
+* ``S = sum_k sum_l X_k^T Gamma(k - l) X_l``, Gamma(h) the (n, n) sample autocovariance at lag h of the weighted
+  residual ``w_j r_j``, Bartlett-weighted over ``hac_lags`` lags (default the decimated samples of 2 /
+  filter_hz): a stationary residual process.  The score's Newey-West estimate (p x p per lag from the score
+  rows) is rank-starved on a short log: a 12 s exo4 log has 96 decimated rows for 38 parameters and 8 lags,
+  and the chi-square of its true error (x - truth)^T cov^-1 (x - truth) was 1000 to 3000 against 38 expected
+  (4 seeds, 40 dB closed loop), which made the consistency test below reject honest fits.  This meat: 70 to 106.
+* ``c``: the fitted residual lacks what the fit absorbed, most of all in the regressors' band (on a short
+  log, where the parameters are many for the filtered samples).  c is measured by sending synthetic white
+  sensor noise of the levels measured on q and dq (``white_noise_sigma``, fixed seed) through the rows at the
+  fit: the meat of its response over the meat of what the same fit leaves of it (trace in the H^-1 metric);
+  >= 1; ``rows / (rows - p)`` for noise-free signals.  12 s exo4 log at 40 dB: c ~ 1.5; empirical spread of
+  the estimates over 12 noise draws / standard error, median over the 38 parameters: 1.35 (Newey-West),
+  1.24 (S without c), 1.10 (with c); with the true residual instead of the fitted one: 1.08.
+* ``kappa = max(1, tr(H^-1 S_NW) / tr(H^-1 S))``: the score's Newey-West meat S_NW as a level (its trace is
+  well estimated where its matrix is not); it sees what the Toeplitz form leaves out (the regressor's own
+  noise times the residual's): 1.1 to 1.2 on the UR10e's 60 s open-loop log at 60 dB, ~1.04 on exo4.
+
+Measured (``calibrated model - truth`` / SE, after the consistency projection, base and joint parameters,
+40 dB closed loop, seeds 1-6): exo4 12 s: RMS 0.79, 81 % / 98 % / 100 % within 1 / 2 / 3 SE; a 2-joint arm
+15 s: RMS 1.18, 62 % / 94 % / 98 % (one seed's parameter at 4.2 SE).
 
 Physical consistency (cvxpy, Clarabel; Wensing, Kim and Slotine 2017)
 --------------------------------------------------------------------
@@ -284,7 +303,7 @@ class ChainCalibrator:
     max_condition : float
         Largest condition number of the column-scaled weighted regressor (else :class:`CalibrationError`).
     decimate_hz : float, default ``4 filter_hz``.
-    hac_lags : int, default the decimated samples of ``2 / filter_hz``.
+    hac_lags : int, default the decimated samples of ``2 / filter_hz`` (lags of the covariance's meat).
     confidence : quantile of the chi-square test of the projection.
     saturation_samples : samples at the actuator limit tolerated per joint.
     seed : int
@@ -489,6 +508,15 @@ class ChainCalibrator:
                 f"{', '.join(names[k] for k in order)}; use a richer trajectory (`llrr design`) or fewer groups")
         return cond
 
+    def _newey_west(self, G) -> np.ndarray:
+        """Long-run covariance of score rows G (nd, p), Bartlett weights over ``hac_lags`` lags."""
+        S = G.T @ G
+        for lag in range(1, min(self.hac_lags, G.shape[0] - 1) + 1):
+            w = 1.0 - lag / (self.hac_lags + 1.0)
+            C = G[lag:].T @ G[:-lag]
+            S += w * (C + C.T)
+        return 0.5 * (S + S.T)
+
     def _toeplitz_meat(self, Xf, u) -> np.ndarray:
         """Covariance of the score ``sum_k X_k^T u_k`` for a stationary residual process u (nd, n) uncorrelated
         with the regressor: ``sum_k sum_l X_k^T Gamma(k - l) X_l``, Gamma(h) the (n, n) sample autocovariance of
@@ -526,10 +554,10 @@ class ChainCalibrator:
         return x, A, wj, rms, sig_floor
 
     def _covariance(self, Xf, r, keep, A, wj, res_rms, sig_floor, e_noise):
-        """Sandwich covariance ``c H^-1 S H^-1`` (module docstring): S the residual-autocovariance meat of the
-        fitted residuals (floored at the model's accuracy), c the fit's absorption of the residual measured on
+        """Sandwich covariance ``c kappa H^-1 S H^-1`` (module docstring): S the residual-autocovariance meat of
+        the fitted residuals (floored at the model's accuracy), c the fit's absorption of the residual measured on
         ``e_noise`` (nd, n), the rows' response to synthetic sensor noise (None: the white ``rows / (rows -
-        p)``).  Returns ``(H, cov, c)``."""
+        p)``), kappa >= 1 the Newey-West level.  Returns ``(H, cov, c, kappa)``."""
         rr = r * np.maximum(1.0, sig_floor / np.maximum(res_rms, 1e-300)) * keep
         H = A.T @ A
         Hi = np.linalg.pinv(H, hermitian=True)
@@ -543,8 +571,12 @@ class ChainCalibrator:
             den = float(np.trace(Hi @ self._toeplitz_meat(Xf, r_e * wj)))
             if den > 0:
                 c = max(float(np.trace(Hi @ S_e)) / den, 1.0)
-        cov = c * (Hi @ S @ Hi)
-        return H, 0.5 * (cov + cov.T), c
+        # the level: the score's Newey-West, rank-starved as a matrix on a short log but not as a trace, where it
+        # sees what the Toeplitz form leaves out (the regressor's own noise times the residual's)
+        S_nw = self._newey_west(np.einsum("kjp,kj->kp", Xf, rr * wj))
+        kappa = max(1.0, float(np.trace(Hi @ S_nw) / max(np.trace(Hi @ S), 1e-300)))
+        cov = c * kappa * (Hi @ S @ Hi)
+        return H, 0.5 * (cov + cov.T), c, kappa
 
     def _noise_rows(self, q, dq, tau, X, x, keep):
         """The filtered, decimated rows' response ``(X(q + n_q, dq + n_dq) - X(q, dq)) theta`` to synthetic
@@ -635,7 +667,7 @@ class ChainCalibrator:
         cond = self._excitation(A, names)
         res_rms = rms(y_adj - np.einsum("kjp,p->kj", Xf, x_ls))
         e_noise = self._noise_rows(q, dq, tau, X, x_ls, keep)
-        H, cov, c_fit = self._covariance(Xf, y_adj - np.einsum("kjp,p->kj", Xf, x_ls), keep, A, wj, res_rms,
+        H, cov, c_fit, kappa = self._covariance(Xf, y_adj - np.einsum("kjp,p->kj", Xf, x_ls), keep, A, wj, res_rms,
                                          sig_floor, e_noise)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         x, cons = self._consistent(x_ls, H, cov, names)
@@ -653,7 +685,7 @@ class ChainCalibrator:
         n_rows = keep.sum(axis=0)
         diag = {"weights_sigma": (1.0 / np.sqrt(wj)).tolist(), "rows_per_joint": n_rows.tolist(),
                 "rows_dropped_stiction": (keep.shape[0] - n_rows).tolist(), "decimation": self.step,
-                "theta_unconstrained": x_ls.tolist(), "residual_absorption": c_fit, "tau_filtered_rms": tau_rms.tolist(),
+                "theta_unconstrained": x_ls.tolist(), "residual_absorption": c_fit, "newey_west_level": kappa, "tau_filtered_rms": tau_rms.tolist(),
                 "run_time_s": _time.perf_counter() - t0}
         return ChainCalibrationResult(
             robot=m.robot, model=model, model_initial=m, model_true=model_true,
