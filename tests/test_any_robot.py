@@ -108,12 +108,18 @@ def test_a_robot_from_a_new_urdf_and_toml_simulates_calibrates_and_estimates_wit
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["calibrate", str(out / "cal.csv"), "--robot", str(arm), "--out", str(out / "cal.json")])
     assert r.exit_code == 0, r.output
+    truth = pd.read_csv(out / "ses.csv")[["tau_int1", "tau_int2"]].to_numpy()
     for method in ("GMO", "KF"):
-        r = runner.invoke(app, ["estimate", str(out / "ses.csv"), "--robot", str(arm), "--calibration",
-                                str(out / "cal.json"), "--method", method, "--out", str(out / f"{method}.csv")])
-        assert r.exit_code == 0, r.output
-        est, valid = _estimates(out / f"{method}.csv", 2)
-        truth = pd.read_csv(out / "ses.csv")[["tau_int1", "tau_int2"]].to_numpy()
-        assert valid.mean() > 0.9
-        mae = np.abs(est[valid] - truth[valid]).mean(axis=0)
-        assert np.all(mae < 0.25 * np.sqrt(np.mean(truth ** 2, axis=0))), (method, mae)
+        mae = {}
+        for which, cal in (("calibrated", ["--calibration", str(out / "cal.json")]), ("true", [])):
+            # without --calibration: the robot's nominal model, which is this simulation's plant
+            r = runner.invoke(app, ["estimate", str(out / "ses.csv"), "--robot", str(arm), *cal, "--method", method,
+                                    "--out", str(out / f"{method}-{which}.csv")])
+            assert r.exit_code == 0, r.output
+            est, valid = _estimates(out / f"{method}-{which}.csv", 2)
+            assert valid.mean() > 0.9
+            mae[which] = np.abs(est[valid] - truth[valid]).mean(axis=0)
+        # within 25 % of the torque's RMS, or (the KF on the light elbow, 0.045 N m RMS: 0.028 N m with the true
+        # model itself) within 20 % of what the true model gives: the calibration costs the method little
+        ok = np.maximum(0.25 * np.sqrt(np.mean(truth ** 2, axis=0)), 1.2 * mae["true"])
+        assert np.all(mae["calibrated"] < ok), (method, mae)

@@ -114,6 +114,29 @@ def test_ur10e_base_parameters_with_nonzero_truth_within_2pct_or_their_standard_
     assert _criterion_failures(*ur10e_cal, nonzero_only=True) == []
 
 
+#: the closed-loop check's bound on |error| / SE per base parameter: with honest standard errors a base parameter
+#: exceeds 3.5 SE with probability 4.7e-4, so one of exo4's 24 does on ~1 % of seeds (measured over seeds 1-6:
+#: at most 2.5); the Newey-West standard errors this replaced made the fit fail its consistency test instead
+CLOSED_LOOP_MAX_Z = 3.5
+
+
+def test_a_short_closed_loop_exo4_calibration_at_40db_calibrates_with_errors_within_their_standard_errors(exo4):
+    """The llrr simulator's closed loop (computed torque on a +-20 % model, noise on q and dq at the default 40
+    dB), 12 s: once refused as "not physically consistent" (the standard errors were rank-starved, the
+    chi-square test of the projection 822 against 70.7)."""
+    from llrr.simulation.chain_plant import ChainScenario, simulate_chain
+
+    plan = ChainScenario.from_dict({"robot": "exo4", "duration_s": 12.0, "seed": 1, "interaction_nm": 0.0}).build(exo4)
+    cal = ChainCalibrator(ChainModel.from_robot(exo4), plan.dt)
+    res = cal.run(simulate_chain(plan), model_true=plan.plant)
+    nb = cal.nominal.backend.n_base
+    truth = _identified_truth(cal, plan.plant)
+    z = (res.model.theta[cal.fitted] - truth[cal.fitted]) / res.standard_error
+    assert np.max(np.abs(z[:nb])) < CLOSED_LOOP_MAX_Z, dict(zip(res.fitted[:nb], np.round(z[:nb], 2)))
+    assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6, z  # neither optimistic nor inflated standard errors
+    assert res.consistency["chi2"] < res.consistency.get("chi2_limit", np.inf)
+
+
 def _check_well_determined_and_calibrated(cal, true, res):
     truth, err, se = _base_errors(cal, true, res)
     sure = np.abs(truth) > 20 * se  # determined to 5 % or better (the others: 0 by symmetry or weakly excited)
