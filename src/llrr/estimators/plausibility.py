@@ -65,9 +65,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
+from numba.extending import overload
 
 from .._jit import loop_jit
 from ..io import MAX_JOINT_VELOCITY, RecordingError
+from ..chain_model import terms_vc_into
 from ..model import JOINTS, RobotModel, model_terms_into
 from .momentum import white_noise_sigma
 
@@ -125,40 +127,55 @@ _T_CRIT = np.array([235.8, 19.21, 9.219, 6.62, 5.507, 4.904, 4.53, 4.277, 4.094,
 OK, VELOCITY, SIGN, ANGLES, NOISE, SCALE = 0, 1, 2, 3, 4, 5
 
 # ---------------------------------------------------------------- state and parameter layouts
+#: joints the layouts hold (the joint count itself is data: ``par[P_NJ]``, the model's ``n``; each per-joint block
+#: has room for NJ joints and the kernel loops over the model's n)
+NJ = 16
 # the open window
 S_T0, S_TL, S_N, S_MEAS = 0, 1, 2, 3
-S_Q0, S_QL, S_DQ0, S_DQL, S_QS, S_DQS, S_TS, S_INT = 4, 7, 10, 13, 16, 19, 22, 25
+S_Q0, S_QL, S_DQ0, S_DQL, S_QS, S_DQS, S_TS, S_INT = (4 + NJ * i for i in range(8))
 # sensor noise: the two previous samples of q and dq and how many there are; the open window's sums of squared
 # second differences (q, dq per joint) and their count
-S_P1, S_P2, S_NP = 28, 34, 40  # (q (3), dq (3)) of the samples k-1 and k-2
-S_D2, S_ND2 = 41, 47  # sum d2(q)^2 (3), sum d2(dq)^2 (3); count
+S_P1 = 4 + 8 * NJ  # (q (NJ), dq (NJ)) of the samples k-1 and k-2
+S_P2 = S_P1 + 2 * NJ
+S_NP = S_P2 + 2 * NJ
+S_D2 = S_NP + 1  # sum d2(q)^2 (NJ), sum d2(dq)^2 (NJ); count
+S_ND2 = S_D2 + 2 * NJ
 # the verdict: code, joint, time, the evidence bank that gave it
-S_CODE, S_JOINT, S_TIME, S_BANK = 48, 49, 50, 51
+S_CODE, S_JOINT, S_TIME, S_BANK = S_ND2 + 1, S_ND2 + 2, S_ND2 + 3, S_ND2 + 4
 # two banks of evidence (0: the whole log, 1: recent), each E_SIZE values from S_E + E_SIZE b:
 # E_NW: windows closed (weighted); E_NV + j: windows with a measured velocity in which joint j moved;
 # E_V + 3 j + (0: sum I^2, 1: sum D I, 2: sum D^2): the velocity sums;
-# E_H + 6 h + 2 j + (0: mean, 1: M2): the residual of reading h (0 recorded, 1 sign flipped, 2 angles as
+# E_H + 2 NJ h + 2 j + (0: mean, 1: M2): the residual of reading h (0 recorded, 1 sign flipped, 2 angles as
 # radians) of joint j (West's weighted Welford); E_M + 2 j: the model torque's own;
 # E_NOISY + 2 j + (0 q, 1 dq): moving windows whose noise exceeds NOISE_FACTOR x the estimator's; E_NMOV + j
-E_NW, E_NV, E_V, E_H, N_READINGS = 0, 1, 4, 13, 3
-E_M = E_H + 6 * N_READINGS
-E_NOISY, E_NMOV = E_M + 6, E_M + 12
-E_SIZE = E_M + 15
-S_E, N_BANKS = 52, 2
-# the velocity scale's open long window: D (3), I (3), its start, the end of the last short window added, measured;
-# then its evidence over the whole log: windows per joint (3), the sums I^2, D I, D^2 per joint (9)
+N_READINGS = 3
+E_NW, E_NV, E_V = 0, 1, 1 + NJ
+E_H = E_V + 3 * NJ
+E_M = E_H + 2 * NJ * N_READINGS
+E_NOISY = E_M + 2 * NJ
+E_NMOV = E_NOISY + 2 * NJ
+E_SIZE = E_NMOV + NJ
+S_E, N_BANKS = S_BANK + 1, 2
+# the velocity scale's open long window: D (NJ), I (NJ), its start, the end of the last short window added,
+# measured; then its evidence over the whole log: windows per joint (NJ), the sums I^2, D I, D^2 per joint (3 NJ)
 S_L = S_E + N_BANKS * E_SIZE
-S_LD, S_LI, S_LT0, S_LLAST, S_LMEAS = S_L, S_L + 3, S_L + 6, S_L + 7, S_L + 8
-S_LNV = S_L + 9
-S_LV = S_LNV + 3
-ST_SIZE = S_LV + 9
-P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR, P_MOVE = 0, 1, 2, 3, 4, 5, 6, 7, 8, 11
-P_SIGMA, P_NOISE = 12, 18  # the estimator's sigma_q (3), sigma_dq (3) (0: not checked); the factor
-P_DECAY = 19  # per bank: the weight a window's evidence keeps per later window (1; exp(-WINDOW_S / RECENT_S))
-P_BMIN = 21  # per bank: the weighted windows a verdict needs
-P_QMAX, P_VMAX, P_TMAX = 23, 24, 25  # a sample beyond these is skipped: |q| [rad], |dq| [rad/s], |tau_a| (3) [N m]
-P_LWIN, P_LMIN, P_LLO, P_LHI = 28, 29, 30, 31  # the velocity scale: window [s], windows needed, range
-PAR_SIZE = 32
+S_LD, S_LI, S_LT0 = S_L, S_L + NJ, S_L + 2 * NJ
+S_LLAST, S_LMEAS = S_LT0 + 1, S_LT0 + 2
+S_LNV = S_LT0 + 3
+S_LV = S_LNV + NJ
+ST_SIZE = S_LV + 3 * NJ
+P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR = 0, 1, 2, 3, 4, 5, 6, 7, 8
+P_MOVE = P_FLOOR + NJ
+P_SIGMA = P_MOVE + 1  # the estimator's sigma_q (NJ), sigma_dq (NJ) (0: not checked); the factor
+P_NOISE = P_SIGMA + 2 * NJ
+P_DECAY = P_NOISE + 1  # per bank: the weight a window's evidence keeps per later window (1; exp(-WINDOW_S / RECENT_S))
+P_BMIN = P_DECAY + 2  # per bank: the weighted windows a verdict needs
+P_QMAX, P_VMAX, P_TMAX = P_BMIN + 2, P_BMIN + 3, P_BMIN + 4  # a sample beyond these is skipped: |q| [rad], |dq|
+# [rad/s], |tau_a| (NJ) [N m]
+P_LWIN = P_TMAX + NJ  # the velocity scale: window [s], windows needed, range
+P_LMIN, P_LLO, P_LHI = P_LWIN + 1, P_LWIN + 2, P_LWIN + 3
+P_NJ = P_LWIN + 4  # the joint count
+PAR_SIZE = P_NJ + 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -167,7 +184,7 @@ def _open(st, t, q, dq, tau, measured):
     st[S_TL] = t
     st[S_N] = 1.0
     st[S_MEAS] = 1.0 if measured else 0.0
-    for j in range(3):
+    for j in range(q.shape[0]):
         st[S_Q0 + j] = q[j]
         st[S_QL + j] = q[j]
         st[S_DQ0 + j] = dq[j]
@@ -177,17 +194,17 @@ def _open(st, t, q, dq, tau, measured):
         st[S_TS + j] = tau[j]
         st[S_INT + j] = 0.0
         st[S_D2 + j] = 0.0
-        st[S_D2 + 3 + j] = 0.0
+        st[S_D2 + NJ + j] = 0.0
     st[S_ND2] = 0.0
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _shift(st, q, dq):
-    for j in range(3):
+    for j in range(q.shape[0]):
         st[S_P2 + j] = st[S_P1 + j]
-        st[S_P2 + 3 + j] = st[S_P1 + 3 + j]
+        st[S_P2 + NJ + j] = st[S_P1 + NJ + j]
         st[S_P1 + j] = q[j]
-        st[S_P1 + 3 + j] = dq[j]
+        st[S_P1 + NJ + j] = dq[j]
     st[S_NP] += 1.0
 
 
@@ -198,52 +215,73 @@ def _welford(st, o, n, x):
     st[o + 1] += d * (x - st[o])
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _model_torque(chi, jp, q, dq, ddq, M, h, out):
-    model_terms_into(chi, jp, q, dq, M, h)
-    for j in range(3):
-        out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j]
+def _model_torque(mk, q, dq, ddq, M, h, out):
+    """``out = M(q) ddq + h(q, dq)`` of the model whose kernel arrays are ``mk``: ``(chi, jp)`` of the paper's
+    :class:`~llrr.model.RobotModel`, or a :class:`~llrr.chain_model.ChainModel`'s ``dyn()`` (any robot)."""
+    raise NotImplementedError  # compiled only (the overload below)
+
+
+@overload(_model_torque, inline="always")
+def _model_torque_ov(mk, q, dq, ddq, M, h, out):
+    if len(mk) == 2:  # (chi, jp): the paper's three joints, closed form
+        def impl(mk, q, dq, ddq, M, h, out):
+            model_terms_into(mk[0], mk[1], q, dq, M, h)
+            for j in range(3):
+                out[j] = M[j, 0] * ddq[0] + M[j, 1] * ddq[1] + M[j, 2] * ddq[2] + h[j]
+    else:  # a ChainModel's dyn: whole-model M and h (friction at the window's mean velocity)
+        def impl(mk, q, dq, ddq, M, h, out):
+            terms_vc_into(mk, q, dq, dq, M, h)
+            n = q.shape[0]
+            for j in range(n):
+                acc = h[j]
+                for k in range(n):
+                    acc += M[j, k] * ddq[k]
+                out[j] = acc
+    return impl
 
 
 @njit(cache=True, nogil=True)
-def _close(chi, jp, par, st, M, h, x):
+def _close(mk, par, st, M, h, x):
     """Close the open window: the window's values, then each bank's evidence and verdict; returns its code."""
     n = st[S_N]
+    nj = int(par[P_NJ])
     T = st[S_TL] - st[S_T0]
-    for j in range(3):
+    for j in range(nj):
         x[j] = st[S_QS + j] / n  # q_bar
-        x[3 + j] = st[S_DQS + j] / n  # dq_bar
-        x[6 + j] = (st[S_DQL + j] - st[S_DQ0 + j]) / T  # ddq_bar
-    _model_torque(chi, jp, x[0:3], x[3:6], x[6:9], M, h, x[9:12])  # m as recorded
+        x[nj + j] = st[S_DQS + j] / n  # dq_bar
+        x[2 * nj + j] = (st[S_DQL + j] - st[S_DQ0 + j]) / T  # ddq_bar
+    _model_torque(mk, x[0:nj], x[nj:2 * nj], x[2 * nj:3 * nj], M, h, x[3 * nj:4 * nj])  # m as recorded
     f = par[P_ANGLE]
     if f != 0.0:
-        for i in range(9):
-            x[12 + i] = x[i] * f
-        _model_torque(chi, jp, x[12:15], x[15:18], x[18:21], M, h, x[21:24])  # m with the angles as radians
+        for i in range(3 * nj):
+            x[4 * nj + i] = x[i] * f
+        _model_torque(mk, x[4 * nj:5 * nj], x[5 * nj:6 * nj], x[6 * nj:7 * nj], M, h,
+                      x[7 * nj:8 * nj])  # m with the angles as radians
     nd2 = st[S_ND2]
     for b in range(N_BANKS):
         e = S_E + b * E_SIZE
         lam = par[P_DECAY + b]
         nw = lam * st[e + E_NW] + 1.0
         st[e + E_NW] = nw
-        for i in range(N_READINGS * 3 + 3):  # the residual and model-torque M2 (E_M follows the readings)
-            st[e + E_H + 2 * i + 1] *= lam
-        for i in range(9):
+        for r in range(N_READINGS + 1):  # the residual and model-torque M2 (E_M follows the readings)
+            for j in range(nj):
+                st[e + E_H + 2 * NJ * r + 2 * j + 1] *= lam
+        for i in range(3 * nj):
             st[e + E_V + i] *= lam
-        for i in range(3):
+        for i in range(nj):
             st[e + E_NV + i] *= lam
             st[e + E_NMOV + i] *= lam
-        for i in range(6):
+        for i in range(2 * nj):
             st[e + E_NOISY + i] *= lam
-        for j in range(3):
+        for j in range(nj):
             a = st[S_TS + j] / n
-            m = x[9 + j]
+            m = x[3 * nj + j]
             _welford(st, e + E_H + 2 * j, nw, a - m)
-            _welford(st, e + E_H + 6 + 2 * j, nw, a + m)
+            _welford(st, e + E_H + 2 * NJ + 2 * j, nw, a + m)
             _welford(st, e + E_M + 2 * j, nw, m)
             if f != 0.0:
-                _welford(st, e + E_H + 12 + 2 * j, nw, a - x[21 + j])
-        for j in range(3):
+                _welford(st, e + E_H + 4 * NJ + 2 * j, nw, a - x[7 * nj + j])
+        for j in range(nj):
             I = st[S_INT + j]
             D = st[S_QL + j] - st[S_Q0 + j]
             if abs(I) < par[P_MOVE] * T and abs(D) < par[P_MOVE] * T:
@@ -251,7 +289,7 @@ def _close(chi, jp, par, st, M, h, x):
             if par[P_SIGMA] > 0.0 and nd2 >= 2.0:
                 st[e + E_NMOV + j] += 1.0
                 for c in range(2):
-                    if st[S_D2 + 3 * c + j] > 6.0 * nd2 * (par[P_NOISE] * par[P_SIGMA + 3 * c + j]) ** 2:
+                    if st[S_D2 + NJ * c + j] > 6.0 * nd2 * (par[P_NOISE] * par[P_SIGMA + NJ * c + j]) ** 2:
                         st[e + E_NOISY + 2 * j + c] += 1.0
             if st[S_MEAS] != 0.0:
                 st[e + E_NV + j] += 1.0
@@ -281,13 +319,14 @@ def _close(chi, jp, par, st, M, h, x):
 def _scale_window(par, st):
     """Add the closing short window to the velocity scale's long window (consecutive windows only: after a gap or
     a skipped sample a new one starts); close the long window after SCALE_WINDOW_S."""
+    nj = int(par[P_NJ])
     if st[S_LLAST] != st[S_T0]:
-        for j in range(3):
+        for j in range(nj):
             st[S_LD + j] = 0.0
             st[S_LI + j] = 0.0
         st[S_LT0] = st[S_T0]
         st[S_LMEAS] = 0.0
-    for j in range(3):
+    for j in range(nj):
         st[S_LD + j] += st[S_QL + j] - st[S_Q0 + j]
         st[S_LI + j] += st[S_INT + j]
     if st[S_MEAS] == 0.0:
@@ -297,7 +336,7 @@ def _scale_window(par, st):
     if T < par[P_LWIN]:
         return
     if st[S_LMEAS] == 0.0:
-        for j in range(3):
+        for j in range(nj):
             I = st[S_LI + j]
             D = st[S_LD + j]
             if abs(I) < par[P_MOVE] * T and abs(D) < par[P_MOVE] * T:
@@ -306,7 +345,7 @@ def _scale_window(par, st):
             st[S_LV + 3 * j] += I * I
             st[S_LV + 3 * j + 1] += D * I
             st[S_LV + 3 * j + 2] += D * D
-    for j in range(3):
+    for j in range(nj):
         st[S_LD + j] = 0.0
         st[S_LI + j] = 0.0
     st[S_LT0] = st[S_TL]
@@ -316,7 +355,7 @@ def _scale_window(par, st):
 @njit(cache=True, nogil=True)
 def _scale_rule(par, st):
     """The first joint whose velocity scale is surely outside [P_LLO, P_LHI], else -1."""
-    for j in range(3):
+    for j in range(int(par[P_NJ])):
         nv = st[S_LNV + j]
         sxx = st[S_LV + 3 * j]
         if nv >= par[P_LMIN] and nv >= 2.0 and sxx > 0.0:
@@ -337,7 +376,8 @@ def _rules(par, st, e, nmin):
     nw = st[e + E_NW]
     if nw < nmin:
         return 0, -1
-    for j in range(3):
+    nj = int(par[P_NJ])
+    for j in range(nj):
         nv = st[e + E_NV + j]
         sxx = st[e + E_V + 3 * j]
         if nv >= nmin and sxx > 0.0:
@@ -346,16 +386,16 @@ def _rules(par, st, e, nmin):
             se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
             if s + par[P_Z] * se < par[P_VLO] or s - par[P_Z] * se > par[P_VHI]:
                 return VELOCITY, j
-    for j in range(3):
+    for j in range(nj):
         nm = st[e + E_NMOV + j]
         if nm >= nmin and (st[e + E_NOISY + 2 * j] > 0.5 * nm or st[e + E_NOISY + 2 * j + 1] > 0.5 * nm):
             return NOISE, j
     for code, h_alt in ((ANGLES, 2), (SIGN, 1)):  # the angle unit first: with wrong angles the sign means nothing
         if h_alt == 2 and par[P_ANGLE] == 0.0:
             continue
-        for j in range(3):
+        for j in range(nj):
             v0 = st[e + E_H + 2 * j + 1] / (nw - 1.0)
-            va = st[e + E_H + 6 * h_alt + 2 * j + 1] / (nw - 1.0)
+            va = st[e + E_H + 2 * NJ * h_alt + 2 * j + 1] / (nw - 1.0)
             fl = par[P_FLOOR + j]
             if va * par[P_RATIO] < v0 and v0 - va > fl * fl:
                 return code, j
@@ -363,14 +403,15 @@ def _rules(par, st, e, nmin):
 
 
 @njit(cache=True, nogil=True)
-def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
-    """One sample (time ``t`` [s], ``q``, ``dq``, ``tau`` (3,), ``measured``: dq is measured, not differenced);
+def plausibility_step(mk, par, st, t, q, dq, tau, measured, M, h, x):
+    """One sample (time ``t`` [s], ``q``, ``dq``, ``tau`` (n,), ``measured``: dq is measured, not differenced);
     returns the verdict so far: 0 (none), or :data:`VELOCITY`, :data:`SIGN`, :data:`ANGLES`, :data:`NOISE` (it
     stands)."""
     if st[S_CODE] != 0.0:
         return int(st[S_CODE])
     ok = np.isfinite(t)
-    for j in range(3):
+    nj = q.shape[0]
+    for j in range(nj):
         ok = ok and abs(q[j]) <= par[P_QMAX] and abs(dq[j]) <= par[P_VMAX] and abs(tau[j]) <= par[P_TMAX + j]
     if not ok:  # not finite, or beyond any joint: a glitch is no evidence (and must not poison the sums for good)
         st[S_N] = 0.0
@@ -385,14 +426,14 @@ def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
         return 0
     if st[S_NP] >= 2.0:
         st[S_ND2] += 1.0
-        for j in range(3):
+        for j in range(nj):
             a = q[j] - 2.0 * st[S_P1 + j] + st[S_P2 + j]
-            b = dq[j] - 2.0 * st[S_P1 + 3 + j] + st[S_P2 + 3 + j]
+            b = dq[j] - 2.0 * st[S_P1 + NJ + j] + st[S_P2 + NJ + j]
             st[S_D2 + j] += a * a
-            st[S_D2 + 3 + j] += b * b
+            st[S_D2 + NJ + j] += b * b
     _shift(st, q, dq)
     dt = t - st[S_TL]
-    for j in range(3):
+    for j in range(nj):
         st[S_INT + j] += 0.5 * (dq[j] + st[S_DQL + j]) * dt
         st[S_QS + j] += q[j]
         st[S_DQS + j] += dq[j]
@@ -405,40 +446,58 @@ def plausibility_step(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
         st[S_MEAS] = 0.0
     if t - st[S_T0] < par[P_WIN]:
         return 0
-    code = _close(chi, jp, par, st, M, h, x)
+    code = _close(mk, par, st, M, h, x)
     if code == 0:
         _open(st, t, q, dq, tau, measured)  # the window's last sample starts the next one
     return code
 
 
 @loop_jit
-def _check_batch(chi, jp, par, st, t, q, dq, tau, measured, M, h, x):
+def _check_batch(mk, par, st, t, q, dq, tau, measured, M, h, x):
     for k in range(t.shape[0]):
-        if plausibility_step(chi, jp, par, st, t[k], q[k], dq[k], tau[k], measured, M, h, x) != 0:
+        if plausibility_step(mk, par, st, t[k], q[k], dq[k], tau[k], measured, M, h, x) != 0:
             return
 
 
-def _parameters(model: RobotModel, angle_factor, noise=None) -> np.ndarray:
+def _parameters(model, angle_factor, noise=None) -> np.ndarray:
+    n = _n_joints(model)
     par = np.zeros(PAR_SIZE)
+    par[P_NJ] = n
     par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S, GAP_S, MIN_WINDOWS
     par[P_VLO], par[P_VHI], par[P_Z] = VELOCITY_RATIO[0], VELOCITY_RATIO[1], Z
     par[P_RATIO] = BETTER_FACTOR ** 2
     par[P_ANGLE] = 0.0 if not angle_factor else float(angle_factor)
-    par[P_FLOOR:P_FLOOR + 3] = FLOOR_FRACTION * np.asarray(model.saturation, dtype=float)
+    par[P_FLOOR:P_FLOOR + n] = FLOOR_FRACTION * np.asarray(model.saturation, dtype=float)
     par[P_MOVE] = MOVING_VELOCITY_CHECK
     if noise is not None:
-        sq, sdq = (np.broadcast_to(np.asarray(x, dtype=float), (3,)) for x in noise)
-        par[P_SIGMA:P_SIGMA + 3] = np.maximum(sq, 1e-300)
-        par[P_SIGMA + 3:P_SIGMA + 6] = np.maximum(sdq, 1e-300)
+        sq, sdq = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in noise)
+        par[P_SIGMA:P_SIGMA + n] = np.maximum(sq, 1e-300)
+        par[P_SIGMA + NJ:P_SIGMA + NJ + n] = np.maximum(sdq, 1e-300)
     par[P_NOISE] = NOISE_FACTOR
     par[P_QMAX], par[P_VMAX] = 2 * np.pi, MAX_JOINT_VELOCITY
-    par[P_TMAX:P_TMAX + 3] = 2.0 * np.asarray(model.saturation, dtype=float)
+    par[P_TMAX:P_TMAX + n] = 2.0 * np.asarray(model.saturation, dtype=float)
     lam = np.exp(-WINDOW_S / RECENT_S)
     par[P_DECAY], par[P_DECAY + 1] = 1.0, lam
     par[P_BMIN], par[P_BMIN + 1] = MIN_WINDOWS, min(MIN_WINDOWS, 0.9 / (1.0 - lam))  # (it saturates at 1/(1-lam))
     par[P_LWIN], par[P_LMIN] = SCALE_WINDOW_S, SCALE_MIN_WINDOWS
     par[P_LLO], par[P_LHI] = SCALE_RATIO
     return par
+
+
+def _n_joints(model) -> int:
+    n = 3 if isinstance(model, RobotModel) else int(model.n)
+    if not 1 <= n <= NJ:
+        raise ValueError(f"the plausibility check holds up to {NJ} joints, the model has {n}")
+    return n
+
+
+def _joint_names(model) -> tuple:
+    return JOINTS if isinstance(model, RobotModel) else tuple(model.joint_names)
+
+
+def _kernel_arrays(model) -> tuple:
+    """What the compiled check takes of the model: ``(chi, jp)`` of a RobotModel, a ChainModel's ``dyn()``."""
+    return model.kernel_arrays() if isinstance(model, RobotModel) else model.dyn()
 
 
 #: the likely causes of a velocity that is not the rate of change of the angle: the ratio it gives
@@ -504,24 +563,25 @@ class ImplausibleRecordingError(RecordingError):
     """A log that the model cannot have produced (units, signs, time column): the message says what to check."""
 
 
-def _stats(st, e=S_E) -> dict:
-    """The evidence of bank ``e`` (default: the whole log's) as numbers."""
+def _stats(st, e=S_E, n=3) -> dict:
+    """The evidence of bank ``e`` (default: the whole log's) of ``n`` joints as numbers."""
     nw = st[e + E_NW]
-    out = {"windows": float(nw), "velocity_windows": st[e + E_NV:e + E_NV + 3].tolist()}
+    out = {"windows": float(nw), "velocity_windows": st[e + E_NV:e + E_NV + n].tolist()}
     with np.errstate(all="ignore"):
-        sxx = st[e + E_V:e + E_V + 9:3]
-        sxy = st[e + E_V + 1:e + E_V + 9:3]
+        sxx = st[e + E_V:e + E_V + 3 * n:3]
+        sxy = st[e + E_V + 1:e + E_V + 3 * n:3]
         out["velocity_ratio"] = (sxx / sxy).tolist()  # dq / (rate of change of q)
         d = max(nw - 1.0, 1.0)
         for h, name in enumerate(("recorded", "sign_flipped", "angles_as_radians")):
-            o = e + E_H + 6 * h
-            out[f"residual_rms_{name}"] = np.sqrt(st[o + 1:o + 6:2] / d).tolist()
-        out["model_torque_sd"] = np.sqrt(st[e + E_M + 1:e + E_M + 6:2] / d).tolist()
-        nm = np.maximum(st[e + E_NMOV:e + E_NMOV + 3], 1.0)
-        out["noisy_window_fraction_q"] = (st[e + E_NOISY:e + E_NOISY + 6:2] / nm).tolist()
-        out["noisy_window_fraction_dq"] = (st[e + E_NOISY + 1:e + E_NOISY + 6:2] / nm).tolist()
-        out["velocity_scale"] = (st[S_LV:S_LV + 9:3] / st[S_LV + 1:S_LV + 9:3]).tolist()  # dq / rate of q, 2 s windows
-        out["velocity_scale_windows"] = st[S_LNV:S_LNV + 3].tolist()
+            o = e + E_H + 2 * NJ * h
+            out[f"residual_rms_{name}"] = np.sqrt(st[o + 1:o + 2 * n:2] / d).tolist()
+        out["model_torque_sd"] = np.sqrt(st[e + E_M + 1:e + E_M + 2 * n:2] / d).tolist()
+        nm = np.maximum(st[e + E_NMOV:e + E_NMOV + n], 1.0)
+        out["noisy_window_fraction_q"] = (st[e + E_NOISY:e + E_NOISY + 2 * n:2] / nm).tolist()
+        out["noisy_window_fraction_dq"] = (st[e + E_NOISY + 1:e + E_NOISY + 2 * n:2] / nm).tolist()
+        out["velocity_scale"] = (st[S_LV:S_LV + 3 * n:3] / st[S_LV + 1:S_LV + 3 * n:3]).tolist()  # dq / rate of q,
+        # 2 s windows
+        out["velocity_scale_windows"] = st[S_LNV:S_LNV + n].tolist()
     return out
 
 
@@ -535,9 +595,10 @@ def _velocity_part(st, j, e) -> str:
             f"{VELOCITY_RATIO[0]:.2g} to {VELOCITY_RATIO[1]:.2g})")
 
 
-def _message(code, st, where, flagged, bank, dt_read=0.0) -> str:
+def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS) -> str:
     e = S_E + bank * E_SIZE
-    s = _stats(st, e)
+    s = _stats(st, e, len(joints))
+    JOINTS = joints  # noqa: N806 (the model's joint names)
     over = (f"in windows of {WINDOW_S:g} s of the log up to t = {st[S_TL]:.4g} s" if bank == 0 else
             f"in windows of {WINDOW_S:g} s of the last {RECENT_S:g} s, weighted, up to t = {st[S_TL]:.4g} s")
     names = ", ".join(JOINTS[j] for j in flagged)
@@ -584,7 +645,7 @@ def _flagged(code, st, par, bank, fallback=-1) -> list:
     nmin = MIN_WINDOWS if bank == 0 else par[P_BMIN + 1]
     nw = st[e + E_NW]
     out = []
-    for j in range(3):
+    for j in range(int(par[P_NJ])):
         if code == SCALE:
             s, se, z = _scale_slope(st, j)
             if st[S_LNV + j] >= SCALE_MIN_WINDOWS and (s + z * se < SCALE_RATIO[0] or s - z * se > SCALE_RATIO[1]):
@@ -600,7 +661,7 @@ def _flagged(code, st, par, bank, fallback=-1) -> list:
         elif nw >= nmin:
             h = 2 if code == ANGLES else 1
             v0 = st[e + E_H + 2 * j + 1] / (nw - 1.0)
-            va = st[e + E_H + 6 * h + 2 * j + 1] / (nw - 1.0)
+            va = st[e + E_H + 2 * NJ * h + 2 * j + 1] / (nw - 1.0)
             if va * par[P_RATIO] < v0 and v0 - va > par[P_FLOOR + j] ** 2:
                 out.append(j)
     return out or ([] if fallback < 0 else [fallback])
@@ -626,12 +687,15 @@ class PlausibilityMonitor:
     calibration log's): a stream whose own noise exceeds it by :data:`NOISE_FACTOR` in most windows in which the
     joint moves is implausible (:data:`NOISE`).  :meth:`for_estimator` takes both from an estimator."""
 
-    def __init__(self, model: RobotModel, angle_factor=None, noise=None):
-        self.chi, self._jp = model.kernel_arrays()
+    def __init__(self, model, angle_factor=None, noise=None):
+        n = _n_joints(model)
+        self.model = model
+        self.joint_names = _joint_names(model)
+        self._mk = _kernel_arrays(model)
         self.par = _parameters(model, angle_factor, noise)
-        self._M = np.zeros((3, 3))
-        self._h = np.zeros(3)
-        self._x = np.zeros(24)
+        self._M = np.zeros((n, n))
+        self._h = np.zeros(n)
+        self._x = np.zeros(8 * n)
         self.reset()
 
     @classmethod
@@ -644,7 +708,7 @@ class PlausibilityMonitor:
         self.state = np.zeros(ST_SIZE)
 
     def step(self, t, q, dq, tau_a, measured: bool = True) -> int:
-        return plausibility_step(self.chi, self._jp, self.par, self.state, float(t), q, dq, tau_a, measured,
+        return plausibility_step(self._mk, self.par, self.state, float(t), q, dq, tau_a, measured,
                                  self._M, self._h, self._x)
 
     @property
@@ -658,7 +722,7 @@ class PlausibilityMonitor:
 
     @property
     def reason(self) -> str:
-        return "" if self.code == 0 else _REASONS[self.code].format(joint=JOINTS[self.joint])
+        return "" if self.code == 0 else _REASONS[self.code].format(joint=self.joint_names[self.joint])
 
     @property
     def bank(self) -> int:
@@ -666,10 +730,10 @@ class PlausibilityMonitor:
         return int(self.state[S_BANK]) if self.code else -1
 
     def stats(self) -> dict:
-        return _stats(self.state, S_E + max(self.bank, 0) * E_SIZE)
+        return _stats(self.state, S_E + max(self.bank, 0) * E_SIZE, len(self.joint_names))
 
 
-def check_recording(recording, model: RobotModel, *, where: str | None = None, angle_factor=..., noise=None,
+def check_recording(recording, model, *, where: str | None = None, angle_factor=..., noise=None,
                     raise_error: bool = True) -> Verdict:
     """The check over a whole log (the streaming kernel, sample by sample); raises
     :class:`ImplausibleRecordingError` (``raise_error``) or returns the :class:`Verdict`.
@@ -689,7 +753,7 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
         dq = np.gradient(q, t, axis=0) if t.size > 1 else np.zeros_like(q)
     dq = np.ascontiguousarray(dq, dtype=float)
     mon = PlausibilityMonitor(model, angle_factor, noise)
-    _check_batch(mon.chi, mon._jp, mon.par, mon.state, t, q, dq, tau, measured, mon._M, mon._h, mon._x)
+    _check_batch(mon._mk, mon.par, mon.state, t, q, dq, tau, measured, mon._M, mon._h, mon._x)
     code = mon.code
     where = where or meta.get("source_file") or "recording"
     if code == OK:
@@ -700,7 +764,7 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
         full = PlausibilityMonitor(model, angle_factor, noise)
         full.par[P_BMIN:P_BMIN + N_BANKS] = np.inf
         full.par[P_LMIN] = np.inf
-        _check_batch(full.chi, full._jp, full.par, full.state, t[:k], q[:k], dq[:k], tau[:k], measured, full._M,
+        _check_batch(full._mk, full.par, full.state, t[:k], q[:k], dq[:k], tau[:k], measured, full._M,
                      full._h, full._x)
         return full.state
 
@@ -710,8 +774,8 @@ def check_recording(recording, model: RobotModel, *, where: str | None = None, a
         st = mon.state
     flagged = sorted(set(_flagged(code, st, mon.par, bank)) | {mon.joint})
     dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    msg = _message(code, st, where, flagged, bank, dt_read)
-    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, _stats(st, S_E + bank * E_SIZE))
+    msg = _message(code, st, where, flagged, bank, dt_read, mon.joint_names)
+    v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, _stats(st, S_E + bank * E_SIZE, len(mon.joint_names)))
     if raise_error:
         raise ImplausibleRecordingError(msg)
     return v
