@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit
 
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
+from .chain_model import ChainModel
 from .model import JOINTS, RobotModel
 from .estimators.plausibility import PlausibilityMonitor
 from .io import MAX_JOINT_VELOCITY, MAX_VELOCITY_SPIKE
@@ -483,8 +484,8 @@ def joint_names(model) -> tuple:
 
 
 class _NoCheck:
-    """The plausibility check of a model it does not know yet (an n-joint model: its check is the paper
-    RobotModel's, llrr.estimators.plausibility): never implausible."""
+    """The plausibility check of a model it does not know (neither a RobotModel nor a ChainModel:
+    llrr.estimators.plausibility needs one of their kernels): never implausible."""
 
     code, reason = 0, ""
 
@@ -585,9 +586,9 @@ class OnlineEstimator:
         self._dqb = np.zeros(n)
         self._nodq = np.zeros(n)
         self._qi, self._dqi, self._taui = np.zeros(n), np.zeros(n), np.zeros(n)
-        # issue 18: llrr estimate's check (of the paper's RobotModel)
-        self.plausibility = (PlausibilityMonitor.for_estimator(self.estimator) if isinstance(self.model, RobotModel)
-                             else _NoCheck())
+        # issue 18: llrr estimate's check, of the paper's RobotModel or any robot's ChainModel
+        self.plausibility = (PlausibilityMonitor.for_estimator(self.estimator)
+                             if isinstance(self.estimator.model, (RobotModel, ChainModel)) else _NoCheck())
         self.reset()
 
     @property

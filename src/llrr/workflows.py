@@ -177,6 +177,9 @@ def _calibrate_chain(path_or_recording, robot, *, height, mass, method, identify
     if height is None and robot.carries_subject and subj.get("height_m") and subj.get("mass_kg"):
         height, mass = subj["height_m"], subj["mass_kg"]
     nominal = ChainModel.from_robot(robot, height, mass, allow_out_of_range=allow_out_of_range)
+    # units, signs and time column consistent with the nominal model (as calibrate_recording): the subject is
+    # relaxed, so the actuator torque is the nominal model's torque for the motion, up to the tables' error
+    check_recording(rec, nominal, where=where)
     groups = CHAIN_GROUPS if identify is None else tuple(
         _CHAIN_GROUP.get(g, g) for g in ((identify,) if isinstance(identify, str) else identify))
     cal = ChainCalibrator(nominal, rec.sample_period, identify=groups, max_condition=max_condition,
@@ -437,6 +440,9 @@ def _estimate_chain(path_or_recording, robot, *, method, calibration, height, ma
             warnings.append(f"no --calibration: {m} uses robot {robot.name!r}'s nominal model")
         elif cal is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored")
+    # the log checked against the model the method runs on (units, signs, time column, angle unit), as the
+    # three-joint path does (llrr.estimators.plausibility: the same rules, the robot's joint names)
+    check_recording(rec, model, where=_where(path_or_recording, rec))
     opts = {}
     if spec.model == "calibrated":
         opts, warn = session_noise_options(cal, rec, robot.joint_names)

@@ -221,7 +221,7 @@ def _model_torque(mk, q, dq, ddq, M, h, out):
     raise NotImplementedError  # compiled only (the overload below)
 
 
-@overload(_model_torque, inline="always")
+@overload(_model_torque)
 def _model_torque_ov(mk, q, dq, ddq, M, h, out):
     if len(mk) == 2:  # (chi, jp): the paper's three joints, closed form
         def impl(mk, q, dq, ddq, M, h, out):

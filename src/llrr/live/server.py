@@ -152,7 +152,7 @@ def prepare(cfg: LiveConfig):
         rec = None if cfg.replay is None else load_recording(cfg.replay, other, **(cfg.load_options or {}))
         setup = build_chain_feed(cfg.method, other, calibration=cfg.calibration, recording=rec, height=cfg.height,
                                  mass=cfg.mass, sample_period=cfg.sample_period or (rec.sample_period if rec else None))
-        return _finish(cfg, setup, rec, log_path, check=False)
+        return _finish(cfg, setup, rec, log_path, check=True)
     rec = None
     nominal, subject, robot, dt = None, None, None, cfg.sample_period
     if cfg.replay is not None:
@@ -172,8 +172,8 @@ def prepare(cfg: LiveConfig):
 
 def _finish(cfg: LiveConfig, setup, rec, log_path, check: bool):
     """:func:`prepare`'s checks of the session against its robot, and the log's sidecar.  ``check``: the
-    plausibility check of the replayed log against the model (``llrr.estimators.plausibility``, the paper's
-    RobotModel only so far)."""
+    plausibility check of the replayed log against the model (``llrr.estimators.plausibility``: the paper's
+    RobotModel or any robot's ChainModel)."""
     joints = setup.joint_names
     if cfg.rep_joint not in joints:
         raise LiveError(f"--rep-joint {cfg.rep_joint!r}: allowed {', '.join(joints)} (the joints of robot "
