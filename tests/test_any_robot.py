@@ -130,3 +130,142 @@ def test_the_robot_benchmark_times_the_n_joint_path_and_pinocchio():
         assert v["batch_samples_per_s"] > 0 and v["step_us"] > 0
     assert r["closed_loop_samples_per_s"] > 0 and r["batch_calibration_10s_s"] > 0
     assert r["pinocchio"]["crba_plus_nonlinear_effects_us"] > 0
+
+
+# ---------------------------------------------------------------- the plausibility check for any robot (review r3)
+@pytest.fixture(scope="module")
+def exo4_logs(tmp_path_factory):
+    """An exo4 calibration (30 s, relaxed subject: shorter ones fit coulomb < 0 and are refused as not physically consistent) and a 12 s session with a patient, as ``llrr simulate`` writes
+    them (the session carries the truth tau_int1..4), and the calibration."""
+    d = tmp_path_factory.mktemp("exo4_plaus")
+    r = runner.invoke(app, ["simulate", "--robot", "exo4", "--exercise", "calibration", "--duration", "30", "--seed",
+                            "1", "--out", str(d / "cal_log.csv")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["calibrate", str(d / "cal_log.csv"), "--robot", "exo4", "--out", str(d / "cal.json")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["simulate", "--robot", "exo4", "--duration", "12", "--seed", "2", "--out",
+                            str(d / "S.csv")])
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def _variant(d, name, edit):
+    """A copy of the session (and its sidecar) with ``edit(frame)`` applied."""
+    import shutil
+
+    f = pd.read_csv(d / "S.csv")
+    edit(f)
+    f.to_csv(d / name, index=False, float_format="%.17g")
+    shutil.copy(d / "S.csv.json", d / f"{name}.json")
+    return d / name
+
+
+def _estimate(d, log, *extra):
+    return runner.invoke(app, ["estimate", str(log), "--robot", "exo4", "--calibration", str(d / "cal.json"),
+                               "--method", "KF", "--out", str(d / "est.csv"), *extra])
+
+
+def _flip2(f):
+    f["tau_a2"] = -f["tau_a2"]
+
+
+def _dq105(f):
+    for j in range(1, 5):
+        f[f"dq{j}"] *= 1.05
+
+
+def _swap13(f):
+    for c in ("q", "dq", "tau_a"):
+        f[[f"{c}1", f"{c}3"]] = f[[f"{c}3", f"{c}1"]].to_numpy()
+
+
+def test_a_flipped_torque_sign_of_any_robot_is_refused_naming_the_joint(exo4_logs):
+    # the review (r3): tau_a2 sign flipped gave the KF a hip_abduction MAE of 31.7 N m, 100 % valid, exit 0
+    r = _estimate(exo4_logs, _variant(exo4_logs, "v_flip2.csv", _flip2))
+    assert r.exit_code == 2, r.output
+    assert "hip_abduction" in r.output and "'tau_a2'" in r.output and "sign flipped" in r.output, r.output
+
+
+def test_a_velocity_scale_error_of_any_robot_is_refused(exo4_logs):
+    # the review (r3): dq x1.05 gave 8.6x the error, shown valid
+    r = _estimate(exo4_logs, _variant(exo4_logs, "v_dq105.csv", _dq105))
+    assert r.exit_code == 2, r.output
+    assert "scale error of the velocity" in r.output and "'dq" in r.output, r.output
+
+
+def test_angles_deg_on_a_radians_log_of_any_robot_is_refused(exo4_logs):
+    # the review (r3): --angles deg on the radians session gave 39.4 N m, shown valid
+    r = _estimate(exo4_logs, exo4_logs / "S.csv", "--angles", "deg")
+    assert r.exit_code == 2, r.output
+    assert "drop --angles deg" in r.output and "knee" in r.output, r.output
+
+
+def test_a_flipped_torque_sign_is_refused_by_calibrate_and_live_for_any_robot(exo4_logs):
+    d = exo4_logs
+    cal = pd.read_csv(d / "cal_log.csv")
+    cal["tau_a2"] = -cal["tau_a2"]
+    cal.to_csv(d / "cal_flip2.csv", index=False, float_format="%.17g")
+    import shutil
+
+    shutil.copy(d / "cal_log.csv.json", d / "cal_flip2.csv.json")
+    r = runner.invoke(app, ["calibrate", str(d / "cal_flip2.csv"), "--robot", "exo4", "--out",
+                            str(d / "cal_flip2.json")])
+    assert r.exit_code == 2 and "hip_abduction" in r.output and "sign flipped" in r.output, r.output
+    # llrr live --replay refuses it before the session opens
+    log = _variant(d, "v_flip2_live.csv", _flip2)
+    r = runner.invoke(app, ["live", "--robot", "exo4", "--calibration", str(d / "cal.json"), "--method", "KF",
+                            "--replay", str(log), "--speed", "50", "--port", "0", "--log", str(d / "live.csv")])
+    assert r.exit_code == 2 and "hip_abduction" in r.output and "sign flipped" in r.output, r.output
+
+
+def test_the_live_stream_of_any_robot_turns_invalid_on_a_flipped_torque_sign(exo4_logs):
+    # the live stream (UDP or replay): OnlineEstimator runs the same check on a ChainModel
+    from llrr.chain_model import ChainModel
+    from llrr.estimators.results import ChainCalibrationResult
+    from llrr.io import load_recording
+    from llrr.online import OnlineEstimator
+
+    rb = load_robot("exo4")
+    cal = ChainCalibrationResult.load(exo4_logs / "cal.json", rb)
+    model = cal.model if isinstance(cal.model, ChainModel) else ChainModel.from_dict(cal.model, rb)
+    results = {}
+    for name, edit in (("honest", None), ("flip2", _flip2)):
+        log = exo4_logs / "S.csv" if edit is None else _variant(exo4_logs, f"v_{name}_stream.csv", edit)
+        rec = load_recording(log, rb)
+        oe = OnlineEstimator(model, "KF", rec.sample_period)
+        valid = np.zeros(rec.time.size, dtype=bool)
+        for k in range(rec.time.size):
+            oe.step(rec.q[k], rec.dq[k], rec.tau_a[k], float(rec.time[k]))
+            valid[k] = oe.valid
+        results[name] = (valid, oe.reason)
+    valid, reason = results["flip2"]
+    assert "hip_abduction" in reason and "wrong sign" in reason, reason
+    assert not valid[rec.time > rec.time[0] + 6.0].any()  # caught within seconds, and it stays invalid
+    valid, reason = results["honest"]
+    assert valid[rec.time > rec.time[0] + 1.0].mean() > 0.99, reason
+
+
+def test_honest_sessions_and_calibration_of_any_robot_are_not_refused(exo4_logs):
+    # no false refusal: three seeds of an honest session (the fixture's calibration passed the check already)
+    for seed in (3, 4, 5):
+        log = exo4_logs / f"S{seed}.csv"
+        r = runner.invoke(app, ["simulate", "--robot", "exo4", "--duration", "10", "--seed", str(seed), "--out",
+                                str(log)])
+        assert r.exit_code == 0, r.output
+        r = _estimate(exo4_logs, log)
+        assert r.exit_code == 0, (seed, r.output)
+        from llrr.io import load_recording
+        from llrr.estimators.plausibility import check_recording
+        from llrr.chain_model import ChainModel
+
+        rb = load_robot("exo4")
+        v = check_recording(load_recording(log, rb), ChainModel.from_robot(rb), raise_error=False)
+        assert v.code == 0, (seed, v.message)
+
+
+@pytest.mark.xfail(reason="a joint's columns swapped with another's: no reading of the check tests for it yet",
+                   strict=False)
+def test_swapped_joint_columns_of_any_robot_are_refused(exo4_logs):
+    # the review (r3): hip_flexion <-> knee columns swapped gave 48.7 / 44.1 N m, shown valid
+    r = _estimate(exo4_logs, _variant(exo4_logs, "v_swap13.csv", _swap13))
+    assert r.exit_code == 2, r.output
