@@ -263,9 +263,8 @@ def test_honest_sessions_and_calibration_of_any_robot_are_not_refused(exo4_logs)
         assert v.code == 0, (seed, v.message)
 
 
-@pytest.mark.xfail(reason="a joint's columns swapped with another's: no reading of the check tests for it yet",
-                   strict=False)
 def test_swapped_joint_columns_of_any_robot_are_refused(exo4_logs):
     # the review (r3): hip_flexion <-> knee columns swapped gave 48.7 / 44.1 N m, shown valid
     r = _estimate(exo4_logs, _variant(exo4_logs, "v_swap13.csv", _swap13))
     assert r.exit_code == 2, r.output
+    assert "hip_flexion and knee" in r.output and "only exchanged" in r.output, r.output

@@ -124,7 +124,7 @@ _T_CRIT = np.array([235.8, 19.21, 9.219, 6.62, 5.507, 4.904, 4.53, 4.277, 4.094,
                     3.18, 3.176, 3.172, 3.168, 3.164, 3.161, 3.157, 3.154, 3.151, 3.148, 3.145, 3.142, 3.14, 3.137,
                     3.135, 3.132, 3.13])
 #: verdict codes
-OK, VELOCITY, SIGN, ANGLES, NOISE, SCALE = 0, 1, 2, 3, 4, 5
+OK, VELOCITY, SIGN, ANGLES, NOISE, SCALE, SWAP = 0, 1, 2, 3, 4, 5, 6
 
 # ---------------------------------------------------------------- state and parameter layouts
 #: joints the layouts hold (the joint count itself is data: ``par[P_NJ]``, the model's ``n``; each per-joint block
@@ -154,7 +154,11 @@ E_H = E_V + 3 * NJ
 E_M = E_H + 2 * NJ * N_READINGS
 E_NOISY = E_M + 2 * NJ
 E_NMOV = E_NOISY + 2 * NJ
-E_SIZE = E_NMOV + NJ
+# E_SW + 4 p + (0, 1: joint i; 2, 3: joint k): the residual with the columns of the pair p = (i, k), i < k, exchanged
+# (mean, M2; any robot's ChainModel only: P_SWAP)
+NPAIR = NJ * (NJ - 1) // 2
+E_SW = E_NMOV + NJ
+E_SIZE = E_SW + 4 * NPAIR
 S_E, N_BANKS = S_BANK + 1, 2
 # the velocity scale's open long window: D (NJ), I (NJ), its start, the end of the last short window added,
 # measured; then its evidence over the whole log: windows per joint (NJ), the sums I^2, D I, D^2 per joint (3 NJ)
@@ -175,7 +179,8 @@ P_QMAX, P_VMAX, P_TMAX = P_BMIN + 2, P_BMIN + 3, P_BMIN + 4  # a sample beyond t
 P_LWIN = P_TMAX + NJ  # the velocity scale: window [s], windows needed, range
 P_LMIN, P_LLO, P_LHI = P_LWIN + 1, P_LWIN + 2, P_LWIN + 3
 P_NJ = P_LWIN + 4  # the joint count
-PAR_SIZE = P_NJ + 1
+P_SWAP = P_NJ + 1  # 1: the reading "the columns of two joints exchanged" is checked (a ChainModel's)
+PAR_SIZE = P_SWAP + 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -257,6 +262,20 @@ def _close(mk, par, st, M, h, x):
             x[4 * nj + i] = x[i] * f
         _model_torque(mk, x[4 * nj:5 * nj], x[5 * nj:6 * nj], x[6 * nj:7 * nj], M, h,
                       x[7 * nj:8 * nj])  # m with the angles as radians
+    sw = par[P_SWAP] != 0.0
+    if sw:  # m with the columns of each pair of joints exchanged: x[12 nj + 2 p + (0: joint i, 1: joint k)]
+        p = 0
+        for i in range(nj):
+            for k in range(i + 1, nj):
+                for c in range(3):
+                    for j in range(nj):
+                        x[8 * nj + c * nj + j] = x[c * nj + j]
+                    x[8 * nj + c * nj + i] = x[c * nj + k]
+                    x[8 * nj + c * nj + k] = x[c * nj + i]
+                _model_torque(mk, x[8 * nj:9 * nj], x[9 * nj:10 * nj], x[10 * nj:11 * nj], M, h, x[11 * nj:12 * nj])
+                x[12 * nj + 2 * p] = x[11 * nj + i]
+                x[12 * nj + 2 * p + 1] = x[11 * nj + k]
+                p += 1
     nd2 = st[S_ND2]
     for b in range(N_BANKS):
         e = S_E + b * E_SIZE
@@ -281,6 +300,16 @@ def _close(mk, par, st, M, h, x):
             _welford(st, e + E_M + 2 * j, nw, m)
             if f != 0.0:
                 _welford(st, e + E_H + 4 * NJ + 2 * j, nw, a - x[7 * nj + j])
+        if sw:
+            p = 0
+            for i in range(nj):
+                for k in range(i + 1, nj):
+                    o = e + E_SW + 4 * p
+                    st[o + 1] *= lam
+                    st[o + 3] *= lam
+                    _welford(st, o, nw, st[S_TS + k] / n - x[12 * nj + 2 * p])  # joint i's model, k's column
+                    _welford(st, o + 2, nw, st[S_TS + i] / n - x[12 * nj + 2 * p + 1])
+                    p += 1
         for j in range(nj):
             I = st[S_INT + j]
             D = st[S_QL + j] - st[S_Q0 + j]
@@ -399,7 +428,31 @@ def _rules(par, st, e, nmin):
             fl = par[P_FLOOR + j]
             if va * par[P_RATIO] < v0 and v0 - va > fl * fl:
                 return code, j
+    if par[P_SWAP] != 0.0:
+        i, k = _swapped_pair(par, st, e, 0)
+        if i >= 0:
+            return SWAP, i
     return 0, -1
+
+
+@njit(cache=True, nogil=True)
+def _swapped_pair(par, st, e, start):
+    """The first pair (i, k), from the pair index ``start`` on, whose columns exchanged explain the actuator torque
+    of both joints :data:`BETTER_FACTOR` x better (RMS) and by the floor more than as recorded; (-1, -1) for none."""
+    nw = st[e + E_NW]
+    nj = int(par[P_NJ])
+    p = 0
+    for i in range(nj):
+        for k in range(i + 1, nj):
+            if p >= start:
+                o = e + E_SW + 4 * p
+                v0 = (st[e + E_H + 2 * i + 1] + st[e + E_H + 2 * k + 1]) / (nw - 1.0)
+                va = (st[o + 1] + st[o + 3]) / (nw - 1.0)
+                fl = par[P_FLOOR + i] ** 2 + par[P_FLOOR + k] ** 2
+                if va * par[P_RATIO] < v0 and v0 - va > fl:
+                    return i, k
+            p += 1
+    return -1, -1
 
 
 @njit(cache=True, nogil=True)
@@ -463,6 +516,7 @@ def _parameters(model, angle_factor, noise=None) -> np.ndarray:
     n = _n_joints(model)
     par = np.zeros(PAR_SIZE)
     par[P_NJ] = n
+    par[P_SWAP] = 0.0 if isinstance(model, RobotModel) else 1.0
     par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S, GAP_S, MIN_WINDOWS
     par[P_VLO], par[P_VHI], par[P_Z] = VELOCITY_RATIO[0], VELOCITY_RATIO[1], Z
     par[P_RATIO] = BETTER_FACTOR ** 2
@@ -595,7 +649,7 @@ def _velocity_part(st, j, e) -> str:
             f"{VELOCITY_RATIO[0]:.2g} to {VELOCITY_RATIO[1]:.2g})")
 
 
-def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS) -> str:
+def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS, par=None) -> str:
     e = S_E + bank * E_SIZE
     s = _stats(st, e, len(joints))
     JOINTS = joints  # noqa: N806 (the model's joint names)
@@ -625,6 +679,21 @@ def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS) -> str:
                  f"{100 * s['noisy_window_fraction_dq'][j]:.0f} % of the windows" for j in flagged]
         return (f"{where}: {joint}: the sensor noise exceeds {NOISE_FACTOR:g}x the noise the estimator weighs the data "
                 f"with ({'; '.join(parts)} in which the joint moves, {over}): calibrate with this session's sensors")
+    if code == SWAP:
+        nw = max(st[e + E_NW] - 1.0, 1.0)
+        pairs = _swapped_pairs(st, par, e) or [(flagged[0], flagged[-1])]
+        parts = []
+        for i, k in pairs:
+            p = sum(len(joints) - 1 - r for r in range(i)) + (k - i - 1)
+            o = e + E_SW + 4 * p
+            rec = np.sqrt((st[e + E_H + 2 * i + 1] + st[e + E_H + 2 * k + 1]) / nw)
+            alt = np.sqrt((st[o + 1] + st[o + 3]) / nw)
+            parts.append(f"{joints[i]} and {joints[k]}: the columns 'q{i + 1}', 'dq{i + 1}', 'tau_a{i + 1}' and "
+                         f"'q{k + 1}', 'dq{k + 1}', 'tau_a{k + 1}' fit the model's torque for the measured motion "
+                         f"only exchanged (residual RMS {alt:.3g} N m exchanged against {rec:.3g} N m as recorded)")
+        return (f"{where}: joints {'; '.join(parts)} ({over}): are the columns of these joints swapped? (the "
+                "columns are numbered in the robot's joint order: " + ", ".join(
+                    f"{j + 1} {name}" for j, name in enumerate(joints)) + ")")
     if code == ANGLES:
         rec, rad = s["residual_rms_recorded"], s["residual_rms_angles_as_radians"]
         parts = [f"{JOINTS[j]} {rec[j]:.3g} N m against {rad[j]:.3g}" for j in flagged]
@@ -637,6 +706,18 @@ def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS) -> str:
     return (f"{where}: {joint}: the actuator torque {cols} fits the model's torque for the measured motion only with "
             f"its sign flipped (residual RMS {'; '.join(parts)}, {over}): is the torque sign inverted? "
             "(docs/conventions.md: a positive torque drives the joint in the positive direction)")
+
+
+def _swapped_pairs(st, par, e) -> list:
+    """Every pair of joints whose columns exchanged fit the model (:func:`_swapped_pair`) in bank ``e``."""
+    out, start = [], 0
+    n = int(par[P_NJ])
+    while True:
+        i, k = _swapped_pair(par, st, e, start)
+        if i < 0:
+            return out
+        out.append((i, k))
+        start = sum(n - 1 - r for r in range(i)) + (k - i - 1) + 1  # the pair after (i, k)
 
 
 def _flagged(code, st, par, bank, fallback=-1) -> list:
@@ -653,6 +734,9 @@ def _flagged(code, st, par, bank, fallback=-1) -> list:
         elif code == VELOCITY:
             s, se = _slope(st, j, e)
             if st[e + E_NV + j] >= nmin and (s + Z * se < VELOCITY_RATIO[0] or s - Z * se > VELOCITY_RATIO[1]):
+                out.append(j)
+        elif code == SWAP:
+            if nw >= nmin and any(j in pair for pair in _swapped_pairs(st, par, e)):
                 out.append(j)
         elif code == NOISE:
             nm = st[e + E_NMOV + j]
@@ -673,6 +757,7 @@ _REASONS = {VELOCITY: "implausible stream: the {joint}'s velocity is not the rat
             ANGLES: "implausible stream: the angles look like radians read as degrees",
             SCALE: "implausible stream: the {joint}'s velocity is a few % off the rate of change of its angle (its "
                    "scale?)",
+            SWAP: "implausible stream: the {joint}'s columns look exchanged with another joint's (their order?)",
             NOISE: "implausible stream: the {joint}'s sensor noise is more than 3x what the estimator assumes (the "
                    "calibration's: recalibrate with this session's sensors)"}
 
@@ -695,7 +780,7 @@ class PlausibilityMonitor:
         self.par = _parameters(model, angle_factor, noise)
         self._M = np.zeros((n, n))
         self._h = np.zeros(n)
-        self._x = np.zeros(8 * n)
+        self._x = np.zeros(12 * n + n * (n - 1))
         self.reset()
 
     @classmethod
@@ -774,7 +859,7 @@ def check_recording(recording, model, *, where: str | None = None, angle_factor=
         st = mon.state
     flagged = sorted(set(_flagged(code, st, mon.par, bank)) | {mon.joint})
     dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    msg = _message(code, st, where, flagged, bank, dt_read, mon.joint_names)
+    msg = _message(code, st, where, flagged, bank, dt_read, mon.joint_names, mon.par)
     v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, _stats(st, S_E + bank * E_SIZE, len(mon.joint_names)))
     if raise_error:
         raise ImplausibleRecordingError(msg)
