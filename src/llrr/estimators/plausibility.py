@@ -41,6 +41,13 @@ one 10x too small cannot be told from a transparent robot whose patient moves th
 torque at 1.5 to 3 times its size (the robot then brakes the motion as hard as the motion needs) looks like a
 flipped sign: such a log is refused as one (docs/recordings.md).
 
+**Any robot.**  The check takes the paper's :class:`~llrr.model.RobotModel` or any robot's
+:class:`~llrr.chain_model.ChainModel` (its model torque from ``terms_vc_into`` on the model's ``dyn()``; the joint
+count is the model's ``n``, the messages name its joints).  For a ChainModel one more reading is compared, the
+columns of two joints exchanged (q, dq and tau_a of joints i and k; every pair, one model evaluation each per
+window), taken as the truth by the same rule summed over the two joints (the review r3: hip_flexion and knee swapped
+gave the KF 48.7 / 44.1 N m, shown valid).  The paper's three joints keep their readings (their tests).
+
 **Sensor noise** (streaming, for the estimators that weigh the data with a noise level: the momentum
 observers' calibration-log noise).  Per window the noise of q and dq from the mean square of their second
 differences (``6 sigma^2`` for white noise); a stream whose noise exceeds :data:`NOISE_FACTOR` (3) times the
