@@ -145,6 +145,31 @@ class _Sidecar(BaseModel):
         return None if v is None else _check_vector(v, 9)
 
 
+#: the one rule of ``llrr estimate`` and the live stream (:class:`llrr.online.OnlineEstimator`, ``llrr live``): an
+#: estimate needs a measured joint velocity.  Differenced from the angle (central differences at 1 kHz) the
+#: angle's noise becomes a velocity noise of ~5-10 rad/s at 40 dB, and the observers' C^T dq and friction terms,
+#: nonlinear in dq, turn it into a bias of tens of N m (KF 91 N m at the knee on a 16 s squat, shown valid): no
+#: estimate of a log or stream without dq is valid (docs/recordings.md, "A log without velocity")
+STREAM_NO_VELOCITY = "no measured velocity (dq): a velocity differenced from the angle is too noisy to estimate on"
+
+
+def no_velocity_message(rec, where) -> str:
+    """``llrr estimate``'s refusal of a log without velocity columns (:data:`STREAM_NO_VELOCITY`): the file, the
+    missing columns and the noise the differenced velocity has on it."""
+    n = rec.q.shape[1]
+    names = rec.metadata.get("joint_names") or (("hip", "knee", "ankle") if n == 3 else [f"joint {j + 1}" for j in range(n)])
+    cols = ", ".join(f"dq{j + 1}" for j in range(n))
+    noise = ""
+    if len(rec.q) >= 5:
+        from .estimators.plausibility import moving_noise
+
+        sd = moving_noise(rec.time, rec.q, rec.dq)["sigma_dq"]
+        noise = " (here its noise is " + ", ".join(f"{names[j]} {float(sd[j]):.3g}" for j in range(n)) + " rad/s)"
+    return (f"{where}: the log has no velocity columns ({cols}): llrr estimates only on a measured joint velocity; "
+            f"differenced from the angle{noise} its noise biases every estimate by up to tens of N m, so none "
+            f"would be right. Log the robot's joint velocities ({cols}, rad/s) with the angles")
+
+
 class RecordingError(ValueError):
     """A recording cannot be used as it is; the message says what, where and how to fix it."""
 

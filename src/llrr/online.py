@@ -44,7 +44,7 @@ from numba import njit
 from .estimators.estimators import PAPER_X, PHYSICAL_BOUND, WARMUP_S, _model, _period, calibrated_model, noise_options
 from .model import JOINTS, RobotModel
 from .estimators.plausibility import PlausibilityMonitor
-from .io import MAX_JOINT_VELOCITY, MAX_VELOCITY_SPIKE
+from .io import MAX_JOINT_VELOCITY, MAX_VELOCITY_SPIKE, STREAM_NO_VELOCITY
 from .estimators.output import DEFAULT_DISPLAY_CUTOFF_HZ, DEFAULT_DISPLAY_ORDER, BiofeedbackFilter
 from .estimators.registry import get as method_spec, make_estimator
 from .estimators.results import CalibrationResult
@@ -92,7 +92,8 @@ REPEAT = 22  # share of the recent intervals that repeat the previous one's mult
 VAR_AT, VAR_MAX, LOSS_MAX = 23, 24, 25  # where the estimator's variances are in its state (-1: none), their bound
 # [(N m)^2]; the bound of the recent share of steps on lost samples
 RATIO, N_RATIO = 26, 27  # running mean of D / (k T) over the regular intervals (RATIO_N), and how many counted
-_ST = 28
+NODQ = 28  # 1: the last accepted sample had no measured velocity (no estimate is valid: llrr.io.NO_VELOCITY)
+_ST = 29
 # the per-joint blocks (n values each, at _at(block, n))
 Q_LAST, DQ_LAST, TAU_LAST = 0, 1, 2  # the last accepted sample
 Q_PREV, DQ_PREV, TAU_PREV = 3, 4, 5  # the one before
@@ -149,8 +150,9 @@ ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (O
 RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
 # what _online_post says about an estimate, and the reason each gives (HOLD's names the interval, UNCERTAIN's
 # the estimator's bound)
-WARM, BEYOND, HOLD, VALID, UNCERTAIN, OFFRATE = 0, 1, 2, 3, 4, 5
-_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain", "sender's period off")
+WARM, BEYOND, HOLD, VALID, UNCERTAIN, OFFRATE, NOVEL = 0, 1, 2, 3, 4, 5, 6
+_VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain", "sender's period off",
+            STREAM_NO_VELOCITY)
 
 
 def state_size(n: int) -> int:
@@ -303,6 +305,7 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
         st[HELD] = 1.0 if held else 0.0
         _loss(par, st, 1 if held else k)
     st[PENDING] = 0.0
+    st[NODQ] = 0.0 if has_dq else 1.0
     qp, dp, tp = _at(Q_PREV, nj), _at(DQ_PREV, nj), _at(TAU_PREV, nj)
     for j in range(nj):  # the last accepted sample becomes the start of this interval
         st[qp + j] = st[ql + j]
@@ -409,6 +412,8 @@ def _online_post(st, t, e, sos, zi, fst, disp, est_st):
         code = UNCERTAIN
     elif st[N_RATIO] >= RATIO_MIN_N and abs(st[RATIO] - 1.0) > RATIO_TOL:
         code = OFFRATE
+    elif st[NODQ] != 0.0:  # a velocity differenced from the angle: its noise biases every estimate (llrr.io)
+        code = NOVEL
     else:
         code = VALID
     sos_step_n(sos, zi, fst, e, code == VALID, disp)
@@ -578,7 +583,7 @@ class OnlineEstimator:
         self._verdict = _VERDICT[:UNCERTAIN] + ((
             f"uncertain: samples lost (torque SD above {self.max_torque_sd:g} N m)" if self._var_at >= 0 else
             f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"),
-            _VERDICT[OFFRATE])
+            _VERDICT[OFFRATE], _VERDICT[NOVEL])
         self._interp = getattr(self.estimator, "step_interpolated", None)
         self._vst = self.estimator.state if self._var_at >= 0 else np.zeros(n)  # zeroed in place by its reset
         self._tvar = np.zeros(n)

@@ -16,7 +16,7 @@ from .estimators.estimators import calibrated_model, session_noise_options
 from .estimators.plausibility import check_recording
 from .estimators.registry import get as method_spec
 from .estimators.registry import specs as _specs
-from .io import RecordingError, load_recording
+from .io import RecordingError, load_recording, no_velocity_message
 from .model import RobotModel
 from .parameters import ParameterError, Parameters
 from ._outputs import check_output, transaction
@@ -339,6 +339,8 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
     # the model this method runs on, and the log checked against it (units, signs, time column)
     used = calibrated_model(cal, model) if (cal is not None and spec.needs_calibration) else model
     check_recording(rec, used, where=_where(path_or_recording, rec))
+    if rec.metadata.get("dq_derived_from_q"):  # the live stream's rule too (llrr.io.STREAM_NO_VELOCITY)
+        raise RecordingError(no_velocity_message(rec, _where(path_or_recording, rec)))
     if spec.model == "two-phase" and cal is None:
         warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {spec.stream_name})")
         res = make_estimator(spec.stream_name, model, rec.sample_period).run(rec)
@@ -437,6 +439,8 @@ def _estimate_chain(path_or_recording, robot, *, method, calibration, height, ma
             warnings.append(f"no --calibration: {m} uses robot {robot.name!r}'s nominal model")
         elif cal is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored")
+    if rec.metadata.get("dq_derived_from_q"):  # the live stream's rule too (llrr.io.STREAM_NO_VELOCITY)
+        raise RecordingError(no_velocity_message(rec, _where(path_or_recording, rec)))
     opts = {}
     if spec.model == "calibrated":
         opts, warn = session_noise_options(cal, rec, robot.joint_names)

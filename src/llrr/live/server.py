@@ -478,7 +478,7 @@ def _tcp_socket(host: str, port: int) -> socket.socket:
 async def _replay(session: Session, rec, speed: float) -> None:
     """Play a recording in real time (``speed`` x): each sample is pushed when its time comes."""
     t, q, tau = rec.time, rec.q, rec.tau_a
-    dq = rec.dq
+    dq = None if rec.metadata.get("dq_derived_from_q") else rec.dq  # sent as the log has it: without a velocity
     n = t.shape[0]
     start = time.monotonic()
     k = 0
