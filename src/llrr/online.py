@@ -706,6 +706,8 @@ class OnlineEstimator:
         v = _online_post(self._st, t, e, f.sos, f._zi, f._st, f.output, self._vst)
         self.valid = valid = v == VALID
         self.reason = self._verdict[v] if v != OFFRATE else self._offrate()
+        if not has:  # the root cause first: without a measured velocity no estimate is valid (llrr.io)
+            self.reason = STREAM_NO_VELOCITY
         self._follow_in -= 1
         if self._follow_in <= 0:
             self._follow_period()
@@ -744,7 +746,8 @@ class OnlineEstimator:
     def _implausible(self, e):
         """The stream contradicts the model (:class:`llrr.estimators.plausibility.PlausibilityMonitor`): not shown."""
         self.display_filter.step(e, False)
-        self.valid, self.reason = False, self.plausibility.reason
+        self.valid = False
+        self.reason = self.plausibility.reason if self._st[NODQ] == 0.0 else STREAM_NO_VELOCITY
         return e, False
 
     def _other(self, code, q, dq, tau_a, t, lost):
@@ -762,6 +765,8 @@ class OnlineEstimator:
                 self.n_rejected += 1
                 st[PENDING] += 1.0 + (lost or 0)  # a rejected sample is a lost one for the estimator
                 self.reason = self._rejection(code, t, dq)
+            if not has:
+                self.reason = STREAM_NO_VELOCITY
             self.valid = False
             self.display_filter.step(self.estimate, False)
             return self.estimate, False
@@ -794,6 +799,8 @@ class OnlineEstimator:
             self.reason = f"irregular interval {_ms(st[INTERVAL])} (period {_ms(self.sample_period)})"
         else:
             self.reason = self._verdict[v] if v != OFFRATE else self._offrate()
+        if not has:
+            self.reason = STREAM_NO_VELOCITY
         self._follow_in -= 1
         if self._follow_in <= 0:
             self._follow_period()
