@@ -185,6 +185,10 @@ def _finish(cfg: LiveConfig, setup, rec, log_path, check: bool):
         from ..estimators.plausibility import check_recording
 
         check_recording(rec, setup.feed.est.estimator.model, where=str(cfg.replay))
+    if rec is not None and rec.metadata.get("dq_derived_from_q"):  # llrr estimate refuses it: the same rule
+        from ..io import no_velocity_message
+
+        setup.warnings.append(no_velocity_message(rec, f"--replay {cfg.replay}") + "; no estimate of it is shown")
     side = setup.sidecar()
     side["live"].update({"input": "replay" if rec is not None else "udp",
                          "source": str(cfg.replay) if rec is not None else cfg.udp,
