@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 import llrr
 from llrr.cli import app
 from llrr.estimators import OnlineCalibrator, make_estimator
-from llrr.io import RecordingError, load_recording
+from llrr.io import STREAM_NO_VELOCITY, RecordingError, load_recording
 from llrr.online import OnlineEstimator
 from llrr.simulation import load_scenario, simulate
 from llrr.workflows import calibrate_recording, estimate_recording
@@ -241,7 +241,36 @@ def test_online_estimator_without_velocity(sim_files):
     assert not v0
     for k in range(1, 2000):
         est, valid = o.step(sq.q_true[k], None, sq.tau_a[k], sq.time[k])
-    assert valid and np.all(np.isfinite(est))
+    # estimated (finite) but never shown: no measured velocity (llrr.io.STREAM_NO_VELOCITY), as llrr estimate
+    assert not valid and np.all(np.isfinite(est)) and o.reason == STREAM_NO_VELOCITY
+
+
+def test_a_log_without_dq_gives_no_estimate_in_estimate_and_in_the_stream(sim_files, clean_df, tmp_path):
+    """The hostile review: without dq columns the KF gave 2.12 / 91.4 / 109 N m at 100 % valid (16 s squat, 40 dB):
+    dq differenced from the noisy angle.  One rule: llrr estimate refuses (exit 2, the file, the columns, nothing
+    written), the stream shows no estimate (same reason on every sample); with dq nothing changes."""
+    _, _, sq, _ = sim_files
+    df, meta = clean_df
+    p = _write(tmp_path, df.drop(columns=["dq1", "dq2", "dq3"]), name="nodq.csv", meta=meta)
+    out = tmp_path / "e.csv"
+    for method in ("KF", "STO", "GMO", "NDO"):
+        r = runner.invoke(app, ["estimate", str(p), "--method", method, "--out", str(out)])
+        text = " ".join(r.output.split())
+        assert r.exit_code == 2 and "nodq.csv: the log has no velocity columns (dq1, dq2, dq3)" in text, r.output
+        assert not out.exists()
+    with pytest.raises(RecordingError, match=r"nodq\.csv: the log has no velocity columns"):
+        estimate_recording(p, method="KF")
+    rec = load_recording(p)
+    o = OnlineEstimator.from_model(llrr.RobotModel(chi=np.array(sq.metadata["chi_nominal"]),
+                                                   viscous=np.array(sq.metadata["true_parameters"]["viscous_friction"])),
+                                   method="KF")
+    seen = set()
+    for k in range(rec.n_samples):
+        _, valid = o.step(rec.q[k], None, rec.tau_a[k], rec.time[k])
+        assert not valid and np.all(np.isnan(o.display))
+        seen.add(o.reason)
+    assert seen == {STREAM_NO_VELOCITY}
+    assert estimate_recording(_write(tmp_path, df, name="dq.csv", meta=meta), method="KF").result.valid.any()
 
 
 def test_cli_simulate_and_validation_errors(tmp_path):

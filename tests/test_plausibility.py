@@ -556,8 +556,10 @@ def test_case5_a_10khz_log_in_ms_without_dq_or_time_unit_is_refused(logs_10khz, 
         _refused(["estimate", nodq, "--method", method, "--out", d / "never.csv"], r"squat_ms_nodq\.csv",
                  r"column 'time' looks like milliseconds", r"'q\d' moves through", r"--time-unit ms")
     _refused(["calibrate", nodq, "--out", d / "never.json"], r"squat_ms_nodq\.csv", r"looks like milliseconds")
-    _ok(["estimate", nodq, "--method", "NDO", "--time-unit", "ms", "--out", d / "ok_nodq.csv"])
-    _ok(["estimate", nodq, "--method", "NDO", "--time-unit", "s", "--out", d / "s_nodq.csv"])  # the user says so
+    # read with its time unit it meets the rule of a log without dq (docs/recordings.md): no estimate
+    for unit in ("ms", "s"):
+        _refused(["estimate", nodq, "--method", "NDO", "--time-unit", unit, "--out", d / "never.csv"],
+                 r"squat_ms_nodq\.csv", r"no velocity columns \(dq1, dq2, dq3\)")
     # an honest 10 Hz log in seconds without dq (the 12 s squat, every 100th sample) is not refused
     sq = logs[0] / "squat.csv"
     slow = _copy(d, sq, "squat_10hz_nodq.csv", lambda df: df.iloc[::100].drop(columns=["dq1", "dq2", "dq3"]),
