@@ -329,3 +329,18 @@ def test_cli_unknown_method_is_a_user_error(sim_files, tmp_path):
     d, cal_rec, sq, paths = sim_files
     r = runner.invoke(app, ["estimate", str(paths["squat.csv"]), "--method", "XYZ", "--out", str(tmp_path / "e.csv")])
     assert r.exit_code == 2 and "KF" in r.output
+
+
+def test_an_exo4_log_without_dq_is_refused_by_estimate(tmp_path):
+    """The same rule on any robot (the chain path of llrr estimate)."""
+    s = tmp_path / "S.csv"
+    assert runner.invoke(app, ["simulate", "--robot", "exo4", "--duration", "3", "--out", str(s)]).exit_code == 0
+    df = pd.read_csv(s)
+    p = _write(tmp_path, df.drop(columns=[f"dq{j}" for j in range(1, 5)]), name="S_nodq.csv",
+               meta=json.loads((tmp_path / "S.csv.json").read_text()))
+    out = tmp_path / "e.csv"
+    r = runner.invoke(app, ["estimate", str(p), "--robot", "exo4", "--method", "KF", "--out", str(out)])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 2 and "S_nodq.csv: the log has no velocity columns (dq1, dq2, dq3, dq4)" in text, r.output
+    assert not out.exists()
+    assert runner.invoke(app, ["estimate", str(s), "--robot", "exo4", "--method", "KF", "--out", str(out)]).exit_code == 0
