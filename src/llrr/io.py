@@ -160,10 +160,11 @@ def no_velocity_message(rec, where) -> str:
     names = rec.metadata.get("joint_names") or (("hip", "knee", "ankle") if n == 3 else [f"joint {j + 1}" for j in range(n)])
     cols = ", ".join(f"dq{j + 1}" for j in range(n))
     noise = ""
-    if len(rec.q) >= 5:
-        from .estimators.plausibility import moving_noise
-
-        sd = moving_noise(rec.time, rec.q, rec.dq)["sigma_dq"]
+    if len(rec.q) >= 5 and rec.dq is not None:
+        # the white noise of the differenced velocity: the robust spread of its second differences (for white
+        # noise var(x[k+1] - 2 x[k] + x[k-1]) = 6 sigma^2; llrr.estimators.momentum.white_noise_sigma, a layer up)
+        d2 = rec.dq[2:] - 2.0 * rec.dq[1:-1] + rec.dq[:-2]
+        sd = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0) / np.sqrt(6.0)
         noise = " (here its noise is " + ", ".join(f"{names[j]} {float(sd[j]):.3g}" for j in range(n)) + " rad/s)"
     return (f"{where}: the log has no velocity columns ({cols}): llrr estimates only on a measured joint velocity; "
             f"differenced from the angle{noise} its noise biases every estimate by up to tens of N m, so none "
