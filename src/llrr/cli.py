@@ -7,6 +7,7 @@ printed as one clear message with exit code 2, never a traceback.
 from __future__ import annotations
 
 import json
+import sys
 from enum import Enum
 
 import numpy as np
@@ -22,7 +23,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                   help="Sensorless human-robot interaction torque estimation for a 3-DOF lower-limb "
                        "rehabilitation robot (Yepes et al., Appl. Sci. 2022).")
 console = Console(stderr=True)
-out_console = Console()
+# piped or redirected, a table is not cut at rich's default 80 columns (issue 21): the reader's pager wraps it
+out_console = Console() if sys.stdout.isatty() else Console(width=200)
 
 
 class Exercise(str, Enum):
@@ -363,6 +365,35 @@ _TORQUE_TOL = typer.Option(0.05, help="Refuse actuator torques beyond the robot'
                                       "fraction.")
 
 
+def _prior_option(prior: str):
+    """``--prior tables|none|WIDTH`` -> BatchCalibrator's ``prior`` ('default', None or a width)."""
+    if prior == "tables":
+        return "default"
+    if prior == "none":
+        return None
+    try:
+        width = float(prior)
+    except ValueError:
+        raise ValueError(f"--prior {prior!r}: allowed 'tables', 'none' or a WIDTH > 0") from None
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"--prior {prior!r}: a WIDTH must be a finite number > 0")
+    return width
+
+
+def _calibration_target_warnings(df, target: float) -> list[str]:
+    """The paper's base parameters (chi) whose error could exceed ``target``: 2 standard errors above it."""
+    if "se_over_estimate" not in df.columns:
+        return []
+    chi = df[df["parameter"].astype(str).str.fullmatch(r"chi\d+")]
+    weak = chi[2 * chi["se_over_estimate"] > target]
+    if weak.empty:
+        return []
+    names = ", ".join(f"{r.parameter} (SE {100 * r.se_over_estimate:.2g} % of its value)" for r in weak.itertuples())
+    return [f"{names}: the error could exceed the {100 * target:g} % target (2 standard errors); the calibration "
+            "trajectory does not excite them enough. Record a longer or richer calibration (`llrr design "
+            "--scenario-out` writes a GA excitation for `llrr simulate`), or accept the larger error (--target)."]
+
+
 @app.command()
 def calibrate(
     recording: Optional[Path] = typer.Argument(None, help="Calibration-phase log (subject relaxed). "
@@ -375,6 +406,15 @@ def calibrate(
                                   "(batch); --no-friction keeps the nominal viscous friction."),
     max_relative_se: float = typer.Option(0.2, help="Refuse a fit whose parameter has a larger relative standard "
                                                     "error (batch)."),
+    identify: Optional[str] = typer.Option(None, help="Parameter groups to fit, comma-separated (batch): chi, "
+                                           "armature, viscous, coulomb, offset (with --robot: beta instead of chi); "
+                                           "default all (the hip armature never). The others keep the nominal "
+                                           "model's values."),
+    prior: str = typer.Option("tables", help="The batch calibration's prior towards the nominal model: 'tables' "
+                              "(default spreads, docs/calibration.md), 'none', or a WIDTH > 0 that multiplies every "
+                              "spread (2: twice as wide)."),
+    target: float = typer.Option(0.015, help="Warn when a base parameter's error could exceed this fraction of "
+                                 "its value (twice its standard error, about 95 %; issue 22's 1.5 %)."),
     allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's range."),
     height: Optional[float] = typer.Option(None, help="Subject height [m] for the nominal model."),
     mass: Optional[float] = typer.Option(None, help="Subject mass [kg] for the nominal model."),
@@ -403,6 +443,18 @@ def calibrate(
             raise ValueError("--max-condition and --max-relative-se must be finite numbers")
         if out:
             check_output(out, inputs=[recording], suffixes=(".json",), kind="calibration file")
+        groups = None
+        if identify is not None:
+            groups = tuple(g.strip() for g in identify.split(",") if g.strip())
+            if not groups:
+                raise ValueError(f"--identify {identify!r}: give one or more groups, comma-separated")
+            if not friction:
+                raise ValueError("--identify and --no-friction both choose the fitted groups: give one of them")
+        elif not friction:
+            groups = NO_FRICTION
+        prior_value = _prior_option(prior)
+        if not (np.isfinite(target) and 0 < target < 1):
+            raise ValueError(f"--target {target!r}: a fraction in (0, 1), e.g. 0.015 for 1.5 %")
         if torque_timing not in ("hold", "sample"):
             raise ValueError(f"--torque-timing {torque_timing!r}: allowed 'hold', 'sample'")
         if torque_timing != "hold" and (robot is None or robot == "paper"):
@@ -417,17 +469,25 @@ def calibrate(
             if method != CalibrationMethod.batch:
                 raise ValueError(f"--method {method.value}: robot {rb.name!r} is calibrated by the batch "
                                  "calibration only")
+            if prior != "tables":
+                raise ValueError(f"--prior {prior}: the n-joint calibration (--robot {robot}) has no prior; its "
+                                 "unidentifiable directions are folded into the base parameters instead")
             res = calibrate_recording(recording, height=height, mass=mass, robot=rb, max_condition=max_condition,
                                       allow_out_of_range=allow_out_of_range,
-                                      identify=None if friction else NO_FRICTION, torque_timing=torque_timing,
+                                      identify=groups, torque_timing=torque_timing,
                                       load_options=_load_options(angles, time_unit, resample, max_gap,
                                                                  torque_tolerance))
         elif recording is None:
+            if identify is not None or prior != "tables" or not friction:
+                raise ValueError("--identify, --prior and --no-friction apply to a calibration of a log (LOG)")
             res = calibrate_simulated(seed=seed, height=height, mass=mass)
         else:
             extra = {}
             if method == CalibrationMethod.batch:
-                extra = {"max_relative_se": max_relative_se, "identify": None if friction else NO_FRICTION}
+                extra = {"max_relative_se": max_relative_se, "identify": groups, "prior": prior_value}
+            elif identify is not None or prior != "tables" or not friction:
+                raise ValueError("--identify, --prior and --no-friction are options of the batch calibration; the "
+                                 "online (paper) calibration fits chi only, without a prior")
             res = calibrate_recording(recording, height=height, mass=mass, method=method.value,
                                       max_condition=max_condition, allow_out_of_range=allow_out_of_range,
                                       load_options=_load_options(angles, time_unit, resample, max_gap,
@@ -443,17 +503,25 @@ def calibrate(
     t = Table(title=title + ")")
     df = res.to_pandas()
     # the columns a person reads; the JSON (--out) and to_pandas() have all of them
+    # SE/|est|: the standard error against the estimate; SE/prior: against the prior's spread (1: the data added
+    # nothing to the prior). The JSON's relative_standard_error is the refusal criterion (docs/calibration.md).
     short = {"parameter": "parameter", "estimated": "estimate", "standard_error": "std err",
-             "relative_standard_error": "rel. SE", "initial": "nominal", "convergence_time_s": "converged [s]",
-             "true": "true", "error_pct": "error %"}
+             "se_over_estimate": "SE/|est|", "se_over_prior": "SE/prior", "initial": "nominal",
+             "convergence_time_s": "converged [s]", "true": "true", "error_pct": "error %"}
+    if "se_over_estimate" not in df.columns:
+        short = {**short, "relative_standard_error": "rel. SE"}
+    pct = ("se_over_estimate", "se_over_prior", "relative_standard_error")
     cols = [c for c in short if c in df.columns and not (df[c].isna().all())]
     for c in cols:
         t.add_column(short[c], justify="left" if c == "parameter" else "right")
     for _, r in df.iterrows():
-        t.add_row(*["" if isinstance(r[c], float) and not np.isfinite(r[c]) else
-                    f"{100 * r[c]:.2g} %" if c == "relative_standard_error" else
+        t.add_row(*["> 100 %" if c == "se_over_estimate" and r[c] > 1 else
+                    "" if isinstance(r[c], float) and not np.isfinite(r[c]) else
+                    f"{100 * r[c]:.2g} %" if c in pct else
                     f"{r[c]:.5g}" if isinstance(r[c], float) else escape(str(r[c])) for c in cols])
     out_console.print(t)
+    for line in _calibration_target_warnings(df, target):
+        console.print(f"[yellow]warning:[/yellow] {escape(line)}")
     if out:
         console.print(f"wrote {out}")
 

@@ -51,7 +51,8 @@ joint j are weighted by ``1 / sigma_j^2``, the joint's (effective) residual vari
 of the prior against the data is the Bayesian one: for a well-excited parameter the data's
 information exceeds the prior's by orders of magnitude (chi1: ~1e7) and the prior does not move it;
 only directions the data hardly see stay near nominal.  ``prior`` takes a mapping
-``{group or parameter name: spread}`` to override, or ``None`` for none.
+``{group or parameter name: spread}`` to override, a width (a number > 0 that multiplies every spread of
+the table: 2 is twice as wide), or ``None`` for none (CLI: ``llrr calibrate --prior tables|none|WIDTH``).
 
 Physical consistency (``consistency=True``, cvxpy + Clarabel)
 -------------------------------------------------------------
@@ -284,10 +285,17 @@ class BatchCalibrator:
         s = self._default_spread()
         if isinstance(prior, str):
             if prior != "default":
-                raise ValueError(f"prior = {prior!r}: allowed 'default', a mapping of spreads, or None")
+                raise ValueError(f"prior = {prior!r}: allowed 'default', a width (a number > 0 that scales the "
+                                 "default spreads), a mapping of spreads, or None")
             return s
+        if isinstance(prior, (int, float, np.floating, np.integer)) and not isinstance(prior, bool):
+            width = float(prior)
+            if not (np.isfinite(width) and width > 0):
+                raise ValueError(f"prior = {prior!r}: a width must be a finite number > 0 (it scales the default "
+                                 "spreads; None for no prior)")
+            return width * s
         if not hasattr(prior, "items"):
-            raise ValueError("prior: expected 'default', a mapping {group or parameter name: spread} or None")
+            raise ValueError("prior: expected 'default', a width, a mapping {group or parameter name: spread} or None")
         for k, v in prior.items():
             if k in THETA_GROUPS:
                 sl = THETA_GROUPS[k]
@@ -513,7 +521,7 @@ class BatchCalibrator:
             ev = np.linalg.eigvalsh(H / np.outer(np.sqrt(np.diag(H)), np.sqrt(np.diag(H))))
             if ev[0] < 1e-12:
                 raise CalibrationError("parameters not identifiable from this log without a prior "
-                                       "(singular information matrix): use prior='default' or excite more")
+                                       "(singular information matrix): use prior='default' (--prior tables) or excite more")
 
         # --- residual check (the model must explain the data) at the unconstrained fit
         theta_ls_full = theta_nom.copy()
@@ -551,7 +559,7 @@ class BatchCalibrator:
                 if th[k] < -3.0 * se[k]:
                     raise CalibrationError(
                         f"not physically consistent: {names[k]} = {th[k]:.4g} < 0 ({th[k] / se[k]:+.3g} standard "
-                        f"errors); use consistency=True or leave its group out of identify")
+                        f"errors); use consistency=True or leave its group out of identify (--identify)")
                 th[k] = theta[i] = 0.0  # compatible with 0: at the bound
 
         # poorly determined parameters first: they make the consistency test meaningless
@@ -563,7 +571,7 @@ class BatchCalibrator:
                 raise CalibrationError(
                     f"parameter {names[k]} = {th[k]:.4g} is poorly determined: standard error {se[k]:.3g} "
                     f"({100 * rel_se[k]:.3g} % relative, limit {100 * self.max_relative_se:g} %): the log does not "
-                    f"excite it; use a richer trajectory (`llrr design`) or leave its group out of identify")
+                    f"excite it; use a richer trajectory (`llrr design`) or leave its group out of identify (--identify)")
         if self.consistency:
             thr = _chi2_ppf(self.confidence, fit.size)
             if dchi2 > thr:

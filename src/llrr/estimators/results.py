@@ -229,8 +229,10 @@ class CalibrationResult:
         """One row per parameter: chi1..9 (existing columns), then the other fitted theta parameters.
 
         Columns ``parameter, initial, estimated, convergence_time_s[, true, initial_error_pct, error_pct]``
-        and, for a batch calibration, ``standard_error, relative_standard_error`` (NaN for parameters not
-        fitted).  Relative errors of a parameter whose truth is 0 are NaN.
+        and, for a batch calibration, ``standard_error, relative_standard_error`` (the refusal criterion of
+        :class:`~llrr.estimators.batch_calibration.BatchCalibrator`), ``se_over_estimate`` (standard error /
+        |estimate|; inf for an estimate of 0) and ``se_over_prior`` (standard error / the prior's spread; NaN
+        without a prior), NaN for parameters not fitted.  Relative errors of a parameter whose truth is 0 are NaN.
         """
         import pandas as pd
 
@@ -271,6 +273,20 @@ class CalibrationResult:
                         rse[k] = self.relative_standard_error[i]
             d["standard_error"] = se
             d["relative_standard_error"] = rse
+            # the two readings of "relative" apart (issue 22): against the estimate itself, and against the
+            # prior's spread (1: the data added nothing to the prior; NaN without a prior)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                est = d["estimated"]
+                d["se_over_estimate"] = np.where(est != 0, se / np.abs(np.where(est != 0, est, 1.0)), np.inf)
+                d["se_over_estimate"] = np.where(np.isfinite(se), d["se_over_estimate"], np.nan)
+            spread = self.settings.get("prior") if isinstance(self.settings, dict) else None
+            sp = np.full(len(names), np.nan)
+            if spread is not None and len(spread) == len(THETA_NAMES):
+                for k, n in enumerate(names):
+                    i = THETA_NAMES.index(n) if n in THETA_NAMES else None
+                    if i is not None and np.isfinite(se[k]):
+                        sp[k] = se[k] / float(spread[i])
+            d["se_over_prior"] = sp
         return pd.DataFrame(d)
 
     def to_dict(self, history: bool = True) -> dict:
