@@ -188,3 +188,18 @@ def test_biofeedback_output_keeps_requirement_2_for_every_method(reproduced):
         assert max(lag) <= 0.1, (m, lag)
     for ex in ("squat", "leg_press"):  # the display never makes the low-noise KF worse by more than 10 %
         assert max(d["display"]["exercises"][ex]["KF"]["MAE"][:2]) <= 1.1 * max(d["exercises"][ex]["KF"]["MAE"][:2])
+
+
+@pytest.mark.slow
+def test_the_physiotherapists_box_names_the_most_accurate_method(reproduced):
+    """Issue 21: the box headlined INDO although the KF is about ten times as accurate."""
+    out, d = reproduced
+    ex = d["exercises"]
+    score = {m: np.mean([ex[e][m]["MAE"][j] for e in ("squat", "leg_press") for j in (0, 1)])
+             for m in ex["squat"]}
+    best = min(score, key=score.get)
+    html = (out / "report.html").read_text()
+    lead = html[html.index("For the physiotherapist"):].split("</p>")[0]
+    assert f"the most accurate method, <b>{best}</b>" in lead, lead
+    assert f"{ex['squat'][best]['MAE'][0]:.2f} N m at the hip" in lead
+    assert f"INDO: {ex['squat']['INDO']['MAE'][0]:.2f}" in lead  # the paper's method still named, with its error

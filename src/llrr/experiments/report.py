@@ -105,6 +105,14 @@ def _compact_metric_table(df, metric_order=("MAE", "RMSE", "R2")):
     return pd.DataFrame(rows)
 
 
+def best_method(result: StudyResult) -> str:
+    """The method with the smallest mean hip and knee MAE over the squat and the leg press (the joints a
+    physiotherapist reads; the ankle's torque is small in both exercises)."""
+    score = {m: np.mean([result.metrics[ex][m].MAE[j] for ex in ("squat", "leg_press") for j in (0, 1)])
+             for m in result.metrics["squat"] if m in result.metrics["leg_press"]}
+    return min(score, key=lambda m: (not np.isfinite(score[m]), score[m]))
+
+
 def render_html(result: StudyResult, tables: dict, paths: dict) -> str:
     cfg = result.config
     sq = result.metrics["squat"]["INDO"]
@@ -120,13 +128,17 @@ def render_html(result: StudyResult, tables: dict, paths: dict) -> str:
     conv = (f"the relative error norm stays within 2 % after "
             f"{'never' if norm_t is None else f'{norm_t:.1f} s'}; per parameter, within 2 % for good after: {per}")
     load = 9.8
+    best = best_method(result)
+    bsq, blp = result.metrics["squat"][best], result.metrics["leg_press"][best]
     summary = (
-        f"<p class='lead'>For the physiotherapist: with the robot's sensors only (no torque sensor), the "
-        f"<b>INDO</b> method estimated the patient's torque with an average error of "
-        f"<b>{sq.MAE[0]:.2f} N m at the hip and {sq.MAE[1]:.2f} N m at the knee</b> during the squat, i.e. "
-        f"{100 * sq.MAE[0] / load:.0f} % and {100 * sq.MAE[1] / load:.0f} % of the 9.8 N m (1 kg) load; "
-        f"{lp.MAE[0]:.2f} and {lp.MAE[1]:.2f} N m in the leg press. The methods without calibration (ID, NDO) "
-        f"are off by tens of N m when the body-segment parameters are 20 % wrong.</p>"
+        f"<p class='lead'>For the physiotherapist: with the robot's sensors only (no torque sensor), the most "
+        f"accurate method, <b>{html.escape(best)}</b>, estimated the patient's torque with an average error of "
+        f"<b>{bsq.MAE[0]:.2f} N m at the hip and {bsq.MAE[1]:.2f} N m at the knee</b> during the squat, i.e. "
+        f"{100 * bsq.MAE[0] / load:.1f} % and {100 * bsq.MAE[1] / load:.1f} % of the 9.8 N m (1 kg) load; "
+        f"{blp.MAE[0]:.2f} and {blp.MAE[1]:.2f} N m in the leg press. The paper's method, INDO: "
+        f"{sq.MAE[0]:.2f} and {sq.MAE[1]:.2f} N m (squat), {lp.MAE[0]:.2f} and {lp.MAE[1]:.2f} N m (leg press). "
+        f"The methods without calibration (ID, NDO) are off by tens of N m when the body-segment parameters "
+        f"are 20 % wrong.</p>"
     )
     if passed:
         summary += "<p>Requirements met (of 18): " + ", ".join(f"{m} {n}" for m, n in passed.items()) + \
