@@ -57,12 +57,27 @@ def short_toml(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def reference_rows(short_toml, tmp_path_factory):
+def reference_out(short_toml, tmp_path_factory):
     """`llrr population --subjects 8 --seed 1 --workers 1` with the short configuration."""
     out = tmp_path_factory.mktemp("pop1") / "out"
     _cli(["--config", short_toml, "--subjects", 8, "--seed", 1, "--workers", 1, "--out", out])
     assert (out / "report.html").read_text().count("data:image/png;base64,") == 2
-    return pop.read_rows(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference_rows(reference_out):
+    return pop.read_rows(reference_out)
+
+
+def test_the_report_explains_undefined_values_instead_of_nan(reference_out):
+    """Issue 21: the report printed `R2 ankle nan (nan - nan)` (the ankle's true torque is 0 in both exercises)."""
+    import re
+
+    page = (reference_out / "report.html").read_text()
+    text = re.sub(r"<[^>]+>|data:image/png;base64,[A-Za-z0-9+/=]+", " ", page)
+    assert not re.search(r"\bnan\b", text, flags=re.IGNORECASE), re.findall(r".{60}\bnan\b.{20}", text)[:3]
+    assert "undefined *" in page and "R2 ankle" in page and "no variance to explain" in page
 
 
 # ------------------------------------------------------------------------------------------ fast

@@ -152,13 +152,22 @@ def render_html(out) -> tuple[str, bytes]:
         f"docs/requirements.md. Requirement experiments: {'run' if ex['requirements'] else 'not run'}.</p>")
     parts.append("<h2>Overview</h2>" + _img(overview, "overview"))
     m = s.metrics.copy()
-    m["median (5-95 %)"] = [f"{a:.3g} ({b:.3g} - {c:.3g})" for a, b, c in zip(m["median"], m["p05"], m["p95"])]
+    undefined = ~np.isfinite(m["median"].to_numpy(float))
+    m["median (5-95 %)"] = ["undefined *" if u else f"{a:.3g} ({b:.3g} - {c:.3g})"
+                            for u, a, b, c in zip(undefined, m["median"], m["p05"], m["p95"])]
     for ex_name in EXERCISES:
         piv = (m[m.exercise == ex_name].pivot_table(index="method", columns=["metric", "joint"],
                                                     values="median (5-95 %)", aggfunc="first", sort=False))
         piv.columns = [f"{a} {b}" for a, b in piv.columns]
+        sub = m[(m.exercise == ex_name) & undefined]
+        note = ""
+        if len(sub):
+            what = ", ".join(sorted({f"{r.metric} {r.joint}" for r in sub.itertuples()}))
+            note = (f"<p>* undefined ({html.escape(what)}): the true interaction torque of that joint does not vary "
+                    "in this exercise (the ankle is not loaded in the paper's squat and leg press), so R2 has no "
+                    "variance to explain and a relative error no scale; the MAE of that joint is the error.</p>")
         parts.append(f"<h2>{ex_name.replace('_', ' ')}: MAE [N m] and R2 per joint</h2>"
-                     + _table(piv.reset_index()))
+                     + _table(piv.reset_index()) + note)
     ref = reference_verdicts(out)
     pr = s.pass_rates.copy()
     pr["rate (95 % CI)"] = [f"{r:.0%} ({lo:.0%} - {hi:.0%})" if np.isfinite(r) else "" for r, lo, hi in
