@@ -348,9 +348,57 @@ class TimeUnit(str, Enum):
     us = "us"
 
 
-def _load_options(angles, time_unit, resample, max_gap, torque_tolerance) -> dict:
+def _load_options(angles, time_unit, resample, max_gap, torque_tolerance, log_format=None,
+                  drop_bad_rows=False) -> dict:
     return {"angles": angles.value, "time_unit": None if time_unit is None else time_unit.value,
-            "resample": resample, "max_gap_s": max_gap, "torque_tolerance": torque_tolerance}
+            "resample": resample, "max_gap_s": max_gap, "torque_tolerance": torque_tolerance,
+            **_format_options(log_format, drop_bad_rows)}
+
+
+def _format_options(log_format, drop_bad_rows) -> dict:
+    """``--format`` (checked now: a wrong name or file is refused before anything runs) and ``--drop-bad-rows``."""
+    if log_format is None:
+        return {"drop_bad_rows": drop_bad_rows} if drop_bad_rows else {}
+    from .log_format import load_format
+
+    return {"format": load_format(log_format) or None, "drop_bad_rows": drop_bad_rows}
+
+
+class _ShowWarnings:
+    """Print the warnings of reading a log (dropped bad rows: llrr.io.BadRowsWarning) as they come, never
+    silently."""
+
+    def __enter__(self):
+        import warnings
+
+        from .io import BadRowsWarning
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("always", BadRowsWarning)
+        previous = warnings.showwarning
+
+        def show(message, category, *a, **kw):
+            if issubclass(category, BadRowsWarning):
+                console.print(f"warning: {message}", highlight=False, markup=False, soft_wrap=True)
+            else:
+                previous(message, category, *a, **kw)
+        warnings.showwarning = show
+        return self
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+
+def _showing_warnings(command):
+    """A command that reads a log, run inside :class:`_ShowWarnings`."""
+    import functools
+
+    @functools.wraps(command)
+    def run(*a, **kw):
+        with _ShowWarnings():
+            return command(*a, **kw)
+    return run
 
 
 _ANGLES = typer.Option(Angles.rad, help="Unit of the angle columns of the log.")
@@ -361,9 +409,16 @@ _RESAMPLE = typer.Option(False, help="Interpolate a log with short gaps or jitte
 _MAX_GAP = typer.Option(0.05, help="Longest gap --resample may interpolate over [s].")
 _TORQUE_TOL = typer.Option(0.05, help="Refuse actuator torques beyond the robot's limits by more than this "
                                       "fraction.")
+_FORMAT = typer.Option(None, "--format", help="How the log's file is laid out: a built-in format (llrr: llrr's own "
+                                              "columns; ur-csv: Universal Robots logs) or a format TOML "
+                                              "(docs/log-formats.md). It says the units: no --angles/--time-unit.")
+_DROP_BAD = typer.Option(False, "--drop-bad-rows", help="Drop the log's bad rows (unreadable, non-finite or "
+                                                         "impossible values, time going backwards) and count them, "
+                                                         "instead of refusing the log at the first one.")
 
 
 @app.command()
+@_showing_warnings
 def calibrate(
     recording: Optional[Path] = typer.Argument(None, help="Calibration-phase log (subject relaxed). "
                                                           "Without it the default calibration scenario is simulated."),
@@ -392,6 +447,8 @@ def calibrate(
     torque_timing: str = typer.Option("hold", help="With --robot: 'hold' (a controller's log: the torque held "
                                                    "over the sample) or 'sample' (a torque sampled at the instant, "
                                                    "e.g. computed from a model)."),
+    log_format: Optional[str] = _FORMAT,
+    drop_bad_rows: bool = _DROP_BAD,
 ):
     """Identify the robot + subject model from a calibration log and print each parameter with its error."""
     from rich.markup import escape  # "Izz[shoulder_link]" is a parameter, not markup
@@ -399,6 +456,9 @@ def calibrate(
     from .workflows import NO_FRICTION, calibrate_recording, calibrate_simulated
 
     try:
+        if (log_format is not None or drop_bad_rows) and recording is None:
+            raise ValueError("--format and --drop-bad-rows read a log: give it (LOG)")
+        fmt_options = _format_options(log_format, drop_bad_rows)
         if not np.isfinite(max_condition) or not np.isfinite(max_relative_se):
             raise ValueError("--max-condition and --max-relative-se must be finite numbers")
         if out:
@@ -420,8 +480,8 @@ def calibrate(
             res = calibrate_recording(recording, height=height, mass=mass, robot=rb, max_condition=max_condition,
                                       allow_out_of_range=allow_out_of_range,
                                       identify=None if friction else NO_FRICTION, torque_timing=torque_timing,
-                                      load_options=_load_options(angles, time_unit, resample, max_gap,
-                                                                 torque_tolerance))
+                                      load_options={**_load_options(angles, time_unit, resample, max_gap,
+                                                                    torque_tolerance), **fmt_options})
         elif recording is None:
             res = calibrate_simulated(seed=seed, height=height, mass=mass)
         else:
@@ -430,8 +490,8 @@ def calibrate(
                 extra = {"max_relative_se": max_relative_se, "identify": None if friction else NO_FRICTION}
             res = calibrate_recording(recording, height=height, mass=mass, method=method.value,
                                       max_condition=max_condition, allow_out_of_range=allow_out_of_range,
-                                      load_options=_load_options(angles, time_unit, resample, max_gap,
-                                                                 torque_tolerance), **extra)
+                                      load_options={**_load_options(angles, time_unit, resample, max_gap,
+                                                                    torque_tolerance), **fmt_options}, **extra)
         if out:
             res.save(out)
     except _user_errors() as exc:
@@ -459,6 +519,7 @@ def calibrate(
 
 
 @app.command()
+@_showing_warnings
 def estimate(
     recording: Path = typer.Argument(..., help="Recording (.csv or .parquet)."),
     out: Path = typer.Option(..., help="Estimates, .csv or .parquet."),
@@ -477,6 +538,8 @@ def estimate(
                                                    "or the path of its URDF + TOML; default the paper's 3-joint robot. "
                                                    "Any other robot runs the method's n-joint version on its "
                                                    "`llrr calibrate --robot` calibration."),
+    log_format: Optional[str] = _FORMAT,
+    drop_bad_rows: bool = _DROP_BAD,
 ):
     """Estimate the interaction torque tau_int of a recording."""
     from .workflows import estimate_recording
@@ -484,7 +547,8 @@ def estimate(
     try:
         run = estimate_recording(recording, method=method.value, calibration=calibration, height=height, mass=mass,
                                  out=out, plot=plot, allow_out_of_range=allow_out_of_range, robot=robot,
-                                 load_options=_load_options(angles, time_unit, resample, max_gap, torque_tolerance))
+                                 load_options=_load_options(angles, time_unit, resample, max_gap, torque_tolerance,
+                                                            log_format, drop_bad_rows))
     except _user_errors() as exc:
         _fail(exc)
     for w in run.warnings:
@@ -519,6 +583,7 @@ def benchmark(as_json: bool = typer.Option(False, "--json", help="Print a JSON o
 
 
 @app.command()
+@_showing_warnings
 def live(
     replay: Optional[Path] = typer.Option(None, help="Play this recording (.csv or .parquet) in real time."),
     speed: float = typer.Option(1.0, help="Replay speed (2 = twice as fast)."),
@@ -541,16 +606,23 @@ def live(
                                                    "its URDF + TOML; default the paper's 3-joint robot. Any other "
                                                    "robot sends packet version 2 (docs/live.md) and runs the method's "
                                                    "n-joint version on its `llrr calibrate --robot` calibration."),
+    log_format: Optional[str] = typer.Option(None, "--format", help="How the --replay file is laid out: a built-in "
+                                                                     "format (llrr, ur-csv) or a format TOML "
+                                                                     "(docs/log-formats.md)."),
+    drop_bad_rows: bool = _DROP_BAD,
 ):
     """Live biofeedback page: the patient's interaction torque in a browser, from the robot (UDP) or a replay."""
     from .live.server import LiveConfig, run_live
 
     try:
+        if (log_format is not None or drop_bad_rows) and replay is None:
+            raise ValueError("--format and --drop-bad-rows read the --replay file: give it")
         cfg = LiveConfig(replay=replay, speed=speed, udp=udp, calibration=calibration, method=method.value,
                          height=height, mass=mass, host=host, port=port, token=token, log=log, udp_source=udp_source,
                          rep_joint=rep_joint, rep_threshold_deg=rep_threshold_deg, robot=robot,
                          load_options={"angles": angles.value,
-                                       "time_unit": None if time_unit is None else time_unit.value})
+                                       "time_unit": None if time_unit is None else time_unit.value,
+                                       **_format_options(log_format, drop_bad_rows)})
         run_live(cfg, warn=lambda w: console.print(w, highlight=False, markup=False))
     except _user_errors() as exc:
         _fail(exc)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, StrictStr, ValidationError, field_va
 from .parameters import ParameterError, Parameters
 from .simulation.recording import Recording
 
-__all__ = ["RecordingError", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "TIME_UNITS",
+__all__ = ["RecordingError", "BadRowsWarning", "load_recording", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "TIME_UNITS",
            "MECHANICAL_RANGE_RAD", "ROBOT_SATURATION", "MAX_JOINT_VELOCITY", "MAX_VELOCITY_SPIKE"]
 
 REQUIRED_COLUMNS = ["time", "q1", "q2", "q3", "tau_a1", "tau_a2", "tau_a3"]
@@ -371,7 +372,7 @@ _DEFAULT = object()
 def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | None = None, resample: bool = False,
                    jitter_tolerance: float = 0.1, sample_period: float | None = None, max_gap_s: float = 0.05,
                    max_resample_growth: float = 1.5, saturation=_DEFAULT, torque_tolerance: float = 0.05,
-                   mechanical_range=_DEFAULT) -> Recording:
+                   mechanical_range=_DEFAULT, format=None, drop_bad_rows: bool = False) -> Recording:
     """Load and validate a robot log.
 
     Parameters
@@ -407,6 +408,15 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
         What the joints can reach in the model's angles (default: the robot's joint ranges widened by
         :data:`RANGE_MARGIN_RAD`, the paper's :data:`MECHANICAL_RANGE_RAD` for its 3-joint log); an angle
         outside is refused.
+    format : str, Path or LogFormat, optional
+        How the file is laid out (:mod:`llrr.log_format`, docs/log-formats.md): a built-in name (``llrr``,
+        ``ur-csv``) or a format TOML.  It says the units, so ``angles`` and ``time_unit`` stay at their defaults;
+        a format of irregular sampling implies ``resample``.  Row numbers in messages are the file's lines.
+    drop_bad_rows : bool
+        Drop every bad row instead of refusing the log at the first one, and count them (a row that cannot be
+        read, a non-finite or impossible value, time not after the rows before it, an angle jump no joint
+        makes): ``metadata["bad_rows"]`` and a :class:`BadRowsWarning` name them.  More than
+        :data:`MAX_BAD_ROW_FRACTION` of the rows is refused: a wrong unit or format, not a few bad rows.
     """
     path = Path(path)
     if angles not in ("rad", "deg"):
@@ -417,7 +427,28 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
                         ("torque_tolerance", torque_tolerance, 0.0), ("jitter_tolerance", jitter_tolerance, 0.0)):
         if not (isinstance(v, (int, float)) and np.isfinite(v) and v > lo):
             raise RecordingError(f"{name} = {v!r}: must be a number > {lo:g}")
-    df = _read_table(path)
+    fmt = None
+    if format is not None:
+        from .log_format import load_format, read_log
+
+        fmt = load_format(format)
+    bad_rows: dict = {}  # file row (line) -> why, the rows dropped (drop_bad_rows)
+    if fmt is not None:
+        if angles != "rad" or time_unit is not None:
+            raise RecordingError(f"--format {fmt.name}: the format file ({fmt.source}) says the units of the angles "
+                                 "and the time; drop --angles / --time-unit")
+        read = read_log(path, fmt, robot, drop_bad_rows=drop_bad_rows)
+        df, line, bad_rows = read.frame, read.lines, dict(read.bad)
+        time_unit, resample = "s", resample or fmt.irregular
+        sample_period = sample_period or fmt.spec.format.sample_period_s
+    else:
+        df = _read_table(path)
+        line = np.arange(len(df)) + 2  # the file's line of each row (the header is line 1)
+    n_read = len(df) + len(bad_rows)
+
+    def note(idx, why):  # rows (indices into df) dropped as bad, with the first reason of each
+        for k in np.atleast_1d(idx):
+            bad_rows.setdefault(int(line[int(k)]), why)
     cols = list(df.columns)
     lay = _layout(cols, path, robot)
     nj = lay.n
@@ -453,6 +484,9 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
     if len(df) < 3:
         raise RecordingError(f"{path}: {len(df)} rows; a recording needs at least 3 samples")
     use = required + (lay.dq if all(has_dq) else [])
+    if fmt is not None:  # the format's target columns (llrr's recording: q_d, dq_d)
+        lay.truth = {**lay.truth, "q_d": [f"q{i}_d" for i in range(1, nj + 1)],
+                     "dq_d": [f"dq{i}_d" for i in range(1, nj + 1)]}
     truth_cols = [c for group in lay.truth.values() for c in group if c in cols]
     conv = np.pi / 180 if angles == "deg" else 1.0
     drop = np.zeros(len(df), dtype=bool)  # glitches --resample drops and interpolates over
@@ -468,8 +502,14 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
             import pandas as pd
 
             num = pd.to_numeric(df[c], errors="coerce")
-            i = int(np.flatnonzero(num.isna() & df[c].notna())[0]) if (num.isna() & df[c].notna()).any() else 0
-            raise RecordingError(f"{path}: column '{c}' is not numeric: {df[c].iloc[i]!r} at row {i + 2}") from None
+            text = num.isna() & df[c].notna()
+            i = int(np.flatnonzero(text)[0]) if text.any() else 0
+            if not drop_bad_rows:
+                raise RecordingError(f"{path}: column '{c}' is not numeric: {df[c].iloc[i]!r} at row {line[i]}"
+                                     f"; {int(text.sum())} such row(s); pass --drop-bad-rows to drop and count "
+                                     "them") from None
+            note(np.flatnonzero(text), f"column '{c}' is not a number: {df[c].iloc[i]!r}")
+            v = num.to_numpy(dtype=float)
         bad = ~np.isfinite(v)
         if c in lay.dq:
             with np.errstate(invalid="ignore", over="ignore"):
@@ -477,28 +517,37 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
                 spike = _velocity_spikes(np.where(fast, np.nan, v * conv))
                 fast |= spike
             many = fast.sum() > MAX_GLITCH_FRACTION * len(v)
-            if fast.any() and (many or not resample):
+            if fast.any() and drop_bad_rows:
+                note(np.flatnonzero(fast & ~spike), f"column '{c}' faster than any joint turns "
+                                                    f"({MAX_JOINT_VELOCITY:g} rad/s)")
+                note(np.flatnonzero(spike), f"column '{c}' jumps from the median of the rows around it by more "
+                                            f"than {MAX_VELOCITY_SPIKE:g} rad/s")
+            elif fast.any() and (many or not resample):
                 i = int(np.flatnonzero(fast)[0])
                 what = (f"jumps from the median of the {SPIKE_WINDOW} samples around it by more than "
                         f"{MAX_VELOCITY_SPIKE:g} rad/s (a glitch)"
                         if spike[i] else f"is faster than any joint turns ({MAX_JOINT_VELOCITY:g} rad/s)")
                 raise RecordingError(
-                    f"{path}: column '{c}' = {v[i]:.4g} {'deg/s' if angles == 'deg' else 'rad/s'} at row {i + 2} "
+                    f"{path}: column '{c}' = {v[i]:.4g} {'deg/s' if angles == 'deg' else 'rad/s'} at row {line[i]} "
                     f"(time {df['time'].iloc[i]}) {what}; "
                     f"{int(fast.sum())} such value(s)"
-                    + (f" ({100 * fast.mean():.2g} % of the samples): dq in deg/s? llrr reads dq in the unit of "
-                       "--angles, per second" if many else glitch_hint))
+                    + (f" ({100 * fast.mean():.2g} % of the samples): " + (
+                        f"a wrong velocity unit in the format ({fmt.source})? or bad rows: pass --drop-bad-rows to "
+                        "drop and count them" if fmt is not None else
+                        "dq in deg/s? llrr reads dq in the unit of --angles, per second") if many else glitch_hint))
             bad |= fast
-        if bad.any() and (not resample or c == "time" or c in truth_cols):
+        if bad.any() and drop_bad_rows:
+            note(np.flatnonzero(~np.isfinite(v)), f"column '{c}' is not finite")
+        elif bad.any() and (not resample or c == "time" or c in truth_cols):
             bad = np.flatnonzero(bad)
             i = int(bad[0])
             t = df["time"].iloc[i] if c != "time" else "?"
             last = " (the last line: is the file truncated?)" if i == len(df) - 1 else ""
             raise RecordingError(f"{path}: column '{c}' has a {'NaN' if np.isnan(v[i]) else 'infinite'} value at row "
-                                 f"{i + 2} (time {t}){last}; {bad.size} bad value(s) in all"
+                                 f"{line[i]} (time {t}){last}; {bad.size} bad value(s) in all"
                                  + ("" if c == "time" or c in truth_cols else glitch_hint))
         drop |= bad
-    rows = np.arange(len(df))  # file rows of the samples kept (row = rows[i] + 2)
+    rows = np.arange(len(df))  # rows of df of the samples kept (the file's row: line[rows[i]])
     if drop.any():
         rows = np.flatnonzero(~drop)
         if rows.size < 3:
@@ -509,12 +558,22 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
     if unit not in TIME_UNITS:
         raise RecordingError(f"{path}.json: metadata field 'time_unit' = {unit!r}: allowed {', '.join(TIME_UNITS)}")
     t = df["time"].to_numpy(dtype=float) * TIME_UNITS[unit]
+    # a row whose time is not after every row before it: time going backwards (or repeated)
+    back = np.zeros(len(t), dtype=bool)
+    back[1:] = t[1:] <= np.maximum.accumulate(t)[:-1]
+    if back.any() and drop_bad_rows:
+        note(rows[back], "time not after the rows before it (time going backwards or repeated)")
+        drop[rows[back]] = True
+        df, t, rows = df.iloc[~back], t[~back], rows[~back]
+    elif back.any():
+        i = int(np.flatnonzero(back)[0])
+        kind = "duplicated" if t[i] == t[i - 1] else "non-monotonic"
+        named = [int(line[r]) for r in rows[back]]
+        raise RecordingError(f"{path}: {kind} timestamp at row {line[rows[i]]}: time {t[i]} after {t[i - 1]}; "
+                             f"{len(named)} row(s) whose time is not after the rows before it (time going backwards "
+                             f"or repeated): rows {', '.join(map(str, named[:20]))}{', ...' if len(named) > 20 else ''}"
+                             "; pass --drop-bad-rows to drop and count them")
     d = np.diff(t)
-    nonpos = np.flatnonzero(d <= 0)
-    if nonpos.size:
-        i = int(nonpos[0]) + 1
-        kind = "duplicated" if d[i - 1] == 0 else "non-monotonic"
-        raise RecordingError(f"{path}: {kind} timestamp at row {rows[i] + 2}: time {t[i]} after {t[i - 1]}")
     median = float(np.median(d))
     dt = sample_period or meta.get("sample_period_s") or median
     if time_unit is None and "time_unit" not in meta:
@@ -546,7 +605,7 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
         hint = "pass resample=True (--resample) to interpolate onto a uniform grid" if d.max() <= max_gap_s else \
             f"a gap this long cannot be interpolated (over {max_gap_s:g} s, --max-gap); split the log there"
         raise RecordingError(
-            f"{path}: {what} in the sample period at row {rows[i] + 2} (time {t[i]}): interval {d[i - 1]:.6g} s vs "
+            f"{path}: {what} in the sample period at row {line[rows[i]]} (time {t[i]}): interval {d[i - 1]:.6g} s vs "
             f"nominal {dt:.6g} s (tolerance {100 * jitter_tolerance:.0f} %); {off.size} such interval(s); " + hint)
     def arr(names, scale=1.0):
         return np.column_stack([df[c].to_numpy(dtype=float) for c in names]) * scale
@@ -568,43 +627,59 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
         gain = robot.sign * (robot.actuation.drive_gain if lay.kind == "current" else 1.0)
     late = np.zeros(len(t), dtype=bool)  # isolated impossible angles or torques: glitches that --resample drops
 
-    def refuse_or_drop(bad_rows, message):
-        if resample and bad_rows.sum() <= MAX_GLITCH_FRACTION * len(t):
-            late[bad_rows] = True
+    def refuse_or_drop(bad, message, why):
+        if drop_bad_rows:
+            late[bad] = True
+            note(rows[bad], why)
+        elif resample and bad.sum() <= MAX_GLITCH_FRACTION * len(t):
+            late[bad] = True
         else:
-            raise RecordingError(message + (glitch_hint if bad_rows.sum() <= MAX_GLITCH_FRACTION * len(t) else ""))
+            raise RecordingError(message + (glitch_hint if bad.sum() <= MAX_GLITCH_FRACTION * len(t) else ""))
 
     if angles == "rad":
         big = np.abs(q_log).max(axis=1) > DEGREES_SUSPECT_RAD
         if big.any():
             i = int(np.flatnonzero(big)[0])
             j = int(np.argmax(np.abs(q_log[i])))
-            refuse_or_drop(big, f"{path}: column '{lay.q[j]}' = {q_log[i, j]:.4g} at row {rows[i] + 2} (time {t[i]}) "
-                                "looks like degrees in a radians file; pass angles='deg' (--angles deg)")
+            refuse_or_drop(big, f"{path}: column '{lay.q[j]}' = {q_log[i, j]:.4g} at row {line[rows[i]]} (time {t[i]}) "
+                                "looks like degrees in a radians file; pass angles='deg' (--angles deg)",
+                           f"an angle beyond {DEGREES_SUSPECT_RAD:.4g} rad")
     if mechanical_range is not None:
         lim = np.asarray(mechanical_range, dtype=float)
         out = ((q < lim[:, 0]) | (q > lim[:, 1])) & ~late[:, None]
         if out.any():
             i, j = (int(x[0]) for x in np.nonzero(out))
             refuse_or_drop(out.any(axis=1), (
-                f"{path}: column '{lay.q[j]}' = {angle(i, j)} at row {rows[i] + 2} (time {t[i]}) is outside the "
+                f"{path}: column '{lay.q[j]}' = {angle(i, j)} at row {line[rows[i]]} (time {t[i]}) is outside the "
                 f"{lay.labels[j]}'s mechanical range [{lim[j, 0]:.3g}, {lim[j, 1]:.3g}] rad: a wrong unit, offset or "
-                "wrapped encoder?"))
+                "wrapped encoder?"), "an angle outside the joint's mechanical range")
     if saturation is not None:
         lim = np.asarray(saturation, dtype=float) * (1.0 + torque_tolerance)
         over = (np.abs(tau) > lim) & ~late[:, None]
         if over.any():
             i, j = (int(x[0]) for x in np.nonzero(over))
             refuse_or_drop(over.any(axis=1), (
-                f"{path}: column '{lay.u[j]}' = {tau[i, j] / gain[j]:.4g} {u_unit} at row {rows[i] + 2} (time {t[i]})"
+                f"{path}: column '{lay.u[j]}' = {tau[i, j] / gain[j]:.4g} {u_unit} at row {line[rows[i]]} (time {t[i]})"
                 + (f" ({tau[i, j]:.4g} N m)" if lay.kind == "current" else "") + " exceeds the "
                 f"{lay.labels[j]} actuator's limit {lim[j] / (1 + torque_tolerance):.6g} N m by more than "
-                f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)"))
+                f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)"),
+                f"a {'current' if lay.kind == 'current' else 'torque'} beyond the actuator's limit")
     dq = arr(lay.dq, conv) if all(has_dq) else None
     if dq is not None and robot is not None:
         dq = robot.sign * dq
     truth = {k: (arr(v, conv if k != "tau_int" else 1.0) if all(c in cols for c in v) else None)
              for k, v in lay.truth.items()}
+    if robot is not None and truth.get("q_d") is not None:  # targets are in the log's convention, as q and dq
+        truth["q_d"] = robot.to_model_angles(truth["q_d"])
+    if robot is not None and truth.get("dq_d") is not None:
+        truth["dq_d"] = robot.sign * truth["dq_d"]
+    if drop_bad_rows:  # rows whose angles jump as no joint moves: runs of rows cut off from the rows either side
+        idx = np.flatnonzero(~late)
+        cut = _angle_runs_too_short(t[idx], q[idx])
+        if cut.any():
+            late[idx[cut]] = True
+            note(rows[idx[cut]], f"the angles jump from the rows either side faster than any joint turns "
+                                 f"({MAX_JOINT_VELOCITY:g} rad/s)")
     if late.any():  # drop the glitches found now; the resampling below interpolates over them
         keep = ~late
         drop[rows[late]] = True
@@ -614,10 +689,11 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
         d = np.diff(t)
         off = np.flatnonzero(np.abs(d - dt) / dt > jitter_tolerance)
     interpolated = None
+    derived = dq is None
     if off.size and resample:
         if d.max() > max_gap_s:
             i = int(np.argmax(d)) + 1
-            raise RecordingError(f"{path}: gap of {d[i - 1]:.6g} s at row {rows[i] + 2} (time {t[i]}) is longer than "
+            raise RecordingError(f"{path}: gap of {d[i - 1]:.6g} s at row {line[rows[i]]} (time {t[i]}) is longer than "
                                  f"{max_gap_s:g} s (--max-gap): nothing is interpolated over it; split the log there")
         n_new = int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1
         if n_new > max_resample_growth * len(t):
@@ -627,17 +703,20 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
         grid = t[0] + dt * np.arange(n_new)
         interp = lambda a: None if a is None else np.column_stack([np.interp(grid, t, a[:, j])  # noqa: E731
                                                                    for j in range(a.shape[1])])
+        if derived:  # the velocity from the angle on the real timestamps, then resampled with it
+            dq = np.gradient(q, t, axis=0)
         q, tau, dq = interp(q), interp(tau), interp(dq)
         truth = {k: interp(v) for k, v in truth.items()}
         # a grid point is measured where a sample lies within the jitter tolerance of it
         k = np.clip(np.searchsorted(t, grid), 1, len(t) - 1)
         near = np.minimum(np.abs(t[k] - grid), np.abs(t[k - 1] - grid))
         interpolated = near > jitter_tolerance * dt
+        if fmt is not None and fmt.irregular:  # only where a sample is missing: not between the logger's own steps
+            interpolated &= (t[k] - t[k - 1]) > IRREGULAR_GAP * float(np.median(np.diff(t)))
         t = grid
         meta = {**meta, "resampled": True, "interpolated_samples": int(interpolated.sum()),
                 "dropped_samples": int(drop.sum())}
-    derived = dq is None
-    if derived:
+    if dq is None:
         dq = np.gradient(q, t, axis=0)
     meta = {**meta, "source_file": str(path), "sample_period_s": dt, "dq_derived_from_q": derived,
             "angles_unit_in_file": angles, "time_unit_in_file": unit}
@@ -646,5 +725,68 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
             raise RecordingError(f"{path}: the sidecar says robot {meta['robot']!r}, not {robot.name!r}")
         meta = {**meta, "robot": robot.name, "joint_names": list(robot.joint_names), "columns": list(use),
                 "command_unit_in_file": u_unit}
+    if fmt is not None:
+        meta = {**meta, "log_format": fmt.name, "log_format_source": fmt.source}
+    if bad_rows:
+        meta = {**meta, "bad_rows": _bad_rows_report(path, bad_rows, n_read)}
+        warnings.warn(BadRowsWarning(meta["bad_rows"]["message"]), stacklevel=2)
     return Recording(time=t, q=q, dq=dq, tau_a=tau, q_true=truth["q_true"], dq_true=truth["dq_true"],
-                     tau_int=truth["tau_int"], interpolated=interpolated, metadata=meta)
+                     tau_int=truth["tau_int"], q_d=truth.get("q_d"), dq_d=truth.get("dq_d"),
+                     interpolated=interpolated, metadata=meta)
+
+
+#: an irregular log (a format's ``sampling = "irregular"``) is resampled on its real timestamps; a grid point is
+#: invented (``Recording.interpolated``, never a valid estimate) only where the two samples around it are more than
+#: this many median intervals apart: a missing sample, not the logger's own 10 and 12 ms steps (the UR10e logs)
+IRREGULAR_GAP = 1.5
+#: ``drop_bad_rows`` drops at most this fraction of a log's rows: more is a wrong unit, column or format, not a few
+#: bad rows, and the log is refused (the damaged UR10e log of ../shared/datasets/ur10e has 20 of 1139, 1.8 %)
+MAX_BAD_ROW_FRACTION = 0.05
+#: a step of a joint's angle beyond ``MAX_JOINT_VELOCITY * interval`` plus this many of the angle's noise standard
+#: deviations (from its second differences) is a jump no joint makes
+ANGLE_JUMP_Z = 10.0
+
+
+class BadRowsWarning(UserWarning):
+    """``drop_bad_rows`` dropped rows of a log: how many, which, and why (never silently)."""
+
+
+def _angle_runs_too_short(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rows in a run shorter than :data:`SPIKE_WINDOW` rows, runs being cut wherever the angles step further than
+    any joint turns in the interval (:data:`MAX_JOINT_VELOCITY`, beyond :data:`ANGLE_JUMP_Z` noise deviations):
+    garbage rows of plausible size between the impossible ones, or a glitch of a few rows."""
+    n = len(t)
+    if n < 3:
+        return np.zeros(n, dtype=bool)
+    d2 = q[2:] - 2.0 * q[1:-1] + q[:-2]
+    sigma = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0) / np.sqrt(6.0)
+    step = np.abs(np.diff(q, axis=0))
+    limit = MAX_JOINT_VELOCITY * np.diff(t)[:, None] + ANGLE_JUMP_Z * np.sqrt(2.0) * sigma[None, :]
+    cut = np.flatnonzero((step > limit).any(axis=1)) + 1  # a new run starts at these rows
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [n]])
+    short = np.zeros(n, dtype=bool)
+    if (ends - starts).max() < SPIKE_WINDOW:
+        return short  # no run is long enough to tell: nothing is cut (the range and limit checks still hold)
+    for a, b in zip(starts, ends):
+        if b - a < SPIKE_WINDOW:
+            short[a:b] = True
+    return short
+
+
+def _bad_rows_report(path, bad_rows: dict, n_read: int) -> dict:
+    """The count, the rows and the reasons of the rows ``drop_bad_rows`` dropped; refuses more than
+    :data:`MAX_BAD_ROW_FRACTION` of the log."""
+    from collections import Counter
+
+    rows = sorted(bad_rows)
+    why = Counter(bad_rows[r] for r in rows)
+    listed = ", ".join(map(str, rows[:20])) + (", ..." if len(rows) > 20 else "")
+    reasons = "; ".join(f"{k} ({v})" for k, v in why.most_common())
+    if len(rows) > MAX_BAD_ROW_FRACTION * n_read:
+        raise RecordingError(f"{path}: {len(rows)} bad rows of {n_read} ({100 * len(rows) / n_read:.3g} %, more than "
+                             f"{100 * MAX_BAD_ROW_FRACTION:g} %: a wrong unit, column or format, not a few bad rows); "
+                             f"rows {listed}: {reasons}")
+    return {"count": len(rows), "of": n_read, "rows": rows[:1000], "reasons": dict(why),
+            "message": f"{path}: dropped {len(rows)} bad row(s) of {n_read} (--drop-bad-rows): rows {listed}: "
+                       f"{reasons}"}
