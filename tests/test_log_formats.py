@@ -227,6 +227,37 @@ def test_a_format_files_mistake_is_refused_naming_the_field_the_value_and_the_fi
     assert r.exit_code == 2 and "lab4.toml" in r.output and "Traceback" not in r.output, r.output
 
 
+def test_a_velocity_the_format_does_not_give_is_derived_on_the_real_timestamps_and_never_valid(tmp_path):
+    """An irregular 500 Hz log (2 and 3 ms steps) without velocity columns: dq is differentiated from the angle on
+    the file's own timestamps, then resampled with it, and the recording says it is derived (no valid estimate:
+    recordings.md, 'A log without velocity')."""
+    rb = load_robot("exo4")
+    text = LAB_FORMAT.replace('header = true', 'header = true\nsampling = "irregular"')
+    text = "\n".join(x for x in text.splitlines() if not x.startswith("velocity"))
+    fmt = tmp_path / "lab4_nodq.toml"
+    fmt.write_text(text)
+    steps = np.where(np.arange(399) % 3 == 0, 3.0, 2.0)
+
+    def irregular(lines):
+        t = np.concatenate([[0.0], np.cumsum(steps)])
+        for k in range(1, len(lines)):
+            f = lines[k].split(";")
+            f[0] = f"{t[k - 1]:g}"
+            lines[k] = ";".join(f)
+
+    log = _small_lab_log(tmp_path / "lab.csv", edit=irregular)
+    rec = load_recording(log, rb, format=fmt)
+    assert rec.metadata["dq_derived_from_q"] and rec.metadata["resampled"]
+    raw = pd.read_csv(log, sep=";")
+    t = raw["timestamp_ms"].to_numpy() / 1e3
+    knee = -np.radians(raw["Knee_deg"].to_numpy())  # the lab's knee sign
+    dq_real = np.gradient(knee, t)
+    np.testing.assert_allclose(rec.time, np.arange(len(rec.time)) * 0.002 + t[0], atol=1e-12)
+    np.testing.assert_allclose(rec.dq[:, 2], np.interp(rec.time, t, dq_real), rtol=1e-9, atol=1e-9)
+    with pytest.raises(RecordingError, match=r"the format file \(.*lab4_nodq\.toml\) says the units .*drop --angles"):
+        load_recording(log, rb, format=fmt, angles="deg")
+
+
 def test_the_built_in_formats_and_an_unknown_name():
     assert builtin_formats() == ("llrr", "ur-csv")
     assert load_format("llrr") is None  # llrr's own columns: read as without a format

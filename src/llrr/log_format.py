@@ -192,7 +192,7 @@ def load_format(name_or_path) -> Optional[LogFormat]:
     key = str(name_or_path)
     if key == LLRR_FORMAT:
         return None
-    if "/" not in key and "\\" not in key and not key.endswith(".toml"):
+    if "/" not in key and "\\" not in key and not key.endswith(".toml") and not Path(key).is_file():
         f = _formats_dir().joinpath(f"{key}.toml")
         if not f.is_file():
             raise FormatError(f"--format {key!r}: no such built-in format (built in: {', '.join(builtin_formats())}) "
