@@ -353,3 +353,26 @@ def test_time_going_backwards_in_a_ur_log_is_named(ur10e, tmp_path):
         load_recording(p, rb, format="ur-csv")
     with pytest.warns(BadRowsWarning, match=r"dropped 2 bad row\(s\) of 918 .*rows 100, 500: time not after"):
         load_recording(p, rb, format="ur-csv", drop_bad_rows=True)
+
+
+def test_drop_bad_rows_on_llrrs_own_log_without_a_format(tmp_path):
+    """--drop-bad-rows is one rule, with or without a format: a paper-robot log with a NaN torque (file row 12) and
+    a time stepping back (row 31) is refused at the first, or read with both dropped and counted."""
+    n = 200
+    t = np.arange(n) * 1e-3
+    d = {"time": t}
+    for i in range(1, 4):
+        d[f"q{i}"] = 0.1 * np.sin(2 * np.pi * t + i) - (0.5 if i == 2 else 0.0)
+        d[f"dq{i}"] = 0.2 * np.pi * np.cos(2 * np.pi * t + i)
+        d[f"tau_a{i}"] = np.full(n, 5.0)
+    f = pd.DataFrame(d)
+    f.loc[10, "tau_a2"] = np.nan  # file row 12 (the header is row 1)
+    f.loc[29, "time"] = f.loc[27, "time"]  # file row 31: time going back
+    p = tmp_path / "own.csv"
+    f.to_csv(p, index=False, float_format="%.17g")
+    with pytest.raises(RecordingError, match=r"column 'tau_a2' has a NaN value at row 12"):
+        load_recording(p)
+    with pytest.warns(BadRowsWarning, match=r"dropped 2 bad row\(s\) of 200 .*rows 12, 31: "):
+        rec = load_recording(p, drop_bad_rows=True, resample=True)
+    assert rec.metadata["bad_rows"]["rows"] == [12, 31] and rec.n_samples == n
+    assert rec.interpolated.sum() == 2

@@ -508,7 +508,7 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
                 raise RecordingError(f"{path}: column '{c}' is not numeric: {df[c].iloc[i]!r} at row {line[i]}"
                                      f"; {int(text.sum())} such row(s); pass --drop-bad-rows to drop and count "
                                      "them") from None
-            note(np.flatnonzero(text), f"column '{c}' is not a number: {df[c].iloc[i]!r}")
+            note(np.flatnonzero(text), f"column '{c}' is not a number")
             v = num.to_numpy(dtype=float)
         bad = ~np.isfinite(v)
         if c in lay.dq:
