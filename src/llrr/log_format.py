@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt, StrictStr, ValidationError, field_validator
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt, StrictStr, ValidationError,
+                      field_validator)
 
 from .io import RecordingError
 
@@ -207,8 +208,7 @@ def load_format(name_or_path) -> Optional[LogFormat]:
 @dataclass(frozen=True)
 class ReadLog:
     """A file read through a format: ``frame`` (pandas, llrr's own columns in SI), ``lines`` (the file's line
-    number of each row, 1-based), ``bad`` (line -> why, the rows dropped), the unit-free options for
-    :func:`llrr.io.load_recording`."""
+    number of each of its rows, 1-based) and ``bad`` (line -> why: the unreadable rows, dropped)."""
 
     frame: object
     lines: np.ndarray
