@@ -262,6 +262,7 @@ def _swap13(f):
         f[[f"{c}1", f"{c}3"]] = f[[f"{c}3", f"{c}1"]].to_numpy()
 
 
+@pytest.mark.slow
 def test_a_flipped_torque_sign_of_any_robot_is_refused_naming_the_joint(exo4_logs):
     # the review (r3): tau_a2 sign flipped gave the KF a hip_abduction MAE of 31.7 N m, 100 % valid, exit 0
     r = _estimate(exo4_logs, _variant(exo4_logs, "v_flip2.csv", _flip2))
@@ -269,6 +270,7 @@ def test_a_flipped_torque_sign_of_any_robot_is_refused_naming_the_joint(exo4_log
     assert "hip_abduction" in r.output and "'tau_a2'" in r.output and "sign flipped" in r.output, r.output
 
 
+@pytest.mark.slow
 def test_a_velocity_scale_error_of_any_robot_is_refused(exo4_logs):
     # the review (r3): dq x1.05 gave 8.6x the error, shown valid
     r = _estimate(exo4_logs, _variant(exo4_logs, "v_dq105.csv", _dq105))
@@ -283,6 +285,7 @@ def test_angles_deg_on_a_radians_log_of_any_robot_is_refused(exo4_logs):
     assert "drop --angles deg" in r.output and "knee" in r.output, r.output
 
 
+@pytest.mark.slow
 def test_a_flipped_torque_sign_is_refused_by_calibrate_and_live_for_any_robot(exo4_logs):
     d = exo4_logs
     cal = pd.read_csv(d / "cal_log.csv")
@@ -301,6 +304,7 @@ def test_a_flipped_torque_sign_is_refused_by_calibrate_and_live_for_any_robot(ex
     assert r.exit_code == 2 and "hip_abduction" in r.output and "sign flipped" in r.output, r.output
 
 
+@pytest.mark.slow
 def test_the_live_stream_of_any_robot_turns_invalid_on_a_flipped_torque_sign(exo4_logs):
     # the live stream (UDP or replay): OnlineEstimator runs the same check on a ChainModel
     from llrr.chain_model import ChainModel
@@ -328,6 +332,7 @@ def test_the_live_stream_of_any_robot_turns_invalid_on_a_flipped_torque_sign(exo
     assert valid[rec.time > rec.time[0] + 1.0].mean() > 0.99, reason
 
 
+@pytest.mark.slow
 def test_honest_sessions_and_calibration_of_any_robot_are_not_refused(exo4_logs):
     # no false refusal: three seeds of an honest session (the fixture's calibration passed the check already)
     for seed in (3, 4, 5):
@@ -346,6 +351,7 @@ def test_honest_sessions_and_calibration_of_any_robot_are_not_refused(exo4_logs)
         assert v.code == 0, (seed, v.message)
 
 
+@pytest.mark.slow
 def test_swapped_joint_columns_of_any_robot_are_refused(exo4_logs):
     # the review (r3): hip_flexion <-> knee columns swapped gave 48.7 / 44.1 N m, shown valid
     r = _estimate(exo4_logs, _variant(exo4_logs, "v_swap13.csv", _swap13))

@@ -88,15 +88,14 @@ def test_table2_every_chi_within_1p5_percent_and_viscous_recovered(which, reques
     assert np.all(res.residual_rms < 0.1)
 
 
-def test_one_calibration_well_under_a_second(rec_table2, res_table2):
-    import time
-
+def test_a_calibrator_run_twice_gives_identical_results(rec_table2, res_table2):
+    """No state carried between runs of one calibrator (its cvxpy problem is built once and reused).  Its speed is
+    a benchmark, not a test: ``python benchmarks/batch_calibration.py``."""
     cal = BatchCalibrator(nominal_of(rec_table2))
-    cal.run(rec_table2)  # warm (numba cache load)
-    t = time.perf_counter()
-    cal.run(rec_table2)
-    dt = time.perf_counter() - t
-    assert dt < 1.0, f"{dt:.2f} s for 30 s at 1 kHz"
+    a, b = cal.run(rec_table2), cal.run(rec_table2)
+    assert np.array_equal(a.model.theta, b.model.theta)
+    assert np.array_equal(a.standard_error, b.standard_error)
+    assert np.array_equal(a.model.theta, res_table2.model.theta)
 
 
 #: (height m, mass kg) across the robot's range 1.44-1.85 m, up to 85 kg
@@ -420,6 +419,7 @@ def valid_files(res_table2):
     return [json.loads(json.dumps(res_table2.to_dict())), json.loads(json.dumps(online_result().to_dict()))]
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_corruption_is_refused_cleanly_or_physical(valid_files, data):

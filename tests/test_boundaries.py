@@ -168,6 +168,7 @@ def test_unwritable_output_folder_is_refused_before_work(log, tmp_path):
     _refused(["estimate", str(p), "--method", "NDO", "--out", str(ro / "o.csv")], r"ro: cannot write into")
 
 
+@pytest.mark.slow
 def test_failing_plot_leaves_no_estimates(log, tmp_path):
     df, meta = log
     p = _write(tmp_path, df, meta)
@@ -290,6 +291,7 @@ def test_an_unwritable_system_path_names_the_users_file(log, tmp_path):
              r"^error: /proc/llrr-test\.csv: cannot")
 
 
+@pytest.mark.slow
 def test_online_calibration_that_has_not_settled_is_refused(tmp_path):
     rec = simulate(load_scenario("calibration").with_overrides(duration=15.0))
     p = rec.save(tmp_path / "c15.csv")

@@ -92,6 +92,7 @@ ZERO_TRUTH = ("fails only on base parameters whose truth is 0 by the URDF's symm
               "1.6 standard errors, as honest standard errors do a third of the time")
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=ZERO_TRUTH.format("Ixy[thigh_link], Iyz[foot_link]"))
 def test_exo4_every_base_parameter_within_2pct_or_its_standard_error(exo4_cal):
     assert _criterion_failures(*exo4_cal) == []
@@ -101,6 +102,7 @@ def test_exo4_every_base_parameter_within_2pct_or_its_standard_error(exo4_cal):
 @pytest.mark.xfail(strict=True, reason=ZERO_TRUTH.format("Ixy[upper_arm_link], mcx[forearm_link], "
                                                          "Ixz[forearm_link], Ixz[wrist_1_link], mcx[wrist_2_link], "
                                                          "Ixz[wrist_2_link]"))
+@pytest.mark.slow
 def test_ur10e_every_base_parameter_within_2pct_or_its_standard_error(ur10e_cal):
     assert _criterion_failures(*ur10e_cal) == []
 
@@ -246,6 +248,7 @@ def test_realisability_names_the_link_no_mass_distribution_fits_and_the_projecti
     assert moved[k]
 
 
+@pytest.mark.slow
 def test_a_fit_with_inconsistent_links_is_detected_and_projected(exo4):
     # 40 dB: the noise leaves the fitted shank and foot (thin links, near the PSD boundary) without a mass
     # distribution; the projection in the regression metric moves them by a chi-square of ~10 (limit 95)
@@ -404,6 +407,7 @@ def _exo4_log_csv(exo4, path, seed=1, duration=20.0):
     return true
 
 
+@pytest.mark.slow
 def test_cli_calibrates_any_robot_and_refuses_a_log_of_another_with_exit_2(exo4, tmp_path):
     from typer.testing import CliRunner
 

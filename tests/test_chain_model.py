@@ -53,6 +53,7 @@ def _closed_momentum(chi, jp, q, dq, M, p, b):
     closed_form_momentum(chi, jp, q, dq, dq, M, p, b)
 
 
+@pytest.mark.slow
 def test_momentum_terms_equal_the_closed_form(pair):
     closed, chain, (q, dq, _) = pair
     dyn, (chi, jp) = chain.dyn(), closed.kernel_arrays()

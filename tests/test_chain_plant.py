@@ -97,6 +97,7 @@ def both_engines(request):
     return plan, CompiledChainPlant().simulate(plan), MujocoChainPlant().simulate(plan)
 
 
+@pytest.mark.slow
 def test_compiled_and_mujoco_closed_loops_agree(both_engines):
     """Same ODE (rigid body + armature + damping + the tanh Coulomb law), same RK4, same compiled controller and
     noise: the two closed loops differ only by the floating-point order of two dynamics codes (measured
@@ -175,6 +176,7 @@ def test_sensor_noise_has_the_requested_snr(exo4_run):
         np.testing.assert_allclose(measured_snr_db(clean, noisy), 40.0, atol=0.3)
 
 
+@pytest.mark.slow
 def test_metadata_names_the_robot_and_its_joints(exo4_run, tmp_path):
     _, rec = exo4_run
     rec.save(tmp_path / "exo4.csv")

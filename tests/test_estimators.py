@@ -68,6 +68,7 @@ def test_raw_differentiation_under_noise_collapses(cal_noisy):
     assert res.relative_error[0] < -0.5
 
 
+@pytest.mark.slow
 def test_calibration_stays_bounded_when_the_robot_stands_still(cal_clean):
     still = Scenario.from_dict({
         "name": "still", "duration_s": 60.0, "trajectory": {"kind": "sum_of_sines", "offset_deg": [0, -90, 90],

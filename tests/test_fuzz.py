@@ -582,6 +582,7 @@ N_SIDECAR_ESTIMATE_CASES = 22  # per sidecar flavour
 N_SIDECAR_CALIBRATE_CASES = 16
 
 
+@pytest.mark.slow
 def test_fuzz_corrupted_calibration_files(base, tmp_path):
     """`llrr estimate LOG --calibration BAD`: estimates (finite where valid) or one error naming BAD."""
     rng = np.random.default_rng(20220529)

@@ -22,6 +22,7 @@ def _step(model, fc, fs, q, dq, tau, n=200, dt=1e-3, v_stick=1e-4):
     return q, dq, ddq
 
 
+@pytest.mark.slow
 def test_joint_at_rest_sticks_below_breakaway_and_slides_above():
     model = llrr.RobotModel.from_parameters(P)
     G = llrr.gravity(model.chi, Q)
