@@ -93,9 +93,10 @@ def test_a_calibrator_run_twice_gives_identical_results(rec_table2, res_table2):
     a benchmark, not a test: ``python benchmarks/batch_calibration.py``."""
     cal = BatchCalibrator(nominal_of(rec_table2))
     a, b = cal.run(rec_table2), cal.run(rec_table2)
-    assert np.array_equal(a.model.theta, b.model.theta)
-    assert np.array_equal(a.standard_error, b.standard_error)
-    assert np.array_equal(a.model.theta, res_table2.model.theta)
+    # equal to rounding: the reused cvxpy problem's interior-point solve differs from the first by ~1e-13
+    for x in (b, res_table2):
+        np.testing.assert_allclose(a.model.theta, x.model.theta, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(a.standard_error, x.standard_error, rtol=1e-9, atol=1e-15)
 
 
 #: (height m, mass kg) across the robot's range 1.44-1.85 m, up to 85 kg
