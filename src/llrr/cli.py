@@ -572,6 +572,11 @@ def population(
     connect_timeout: float = typer.Option(30.0, help="Seconds the --scheduler may take to answer."),
     worker_timeout: float = typer.Option(60.0, help="Seconds to wait for a first Dask worker (and that a running "
                                                     "sweep may go without one)."),
+    robot: Optional[str] = typer.Option(None, help="Any robot that carries a subject (a shipped name or a URDF + "
+                                                   "TOML path): the n-joint protocol per subject (calibration run, "
+                                                   "interaction run, batch calibration, ID/NDO/GMO/KF/STO; "
+                                                   "llrr.experiments.robot_population); --config then holds its "
+                                                   "fields."),
 ):
     """Every method on a seeded population of virtual subjects, on Dask; Parquet rows and an HTML report."""
     try:
@@ -579,6 +584,10 @@ def population(
     except ImportError as exc:
         _fail(f"llrr population needs dask[distributed] (pip install 'llrr[population]'): {exc}")
     from .experiments import population as pop
+
+    if robot is not None:
+        return _population_robot(robot, out, config, subjects, seed, workers, scheduler, resume, force, figure,
+                                 connect_timeout, worker_timeout)
 
     try:
         pop.check_run_options(workers, connect_timeout, worker_timeout)
@@ -596,6 +605,39 @@ def population(
     console.print(f"{len(run.run_now)} subjects run ({len(run.skipped)} already done, {len(run.failed)} failed) on "
                   f"{run.workers} workers in {run.wall_s:.1f} s; wrote {out / 'rows'} and {run.report}"
                   + (f" and {figure}" if figure else ""))
+
+
+def _population_robot(robot, out, config, subjects, seed, workers, scheduler, resume, force, figure,
+                      connect_timeout, worker_timeout):
+    """``llrr population --robot R`` (llrr.experiments.robot_population)."""
+    from .experiments import population as pop
+    from .experiments import robot_population as rp
+    from .robot import RobotError, load_robot
+
+    try:
+        if resume or figure is not None:
+            raise pop.PopulationError(f"--{'resume' if resume else 'figure'}: not available with --robot (the robot "
+                                      "population writes its rows at the end, and its report's table)")
+        rb = load_robot(robot)
+        cfg = rp.load_robot_population_config(config).with_overrides(subjects=subjects, seed=seed)
+        rp.check_robot_for_population(rb, cfg)
+        with _progress() as prog:
+            task = prog.add_task("subjects", total=cfg.subjects)
+            run = rp.run_robot_population(
+                cfg, rb, out, workers=workers, scheduler=scheduler, force=force, connect_timeout_s=connect_timeout,
+                worker_timeout_s=worker_timeout, progress=lambda done, total, failed: prog.update(
+                    task, completed=done, description=f"subjects ({failed} failed)" if failed else "subjects"))
+    except (pop.PopulationError, RobotError, *_user_errors()) as exc:
+        _fail(exc)
+    table = Table("method", "joint", "subjects", "median", "q25-q75", "max", "RMS tau_int [N m]",
+                  title=f"Relative error MAE / RMS(tau_int) on robot {rb.name}")
+    for _, r in run.summary.iterrows():
+        table.add_row(r["method"], r["joint_name"], str(r["subjects"]), f"{r['median']:.3f}",
+                      f"{r['q25']:.3f}-{r['q75']:.3f}", f"{r['max']:.3f}", f"{r['rms_true_nm_median']:.3g}")
+    out_console.print(table)
+    console.print(f"{cfg.subjects} subjects on robot {rb.name} ({len(run.failed)} failed) on {run.workers} workers "
+                  f"in {run.wall_s:.1f} s; wrote {out / rp.ROWS_FILE}, {out / rp.SUMMARY_FILE} and "
+                  f"{out / rp.REPORT_FILE}")
 
 
 @app.command()

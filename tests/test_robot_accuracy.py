@@ -1,0 +1,74 @@
+"""The accuracy protocol for any robot (issue 19): simulate, calibrate, estimate, relative error per joint; the
+parity of GMO and KF on the four-joint leg and the UR10e with the paper's three-joint chain."""
+
+import numpy as np
+import pytest
+
+from llrr.experiments.robot_accuracy import (PARITY_FACTOR, AccuracyProtocol, accuracy_table, parity_ratios,
+                                             relative_error)
+from llrr.robot import load_robot
+
+from robot_helpers import UR10E, needs_ur10e
+
+
+def test_relative_error_is_the_mae_over_the_rms_of_the_true_torque_on_valid_rows():
+    truth = np.array([[1.0, 0.0], [-1.0, 0.0], [3.0, 0.0], [100.0, 0.0]])
+    est = np.array([[1.5, 0.1], [-1.0, 0.1], [2.0, 0.1], [0.0, 0.0]])
+    rel, mae, rms = relative_error(est, truth, [True, True, True, False])
+    assert mae == pytest.approx([0.5, 0.1])
+    assert rms == pytest.approx([np.sqrt(11.0 / 3.0), 0.0])
+    assert rel[0] == pytest.approx(0.5 / np.sqrt(11.0 / 3.0))
+    assert np.isnan(rel[1])  # no interaction torque on the joint: no relative error, not a number near 0 or inf
+
+
+def test_the_patients_torque_is_on_each_joints_own_scale_and_the_rest_of_the_plan_unchanged():
+    robot = load_robot("exo4")
+    pr = AccuracyProtocol(session_s=4.0)
+    plan = pr.session_plan(robot, 3)
+    q, dq, ddq = plan.trajectory.evaluate(plan.time())
+    load = np.sqrt(np.mean(plan.plant.torque(q, dq, ddq) ** 2, axis=0))
+    peak = plan.interaction.amplitude.sum(axis=1)
+    share = peak / (pr.load_fraction * load)  # the sinusoids' amplitudes sum to a share in [0.3, 1] of the peak
+    assert np.all((share > 0.3 - 1e-12) & (share <= 1.0 + 1e-12)), share
+    # the same links, trajectory and profile as the chain plant's own plan of that seed: only the peaks differ
+    default = pr.scenario(robot, 3, calibration=False, interaction_nm=1.0).model_copy(
+        update={"interaction_nm": None}).build(robot)
+    np.testing.assert_array_equal(default.trajectory.evaluate(plan.time())[0], q)
+    np.testing.assert_array_equal(default.controller.theta, plan.controller.theta)
+
+
+SEEDS = (0, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def parity():
+    """The protocol on the reference (paper) and the robots, three seeds each (the table of docs/validation.md
+    with five)."""
+    robots = ["paper", "exo4"] + ([load_robot(UR10E)] if UR10E.is_file() else [])
+    _, summary = accuracy_table(robots, SEEDS)
+    return summary, parity_ratios(summary)
+
+
+# The criterion, fixed before the numbers: per robot and method, the median over the seeds of the *worst joint's*
+# relative error within 1.5x the paper chain's (worst joint too).  The worst joint because a robot whose one joint
+# is estimated badly is not at parity, and the joints of two robots do not pair up one by one (3, 4, 6 joints);
+# the median because one seed's unlucky excitation should not decide, and every seed's numbers are in the docs.
+_KF_TUNING = ("the n-joint KF's default torque_rate is 1 N m/sqrt(s) on every joint (the paper robot's scale): on "
+              "the exo4's ankle (0.08 N m RMS) it gives 0.33-0.51; the rate scaled to the joint (peak / 10) gives "
+              "0.21-0.24 (docs/validation.md, 'Accuracy on any robot')")
+_UR10E = ("the UR10e's nearly unloaded joints sit at the observers' noise floor: shoulder_pan (vertical axis, no "
+          "gravity: 0.3-0.5 N m RMS of patient torque; GMO 1.2-2.7) and the wrists without a tool (wrist_2 0.01, "
+          "wrist_3 < 0.005 N m; KF 0.9-1.9 and 12-29) (docs/validation.md, 'Accuracy on any robot')")
+CASES = [pytest.param("exo4", "GMO", id="exo4-GMO"),
+         pytest.param("exo4", "KF", id="exo4-KF", marks=pytest.mark.xfail(strict=True, reason=_KF_TUNING)),
+         pytest.param("ur10e", "GMO", id="ur10e-GMO", marks=[needs_ur10e, pytest.mark.xfail(strict=True, reason=_UR10E)]),
+         pytest.param("ur10e", "KF", id="ur10e-KF", marks=[needs_ur10e, pytest.mark.xfail(strict=True, reason=_UR10E)])]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot, method", CASES)
+def test_gmo_and_kf_errors_on_any_robot_are_within_1_5x_of_the_three_joint_chains(parity, robot, method):
+    summary, ratios = parity
+    name = load_robot(UR10E).name if robot == "ur10e" else robot
+    ratio = ratios[(name, method)]
+    assert ratio <= PARITY_FACTOR, (robot, method, ratio, summary[summary["robot"].isin(["paper", name])])
