@@ -27,23 +27,38 @@ def test_the_patients_torque_is_on_each_joints_own_scale_and_the_rest_of_the_pla
     plan = pr.session_plan(robot, 3)
     q, dq, ddq = plan.trajectory.evaluate(plan.time())
     load = np.sqrt(np.mean(plan.plant.torque(q, dq, ddq) ** 2, axis=0))
-    peak = plan.interaction.amplitude.sum(axis=1)
-    share = peak / (pr.load_fraction * load)  # the sinusoids' amplitudes sum to a share in [0.3, 1] of the peak
+    deflect = plan.kp * 0.02 / np.diag(np.linalg.inv(plan.plant.mass_matrix(q[0])))
+    scale = np.maximum(0.25 * load, deflect)
+    np.testing.assert_allclose(pr.joint_scale(plan), scale, rtol=1e-12)
+    # the sinusoids' amplitudes sum to a share in [0.3, 1] of each joint's peak, the scale
+    share = plan.interaction.amplitude.sum(axis=1) / scale
     assert np.all((share > 0.3 - 1e-12) & (share <= 1.0 + 1e-12)), share
     # the same links, trajectory and profile as the chain plant's own plan of that seed: only the peaks differ
     default = pr.scenario(robot, 3, calibration=False, interaction_nm=1.0).model_copy(
         update={"interaction_nm": None}).build(robot)
     np.testing.assert_array_equal(default.trajectory.evaluate(plan.time())[0], q)
     np.testing.assert_array_equal(default.controller.theta, plan.controller.theta)
+    np.testing.assert_array_equal(default.interaction.omega, plan.interaction.omega)
 
 
-SEEDS = (0, 1, 2)
+def test_the_estimators_n_m_constants_are_set_on_the_joints_scale_and_are_the_defaults_at_10_n_m():
+    from llrr.estimators.kf import DEFAULT_INPUT_NOISE_NM, DEFAULT_TORQUE_RATE
+    from llrr.estimators.sto import DEFAULT_STO_BOUND
+
+    opts = AccuracyProtocol().method_options([10.0, 1.0, 0.1])
+    assert opts["kf_torque_rate"] == pytest.approx([DEFAULT_TORQUE_RATE, DEFAULT_TORQUE_RATE / 10,
+                                                    DEFAULT_TORQUE_RATE / 100])
+    assert opts["kf_input_noise_nm"] == pytest.approx([DEFAULT_INPUT_NOISE_NM * f for f in (1, 0.1, 0.01)])
+    assert opts["sto_bound"] == pytest.approx([DEFAULT_STO_BOUND * f for f in (1, 0.1, 0.01)])
+    assert AccuracyProtocol(tuning="default").method_options([1.0, 2.0]) == {}
+
+
+SEEDS = (0, 1, 2, 3, 4)
 
 
 @pytest.fixture(scope="module")
 def parity():
-    """The protocol on the reference (paper) and the robots, three seeds each (the table of docs/validation.md
-    with five)."""
+    """The protocol on the reference (paper) and the robots, five seeds each (the table of docs/validation.md)."""
     robots = ["paper", "exo4"] + ([load_robot(UR10E)] if UR10E.is_file() else [])
     _, summary = accuracy_table(robots, SEEDS)
     return summary, parity_ratios(summary)
@@ -53,16 +68,9 @@ def parity():
 # relative error within 1.5x the paper chain's (worst joint too).  The worst joint because a robot whose one joint
 # is estimated badly is not at parity, and the joints of two robots do not pair up one by one (3, 4, 6 joints);
 # the median because one seed's unlucky excitation should not decide, and every seed's numbers are in the docs.
-_KF_TUNING = ("the n-joint KF's default torque_rate is 1 N m/sqrt(s) on every joint (the paper robot's scale): on "
-              "the exo4's ankle (0.08 N m RMS) it gives 0.33-0.51; the rate scaled to the joint (peak / 10) gives "
-              "0.21-0.24 (docs/validation.md, 'Accuracy on any robot')")
-_UR10E = ("the UR10e's nearly unloaded joints sit at the observers' noise floor: shoulder_pan (vertical axis, no "
-          "gravity: 0.3-0.5 N m RMS of patient torque; GMO 1.2-2.7) and the wrists without a tool (wrist_2 0.01, "
-          "wrist_3 < 0.005 N m; KF 0.9-1.9 and 12-29) (docs/validation.md, 'Accuracy on any robot')")
-CASES = [pytest.param("exo4", "GMO", id="exo4-GMO"),
-         pytest.param("exo4", "KF", id="exo4-KF", marks=pytest.mark.xfail(strict=True, reason=_KF_TUNING)),
-         pytest.param("ur10e", "GMO", id="ur10e-GMO", marks=[needs_ur10e, pytest.mark.xfail(strict=True, reason=_UR10E)]),
-         pytest.param("ur10e", "KF", id="ur10e-KF", marks=[needs_ur10e, pytest.mark.xfail(strict=True, reason=_UR10E)])]
+CASES = [pytest.param("exo4", "GMO", id="exo4-GMO"), pytest.param("exo4", "KF", id="exo4-KF"),
+         pytest.param("ur10e", "GMO", id="ur10e-GMO", marks=needs_ur10e),
+         pytest.param("ur10e", "KF", id="ur10e-KF", marks=needs_ur10e)]
 
 
 @pytest.mark.slow

@@ -7,17 +7,25 @@ For a :class:`~llrr.robot.Robot` and a seed, :func:`run_protocol`:
    q and dq at ``snr_db``, the paper's 40 dB; a seeded Fourier excitation inside the joint ranges) with the
    subject relaxed (no interaction torque);
 2. simulates an **interaction run** of the same robot and subject, another seed of the same protocol, with the
-   patient's torque per joint on the joint's own scale: its peak on joint j is ``load_fraction`` x the RMS of the
-   torque the plant needs for the desired motion on that joint (``ChainModel.torque(q_d, dq_d, ddq_d)``: gravity,
-   inertia, friction) over the run.  Not the chain plant's default (the torque that would deflect the joint by
-   0.02 rad under the controller's gains, ``kp 0.02 / (M^-1)_jj``): that one is a few hundredths of a N m on a
-   light distal joint (the exo4's ankle, the UR10e's wrists: 0.00-0.02 N m RMS, against 1-4 N m on the proximal
-   joints), below any estimator's noise floor there, which made the relative error measure the floor, not the
-   estimator (docs/validation.md, "Accuracy on any robot");
+   patient's torque per joint on the joint's own scale ``s_j``: the peak of the patient's torque on joint j is the
+   larger of ``load_fraction`` (1/4) x the RMS of the torque the plant needs for the desired motion on that joint
+   (``ChainModel.torque(q_d, dq_d, ddq_d)``: gravity, inertia, friction; what the joint carries) and the torque
+   that alone would deflect the joint by ``deflection_rad`` (0.02 rad) under the controller's gains,
+   ``kp 0.02 / (M^-1(q_d(0)))_jj`` (the chain plant's own default; what it takes to move the joint).  Either alone
+   leaves some joint's torque below the estimators' floor, where the relative error measures the floor, not the
+   estimator: the deflection rule gives the light distal joints a few hundredths of a N m (the exo4's ankle
+   0.02 N m RMS; the paper chain's knee 0.7 N m, under its 100 N m s/rad viscous friction), the load rule gives
+   the UR10e's vertical base axis (no gravity) 0.5 N m against its large inertia (docs/validation.md, "Accuracy
+   on any robot");
 3. calibrates on the calibration run (:class:`~llrr.estimators.chain_calibration.ChainCalibrator`, what
    ``llrr calibrate --robot`` runs, with the calibration log's sensor noise for the observers);
 4. estimates on the interaction run with each method (default GMO and KF) on the calibrated model, the sensor
-   noise as ``llrr estimate --robot`` picks it (:func:`~llrr.estimators.estimators.session_noise_options`);
+   noise as ``llrr estimate --robot`` picks it (:func:`~llrr.estimators.estimators.session_noise_options`).  With
+   ``tuning = "joint_scale"`` (default) the constants the estimators state in N m are set on each joint's scale
+   ``s_j``: the KF's torque rate ``1 N m/sqrt(s) x s_j / 10 N m`` and input noise ``0.1 N m x s_j / 10 N m``, the
+   STO's bound ``50 N m/s x s_j / 10 N m`` (the defaults are these for a 10 N m joint, the paper's scale); the GMO's
+   gain [1/s] needs none; the NDO keeps the paper's Y.  ``tuning = "default"`` runs the shipped constants on every joint
+   (the KF then fails the parity on light joints: the table of docs/validation.md);
 5. reports per method and joint the **relative error** ``MAE(tau_hat - tau_int) / RMS(tau_int)`` over the samples
    the method marks valid (docs/validation.md, "Accuracy on any robot").
 
@@ -30,7 +38,7 @@ spread (min-max) per robot, method and joint, and the worst joint's median next 
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Sequence
+from typing import Literal, Optional, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -38,6 +46,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..chain_model import ChainModel
 from ..estimators.chain_calibration import ChainCalibrator
 from ..estimators.estimators import session_noise_options, stored_noise
+from ..estimators.kf import DEFAULT_INPUT_NOISE_NM, DEFAULT_TORQUE_RATE
+from ..estimators.sto import DEFAULT_STO_BOUND
 from ..estimators.plausibility import moving_noise
 from ..estimators.registry import make_estimator
 from ..robot import Robot, load_robot
@@ -45,10 +55,12 @@ from ..simulation.chain_plant import ChainScenario, simulate_chain
 from ..simulation.scenario import ScenarioError, validated
 
 __all__ = ["AccuracyProtocol", "ProtocolResult", "run_protocol", "relative_error", "accuracy_table",
-           "parity_ratios", "REFERENCE_ROBOT", "PARITY_FACTOR"]
+           "parity_ratios", "REFERENCE_ROBOT", "PARITY_FACTOR", "REFERENCE_SCALE_NM"]
 
 #: the reference of the parity check: the paper's three-joint chain, through the same n-joint path
 REFERENCE_ROBOT = "paper"
+#: the joint scale the estimators' N m constants are stated for (the paper chain's: its torques are ~10 N m)
+REFERENCE_SCALE_NM = 10.0
 #: issue 19's done-when: a robot's GMO and KF relative errors within this factor of the reference's
 PARITY_FACTOR = 1.5
 
@@ -67,6 +79,8 @@ class AccuracyProtocol(BaseModel):
     armature: float = Field(0.0, ge=0.0)  # plant rotor inertia per joint [kg m^2]
     coulomb_nm: float = Field(0.0, ge=0.0)  # plant Coulomb level per joint [N m]
     load_fraction: float = Field(0.25, gt=0.0, le=10.0)  # the patient's peak torque / RMS of the joint's load
+    deflection_rad: float = Field(0.02, ge=0.0, le=1.0)  # ... at least the torque deflecting the joint this much
+    tuning: Literal["joint_scale", "default"] = "joint_scale"
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "accuracy protocol") -> "AccuracyProtocol":
@@ -82,16 +96,30 @@ class AccuracyProtocol(BaseModel):
             interaction_nm=0.0 if calibration else [float(x) for x in np.broadcast_to(interaction_nm, robot.n)])
 
     def session_plan(self, robot: Robot, seed: int, *, height_m=None, mass_kg=None):
-        """The interaction run's plan, the patient's peak torque per joint ``load_fraction`` x RMS of the load
-        (module docstring).  The plan's draws do not depend on the peaks (links, trajectory, the torque profile's
-        shape, noise): the plan is built once to know the desired motion, then again with the peaks."""
+        """The interaction run's plan, the patient's peak torque per joint the joint's scale ``s_j`` (module
+        docstring; :meth:`joint_scale`).  The plan's draws do not depend on the peaks (links, trajectory, the torque
+        profile's shape, noise): the plan is built once to know the desired motion, then again with the peaks."""
         first = self.scenario(robot, seed, calibration=False, height_m=height_m, mass_kg=mass_kg,
                               interaction_nm=1.0).build(robot)
-        t = first.time()
-        q, dq, ddq = first.trajectory.evaluate(t)
-        load = np.sqrt(np.mean(first.plant.torque(q, dq, ddq) ** 2, axis=0))
         return self.scenario(robot, seed, calibration=False, height_m=height_m, mass_kg=mass_kg,
-                             interaction_nm=self.load_fraction * load).build(robot)
+                             interaction_nm=self.joint_scale(first)).build(robot)
+
+    def joint_scale(self, plan) -> np.ndarray:
+        """``s_j`` [N m] (n,) of a plan: max(load_fraction x RMS of the plant's torque for the desired motion,
+        kp deflection_rad / (M^-1(q_d(0)))_jj)."""
+        q, dq, ddq = plan.trajectory.evaluate(plan.time())
+        load = np.sqrt(np.mean(plan.plant.torque(q, dq, ddq) ** 2, axis=0))
+        deflect = plan.kp * self.deflection_rad / np.diag(np.linalg.inv(plan.plant.mass_matrix(q[0])))
+        return np.maximum(self.load_fraction * load, deflect)
+
+    def method_options(self, scale) -> dict:
+        """The estimators' options on the joints' scale ``scale`` (n,) [N m] (``tuning``; module docstring)."""
+        if self.tuning == "default":
+            return {}
+        f = np.asarray(scale, dtype=float) / REFERENCE_SCALE_NM
+        return {"kf_torque_rate": (DEFAULT_TORQUE_RATE * f).tolist(),
+                "kf_input_noise_nm": (DEFAULT_INPUT_NOISE_NM * f).tolist(),
+                "sto_bound": (DEFAULT_STO_BOUND * f).tolist()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +172,8 @@ def run_protocol(robot, seed: int = 0, protocol: Optional[AccuracyProtocol] = No
     pr = AccuracyProtocol() if protocol is None else protocol
     seed_cal, seed_ses = (int(s) for s in np.random.SeedSequence(int(seed)).generate_state(2))
     cal_rec = simulate_chain(pr.scenario(rb, seed_cal, calibration=True, height_m=height_m, mass_kg=mass_kg).build(rb))
-    ses_rec = simulate_chain(pr.session_plan(rb, seed_ses, height_m=height_m, mass_kg=mass_kg))
+    plan = pr.session_plan(rb, seed_ses, height_m=height_m, mass_kg=mass_kg)
+    ses_rec = simulate_chain(plan)
     nominal = ChainModel.from_robot(rb, height_m, mass_kg)
     cal = ChainCalibrator(nominal, cal_rec.sample_period).run(cal_rec)
     m = moving_noise(cal_rec.time, cal_rec.q, cal_rec.dq)
@@ -153,7 +182,8 @@ def run_protocol(robot, seed: int = 0, protocol: Optional[AccuracyProtocol] = No
     opts, _ = session_noise_options(cal, ses_rec, rb.joint_names)
     rel, mae, rms = {}, {}, {}
     for method in pr.methods:
-        res = make_estimator(method, cal.model, ses_rec.sample_period, **opts).run(ses_rec)
+        res = make_estimator(method, cal.model, ses_rec.sample_period, **opts,
+                             **pr.method_options(pr.joint_scale(plan))).run(ses_rec)
         rel[method], mae[method], rms[method] = relative_error(res.tau_int_hat, ses_rec.tau_int, res.valid)
     return ProtocolResult(robot=rb.name, joint_names=tuple(rb.joint_names), seed=int(seed), relative_error=rel,
                           mae=mae, rms_true=rms, calibration_residual=np.asarray(cal.residual_relative),
@@ -194,13 +224,14 @@ def _main(argv=None) -> None:  # python -m llrr.experiments.robot_accuracy [--se
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("robots", nargs="*", help="robots (default: paper, exo4, and the UR10e at $LLRR_UR10E_URDF)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--tuning", choices=["joint_scale", "default"], default="joint_scale")
     a = ap.parse_args(argv)
     robots = a.robots or ([REFERENCE_ROBOT, "exo4"] + [p for p in (os.environ.get("LLRR_UR10E_URDF", ""),) if p])
     if REFERENCE_ROBOT not in robots:
         robots = [REFERENCE_ROBOT, *robots]
-    df, summary = accuracy_table(robots, a.seeds)
+    df, summary = accuracy_table(robots, a.seeds, AccuracyProtocol(tuning=a.tuning))
     ratios = parity_ratios(summary)
-    print(f"seeds {a.seeds}; relative error = MAE / RMS(tau_int) per joint: median [min-max] over the seeds")
+    print(f"tuning {a.tuning}, seeds {a.seeds}; relative error = MAE / RMS(tau_int) per joint: median [min-max] over the seeds")
     print("| robot | method | " + " | ".join(["joint", "median", "min-max", "ratio to paper (worst joint)"]) + " |")
     print("|---|---|---|---|---|---|")
     for _, r in summary.iterrows():
