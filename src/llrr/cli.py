@@ -633,7 +633,8 @@ def _population_robot(robot, out, config, subjects, seed, workers, scheduler, re
                   title=f"Relative error MAE / RMS(tau_int) on robot {rb.name}")
     for _, r in run.summary.iterrows():
         table.add_row(r["method"], r["joint_name"], str(r["subjects"]), f"{r['median']:.3f}",
-                      f"{r['q25']:.3f}-{r['q75']:.3f}", f"{r['max']:.3f}", f"{r['rms_true_nm_median']:.3g}")
+                      f"{r['q25']:.3f}-{r['q75']:.3f}", f"{r['max']:.3f}",
+                      "-" if r["joint_name"] == "worst" else f"{r['rms_true_nm_median']:.3g}")
     out_console.print(table)
     console.print(f"{cfg.subjects} subjects on robot {rb.name} ({len(run.failed)} failed) on {run.workers} workers "
                   f"in {run.wall_s:.1f} s; wrote {out / rp.ROWS_FILE}, {out / rp.SUMMARY_FILE} and "

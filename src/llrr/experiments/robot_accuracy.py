@@ -231,7 +231,8 @@ def _main(argv=None) -> None:  # python -m llrr.experiments.robot_accuracy [--se
         robots = [REFERENCE_ROBOT, *robots]
     df, summary = accuracy_table(robots, a.seeds, AccuracyProtocol(tuning=a.tuning))
     ratios = parity_ratios(summary)
-    print(f"tuning {a.tuning}, seeds {a.seeds}; relative error = MAE / RMS(tau_int) per joint: median [min-max] over the seeds")
+    print(f"tuning {a.tuning}, seeds {a.seeds}; relative error = MAE / RMS(tau_int) per joint: median [min-max] "
+          "over the seeds")
     print("| robot | method | " + " | ".join(["joint", "median", "min-max", "ratio to paper (worst joint)"]) + " |")
     print("|---|---|---|---|---|---|")
     for _, r in summary.iterrows():

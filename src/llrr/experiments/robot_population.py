@@ -7,7 +7,8 @@ controller-model uncertainty, all from ``SeedSequence(seed, spawn_key=(i,))`` (a
 its draws depend on the seed and the index only).  The subject's segments scale into the robot's links
 (:meth:`llrr.robot.Robot` subject scaling), and :func:`llrr.experiments.robot_accuracy.run_protocol` runs on
 them: a calibration run, an interaction run, the batch calibration, then every method (default ID, NDO, GMO,
-KF, STO), the relative error ``MAE / RMS(tau_int)`` per joint.  A robot without a subject (the UR10e) is
+KF, STO; the KF's and STO's N m constants on each joint's scale, the protocol's ``tuning = "joint_scale"``), the
+relative error ``MAE / RMS(tau_int)`` per joint.  A robot without a subject (the UR10e) is
 refused: there is no one to vary.
 
 The rows depend on the configuration only, never on the worker count or the order of completion; the output
@@ -207,11 +208,13 @@ class RobotPopulationRun:
 
 
 def _report_html(robot: Robot, cfg: RobotPopulationConfig, summary, n_failed: int) -> str:
-    head = ("method", "joint", "subjects", "median", "q25", "q75", "max", "MAE median [N m]", "RMS(tau_int) median [N m]")
+    head = ("method", "joint", "subjects", "median", "q25", "q75", "max", "MAE median [N m]",
+            "RMS(tau_int) median [N m]")
     rows = "".join(
         "<tr>" + "".join(f"<td>{v}</td>" for v in (
             r["method"], r["joint_name"], r["subjects"], f"{r['median']:.3f}", f"{r['q25']:.3f}", f"{r['q75']:.3f}",
-            f"{r['max']:.3f}", f"{r['mae_nm_median']:.3g}", f"{r['rms_true_nm_median']:.3g}")) + "</tr>"
+            f"{r['max']:.3f}", *(("-", "-") if r["joint_name"] == "worst" else
+                                 (f"{r['mae_nm_median']:.3g}", f"{r['rms_true_nm_median']:.3g}")))) + "</tr>"
         for _, r in summary.iterrows())
     import html
 
