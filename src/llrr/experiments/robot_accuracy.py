@@ -225,14 +225,17 @@ def _main(argv=None) -> None:  # python -m llrr.experiments.robot_accuracy [--se
     ap.add_argument("robots", nargs="*", help="robots (default: paper, exo4, and the UR10e at $LLRR_UR10E_URDF)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--tuning", choices=["joint_scale", "default"], default="joint_scale")
+    ap.add_argument("--load-fraction", type=float, default=AccuracyProtocol().load_fraction)
+    ap.add_argument("--deflection-rad", type=float, default=AccuracyProtocol().deflection_rad)
     a = ap.parse_args(argv)
     robots = a.robots or ([REFERENCE_ROBOT, "exo4"] + [p for p in (os.environ.get("LLRR_UR10E_URDF", ""),) if p])
     if REFERENCE_ROBOT not in robots:
         robots = [REFERENCE_ROBOT, *robots]
-    df, summary = accuracy_table(robots, a.seeds, AccuracyProtocol(tuning=a.tuning))
+    pr = AccuracyProtocol(tuning=a.tuning, load_fraction=a.load_fraction, deflection_rad=a.deflection_rad)
+    df, summary = accuracy_table(robots, a.seeds, pr)
     ratios = parity_ratios(summary)
-    print(f"tuning {a.tuning}, seeds {a.seeds}; relative error = MAE / RMS(tau_int) per joint: median [min-max] "
-          "over the seeds")
+    print(f"tuning {a.tuning}, load fraction {pr.load_fraction:g}, deflection {pr.deflection_rad:g} rad, seeds "
+          f"{a.seeds}; relative error = MAE / RMS(tau_int) per joint: median [min-max] over the seeds")
     print("| robot | method | " + " | ".join(["joint", "median", "min-max", "ratio to paper (worst joint)"]) + " |")
     print("|---|---|---|---|---|---|")
     for _, r in summary.iterrows():
