@@ -62,6 +62,7 @@ __all__ = [
     "GEO", "GEO_R", "GEO_P", "GEO_AX", "WS", "BLK_ROWS",
     "rnea_into", "gravity_into", "crba_into", "momentum_into", "momentum_terms_into",
     "regressor_into", "momentum_regressor_into", "select_into",
+    "Z_R", "Z_P", "Z_M", "Z_MC", "Z_I", "ZM", "ZW", "z_frames", "z_rotation", "rnea_z_into", "rnea_z_batch",
 ]
 
 # layout of geo (n, GEO): placement rotation (row-major), translation, axis
@@ -724,6 +725,174 @@ def select_into(Ystd, index, Y):
     for i in range(Ystd.shape[0]):
         for b in range(index.shape[0]):
             Y[i, b] = Ystd[i, index[b]]
+
+
+# ----------------------------------------------------------------------------
+# the same chain in joint-axis frames ("z frames"): the fast path of the closed loop
+# ----------------------------------------------------------------------------
+# Link i's frame turned by a constant rotation Q_i with Q_i e_z = a_i (:func:`z_rotation`), so that every joint
+# turns about its own z: R'_i = Q_p^T R0_i Rot(a_i, q_i) Q_i = R0'_i Rz(q_i), R0'_i = Q_p^T R0_i Q_i (Q of the
+# base: 1).  Then R'_i costs 12 multiplications from (sin q_i, cos q_i) instead of Rodrigues' 36, S_i = e_z
+# selects a column instead of a product, and a velocity-product term has two zero components.  Joint-space
+# quantities (q, dq, ddq, tau) are the same in either frame; every link-frame quantity is Q^T of the other.
+#: layout of the z-frame model ``zm`` (n, ZM): R0'_i row-major, the joint's origin in the parent's z frame, the
+#: link's m, m c and I about its origin in its own z frame (xx, xy, xz, yy, yz, zz)
+Z_R, Z_P, Z_M, Z_MC, Z_I = 0, 9, 12, 13, 16
+ZM = 22
+#: layout of the RNEA workspace ``zw`` (n, ZW): R'_i (9), w, dw, origin acceleration, f, n (3 each)
+ZW_R, ZW_W, ZW_DW, ZW_A, ZW_F, ZW_N = 0, 9, 12, 15, 18, 21
+ZW = 24
+
+
+def z_rotation(axis) -> np.ndarray:
+    """A rotation Q with Q e_z = ``axis`` (unit): the identity for +z, else the columns (u, a x u, a) with u
+    perpendicular to a (exact signed permutations for the coordinate axes)."""
+    a = np.asarray(axis, dtype=float)
+    if a[0] == 0.0 and a[1] == 0.0 and a[2] == 1.0:
+        return np.eye(3)
+    u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u = u / np.linalg.norm(u)
+    return np.column_stack([u, np.cross(a, u), a])
+
+
+def z_frames(parent, geo, theta) -> np.ndarray:
+    """The z-frame model ``zm`` (n, ZM) of the chain ``(parent, geo, theta)`` (section comment above)."""
+    n = parent.shape[0]
+    Q = [z_rotation(geo[i, GEO_AX:GEO_AX + 3]) for i in range(n)]
+    zm = np.zeros((n, ZM))
+    for i in range(n):
+        Qp = np.eye(3) if parent[i] < 0 else Q[parent[i]]
+        R0 = geo[i, GEO_R:GEO_R + 9].reshape(3, 3)
+        zm[i, Z_R:Z_R + 9] = (Qp.T @ R0 @ Q[i]).ravel()
+        zm[i, Z_P:Z_P + 3] = Qp.T @ geo[i, GEO_P:GEO_P + 3]
+        th = theta[i]
+        inertia = np.array([[th[4], th[5], th[7]], [th[5], th[6], th[8]], [th[7], th[8], th[9]]])
+        Iz = Q[i].T @ inertia @ Q[i]
+        zm[i, Z_M] = th[0]
+        zm[i, Z_MC:Z_MC + 3] = Q[i].T @ th[1:4]
+        zm[i, Z_I:Z_I + 6] = Iz[0, 0], Iz[0, 1], Iz[0, 2], Iz[1, 1], Iz[1, 2], Iz[2, 2]
+    zm.setflags(write=False)
+    return zm
+
+
+@njit(cache=True, nogil=True, inline="always")
+def z_rot(zm, i, s, c):
+    """R'_i = R0'_i Rz(q_i) (row-major 9-tuple) from s = sin q_i, c = cos q_i."""
+    return (c * zm[i, Z_R] + s * zm[i, Z_R + 1], c * zm[i, Z_R + 1] - s * zm[i, Z_R], zm[i, Z_R + 2],
+            c * zm[i, Z_R + 3] + s * zm[i, Z_R + 4], c * zm[i, Z_R + 4] - s * zm[i, Z_R + 3], zm[i, Z_R + 5],
+            c * zm[i, Z_R + 6] + s * zm[i, Z_R + 7], c * zm[i, Z_R + 7] - s * zm[i, Z_R + 6], zm[i, Z_R + 8])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def store9(w, i, off, R):
+    w[i, off] = R[0]
+    w[i, off + 1] = R[1]
+    w[i, off + 2] = R[2]
+    w[i, off + 3] = R[3]
+    w[i, off + 4] = R[4]
+    w[i, off + 5] = R[5]
+    w[i, off + 6] = R[6]
+    w[i, off + 7] = R[7]
+    w[i, off + 8] = R[8]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def load9(w, i, off):
+    return (w[i, off], w[i, off + 1], w[i, off + 2], w[i, off + 3], w[i, off + 4], w[i, off + 5], w[i, off + 6],
+            w[i, off + 7], w[i, off + 8])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def rtv(R, x, y, z):
+    """R^T (x, y, z) of a row-major 9-tuple."""
+    return R[0] * x + R[3] * y + R[6] * z, R[1] * x + R[4] * y + R[7] * z, R[2] * x + R[5] * y + R[8] * z
+
+
+@njit(cache=True, nogil=True, inline="always")
+def rv(R, x, y, z):
+    """R (x, y, z) of a row-major 9-tuple."""
+    return R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z, R[6] * x + R[7] * y + R[8] * z
+
+
+@njit(cache=True, nogil=True, inline="always")
+def zinertia_times(zm, i, x, y, z):
+    """I_O (x, y, z) of link i in its z frame."""
+    o = Z_I
+    return (zm[i, o] * x + zm[i, o + 1] * y + zm[i, o + 2] * z,
+            zm[i, o + 1] * x + zm[i, o + 3] * y + zm[i, o + 4] * z,
+            zm[i, o + 2] * x + zm[i, o + 4] * y + zm[i, o + 5] * z)
+
+
+@njit(cache=True, nogil=True, fastmath={'contract'})
+def rnea_z_into(parent, zm, g, s, c, dq, ddq, zw, tau):
+    r"""Inverse dynamics of the rigid chain, :func:`rnea_into` in z frames (``s``, ``c``: sin and cos of q;
+    ``zw`` (n, ZW) scratch): the same torques to rounding (tests/test_chain_plant.py)."""
+    n = dq.shape[0]
+    for i in range(n):
+        R = z_rot(zm, i, s[i], c[i])
+        store9(zw, i, ZW_R, R)
+        p = parent[i]
+        if p < 0:
+            lx = ly = lz = 0.0
+            ex = ey = ez = 0.0
+            ox, oy, oz = rtv(R, -g[0], -g[1], -g[2])
+        else:
+            px, py, pz = zm[i, Z_P], zm[i, Z_P + 1], zm[i, Z_P + 2]
+            wpx, wpy, wpz = zw[p, ZW_W], zw[p, ZW_W + 1], zw[p, ZW_W + 2]
+            dpx, dpy, dpz = zw[p, ZW_DW], zw[p, ZW_DW + 1], zw[p, ZW_DW + 2]
+            tx, ty, tz = _cross(wpx, wpy, wpz, px, py, pz)
+            ux, uy, uz = _cross(wpx, wpy, wpz, tx, ty, tz)
+            sx, sy, sz = _cross(dpx, dpy, dpz, px, py, pz)
+            ox, oy, oz = rtv(R, zw[p, ZW_A] + sx + ux, zw[p, ZW_A + 1] + sy + uy, zw[p, ZW_A + 2] + sz + uz)
+            lx, ly, lz = rtv(R, wpx, wpy, wpz)
+            ex, ey, ez = rtv(R, dpx, dpy, dpz)
+        qd = dq[i]
+        wx, wy, wz = lx, ly, lz + qd
+        # dw = E dw_p + e_z ddq + (E w_p) x (e_z dq)
+        dwx, dwy, dwz = ex + ly * qd, ey - lx * qd, ez + ddq[i]
+        zw[i, ZW_W], zw[i, ZW_W + 1], zw[i, ZW_W + 2] = wx, wy, wz
+        zw[i, ZW_DW], zw[i, ZW_DW + 1], zw[i, ZW_DW + 2] = dwx, dwy, dwz
+        zw[i, ZW_A], zw[i, ZW_A + 1], zw[i, ZW_A + 2] = ox, oy, oz
+        m = zm[i, Z_M]
+        cx, cy, cz = zm[i, Z_MC], zm[i, Z_MC + 1], zm[i, Z_MC + 2]
+        t1x, t1y, t1z = _cross(dwx, dwy, dwz, cx, cy, cz)
+        t2x, t2y, t2z = _cross(wx, wy, wz, cx, cy, cz)
+        t3x, t3y, t3z = _cross(wx, wy, wz, t2x, t2y, t2z)
+        zw[i, ZW_F] = m * ox + t1x + t3x
+        zw[i, ZW_F + 1] = m * oy + t1y + t3y
+        zw[i, ZW_F + 2] = m * oz + t1z + t3z
+        ix, iy, iz = zinertia_times(zm, i, dwx, dwy, dwz)
+        jx, jy, jz = zinertia_times(zm, i, wx, wy, wz)
+        kx, ky, kz = _cross(wx, wy, wz, jx, jy, jz)
+        hx, hy, hz = _cross(cx, cy, cz, ox, oy, oz)
+        zw[i, ZW_N] = ix + kx + hx
+        zw[i, ZW_N + 1] = iy + ky + hy
+        zw[i, ZW_N + 2] = iz + kz + hz
+    for i in range(n - 1, -1, -1):
+        tau[i] = zw[i, ZW_N + 2]
+        p = parent[i]
+        if p >= 0:
+            R = load9(zw, i, ZW_R)
+            gx, gy, gz = rv(R, zw[i, ZW_F], zw[i, ZW_F + 1], zw[i, ZW_F + 2])
+            mx, my, mz = rv(R, zw[i, ZW_N], zw[i, ZW_N + 1], zw[i, ZW_N + 2])
+            cx, cy, cz = _cross(zm[i, Z_P], zm[i, Z_P + 1], zm[i, Z_P + 2], gx, gy, gz)
+            zw[p, ZW_F] += gx
+            zw[p, ZW_F + 1] += gy
+            zw[p, ZW_F + 2] += gz
+            zw[p, ZW_N] += mx + cx
+            zw[p, ZW_N + 1] += my + cy
+            zw[p, ZW_N + 2] += mz + cz
+
+
+@loop_jit
+def rnea_z_batch(parent, zm, g, q, dq, ddq, zw, sc, out):
+    """:func:`rnea_z_into` row by row (``sc`` (2, n) scratch for the sines and cosines)."""
+    n = q.shape[1]
+    for k in range(q.shape[0]):
+        for j in range(n):
+            sc[0, j] = np.sin(q[k, j])
+            sc[1, j] = np.cos(q[k, j])
+        rnea_z_into(parent, zm, g, sc[0], sc[1], dq[k], ddq[k], zw, out[k])
 
 
 # ----------------------------------------------------------------------------

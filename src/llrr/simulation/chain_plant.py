@@ -50,6 +50,7 @@ from pydantic import Field, field_validator
 from .._jit import loop_jit
 from .._version import __version__
 from ..backends import chain_kernels as CK
+from ..dynamics import sincos_step
 from ..chain_model import JP_ARM, JP_FC, JP_FV, JP_OFF, JP_VS, ChainModel
 from ..robot import Robot, link_inertia_at_com, link_parameters, load_robot
 from .recording import Recording
@@ -79,9 +80,11 @@ CTL_ROWS = 6
 S_Q, S_DQ = 0, 1
 STATE_BLOCKS = 2
 #: rows of the loop's scratch ``work`` (WORK_ROWS, n): the controller's v, u (then the measured q, dq),
-#: the held torque, the four RK4 accelerations, the stage's q, the stage velocities 2-4, q and dq
-(W_V, W_U, W_QM, W_DQM, W_TAU, W_A1, W_A2, W_A3, W_A4, W_QS, W_V2, W_V3, W_V4, W_Q, W_DQ) = range(15)
-WORK_ROWS = 15
+#: the held torque, the four RK4 accelerations, the stage velocities 2-4, q and dq, sin q and cos q of the
+#: sample, and those of a stage (first the measured angles')
+(W_V, W_U, W_QM, W_DQM, W_TAU, W_A1, W_A2, W_A3, W_A4, W_V2, W_V3, W_V4, W_Q, W_DQ, W_SQ, W_CQ, W_SS,
+ W_CS) = range(18)
+WORK_ROWS = 18
 #: the noise array ``noise`` (NOISE_ROWS, N, n): standard-normal draws of q, dq
 N_Q, N_DQ = 0, 1
 NOISE_ROWS = 2
@@ -302,6 +305,257 @@ def aba_into(dyn, aw, q, dq, tau, ddq):
     return True
 
 
+# ----------------------------------------------------------------------------
+# the same in joint-axis frames (chain_kernels' "z frames"): the closed loop's forward dynamics
+# ----------------------------------------------------------------------------
+#: layout of the z-frame ABA workspace ``zaw`` (n, ZABA_WS): R'_i (9), w, v (3 each), the velocity-product
+#: acceleration's nonzero components (c_wx, c_wy, c_vx, c_vy: the z ones are 0), the articulated inertia as the
+#: symmetric angular block (6: xx, xy, xz, yy, yz, zz), the coupling block (9, row-major) and the symmetric linear
+#: block (6), the bias force (6), U_i (6), D_i, u_i, the spatial acceleration (6)
+Z_RR = 0
+Z_W = 9
+Z_V = 12
+Z_C = 15
+Z_IA = 19
+Z_IB = 25
+Z_IC = 34
+Z_PA = 40
+Z_U = 46
+Z_D = 52
+Z_Q = 53
+Z_AC = 54
+ZABA_WS = 60
+
+
+def z_dyn(model: ChainModel) -> tuple:
+    """``(parent, zm, g, jp, zw)``: the tuple :func:`aba_z_into` and the controller take, ``zm`` the z-frame
+    model of ``model`` (:func:`llrr.backends.chain_kernels.z_frames`) and ``zw`` a fresh RNEA workspace."""
+    parent, geo, theta, g, jp = model.kernel_arrays()
+    return parent, CK.z_frames(parent, geo, theta), g, jp, np.zeros((model.n, CK.ZW))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rsym(R, s00, s01, s02, s11, s12, s22):
+    """R S R^T of a symmetric S (upper triangle in, upper triangle out)."""
+    t00 = R[0] * s00 + R[1] * s01 + R[2] * s02
+    t01 = R[0] * s01 + R[1] * s11 + R[2] * s12
+    t02 = R[0] * s02 + R[1] * s12 + R[2] * s22
+    t10 = R[3] * s00 + R[4] * s01 + R[5] * s02
+    t11 = R[3] * s01 + R[4] * s11 + R[5] * s12
+    t12 = R[3] * s02 + R[4] * s12 + R[5] * s22
+    t20 = R[6] * s00 + R[7] * s01 + R[8] * s02
+    t21 = R[6] * s01 + R[7] * s11 + R[8] * s12
+    t22 = R[6] * s02 + R[7] * s12 + R[8] * s22
+    return (t00 * R[0] + t01 * R[1] + t02 * R[2], t00 * R[3] + t01 * R[4] + t02 * R[5],
+            t00 * R[6] + t01 * R[7] + t02 * R[8], t10 * R[3] + t11 * R[4] + t12 * R[5],
+            t10 * R[6] + t11 * R[7] + t12 * R[8], t20 * R[6] + t21 * R[7] + t22 * R[8])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rgen(R, b):
+    """R B R^T of a general 3 x 3 B (row-major 9-tuples)."""
+    t = _m3(R, b)
+    return (t[0] * R[0] + t[1] * R[1] + t[2] * R[2], t[0] * R[3] + t[1] * R[4] + t[2] * R[5],
+            t[0] * R[6] + t[1] * R[7] + t[2] * R[8],
+            t[3] * R[0] + t[4] * R[1] + t[5] * R[2], t[3] * R[3] + t[4] * R[4] + t[5] * R[5],
+            t[3] * R[6] + t[4] * R[7] + t[5] * R[8],
+            t[6] * R[0] + t[7] * R[1] + t[8] * R[2], t[6] * R[3] + t[7] * R[4] + t[8] * R[5],
+            t[6] * R[6] + t[7] * R[7] + t[8] * R[8])
+
+
+@njit(cache=True, nogil=True, fastmath={'contract'})
+def aba_z_into(zd, aw, s, c, dq, tau, ddq):
+    r""":func:`aba_into` in z frames: ``ddq`` of the whole model whose :func:`z_dyn` is ``zd`` under ``tau``,
+    from ``s = sin q``, ``c = cos q`` (the closed loop steps them across the RK4 stages); ``aw`` (n,
+    ZABA_WS) scratch.  False if an articulated inertia D_i is not positive.
+
+    The same algorithm with S_i = e_z: U_i is the articulated inertia's third column, c_i has two zero
+    components, and the 6 x 6 inertias are kept as their three 3 x 3 blocks (21 numbers). Carried to the
+    parent by X^T I^a X (:func:`aba_into`), whose angular block is written as
+    :math:`A' + S + S^T` with :math:`S = P\,G^T`, :math:`G = B' + \tfrac12 P C'` (the same as
+    :math:`A' + P B'^T - B' P - P C' P`: :math:`-B'P = (P B'^T)^T` and :math:`P C' P` is symmetric)."""
+    parent, zm, g, jp, _ = zd
+    n = dq.shape[0]
+    vs = jp[4 * n + JP_VS]
+    # pass 1, root to leaves: velocities, c_i, rigid-body inertias and bias forces
+    for i in range(n):
+        R = CK.z_rot(zm, i, s[i], c[i])
+        CK.store9(aw, i, Z_RR, R)
+        p = parent[i]
+        if p < 0:
+            lx = ly = lz = 0.0
+            vx = vy = vz = 0.0
+        else:
+            wpx, wpy, wpz = aw[p, Z_W], aw[p, Z_W + 1], aw[p, Z_W + 2]
+            tx, ty, tz = CK._cross(wpx, wpy, wpz, zm[i, CK.Z_P], zm[i, CK.Z_P + 1], zm[i, CK.Z_P + 2])
+            lx, ly, lz = CK.rtv(R, wpx, wpy, wpz)
+            vx, vy, vz = CK.rtv(R, aw[p, Z_V] + tx, aw[p, Z_V + 1] + ty, aw[p, Z_V + 2] + tz)
+        qd = dq[i]
+        wx, wy, wz = lx, ly, lz + qd
+        aw[i, Z_W], aw[i, Z_W + 1], aw[i, Z_W + 2] = wx, wy, wz
+        aw[i, Z_V], aw[i, Z_V + 1], aw[i, Z_V + 2] = vx, vy, vz
+        # c = ((E w_p) x e_z dq ; v x e_z dq)
+        aw[i, Z_C], aw[i, Z_C + 1], aw[i, Z_C + 2], aw[i, Z_C + 3] = ly * qd, -lx * qd, vy * qd, -vx * qd
+        m = zm[i, CK.Z_M]
+        mcx, mcy, mcz = zm[i, CK.Z_MC], zm[i, CK.Z_MC + 1], zm[i, CK.Z_MC + 2]
+        for e in range(6):
+            aw[i, Z_IA + e] = zm[i, CK.Z_I + e]
+        aw[i, Z_IB], aw[i, Z_IB + 1], aw[i, Z_IB + 2] = 0.0, -mcz, mcy
+        aw[i, Z_IB + 3], aw[i, Z_IB + 4], aw[i, Z_IB + 5] = mcz, 0.0, -mcx
+        aw[i, Z_IB + 6], aw[i, Z_IB + 7], aw[i, Z_IB + 8] = -mcy, mcx, 0.0
+        aw[i, Z_IC], aw[i, Z_IC + 1], aw[i, Z_IC + 2] = m, 0.0, 0.0
+        aw[i, Z_IC + 3], aw[i, Z_IC + 4], aw[i, Z_IC + 5] = m, 0.0, m
+        # bias force v x* (I v): h_n = I_O w + mc x v, h_f = m v + w x mc; p = (w x h_n + v x h_f, w x h_f)
+        ix, iy, iz = CK.zinertia_times(zm, i, wx, wy, wz)
+        kx, ky, kz = CK._cross(mcx, mcy, mcz, vx, vy, vz)
+        hnx, hny, hnz = ix + kx, iy + ky, iz + kz
+        kx, ky, kz = CK._cross(wx, wy, wz, mcx, mcy, mcz)
+        hfx, hfy, hfz = m * vx + kx, m * vy + ky, m * vz + kz
+        ax1, ay1, az1 = CK._cross(wx, wy, wz, hnx, hny, hnz)
+        bx1, by1, bz1 = CK._cross(vx, vy, vz, hfx, hfy, hfz)
+        fx, fy, fz = CK._cross(wx, wy, wz, hfx, hfy, hfz)
+        aw[i, Z_PA], aw[i, Z_PA + 1], aw[i, Z_PA + 2] = ax1 + bx1, ay1 + by1, az1 + bz1
+        aw[i, Z_PA + 3], aw[i, Z_PA + 4], aw[i, Z_PA + 5] = fx, fy, fz
+    # pass 2, leaves to root: articulated inertias and bias forces
+    for i in range(n - 1, -1, -1):
+        a00, a01, a02 = aw[i, Z_IA], aw[i, Z_IA + 1], aw[i, Z_IA + 2]
+        a11, a12, a22 = aw[i, Z_IA + 3], aw[i, Z_IA + 4], aw[i, Z_IA + 5]
+        b20, b21, b22 = aw[i, Z_IB + 6], aw[i, Z_IB + 7], aw[i, Z_IB + 8]
+        # U = I^A e_z: the third column
+        D = a22 + jp[JP_ARM * n + i]
+        if not D > 0.0:
+            return False
+        f = jp[JP_FV * n + i] * dq[i] + jp[JP_OFF * n + i]
+        fc = jp[JP_FC * n + i]
+        if fc != 0.0:
+            f += fc * np.tanh(dq[i] / vs)
+        u = tau[i] - f - aw[i, Z_PA + 2]
+        aw[i, Z_U], aw[i, Z_U + 1], aw[i, Z_U + 2] = a02, a12, a22
+        aw[i, Z_U + 3], aw[i, Z_U + 4], aw[i, Z_U + 5] = b20, b21, b22
+        aw[i, Z_D] = D
+        aw[i, Z_Q] = u
+        p = parent[i]
+        if p < 0:
+            continue
+        b00, b01, b02 = aw[i, Z_IB], aw[i, Z_IB + 1], aw[i, Z_IB + 2]
+        b10, b11, b12 = aw[i, Z_IB + 3], aw[i, Z_IB + 4], aw[i, Z_IB + 5]
+        c00, c01, c02 = aw[i, Z_IC], aw[i, Z_IC + 1], aw[i, Z_IC + 2]
+        c11, c12, c22 = aw[i, Z_IC + 3], aw[i, Z_IC + 4], aw[i, Z_IC + 5]
+        u0, u1, u2, u3, u4, u5 = a02, a12, a22, b20, b21, b22
+        iD = 1.0 / D
+        k0, k1, k2, k3, k4, k5 = u0 * iD, u1 * iD, u2 * iD, u3 * iD, u4 * iD, u5 * iD
+        # I^a = I^A - U U^T / D
+        a00 -= u0 * k0
+        a01 -= u0 * k1
+        a02 -= u0 * k2
+        a11 -= u1 * k1
+        a12 -= u1 * k2
+        a22 -= u2 * k2
+        b00 -= u0 * k3
+        b01 -= u0 * k4
+        b02 -= u0 * k5
+        b10 -= u1 * k3
+        b11 -= u1 * k4
+        b12 -= u1 * k5
+        b20 -= u2 * k3
+        b21 -= u2 * k4
+        b22 -= u2 * k5
+        c00 -= u3 * k3
+        c01 -= u3 * k4
+        c02 -= u3 * k5
+        c11 -= u4 * k4
+        c12 -= u4 * k5
+        c22 -= u5 * k5
+        # p^a = p^A + I^a c + U u / D, c = (c0, c1, 0, c3, c4, 0)
+        e0, e1, e3, e4 = aw[i, Z_C], aw[i, Z_C + 1], aw[i, Z_C + 2], aw[i, Z_C + 3]
+        ud = u * iD
+        n0 = aw[i, Z_PA] + a00 * e0 + a01 * e1 + b00 * e3 + b01 * e4 + u0 * ud
+        n1 = aw[i, Z_PA + 1] + a01 * e0 + a11 * e1 + b10 * e3 + b11 * e4 + u1 * ud
+        n2 = aw[i, Z_PA + 2] + a02 * e0 + a12 * e1 + b20 * e3 + b21 * e4 + u2 * ud
+        f0 = aw[i, Z_PA + 3] + b00 * e0 + b10 * e1 + c00 * e3 + c01 * e4 + u3 * ud
+        f1 = aw[i, Z_PA + 4] + b01 * e0 + b11 * e1 + c01 * e3 + c11 * e4 + u4 * ud
+        f2 = aw[i, Z_PA + 5] + b02 * e0 + b12 * e1 + c02 * e3 + c12 * e4 + u5 * ud
+        # to the parent: f' = R f, n' = R n + p x f'
+        R = CK.load9(aw, i, Z_RR)
+        px, py, pz = zm[i, CK.Z_P], zm[i, CK.Z_P + 1], zm[i, CK.Z_P + 2]
+        gx, gy, gz = CK.rv(R, f0, f1, f2)
+        mx, my, mz = CK.rv(R, n0, n1, n2)
+        cx, cy, cz = CK._cross(px, py, pz, gx, gy, gz)
+        aw[p, Z_PA] += mx + cx
+        aw[p, Z_PA + 1] += my + cy
+        aw[p, Z_PA + 2] += mz + cz
+        aw[p, Z_PA + 3] += gx
+        aw[p, Z_PA + 4] += gy
+        aw[p, Z_PA + 5] += gz
+        # I_p += X^T I^a X: A_p += A' + S + S^T, B_p += B' + P C', C_p += C'
+        A = _rsym(R, a00, a01, a02, a11, a12, a22)
+        B = _rgen(R, (b00, b01, b02, b10, b11, b12, b20, b21, b22))
+        C = _rsym(R, c00, c01, c02, c11, c12, c22)
+        # P C': column j is p x (column j of C')
+        q00, q10, q20 = CK._cross(px, py, pz, C[0], C[1], C[2])
+        q01, q11, q21 = CK._cross(px, py, pz, C[1], C[3], C[4])
+        q02, q12, q22 = CK._cross(px, py, pz, C[2], C[4], C[5])
+        # S = P G^T, G = B' + P C' / 2: column r of S is p x (row r of G)
+        s00, s10, s20 = CK._cross(px, py, pz, B[0] + 0.5 * q00, B[1] + 0.5 * q01, B[2] + 0.5 * q02)
+        s01, s11, s21 = CK._cross(px, py, pz, B[3] + 0.5 * q10, B[4] + 0.5 * q11, B[5] + 0.5 * q12)
+        s02, s12, s22 = CK._cross(px, py, pz, B[6] + 0.5 * q20, B[7] + 0.5 * q21, B[8] + 0.5 * q22)
+        aw[p, Z_IA] += A[0] + 2.0 * s00
+        aw[p, Z_IA + 1] += A[1] + s01 + s10
+        aw[p, Z_IA + 2] += A[2] + s02 + s20
+        aw[p, Z_IA + 3] += A[3] + 2.0 * s11
+        aw[p, Z_IA + 4] += A[4] + s12 + s21
+        aw[p, Z_IA + 5] += A[5] + 2.0 * s22
+        aw[p, Z_IB] += B[0] + q00
+        aw[p, Z_IB + 1] += B[1] + q01
+        aw[p, Z_IB + 2] += B[2] + q02
+        aw[p, Z_IB + 3] += B[3] + q10
+        aw[p, Z_IB + 4] += B[4] + q11
+        aw[p, Z_IB + 5] += B[5] + q12
+        aw[p, Z_IB + 6] += B[6] + q20
+        aw[p, Z_IB + 7] += B[7] + q21
+        aw[p, Z_IB + 8] += B[8] + q22
+        for e in range(6):
+            aw[p, Z_IC + e] += C[e]
+    # pass 3, root to leaves: accelerations
+    for i in range(n):
+        p = parent[i]
+        R = CK.load9(aw, i, Z_RR)
+        if p < 0:
+            e0 = e1 = e2 = 0.0
+            e3, e4, e5 = CK.rtv(R, -g[0], -g[1], -g[2])
+        else:
+            dwx, dwy, dwz = aw[p, Z_AC], aw[p, Z_AC + 1], aw[p, Z_AC + 2]
+            tx, ty, tz = CK._cross(dwx, dwy, dwz, zm[i, CK.Z_P], zm[i, CK.Z_P + 1], zm[i, CK.Z_P + 2])
+            e0, e1, e2 = CK.rtv(R, dwx, dwy, dwz)
+            e3, e4, e5 = CK.rtv(R, aw[p, Z_AC + 3] + tx, aw[p, Z_AC + 4] + ty, aw[p, Z_AC + 5] + tz)
+        e0 += aw[i, Z_C]
+        e1 += aw[i, Z_C + 1]
+        e3 += aw[i, Z_C + 2]
+        e4 += aw[i, Z_C + 3]
+        ua = (aw[i, Z_U] * e0 + aw[i, Z_U + 1] * e1 + aw[i, Z_U + 2] * e2 + aw[i, Z_U + 3] * e3
+              + aw[i, Z_U + 4] * e4 + aw[i, Z_U + 5] * e5)
+        x = (aw[i, Z_Q] - ua) / aw[i, Z_D]
+        ddq[i] = x
+        aw[i, Z_AC], aw[i, Z_AC + 1], aw[i, Z_AC + 2] = e0, e1, e2 + x
+        aw[i, Z_AC + 3], aw[i, Z_AC + 4], aw[i, Z_AC + 5] = e3, e4, e5
+    return True
+
+
+@loop_jit
+def aba_z_batch(zd, q, dq, tau, out, aw, sc):
+    """:func:`aba_z_into` row by row of (N, n) stacks (``sc`` (2, n) scratch); returns the number of rows it
+    could not solve."""
+    bad = 0
+    n = q.shape[1]
+    for k in range(q.shape[0]):
+        for j in range(n):
+            sc[0, j] = np.sin(q[k, j])
+            sc[1, j] = np.cos(q[k, j])
+        if not aba_z_into(zd, aw, sc[0], sc[1], dq[k], tau[k], out[k]):
+            bad += 1
+    return bad
+
+
 @loop_jit
 def aba_batch(dyn, aw, q, dq, tau, out):
     """:func:`aba_into` row by row of (N, n) stacks; returns the number of rows it could not solve."""
@@ -316,12 +570,12 @@ def aba_batch(dyn, aw, q, dq, tau, out):
 # compiled steps
 # ----------------------------------------------------------------------------
 @njit(cache=True, nogil=True, inline="always")
-def _controller_into(dyn, q, dq, v, u):
-    """``u = M(q) v + C(q, dq) dq + G(q) + a v + F_v dq + F_c tanh(dq / v_c) + o`` of the model ``dyn``: one
-    RNEA (no mass matrix) plus the joint terms."""
-    parent, geo, theta, g, jp, ws = dyn
-    n = q.shape[0]
-    CK.rnea_into(parent, geo, theta, g, q, dq, v, ws, u)
+def _controller_into(zd, s, c, dq, v, u):
+    """``u = M(q) v + C(q, dq) dq + G(q) + a v + F_v dq + F_c tanh(dq / v_c) + o`` of the model whose
+    :func:`z_dyn` is ``zd``, from ``s = sin q``, ``c = cos q``: one RNEA (no mass matrix) plus the joint terms."""
+    parent, zm, g, jp, zw = zd
+    n = dq.shape[0]
+    CK.rnea_z_into(parent, zm, g, s, c, dq, v, zw, u)
     vs = jp[4 * n + JP_VS]
     for j in range(n):
         f = jp[JP_ARM * n + j] * v[j] + jp[JP_FV * n + j] * dq[j] + jp[JP_OFF * n + j]
@@ -332,25 +586,32 @@ def _controller_into(dyn, q, dq, v, u):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
+def _sense_control(k, zd_c, ctl, noise, q, dq, rec, work):
     """Sensors, computed-torque control and the actuator of sample k from the true state (q, dq): writes row k
     of the record's q_true, dq_true, q_meas, dq_meas, tau_a (saturated) and tau_applied (lagged) rows; the
-    desired rows are filled, and row k - 1's tau_applied (the lag's memory, also across calls)."""
+    desired rows are filled, and row k - 1's tau_applied (the lag's memory, also across calls).  Leaves sin q,
+    cos q of the true angles in ``work[W_SQ]``, ``work[W_CQ]`` (the plant's first stage reuses them); the
+    measured angles' come from them by the addition theorem (:func:`llrr.dynamics.sincos_step`)."""
     n = q.shape[0]
     v = work[W_V]
     u = work[W_U]
     qm = work[W_QM]
     dqm = work[W_DQM]
+    sq, cq, sm, cm = work[W_SQ], work[W_CQ], work[W_SS], work[W_CS]
     for j in range(n):
         rec[R_QT, k, j] = q[j]
         rec[R_DQT, k, j] = dq[j]
-        qm[j] = q[j] + ctl[C_SIGQ, j] * noise[N_Q, k, j]
+        dqn = ctl[C_SIGQ, j] * noise[N_Q, k, j]
+        qm[j] = q[j] + dqn
         dqm[j] = dq[j] + ctl[C_SIGDQ, j] * noise[N_DQ, k, j]
         rec[R_QM, k, j] = qm[j]
         rec[R_DQM, k, j] = dqm[j]
         v[j] = (rec[R_DDQD, k, j] + ctl[C_KP, j] * (rec[R_QD, k, j] - qm[j])
                 + ctl[C_KD, j] * (rec[R_DQD, k, j] - dqm[j]))
-    _controller_into(dyn_c, qm, dqm, v, u)
+        sq[j] = np.sin(q[j])
+        cq[j] = np.cos(q[j])
+        sm[j], cm[j] = sincos_step(q[j], sq[j], cq[j], dqn)
+    _controller_into(zd_c, sm, cm, dqm, v, u)
     for j in range(n):
         x = u[j]
         s = ctl[C_SAT, j]
@@ -365,38 +626,45 @@ def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
 
 
 @njit(cache=True, nogil=True)
-def sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work):
+def sense_control_step(k, zd_c, ctl, noise, q, dq, rec, work):
     """:func:`_sense_control` as a call of its own (the MuJoCo engine's per-sample step)."""
-    _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
+    _sense_control(k, zd_c, ctl, noise, q, dq, rec, work)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
+def _plant_step(zd_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
     """Advance the plant one sample under the held torque ``tau`` (RK4, ``substeps`` steps); ``ddq_first``
-    gets the acceleration at the sample's start (:func:`aba_into`, scratch ``aw``).  False if an articulated
-    inertia stopped being positive."""
+    gets the acceleration at the sample's start (:func:`aba_z_into`, scratch ``aw``), whose sin q and cos q are
+    in ``work[W_SQ]``, ``work[W_CQ]`` (:func:`_sense_control`); the stages' come from them by the addition
+    theorem (each stage moves a joint by ``h dq / 2`` or ``h dq``).  False if an articulated inertia stopped
+    being positive."""
     n = q.shape[0]
     a1, a2, a3, a4 = work[W_A1], work[W_A2], work[W_A3], work[W_A4]
-    qs, v2, v3, v4 = work[W_QS], work[W_V2], work[W_V3], work[W_V4]
+    v2, v3, v4 = work[W_V2], work[W_V3], work[W_V4]
+    sq, cq, ss, cs = work[W_SQ], work[W_CQ], work[W_SS], work[W_CS]
     hs = dt / substeps
     ok = True
     for s in range(substeps):
-        ok &= aba_into(dyn_p, aw, q, dq, tau, a1)
+        if s > 0:
+            for j in range(n):
+                sq[j] = np.sin(q[j])
+                cq[j] = np.cos(q[j])
+        ok &= aba_z_into(zd_p, aw, sq, cq, dq, tau, a1)
         if s == 0:
             for j in range(n):
                 ddq_first[j] = a1[j]
         for j in range(n):
-            qs[j] = q[j] + 0.5 * hs * dq[j]
+            ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], 0.5 * hs * dq[j])
             v2[j] = dq[j] + 0.5 * hs * a1[j]
-        ok &= aba_into(dyn_p, aw, qs, v2, tau, a2)
+        ok &= aba_z_into(zd_p, aw, ss, cs, v2, tau, a2)
         for j in range(n):
-            qs[j] = q[j] + 0.5 * hs * v2[j]
+            ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], 0.5 * hs * v2[j])
             v3[j] = dq[j] + 0.5 * hs * a2[j]
-        ok &= aba_into(dyn_p, aw, qs, v3, tau, a3)
+        ok &= aba_z_into(zd_p, aw, ss, cs, v3, tau, a3)
         for j in range(n):
-            qs[j] = q[j] + hs * v3[j]
+            ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], hs * v3[j])
             v4[j] = dq[j] + hs * a3[j]
-        ok &= aba_into(dyn_p, aw, qs, v4, tau, a4)
+        ok &= aba_z_into(zd_p, aw, ss, cs, v4, tau, a4)
         for j in range(n):
             q[j] += hs / 6.0 * (dq[j] + 2.0 * v2[j] + 2.0 * v3[j] + v4[j])
             dq[j] += hs / 6.0 * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
@@ -404,13 +672,13 @@ def _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
 
 
 @loop_jit
-def chain_loop_kernel(k0, k1, dt, substeps, dyn_p, dyn_c, ctl, noise, state, rec, aw, work):
+def chain_loop_kernel(k0, k1, dt, substeps, zd_p, zd_c, ctl, noise, state, rec, aw, work):
     """The closed loop over samples ``k0 <= k < k1`` (module docstring), all of it compiled.
 
-    ``dyn_p``, ``dyn_c``: the plant's and the controller's :meth:`ChainModel.dyn`; ``ctl`` (CTL_ROWS, n);
+    ``zd_p``, ``zd_c``: the plant's and the controller's :func:`z_dyn`; ``ctl`` (CTL_ROWS, n);
     ``noise`` (NOISE_ROWS, N, n) standard-normal draws; ``state`` (STATE_BLOCKS n,) q, dq, carried between
     calls; ``rec`` (len(FIELDS), N, n) the record, its qd, dqd, ddqd and tau_int rows filled beforehand;
-    ``aw`` (n, ABA_WS) and ``work`` (WORK_ROWS, n) scratch.  Returns -1, or the sample at which an
+    ``aw`` (n, ZABA_WS) and ``work`` (WORK_ROWS, n) scratch.  Returns -1, or the sample at which an
     articulated inertia of the plant stopped being positive (the state is that sample's start).
     """
     n = aw.shape[0]
@@ -422,10 +690,10 @@ def chain_loop_kernel(k0, k1, dt, substeps, dyn_p, dyn_c, ctl, noise, state, rec
         dq[j] = state[S_DQ * n + j]
     bad = -1
     for k in range(k0, k1):
-        _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
+        _sense_control(k, zd_c, ctl, noise, q, dq, rec, work)
         for j in range(n):
             tau[j] = rec[R_APP, k, j] + rec[R_INT, k, j]
-        if not _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, rec[R_DDQ, k]):
+        if not _plant_step(zd_p, substeps, dt, q, dq, tau, aw, work, rec[R_DDQ, k]):
             bad = k
             break
     for j in range(n):
@@ -848,11 +1116,11 @@ class CompiledChainPlant(_ChainEngine):
         n, N = plan.n, plan.n_samples
         ctl = _ctl(plan, sig_q, sig_dq)
         state = _initial_state(plan)
-        dyn_p, dyn_c = plan.plant.dyn(), plan.controller.dyn()
-        aw, work = np.zeros((n, ABA_WS)), np.zeros((WORK_ROWS, n))
+        zd_p, zd_c = z_dyn(plan.plant), z_dyn(plan.controller)
+        aw, work = np.zeros((n, ZABA_WS)), np.zeros((WORK_ROWS, n))
         for k0 in range(0, N, self.chunk):
             k1 = min(N, k0 + self.chunk)
-            bad = chain_loop_kernel(k0, k1, plan.dt, plan.scenario.substeps, dyn_p, dyn_c, ctl, noise, state, rec,
+            bad = chain_loop_kernel(k0, k1, plan.dt, plan.scenario.substeps, zd_p, zd_c, ctl, noise, state, rec,
                                     aw, work)
             if bad >= 0:
                 raise FloatingPointError(f"robot {plan.robot.name!r}: an articulated inertia of the plant is not "
@@ -912,7 +1180,7 @@ class MujocoChainPlant(_ChainEngine):
         n, N = plan.n, plan.n_samples
         ctl = _ctl(plan, sig_q, sig_dq)
         state = _initial_state(plan)
-        dyn_c = plan.controller.dyn()
+        zd_c = z_dyn(plan.controller)
         work = np.zeros((WORK_ROWS, n))
         d.qpos[dof] = state[S_Q * n:(S_Q + 1) * n]
         d.qvel[dof] = state[S_DQ * n:(S_DQ + 1) * n]
@@ -933,7 +1201,7 @@ class MujocoChainPlant(_ChainEngine):
             for k in range(N):
                 q[:] = d.qpos[dof]
                 dq[:] = d.qvel[dof]
-                sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work)
+                sense_control_step(k, zd_c, ctl, noise, q, dq, rec, work)
                 d.qfrc_applied[dof] = rec[R_APP, k] + rec[R_INT, k] - off
                 forward(m, d)
                 ddq[k] = d.qacc[dof]
