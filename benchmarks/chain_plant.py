@@ -7,7 +7,7 @@ Noise-free closed loop at the robot's 1 kHz (computed torque on a ±20 % control
 0.02 kg m², viscous friction, tanh Coulomb 0.5 N m per joint), ``--seconds`` of simulated time, best of
 ``--repeat`` after compilation, as samples per second of wall-clock time and of CPU time (the loop's cost on a
 shared machine; ``load_average_1min`` says how shared).  ``forward_dynamics_ns_per_call_cpu``: one ABA of the
-plant (``aba_z_into``, its sin/cos included), ``controller_rnea_ns_per_call_cpu``: the controller's RNEA, each
+plant (``aba_into``, its sin/cos included), ``controller_rnea_ns_per_call_cpu``: the controller's RNEA, each
 over the run's states in a compiled loop; a sample costs four of the first and one of the second.  ``compiled_loop``: the compiled kernel alone
 (``chain_loop_kernel``, the desired trajectory and torque profile evaluated beforehand, as in a simulation); ``compiled_end_to_end``:
 ``CompiledChainPlant._run`` with that evaluation; ``mujoco``: the same loop with MuJoCo's RK4 as the plant
@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from llrr.backends import chain_kernels as CK
-from llrr.simulation.chain_plant import (NOISE_ROWS, WORK_ROWS, ZABA_WS, ChainScenario, CompiledChainPlant,
-                                         MujocoChainPlant, _ctl, _initial_state, _record, aba_z_batch,
+from llrr.simulation.chain_plant import (NOISE_ROWS, WORK_ROWS, ABA_WS, ChainScenario, CompiledChainPlant,
+                                         MujocoChainPlant, _ctl, _initial_state, _record, aba_batch,
                                          chain_loop_kernel, z_dyn)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,7 +64,7 @@ def main(argv=None):
     rec = _record(plan)
     ctl = _ctl(plan, z, z)
     zd_p, zd_c = z_dyn(plan.plant), z_dyn(plan.controller)
-    aw, work = np.zeros((n, ZABA_WS)), np.zeros((WORK_ROWS, n))
+    aw, work = np.zeros((n, ABA_WS)), np.zeros((WORK_ROWS, n))
 
     def kernel():
         chain_loop_kernel(0, N, plan.dt, a.substeps, zd_p, zd_c, ctl, noise, _initial_state(plan), rec, aw, work)
@@ -73,7 +73,7 @@ def main(argv=None):
     # per call, in a compiled loop over the states of the run just made (sin and cos of q included)
     states = (rec[0], rec[1], rec[4])  # q_true, dq_true, tau_a
     out, sc = np.empty_like(rec[0]), np.zeros((2, n))
-    t_aba = _best(lambda: aba_z_batch(zd_p, *states, out, aw, sc), a.repeat)
+    t_aba = _best(lambda: aba_batch(zd_p, *states, out, aw, sc), a.repeat)
     t_rnea = _best(lambda: CK.rnea_z_batch(zd_c[0], zd_c[1], zd_c[2], *states, zd_c[4], sc, out), a.repeat)
     t_e2e = _best(lambda: CompiledChainPlant()._run(plan, noise, z, z, None), a.repeat)
     mplan = ChainScenario(duration_s=a.mujoco_seconds, **common).build()

@@ -75,7 +75,8 @@ def main(argv=None):
             best[key][1] = min(best[key][1], c)
         load.append(os.getloadavg()[0])
     out = {"scenario": "squat", "seconds": a.seconds, "samples": N, "mujoco_rk4_steps_per_sample": substeps,
-           "mujoco": mujoco.__version__, "rounds": a.rounds}
+           "mujoco": mujoco.__version__, "rounds": a.rounds,
+           "mujoco_dof_frictionloss": m.dof_frictionloss.tolist(), "mujoco_dof_damping": m.dof_damping.tolist()}
     for key, (w, c) in best.items():
         out[f"{key}_per_s_wall"] = N / w
         out[f"{key}_per_s_cpu"] = N / c

@@ -15,6 +15,7 @@ from llrr.robot import Actuation, load_robot, paper_robot
 from llrr.simulation import Recording, Scenario, ScenarioError, load_scenario, measured_snr_db, simulate
 from llrr.simulation.chain_plant import (
     ABA_WS, ChainScenario, aba_batch, CompiledChainPlant, MujocoChainPlant, PaperScenarioPlant, Plant, simulate_chain,
+    z_dyn,
 )
 from llrr.simulation.recording import MEASURED_COLUMNS, TRUTH_COLUMNS, measured_columns, truth_columns
 
@@ -75,7 +76,7 @@ def test_plant_dynamics_equal_pinocchio_aba(name):
     pm.gravity.linear = rb.gravity
     pm.armature = terms["armature"]
     data = pm.createData()
-    dyn, aw = plant.dyn(), np.zeros((n, ABA_WS))
+    zd, aw, sc = z_dyn(plant), np.zeros((n, ABA_WS)), np.zeros((2, n))
     for _ in range(30):
         q, dq = rng.uniform(-np.pi, np.pi, n), rng.uniform(-3.0, 3.0, n)
         tau = rng.uniform(-50.0, 50.0, n)
@@ -83,8 +84,34 @@ def test_plant_dynamics_equal_pinocchio_aba(name):
         tol = 1e-8 * (1.0 + np.abs(theirs).max())
         np.testing.assert_allclose(plant.forward(q, dq, tau), theirs, rtol=1e-9, atol=tol)  # CRBA + Cholesky
         out = np.empty((1, n))
-        assert aba_batch(dyn, aw, q[None], dq[None], tau[None], out) == 0  # the plant's own ABA
+        assert aba_batch(zd, q[None], dq[None], tau[None], out, aw, sc) == 0  # the plant's own ABA (z frames)
         np.testing.assert_allclose(out[0], theirs, rtol=1e-9, atol=tol)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_controller_rnea_in_joint_axis_frames_equals_pinocchio_rnea(name):
+    """The closed loop's controller runs the RNEA in joint-axis ("z") frames (chain_kernels.z_frames: each link
+    turned so that its joint axis is z); its torques equal Pinocchio's RNEA on the same URDF, and the frames'
+    construction keeps every rotation orthonormal with the axis on z."""
+    pin = pytest.importorskip("pinocchio")
+    from llrr.backends import chain_kernels as CK
+
+    rb = load_robot(name)
+    n = rb.n
+    model = ChainModel.from_robot(rb)
+    parent, zm, g, _, zw = z_dyn(model)
+    for i in range(n):
+        R0 = zm[i, CK.Z_R:CK.Z_R + 9].reshape(3, 3)
+        np.testing.assert_allclose(R0 @ R0.T, np.eye(3), atol=1e-14)
+    pm = pin.buildModelFromXML(rb.to_urdf())
+    pm.gravity.linear = rb.gravity
+    data = pm.createData()
+    rng = np.random.default_rng(5)
+    q, dq, ddq = rng.uniform(-np.pi, np.pi, (30, n)), rng.uniform(-3.0, 3.0, (30, n)), rng.uniform(-9.0, 9.0, (30, n))
+    out = np.empty((30, n))
+    CK.rnea_z_batch(parent, zm, g, q, dq, ddq, zw, np.zeros((2, n)), out)
+    theirs = np.array([pin.rnea(pm, data, q[k], dq[k], ddq[k]) for k in range(30)])
+    np.testing.assert_allclose(out, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max()))
 
 
 # ---------------------------------------------------------------------------- compiled vs MuJoCo

@@ -61,7 +61,7 @@ __all__ = [
     "ChainScenario", "ChainPlan", "FourierExcitation", "SmoothInteraction", "Plant", "CompiledChainPlant",
     "MujocoChainPlant", "PaperScenarioPlant", "simulate_chain", "fourier_excitation", "smooth_interaction",
     "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "mujoco_replay", "FIELDS",
-    "CTL_ROWS", "WORK_ROWS", "STATE_BLOCKS", "aba_into", "aba_batch", "ABA_WS",
+    "CTL_ROWS", "WORK_ROWS", "STATE_BLOCKS", "aba_into", "aba_batch", "ABA_WS", "z_dyn",
 ]
 
 # ----------------------------------------------------------------------------
@@ -91,224 +91,10 @@ NOISE_ROWS = 2
 
 
 # ----------------------------------------------------------------------------
-# forward dynamics by the articulated-body algorithm (the plant's inner call)
+# forward dynamics by the articulated-body algorithm (the plant's inner call), in joint-axis frames
+# (chain_kernels' "z frames")
 # ----------------------------------------------------------------------------
-#: layout of the ABA workspace ``aw`` (n, ABA_WS), one row per joint; the rotation R_i where
-#: ``chain_kernels`` writes it (its ``W_R`` columns)
-A_R = CK.W_R  # R_i = R0_i Rot(a_i, q_i), link i's frame -> its parent's (9)
-A_W = A_R + 9  # angular velocity of link i (3)
-A_V = A_W + 3  # linear velocity of its origin (3)
-A_C = A_V + 3  # velocity-product acceleration c_i (6: angular, linear)
-A_I = A_C + 6  # articulated inertia about the origin, 6 x 6 row-major (36: angular rows/columns first)
-A_P = A_I + 36  # articulated bias force (6: moment about the origin, force)
-A_U = A_P + 6  # U_i = I^A_i S_i (6)
-A_D = A_U + 6  # D_i = S_i^T U_i + armature_i (1)
-A_Q = A_D + 1  # u_i = tau_i - S_i^T p^A_i (1)
-A_A = A_Q + 1  # spatial acceleration of link i (6)
-A_T = A_A + 6  # scratch: p^a before it goes to the parent (6)
-ABA_WS = A_T + 6
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _ix(r, c):
-    return 6 * r + c
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _block(aw, i, off, stride, r0, c0):
-    """The 3 x 3 block at (r0, c0) of the row-major matrix (row stride ``stride``) at ``aw[i, off:]``."""
-    b = off + stride * r0 + c0
-    return (aw[i, b], aw[i, b + 1], aw[i, b + 2], aw[i, b + stride], aw[i, b + stride + 1], aw[i, b + stride + 2],
-            aw[i, b + 2 * stride], aw[i, b + 2 * stride + 1], aw[i, b + 2 * stride + 2])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _block_add(aw, i, off, r0, c0, x):
-    """Add the 3 x 3 ``x`` to the block at (r0, c0) of the 6 x 6 row-major matrix at ``aw[i, off:]``."""
-    b = off + 6 * r0 + c0
-    for r in range(3):
-        for c in range(3):
-            aw[i, b + 6 * r + c] += x[3 * r + c]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _m3(a, b):
-    """3 x 3 product of row-major 9-tuples."""
-    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
-            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
-            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
-            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
-            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
-            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _t3(a):
-    return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _add3(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5], a[6] + b[6],
-            a[7] + b[7], a[8] + b[8])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _sub3(a, b):
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5], a[6] - b[6],
-            a[7] - b[7], a[8] - b[8])
-
-
-@njit(cache=True, nogil=True)
-def aba_into(dyn, aw, q, dq, tau, ddq):
-    r"""``ddq`` of the whole model ``dyn`` under the joint torque ``tau`` (rigid body, armature, viscous,
-    tanh Coulomb, offset): the articulated-body algorithm (Featherstone, *Rigid Body Dynamics Algorithms*,
-    Table 7.1) in link coordinates about each link's origin, O(n), no mass matrix.  ``aw`` (n, ABA_WS)
-    scratch.  False if an articulated inertia D_i is not positive.
-
-    Spatial vectors are (angular; linear); joint i's motion subspace is ``S_i = (a_i; 0)``; the parent ->
-    link motion transform ``X_i = [[E, 0], [-E [p]x, E]]`` with ``E = R_i^T`` and the joint's origin p in
-    the parent's frame; forces go back by ``X_i^T``.  The armature adds to ``D_i``; the joint terms
-    (:mod:`llrr.chain_model`) leave ``tau`` before the passes.
-    """
-    parent, geo, theta, g, jp, _ = dyn
-    n = q.shape[0]
-    CK._rotations_into(geo, q, aw)
-    vs = jp[4 * n + JP_VS]
-    # pass 1, root to leaves: velocities, c_i, rigid-body inertias and bias forces
-    for i in range(n):
-        p = parent[i]
-        ax, ay, az = geo[i, CK.GEO_AX], geo[i, CK.GEO_AX + 1], geo[i, CK.GEO_AX + 2]
-        px, py, pz = geo[i, CK.GEO_P], geo[i, CK.GEO_P + 1], geo[i, CK.GEO_P + 2]
-        if p < 0:
-            lx = ly = lz = 0.0
-            vx = vy = vz = 0.0
-        else:
-            wpx, wpy, wpz = aw[p, A_W], aw[p, A_W + 1], aw[p, A_W + 2]
-            tx, ty, tz = CK._cross(wpx, wpy, wpz, px, py, pz)
-            lx, ly, lz = CK._rt(aw, i, wpx, wpy, wpz)
-            vx, vy, vz = CK._rt(aw, i, aw[p, A_V] + tx, aw[p, A_V + 1] + ty, aw[p, A_V + 2] + tz)
-        qd = dq[i]
-        wx, wy, wz = lx + ax * qd, ly + ay * qd, lz + az * qd
-        aw[i, A_W], aw[i, A_W + 1], aw[i, A_W + 2] = wx, wy, wz
-        aw[i, A_V], aw[i, A_V + 1], aw[i, A_V + 2] = vx, vy, vz
-        c0, c1, c2 = CK._cross(lx, ly, lz, ax * qd, ay * qd, az * qd)
-        c3, c4, c5 = CK._cross(vx, vy, vz, ax * qd, ay * qd, az * qd)
-        aw[i, A_C], aw[i, A_C + 1], aw[i, A_C + 2] = c0, c1, c2
-        aw[i, A_C + 3], aw[i, A_C + 4], aw[i, A_C + 5] = c3, c4, c5
-        m = theta[i, 0]
-        mcx, mcy, mcz = theta[i, 1], theta[i, 2], theta[i, 3]
-        o = A_I
-        aw[i, o + _ix(0, 0)], aw[i, o + _ix(0, 1)], aw[i, o + _ix(0, 2)] = theta[i, 4], theta[i, 5], theta[i, 7]
-        aw[i, o + _ix(1, 0)], aw[i, o + _ix(1, 1)], aw[i, o + _ix(1, 2)] = theta[i, 5], theta[i, 6], theta[i, 8]
-        aw[i, o + _ix(2, 0)], aw[i, o + _ix(2, 1)], aw[i, o + _ix(2, 2)] = theta[i, 7], theta[i, 8], theta[i, 9]
-        # B = [mc]x (moment from linear velocity: n = I_O w + mc x v), B^T below, C = m 1
-        aw[i, o + _ix(0, 3)], aw[i, o + _ix(0, 4)], aw[i, o + _ix(0, 5)] = 0.0, -mcz, mcy
-        aw[i, o + _ix(1, 3)], aw[i, o + _ix(1, 4)], aw[i, o + _ix(1, 5)] = mcz, 0.0, -mcx
-        aw[i, o + _ix(2, 3)], aw[i, o + _ix(2, 4)], aw[i, o + _ix(2, 5)] = -mcy, mcx, 0.0
-        for r in range(3):
-            for c in range(3):
-                aw[i, o + _ix(3 + c, r)] = aw[i, o + _ix(r, 3 + c)]
-                aw[i, o + _ix(3 + r, 3 + c)] = m if r == c else 0.0
-        # bias force v x* (I v): h_n = I_O w + mc x v, h_f = m v + w x mc; p = (w x h_n + v x h_f, w x h_f)
-        ix, iy, iz = CK._inertia_times(theta, i, wx, wy, wz)
-        kx, ky, kz = CK._cross(mcx, mcy, mcz, vx, vy, vz)
-        hnx, hny, hnz = ix + kx, iy + ky, iz + kz
-        kx, ky, kz = CK._cross(wx, wy, wz, mcx, mcy, mcz)
-        hfx, hfy, hfz = m * vx + kx, m * vy + ky, m * vz + kz
-        ax1, ay1, az1 = CK._cross(wx, wy, wz, hnx, hny, hnz)
-        bx1, by1, bz1 = CK._cross(vx, vy, vz, hfx, hfy, hfz)
-        fx, fy, fz = CK._cross(wx, wy, wz, hfx, hfy, hfz)
-        aw[i, A_P], aw[i, A_P + 1], aw[i, A_P + 2] = ax1 + bx1, ay1 + by1, az1 + bz1
-        aw[i, A_P + 3], aw[i, A_P + 4], aw[i, A_P + 5] = fx, fy, fz
-    # pass 2, leaves to root: articulated inertias and bias forces
-    for i in range(n - 1, -1, -1):
-        ax, ay, az = geo[i, CK.GEO_AX], geo[i, CK.GEO_AX + 1], geo[i, CK.GEO_AX + 2]
-        o = A_I
-        for r in range(6):
-            aw[i, A_U + r] = aw[i, o + _ix(r, 0)] * ax + aw[i, o + _ix(r, 1)] * ay + aw[i, o + _ix(r, 2)] * az
-        D = ax * aw[i, A_U] + ay * aw[i, A_U + 1] + az * aw[i, A_U + 2] + jp[JP_ARM * n + i]
-        if not D > 0.0:
-            return False
-        f = jp[JP_FV * n + i] * dq[i] + jp[JP_OFF * n + i]
-        fc = jp[JP_FC * n + i]
-        if fc != 0.0:
-            f += fc * np.tanh(dq[i] / vs)
-        u = tau[i] - f - (ax * aw[i, A_P] + ay * aw[i, A_P + 1] + az * aw[i, A_P + 2])
-        aw[i, A_D] = D
-        aw[i, A_Q] = u
-        p = parent[i]
-        if p < 0:
-            continue
-        # I^a = I^A - U U^T / D ; p^a = p^A + I^a c + U u / D
-        for r in range(6):
-            ur = aw[i, A_U + r] / D
-            for c in range(6):
-                aw[i, o + _ix(r, c)] -= ur * aw[i, A_U + c]
-        for r in range(6):
-            s = aw[i, A_P + r] + aw[i, A_U + r] * u / D
-            for c in range(6):
-                s += aw[i, o + _ix(r, c)] * aw[i, A_C + c]
-            aw[i, A_T + r] = s
-        # to the parent: f' = R f, n' = R n + p x f'
-        px, py, pz = geo[i, CK.GEO_P], geo[i, CK.GEO_P + 1], geo[i, CK.GEO_P + 2]
-        gx, gy, gz = CK._r(aw, i, aw[i, A_T + 3], aw[i, A_T + 4], aw[i, A_T + 5])
-        mx, my, mz = CK._r(aw, i, aw[i, A_T], aw[i, A_T + 1], aw[i, A_T + 2])
-        cx, cy, cz = CK._cross(px, py, pz, gx, gy, gz)
-        aw[p, A_P] += mx + cx
-        aw[p, A_P + 1] += my + cy
-        aw[p, A_P + 2] += mz + cz
-        aw[p, A_P + 3] += gx
-        aw[p, A_P + 4] += gy
-        aw[p, A_P + 5] += gz
-        # I_p += X^T I^a X with X = [[E, 0], [-E P, E]], E = R^T, P = [p]x, in 3 x 3 blocks of
-        # I^a = [[A, B], [B^T, C]] turned into the parent's axes (A' = R A R^T, ...):
-        # A_p += A' + P B'^T - B' P - P C' P,  B_p += B' + P C',  C_p += C'
-        R = _block(aw, i, A_R, 3, 0, 0)
-        Rt = _t3(R)
-        Ar = _m3(_m3(R, _block(aw, i, o, 6, 0, 0)), Rt)
-        Br = _m3(_m3(R, _block(aw, i, o, 6, 0, 3)), Rt)
-        Cr = _m3(_m3(R, _block(aw, i, o, 6, 3, 3)), Rt)
-        P = (0.0, -pz, py, pz, 0.0, -px, -py, px, 0.0)
-        PC = _m3(P, Cr)
-        Ap = _sub3(_sub3(_add3(Ar, _m3(P, _t3(Br))), _m3(Br, P)), _m3(PC, P))
-        Bp = _add3(Br, PC)
-        _block_add(aw, p, o, 0, 0, Ap)
-        _block_add(aw, p, o, 0, 3, Bp)
-        _block_add(aw, p, o, 3, 0, _t3(Bp))
-        _block_add(aw, p, o, 3, 3, Cr)
-    # pass 3, root to leaves: accelerations
-    for i in range(n):
-        p = parent[i]
-        px, py, pz = geo[i, CK.GEO_P], geo[i, CK.GEO_P + 1], geo[i, CK.GEO_P + 2]
-        if p < 0:
-            dwx = dwy = dwz = 0.0
-            dvx, dvy, dvz = -g[0], -g[1], -g[2]
-        else:
-            dwx, dwy, dwz = aw[p, A_A], aw[p, A_A + 1], aw[p, A_A + 2]
-            tx, ty, tz = CK._cross(dwx, dwy, dwz, px, py, pz)
-            dvx, dvy, dvz = aw[p, A_A + 3] + tx, aw[p, A_A + 4] + ty, aw[p, A_A + 5] + tz
-        e0, e1, e2 = CK._rt(aw, i, dwx, dwy, dwz)
-        e3, e4, e5 = CK._rt(aw, i, dvx, dvy, dvz)
-        a0, a1, a2 = e0 + aw[i, A_C], e1 + aw[i, A_C + 1], e2 + aw[i, A_C + 2]
-        a3, a4, a5 = e3 + aw[i, A_C + 3], e4 + aw[i, A_C + 4], e5 + aw[i, A_C + 5]
-        ua = (aw[i, A_U] * a0 + aw[i, A_U + 1] * a1 + aw[i, A_U + 2] * a2 + aw[i, A_U + 3] * a3
-              + aw[i, A_U + 4] * a4 + aw[i, A_U + 5] * a5)
-        x = (aw[i, A_Q] - ua) / aw[i, A_D]
-        ddq[i] = x
-        aw[i, A_A] = a0 + geo[i, CK.GEO_AX] * x
-        aw[i, A_A + 1] = a1 + geo[i, CK.GEO_AX + 1] * x
-        aw[i, A_A + 2] = a2 + geo[i, CK.GEO_AX + 2] * x
-        aw[i, A_A + 3] = a3
-        aw[i, A_A + 4] = a4
-        aw[i, A_A + 5] = a5
-    return True
-
-
-# ----------------------------------------------------------------------------
-# the same in joint-axis frames (chain_kernels' "z frames"): the closed loop's forward dynamics
-# ----------------------------------------------------------------------------
-#: layout of the z-frame ABA workspace ``zaw`` (n, ZABA_WS): R'_i (9), w, v (3 each), the velocity-product
+#: layout of the ABA workspace ``aw`` (n, ABA_WS): R'_i (9), w, v (3 each), the velocity-product
 #: acceleration's nonzero components (c_wx, c_wy, c_vx, c_vy: the z ones are 0), the articulated inertia as the
 #: symmetric angular block (6: xx, xy, xz, yy, yz, zz), the coupling block (9, row-major) and the symmetric linear
 #: block (6), the bias force (6), U_i (6), D_i, u_i, the spatial acceleration (6)
@@ -324,14 +110,25 @@ Z_U = 46
 Z_D = 52
 Z_Q = 53
 Z_AC = 54
-ZABA_WS = 60
+ABA_WS = 60
 
 
 def z_dyn(model: ChainModel) -> tuple:
-    """``(parent, zm, g, jp, zw)``: the tuple :func:`aba_z_into` and the controller take, ``zm`` the z-frame
+    """``(parent, zm, g, jp, zw)``: the tuple :func:`aba_into` and the controller take, ``zm`` the z-frame
     model of ``model`` (:func:`llrr.backends.chain_kernels.z_frames`) and ``zw`` a fresh RNEA workspace."""
     parent, geo, theta, g, jp = model.kernel_arrays()
     return parent, CK.z_frames(parent, geo, theta), g, jp, np.zeros((model.n, CK.ZW))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _m3(a, b):
+    """3 x 3 product of row-major 9-tuples."""
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -364,16 +161,23 @@ def _rgen(R, b):
 
 
 @njit(cache=True, nogil=True, fastmath={'contract'})
-def aba_z_into(zd, aw, s, c, dq, tau, ddq):
-    r""":func:`aba_into` in z frames: ``ddq`` of the whole model whose :func:`z_dyn` is ``zd`` under ``tau``,
-    from ``s = sin q``, ``c = cos q`` (the closed loop steps them across the RK4 stages); ``aw`` (n,
-    ZABA_WS) scratch.  False if an articulated inertia D_i is not positive.
+def aba_into(zd, aw, s, c, dq, tau, ddq):
+    r"""``ddq`` of the whole model whose :func:`z_dyn` is ``zd`` under the joint torque ``tau`` (rigid body,
+    armature, viscous, tanh Coulomb, offset) from ``s = sin q``, ``c = cos q`` (the closed loop steps them across
+    the RK4 stages): the articulated-body algorithm (Featherstone, *Rigid Body Dynamics Algorithms*, Table 7.1)
+    in link coordinates about each link's origin, O(n), no mass matrix.  ``aw`` (n, ABA_WS) scratch.  False if
+    an articulated inertia D_i is not positive.
 
-    The same algorithm with S_i = e_z: U_i is the articulated inertia's third column, c_i has two zero
-    components, and the 6 x 6 inertias are kept as their three 3 x 3 blocks (21 numbers). Carried to the
-    parent by X^T I^a X (:func:`aba_into`), whose angular block is written as
-    :math:`A' + S + S^T` with :math:`S = P\,G^T`, :math:`G = B' + \tfrac12 P C'` (the same as
-    :math:`A' + P B'^T - B' P - P C' P`: :math:`-B'P = (P B'^T)^T` and :math:`P C' P` is symmetric)."""
+    Spatial vectors are (angular; linear); joint i's motion subspace is ``S_i = (e_z; 0)`` in its z frame, so
+    U_i = I^A_i S_i is the articulated inertia's third column and the velocity-product acceleration c_i has two
+    zero components; the 6 x 6 inertias are kept as their three 3 x 3 blocks ``[[A, B], [B^T, C]]`` (21
+    numbers).  The parent -> link motion transform is ``X_i = [[E, 0], [-E P, E]]`` with ``E = R_i^T``,
+    ``P = [p]x``, p the joint's origin in the parent's frame; forces go back by ``X_i^T``, and
+    ``X^T I^a X = [[A' + P B'^T - B' P - P C' P, B' + P C'], [., C']]`` (primes: turned into the parent's axes,
+    ``A' = R A R^T``), whose angular block is computed as :math:`A' + S + S^T` with :math:`S = P\,G^T`,
+    :math:`G = B' + \tfrac12 P C'` (:math:`-B'P = (P B'^T)^T`, and :math:`P C' P` is symmetric).  The armature
+    adds to ``D_i``; the joint terms (:mod:`llrr.chain_model`) leave ``tau`` before the passes.  Equal to
+    ``pinocchio.aba`` to rounding (tests/test_chain_plant.py)."""
     parent, zm, g, jp, _ = zd
     n = dq.shape[0]
     vs = jp[4 * n + JP_VS]
@@ -542,26 +346,16 @@ def aba_z_into(zd, aw, s, c, dq, tau, ddq):
 
 
 @loop_jit
-def aba_z_batch(zd, q, dq, tau, out, aw, sc):
-    """:func:`aba_z_into` row by row of (N, n) stacks (``sc`` (2, n) scratch); returns the number of rows it
-    could not solve."""
+def aba_batch(zd, q, dq, tau, out, aw, sc):
+    """:func:`aba_into` row by row of (N, n) stacks (``aw`` (n, ABA_WS), ``sc`` (2, n) scratch); returns the
+    number of rows it could not solve."""
     bad = 0
     n = q.shape[1]
     for k in range(q.shape[0]):
         for j in range(n):
             sc[0, j] = np.sin(q[k, j])
             sc[1, j] = np.cos(q[k, j])
-        if not aba_z_into(zd, aw, sc[0], sc[1], dq[k], tau[k], out[k]):
-            bad += 1
-    return bad
-
-
-@loop_jit
-def aba_batch(dyn, aw, q, dq, tau, out):
-    """:func:`aba_into` row by row of (N, n) stacks; returns the number of rows it could not solve."""
-    bad = 0
-    for k in range(q.shape[0]):
-        if not aba_into(dyn, aw, q[k], dq[k], tau[k], out[k]):
+        if not aba_into(zd, aw, sc[0], sc[1], dq[k], tau[k], out[k]):
             bad += 1
     return bad
 
@@ -634,7 +428,7 @@ def sense_control_step(k, zd_c, ctl, noise, q, dq, rec, work):
 @njit(cache=True, nogil=True, inline="always")
 def _plant_step(zd_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
     """Advance the plant one sample under the held torque ``tau`` (RK4, ``substeps`` steps); ``ddq_first``
-    gets the acceleration at the sample's start (:func:`aba_z_into`, scratch ``aw``), whose sin q and cos q are
+    gets the acceleration at the sample's start (:func:`aba_into`, scratch ``aw``), whose sin q and cos q are
     in ``work[W_SQ]``, ``work[W_CQ]`` (:func:`_sense_control`); the stages' come from them by the addition
     theorem (each stage moves a joint by ``h dq / 2`` or ``h dq``).  False if an articulated inertia stopped
     being positive."""
@@ -649,22 +443,22 @@ def _plant_step(zd_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
             for j in range(n):
                 sq[j] = np.sin(q[j])
                 cq[j] = np.cos(q[j])
-        ok &= aba_z_into(zd_p, aw, sq, cq, dq, tau, a1)
+        ok &= aba_into(zd_p, aw, sq, cq, dq, tau, a1)
         if s == 0:
             for j in range(n):
                 ddq_first[j] = a1[j]
         for j in range(n):
             ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], 0.5 * hs * dq[j])
             v2[j] = dq[j] + 0.5 * hs * a1[j]
-        ok &= aba_z_into(zd_p, aw, ss, cs, v2, tau, a2)
+        ok &= aba_into(zd_p, aw, ss, cs, v2, tau, a2)
         for j in range(n):
             ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], 0.5 * hs * v2[j])
             v3[j] = dq[j] + 0.5 * hs * a2[j]
-        ok &= aba_z_into(zd_p, aw, ss, cs, v3, tau, a3)
+        ok &= aba_into(zd_p, aw, ss, cs, v3, tau, a3)
         for j in range(n):
             ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], hs * v3[j])
             v4[j] = dq[j] + hs * a3[j]
-        ok &= aba_z_into(zd_p, aw, ss, cs, v4, tau, a4)
+        ok &= aba_into(zd_p, aw, ss, cs, v4, tau, a4)
         for j in range(n):
             q[j] += hs / 6.0 * (dq[j] + 2.0 * v2[j] + 2.0 * v3[j] + v4[j])
             dq[j] += hs / 6.0 * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
@@ -678,7 +472,7 @@ def chain_loop_kernel(k0, k1, dt, substeps, zd_p, zd_c, ctl, noise, state, rec, 
     ``zd_p``, ``zd_c``: the plant's and the controller's :func:`z_dyn`; ``ctl`` (CTL_ROWS, n);
     ``noise`` (NOISE_ROWS, N, n) standard-normal draws; ``state`` (STATE_BLOCKS n,) q, dq, carried between
     calls; ``rec`` (len(FIELDS), N, n) the record, its qd, dqd, ddqd and tau_int rows filled beforehand;
-    ``aw`` (n, ZABA_WS) and ``work`` (WORK_ROWS, n) scratch.  Returns -1, or the sample at which an
+    ``aw`` (n, ABA_WS) and ``work`` (WORK_ROWS, n) scratch.  Returns -1, or the sample at which an
     articulated inertia of the plant stopped being positive (the state is that sample's start).
     """
     n = aw.shape[0]
@@ -1117,7 +911,7 @@ class CompiledChainPlant(_ChainEngine):
         ctl = _ctl(plan, sig_q, sig_dq)
         state = _initial_state(plan)
         zd_p, zd_c = z_dyn(plan.plant), z_dyn(plan.controller)
-        aw, work = np.zeros((n, ZABA_WS)), np.zeros((WORK_ROWS, n))
+        aw, work = np.zeros((n, ABA_WS)), np.zeros((WORK_ROWS, n))
         for k0 in range(0, N, self.chunk):
             k1 = min(N, k0 + self.chunk)
             bad = chain_loop_kernel(k0, k1, plan.dt, plan.scenario.substeps, zd_p, zd_c, ctl, noise, state, rec,
@@ -1308,7 +1102,7 @@ def _main() -> None:  # python -m llrr.simulation.chain_plant: the numbers of do
         tau = rng.uniform(-50.0, 50.0, (1000, n))
         ref = np.array([pin.aba(pm, data, q[k], dq[k], tau[k] - plant.friction(dq[k])) for k in range(1000)])
         out = np.empty_like(q)
-        aba_batch(plant.dyn(), np.zeros((n, ABA_WS)), q, dq, tau, out)
+        aba_batch(z_dyn(plant), q, dq, tau, out, np.zeros((n, ABA_WS)), np.zeros((2, n)))
         print(f"{rb.name}: max|ddq_aba_into - pinocchio.aba| {np.abs(out - ref).max():.1e} rad/s^2 over 1000 random "
               f"states (max|ddq| {np.abs(ref).max():.0f})")
 
