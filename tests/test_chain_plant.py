@@ -114,6 +114,55 @@ def test_controller_rnea_in_joint_axis_frames_equals_pinocchio_rnea(name):
     np.testing.assert_allclose(out, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max()))
 
 
+OBLIQUE_URDF = """<?xml version="1.0"?>
+<robot name="oblique"><link name="base"/>
+""" + "".join(
+    f'<joint name="j{i}" type="revolute"><parent link="{parent}"/><child link="l{i}"/>'
+    f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/><limit lower="-3" upper="3" effort="80" velocity="5"/></joint>'
+    f'<link name="l{i}"><inertial><origin xyz="{com}" rpy="0.3 -0.2 0.1"/><mass value="{mass}"/>'
+    f'<inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="0.001" ixz="-0.002" iyz="0.0015"/></inertial></link>'
+    for i, (parent, xyz, rpy, axis, com, mass, ixx, iyy, izz) in enumerate([
+        ("base", "0 0 0.1", "0.2 0 0", "0.6 0 0.8", "0.01 0.02 0.15", 3.0, 0.05, 0.04, 0.02),
+        ("l0", "0.05 0 0.3", "0 0.4 -0.3", "-0.48 0.6 0.64", "0.1 0 0.02", 2.0, 0.02, 0.03, 0.025),
+        ("l1", "0.3 0.02 0", "-0.5 0 0.2", "0 0 -1", "0.12 0.01 0", 1.5, 0.01, 0.015, 0.012),
+        ("l0", "0 0.1 0.3", "0 0 1.1", "0 1 0", "0 0.05 0.03", 1.0, 0.008, 0.006, 0.007),
+    ])) + "</robot>"
+
+
+def test_z_frame_kernels_on_oblique_axes_and_a_branched_tree_equal_pinocchio(tmp_path):
+    """The z frames turn each link so that its joint axis is z: checked where that rotation is not a signed
+    permutation (oblique axes, a -z axis, rotated joint origins and inertias) and on a tree (two children of one
+    link), the plant's ABA and the controller's RNEA against Pinocchio's."""
+    pin = pytest.importorskip("pinocchio")
+    from llrr.backends import chain_kernels as CK
+
+    path = tmp_path / "oblique.urdf"
+    path.write_text(OBLIQUE_URDF)
+    rb = load_robot(path)
+    n = rb.n
+    assert n == 4
+    rng = np.random.default_rng(11)
+    terms = dict(armature=rng.uniform(0.0, 0.1, n), viscous=rng.uniform(0.0, 2.0, n),
+                 coulomb=rng.uniform(0.0, 3.0, n), offset=rng.uniform(-1.0, 1.0, n))
+    plant = ChainModel.from_robot(rb, **terms)
+    pm = pin.buildModelFromXML(rb.to_urdf())
+    pm.gravity.linear = rb.gravity
+    pm.armature = terms["armature"]
+    data = pm.createData()
+    zd = z_dyn(plant)
+    assert list(zd[0]) == [-1, 0, 1, 0]
+    q, dq = rng.uniform(-np.pi, np.pi, (30, n)), rng.uniform(-3.0, 3.0, (30, n))
+    tau, ddq = rng.uniform(-50.0, 50.0, (30, n)), rng.uniform(-9.0, 9.0, (30, n))
+    out = np.empty((30, n))
+    assert aba_batch(zd, q, dq, tau, out, np.zeros((n, ABA_WS)), np.zeros((2, n))) == 0
+    theirs = np.array([pin.aba(pm, data, q[k], dq[k], tau[k] - plant.friction(dq[k])) for k in range(30)])
+    np.testing.assert_allclose(out, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max()))
+    CK.rnea_z_batch(zd[0], zd[1], zd[2], q, dq, ddq, zd[4], np.zeros((2, n)), out)
+    pm.armature = np.zeros(n)
+    theirs = np.array([pin.rnea(pm, data, q[k], dq[k], ddq[k]) for k in range(30)])
+    np.testing.assert_allclose(out, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max()))
+
+
 # ---------------------------------------------------------------------------- compiled vs MuJoCo
 @pytest.fixture(scope="module", params=["paper", "exo4"])
 def both_engines(request):
