@@ -50,6 +50,7 @@ from pydantic import Field, field_validator
 from .._jit import loop_jit
 from .._version import __version__
 from ..backends import chain_kernels as CK
+from ..dynamics import sincos_step
 from ..chain_model import JP_ARM, JP_FC, JP_FV, JP_OFF, JP_VS, ChainModel
 from ..robot import Robot, link_inertia_at_com, link_parameters, load_robot
 from .recording import Recording
@@ -60,7 +61,7 @@ __all__ = [
     "ChainScenario", "ChainPlan", "FourierExcitation", "SmoothInteraction", "Plant", "CompiledChainPlant",
     "MujocoChainPlant", "PaperScenarioPlant", "simulate_chain", "fourier_excitation", "smooth_interaction",
     "perturbed_links", "chain_loop_kernel", "sense_control_step", "mujoco_chain_model", "mujoco_replay", "FIELDS",
-    "CTL_ROWS", "WORK_ROWS", "STATE_BLOCKS", "aba_into", "aba_batch", "ABA_WS",
+    "CTL_ROWS", "WORK_ROWS", "STATE_BLOCKS", "aba_into", "aba_batch", "ABA_WS", "z_dyn",
 ]
 
 # ----------------------------------------------------------------------------
@@ -79,53 +80,44 @@ CTL_ROWS = 6
 S_Q, S_DQ = 0, 1
 STATE_BLOCKS = 2
 #: rows of the loop's scratch ``work`` (WORK_ROWS, n): the controller's v, u (then the measured q, dq),
-#: the held torque, the four RK4 accelerations, the stage's q, the stage velocities 2-4, q and dq
-(W_V, W_U, W_QM, W_DQM, W_TAU, W_A1, W_A2, W_A3, W_A4, W_QS, W_V2, W_V3, W_V4, W_Q, W_DQ) = range(15)
-WORK_ROWS = 15
+#: the held torque, the four RK4 accelerations, the stage velocities 2-4, q and dq, sin q and cos q of the
+#: sample, and those of a stage (first the measured angles')
+(W_V, W_U, W_QM, W_DQM, W_TAU, W_A1, W_A2, W_A3, W_A4, W_V2, W_V3, W_V4, W_Q, W_DQ, W_SQ, W_CQ, W_SS,
+ W_CS) = range(18)
+WORK_ROWS = 18
 #: the noise array ``noise`` (NOISE_ROWS, N, n): standard-normal draws of q, dq
 N_Q, N_DQ = 0, 1
 NOISE_ROWS = 2
 
 
 # ----------------------------------------------------------------------------
-# forward dynamics by the articulated-body algorithm (the plant's inner call)
+# forward dynamics by the articulated-body algorithm (the plant's inner call), in joint-axis frames
+# (chain_kernels' "z frames")
 # ----------------------------------------------------------------------------
-#: layout of the ABA workspace ``aw`` (n, ABA_WS), one row per joint; the rotation R_i where
-#: ``chain_kernels`` writes it (its ``W_R`` columns)
-A_R = CK.W_R  # R_i = R0_i Rot(a_i, q_i), link i's frame -> its parent's (9)
-A_W = A_R + 9  # angular velocity of link i (3)
-A_V = A_W + 3  # linear velocity of its origin (3)
-A_C = A_V + 3  # velocity-product acceleration c_i (6: angular, linear)
-A_I = A_C + 6  # articulated inertia about the origin, 6 x 6 row-major (36: angular rows/columns first)
-A_P = A_I + 36  # articulated bias force (6: moment about the origin, force)
-A_U = A_P + 6  # U_i = I^A_i S_i (6)
-A_D = A_U + 6  # D_i = S_i^T U_i + armature_i (1)
-A_Q = A_D + 1  # u_i = tau_i - S_i^T p^A_i (1)
-A_A = A_Q + 1  # spatial acceleration of link i (6)
-A_T = A_A + 6  # scratch: p^a before it goes to the parent (6)
-ABA_WS = A_T + 6
+#: layout of the ABA workspace ``aw`` (n, ABA_WS): R'_i (9), w, v (3 each), the velocity-product
+#: acceleration's nonzero components (c_wx, c_wy, c_vx, c_vy: the z ones are 0), the articulated inertia as the
+#: symmetric angular block (6: xx, xy, xz, yy, yz, zz), the coupling block (9, row-major) and the symmetric linear
+#: block (6), the bias force (6), U_i (6), D_i, u_i, the spatial acceleration (6)
+Z_RR = 0
+Z_W = 9
+Z_V = 12
+Z_C = 15
+Z_IA = 19
+Z_IB = 25
+Z_IC = 34
+Z_PA = 40
+Z_U = 46
+Z_D = 52
+Z_Q = 53
+Z_AC = 54
+ABA_WS = 60
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _ix(r, c):
-    return 6 * r + c
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _block(aw, i, off, stride, r0, c0):
-    """The 3 x 3 block at (r0, c0) of the row-major matrix (row stride ``stride``) at ``aw[i, off:]``."""
-    b = off + stride * r0 + c0
-    return (aw[i, b], aw[i, b + 1], aw[i, b + 2], aw[i, b + stride], aw[i, b + stride + 1], aw[i, b + stride + 2],
-            aw[i, b + 2 * stride], aw[i, b + 2 * stride + 1], aw[i, b + 2 * stride + 2])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _block_add(aw, i, off, r0, c0, x):
-    """Add the 3 x 3 ``x`` to the block at (r0, c0) of the 6 x 6 row-major matrix at ``aw[i, off:]``."""
-    b = off + 6 * r0 + c0
-    for r in range(3):
-        for c in range(3):
-            aw[i, b + 6 * r + c] += x[3 * r + c]
+def z_dyn(model: ChainModel) -> tuple:
+    """``(parent, zm, g, jp, zw)``: the tuple :func:`aba_into` and the controller take, ``zm`` the z-frame
+    model of ``model`` (:func:`llrr.backends.chain_kernels.z_frames`) and ``zw`` a fresh RNEA workspace."""
+    parent, geo, theta, g, jp = model.kernel_arrays()
+    return parent, CK.z_frames(parent, geo, theta), g, jp, np.zeros((model.n, CK.ZW))
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -140,75 +132,85 @@ def _m3(a, b):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _t3(a):
-    return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])
+def _rsym(R, s00, s01, s02, s11, s12, s22):
+    """R S R^T of a symmetric S (upper triangle in, upper triangle out)."""
+    t00 = R[0] * s00 + R[1] * s01 + R[2] * s02
+    t01 = R[0] * s01 + R[1] * s11 + R[2] * s12
+    t02 = R[0] * s02 + R[1] * s12 + R[2] * s22
+    t10 = R[3] * s00 + R[4] * s01 + R[5] * s02
+    t11 = R[3] * s01 + R[4] * s11 + R[5] * s12
+    t12 = R[3] * s02 + R[4] * s12 + R[5] * s22
+    t20 = R[6] * s00 + R[7] * s01 + R[8] * s02
+    t21 = R[6] * s01 + R[7] * s11 + R[8] * s12
+    t22 = R[6] * s02 + R[7] * s12 + R[8] * s22
+    return (t00 * R[0] + t01 * R[1] + t02 * R[2], t00 * R[3] + t01 * R[4] + t02 * R[5],
+            t00 * R[6] + t01 * R[7] + t02 * R[8], t10 * R[3] + t11 * R[4] + t12 * R[5],
+            t10 * R[6] + t11 * R[7] + t12 * R[8], t20 * R[6] + t21 * R[7] + t22 * R[8])
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _add3(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5], a[6] + b[6],
-            a[7] + b[7], a[8] + b[8])
+def _rgen(R, b):
+    """R B R^T of a general 3 x 3 B (row-major 9-tuples)."""
+    t = _m3(R, b)
+    return (t[0] * R[0] + t[1] * R[1] + t[2] * R[2], t[0] * R[3] + t[1] * R[4] + t[2] * R[5],
+            t[0] * R[6] + t[1] * R[7] + t[2] * R[8],
+            t[3] * R[0] + t[4] * R[1] + t[5] * R[2], t[3] * R[3] + t[4] * R[4] + t[5] * R[5],
+            t[3] * R[6] + t[4] * R[7] + t[5] * R[8],
+            t[6] * R[0] + t[7] * R[1] + t[8] * R[2], t[6] * R[3] + t[7] * R[4] + t[8] * R[5],
+            t[6] * R[6] + t[7] * R[7] + t[8] * R[8])
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _sub3(a, b):
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3], a[4] - b[4], a[5] - b[5], a[6] - b[6],
-            a[7] - b[7], a[8] - b[8])
+@njit(cache=True, nogil=True, fastmath={'contract'})
+def aba_into(zd, aw, s, c, dq, tau, ddq):
+    r"""``ddq`` of the whole model whose :func:`z_dyn` is ``zd`` under the joint torque ``tau`` (rigid body,
+    armature, viscous, tanh Coulomb, offset) from ``s = sin q``, ``c = cos q`` (the closed loop steps them across
+    the RK4 stages): the articulated-body algorithm (Featherstone, *Rigid Body Dynamics Algorithms*, Table 7.1)
+    in link coordinates about each link's origin, O(n), no mass matrix.  ``aw`` (n, ABA_WS) scratch.  False if
+    an articulated inertia D_i is not positive.
 
-
-@njit(cache=True, nogil=True)
-def aba_into(dyn, aw, q, dq, tau, ddq):
-    r"""``ddq`` of the whole model ``dyn`` under the joint torque ``tau`` (rigid body, armature, viscous,
-    tanh Coulomb, offset): the articulated-body algorithm (Featherstone, *Rigid Body Dynamics Algorithms*,
-    Table 7.1) in link coordinates about each link's origin, O(n), no mass matrix.  ``aw`` (n, ABA_WS)
-    scratch.  False if an articulated inertia D_i is not positive.
-
-    Spatial vectors are (angular; linear); joint i's motion subspace is ``S_i = (a_i; 0)``; the parent ->
-    link motion transform ``X_i = [[E, 0], [-E [p]x, E]]`` with ``E = R_i^T`` and the joint's origin p in
-    the parent's frame; forces go back by ``X_i^T``.  The armature adds to ``D_i``; the joint terms
-    (:mod:`llrr.chain_model`) leave ``tau`` before the passes.
-    """
-    parent, geo, theta, g, jp, _ = dyn
-    n = q.shape[0]
-    CK._rotations_into(geo, q, aw)
+    Spatial vectors are (angular; linear); joint i's motion subspace is ``S_i = (e_z; 0)`` in its z frame, so
+    U_i = I^A_i S_i is the articulated inertia's third column and the velocity-product acceleration c_i has two
+    zero components; the 6 x 6 inertias are kept as their three 3 x 3 blocks ``[[A, B], [B^T, C]]`` (21
+    numbers).  The parent -> link motion transform is ``X_i = [[E, 0], [-E P, E]]`` with ``E = R_i^T``,
+    ``P = [p]x``, p the joint's origin in the parent's frame; forces go back by ``X_i^T``, and
+    ``X^T I^a X = [[A' + P B'^T - B' P - P C' P, B' + P C'], [., C']]`` (primes: turned into the parent's axes,
+    ``A' = R A R^T``), whose angular block is computed as :math:`A' + S + S^T` with :math:`S = P\,G^T`,
+    :math:`G = B' + \tfrac12 P C'` (:math:`-B'P = (P B'^T)^T`, and :math:`P C' P` is symmetric).  The armature
+    adds to ``D_i``; the joint terms (:mod:`llrr.chain_model`) leave ``tau`` before the passes.  Equal to
+    ``pinocchio.aba`` to rounding (tests/test_chain_plant.py)."""
+    parent, zm, g, jp, _ = zd
+    n = dq.shape[0]
     vs = jp[4 * n + JP_VS]
     # pass 1, root to leaves: velocities, c_i, rigid-body inertias and bias forces
     for i in range(n):
+        R = CK.z_rot(zm, i, s[i], c[i])
+        CK.store9(aw, i, Z_RR, R)
         p = parent[i]
-        ax, ay, az = geo[i, CK.GEO_AX], geo[i, CK.GEO_AX + 1], geo[i, CK.GEO_AX + 2]
-        px, py, pz = geo[i, CK.GEO_P], geo[i, CK.GEO_P + 1], geo[i, CK.GEO_P + 2]
         if p < 0:
             lx = ly = lz = 0.0
             vx = vy = vz = 0.0
         else:
-            wpx, wpy, wpz = aw[p, A_W], aw[p, A_W + 1], aw[p, A_W + 2]
-            tx, ty, tz = CK._cross(wpx, wpy, wpz, px, py, pz)
-            lx, ly, lz = CK._rt(aw, i, wpx, wpy, wpz)
-            vx, vy, vz = CK._rt(aw, i, aw[p, A_V] + tx, aw[p, A_V + 1] + ty, aw[p, A_V + 2] + tz)
+            wpx, wpy, wpz = aw[p, Z_W], aw[p, Z_W + 1], aw[p, Z_W + 2]
+            tx, ty, tz = CK._cross(wpx, wpy, wpz, zm[i, CK.Z_P], zm[i, CK.Z_P + 1], zm[i, CK.Z_P + 2])
+            lx, ly, lz = CK.rtv(R, wpx, wpy, wpz)
+            vx, vy, vz = CK.rtv(R, aw[p, Z_V] + tx, aw[p, Z_V + 1] + ty, aw[p, Z_V + 2] + tz)
         qd = dq[i]
-        wx, wy, wz = lx + ax * qd, ly + ay * qd, lz + az * qd
-        aw[i, A_W], aw[i, A_W + 1], aw[i, A_W + 2] = wx, wy, wz
-        aw[i, A_V], aw[i, A_V + 1], aw[i, A_V + 2] = vx, vy, vz
-        c0, c1, c2 = CK._cross(lx, ly, lz, ax * qd, ay * qd, az * qd)
-        c3, c4, c5 = CK._cross(vx, vy, vz, ax * qd, ay * qd, az * qd)
-        aw[i, A_C], aw[i, A_C + 1], aw[i, A_C + 2] = c0, c1, c2
-        aw[i, A_C + 3], aw[i, A_C + 4], aw[i, A_C + 5] = c3, c4, c5
-        m = theta[i, 0]
-        mcx, mcy, mcz = theta[i, 1], theta[i, 2], theta[i, 3]
-        o = A_I
-        aw[i, o + _ix(0, 0)], aw[i, o + _ix(0, 1)], aw[i, o + _ix(0, 2)] = theta[i, 4], theta[i, 5], theta[i, 7]
-        aw[i, o + _ix(1, 0)], aw[i, o + _ix(1, 1)], aw[i, o + _ix(1, 2)] = theta[i, 5], theta[i, 6], theta[i, 8]
-        aw[i, o + _ix(2, 0)], aw[i, o + _ix(2, 1)], aw[i, o + _ix(2, 2)] = theta[i, 7], theta[i, 8], theta[i, 9]
-        # B = [mc]x (moment from linear velocity: n = I_O w + mc x v), B^T below, C = m 1
-        aw[i, o + _ix(0, 3)], aw[i, o + _ix(0, 4)], aw[i, o + _ix(0, 5)] = 0.0, -mcz, mcy
-        aw[i, o + _ix(1, 3)], aw[i, o + _ix(1, 4)], aw[i, o + _ix(1, 5)] = mcz, 0.0, -mcx
-        aw[i, o + _ix(2, 3)], aw[i, o + _ix(2, 4)], aw[i, o + _ix(2, 5)] = -mcy, mcx, 0.0
-        for r in range(3):
-            for c in range(3):
-                aw[i, o + _ix(3 + c, r)] = aw[i, o + _ix(r, 3 + c)]
-                aw[i, o + _ix(3 + r, 3 + c)] = m if r == c else 0.0
+        wx, wy, wz = lx, ly, lz + qd
+        aw[i, Z_W], aw[i, Z_W + 1], aw[i, Z_W + 2] = wx, wy, wz
+        aw[i, Z_V], aw[i, Z_V + 1], aw[i, Z_V + 2] = vx, vy, vz
+        # c = ((E w_p) x e_z dq ; v x e_z dq)
+        aw[i, Z_C], aw[i, Z_C + 1], aw[i, Z_C + 2], aw[i, Z_C + 3] = ly * qd, -lx * qd, vy * qd, -vx * qd
+        m = zm[i, CK.Z_M]
+        mcx, mcy, mcz = zm[i, CK.Z_MC], zm[i, CK.Z_MC + 1], zm[i, CK.Z_MC + 2]
+        for e in range(6):
+            aw[i, Z_IA + e] = zm[i, CK.Z_I + e]
+        aw[i, Z_IB], aw[i, Z_IB + 1], aw[i, Z_IB + 2] = 0.0, -mcz, mcy
+        aw[i, Z_IB + 3], aw[i, Z_IB + 4], aw[i, Z_IB + 5] = mcz, 0.0, -mcx
+        aw[i, Z_IB + 6], aw[i, Z_IB + 7], aw[i, Z_IB + 8] = -mcy, mcx, 0.0
+        aw[i, Z_IC], aw[i, Z_IC + 1], aw[i, Z_IC + 2] = m, 0.0, 0.0
+        aw[i, Z_IC + 3], aw[i, Z_IC + 4], aw[i, Z_IC + 5] = m, 0.0, m
         # bias force v x* (I v): h_n = I_O w + mc x v, h_f = m v + w x mc; p = (w x h_n + v x h_f, w x h_f)
-        ix, iy, iz = CK._inertia_times(theta, i, wx, wy, wz)
+        ix, iy, iz = CK.zinertia_times(zm, i, wx, wy, wz)
         kx, ky, kz = CK._cross(mcx, mcy, mcz, vx, vy, vz)
         hnx, hny, hnz = ix + kx, iy + ky, iz + kz
         kx, ky, kz = CK._cross(wx, wy, wz, mcx, mcy, mcz)
@@ -216,98 +218,144 @@ def aba_into(dyn, aw, q, dq, tau, ddq):
         ax1, ay1, az1 = CK._cross(wx, wy, wz, hnx, hny, hnz)
         bx1, by1, bz1 = CK._cross(vx, vy, vz, hfx, hfy, hfz)
         fx, fy, fz = CK._cross(wx, wy, wz, hfx, hfy, hfz)
-        aw[i, A_P], aw[i, A_P + 1], aw[i, A_P + 2] = ax1 + bx1, ay1 + by1, az1 + bz1
-        aw[i, A_P + 3], aw[i, A_P + 4], aw[i, A_P + 5] = fx, fy, fz
+        aw[i, Z_PA], aw[i, Z_PA + 1], aw[i, Z_PA + 2] = ax1 + bx1, ay1 + by1, az1 + bz1
+        aw[i, Z_PA + 3], aw[i, Z_PA + 4], aw[i, Z_PA + 5] = fx, fy, fz
     # pass 2, leaves to root: articulated inertias and bias forces
     for i in range(n - 1, -1, -1):
-        ax, ay, az = geo[i, CK.GEO_AX], geo[i, CK.GEO_AX + 1], geo[i, CK.GEO_AX + 2]
-        o = A_I
-        for r in range(6):
-            aw[i, A_U + r] = aw[i, o + _ix(r, 0)] * ax + aw[i, o + _ix(r, 1)] * ay + aw[i, o + _ix(r, 2)] * az
-        D = ax * aw[i, A_U] + ay * aw[i, A_U + 1] + az * aw[i, A_U + 2] + jp[JP_ARM * n + i]
+        a00, a01, a02 = aw[i, Z_IA], aw[i, Z_IA + 1], aw[i, Z_IA + 2]
+        a11, a12, a22 = aw[i, Z_IA + 3], aw[i, Z_IA + 4], aw[i, Z_IA + 5]
+        b20, b21, b22 = aw[i, Z_IB + 6], aw[i, Z_IB + 7], aw[i, Z_IB + 8]
+        # U = I^A e_z: the third column
+        D = a22 + jp[JP_ARM * n + i]
         if not D > 0.0:
             return False
         f = jp[JP_FV * n + i] * dq[i] + jp[JP_OFF * n + i]
         fc = jp[JP_FC * n + i]
         if fc != 0.0:
             f += fc * np.tanh(dq[i] / vs)
-        u = tau[i] - f - (ax * aw[i, A_P] + ay * aw[i, A_P + 1] + az * aw[i, A_P + 2])
-        aw[i, A_D] = D
-        aw[i, A_Q] = u
+        u = tau[i] - f - aw[i, Z_PA + 2]
+        aw[i, Z_U], aw[i, Z_U + 1], aw[i, Z_U + 2] = a02, a12, a22
+        aw[i, Z_U + 3], aw[i, Z_U + 4], aw[i, Z_U + 5] = b20, b21, b22
+        aw[i, Z_D] = D
+        aw[i, Z_Q] = u
         p = parent[i]
         if p < 0:
             continue
-        # I^a = I^A - U U^T / D ; p^a = p^A + I^a c + U u / D
-        for r in range(6):
-            ur = aw[i, A_U + r] / D
-            for c in range(6):
-                aw[i, o + _ix(r, c)] -= ur * aw[i, A_U + c]
-        for r in range(6):
-            s = aw[i, A_P + r] + aw[i, A_U + r] * u / D
-            for c in range(6):
-                s += aw[i, o + _ix(r, c)] * aw[i, A_C + c]
-            aw[i, A_T + r] = s
+        b00, b01, b02 = aw[i, Z_IB], aw[i, Z_IB + 1], aw[i, Z_IB + 2]
+        b10, b11, b12 = aw[i, Z_IB + 3], aw[i, Z_IB + 4], aw[i, Z_IB + 5]
+        c00, c01, c02 = aw[i, Z_IC], aw[i, Z_IC + 1], aw[i, Z_IC + 2]
+        c11, c12, c22 = aw[i, Z_IC + 3], aw[i, Z_IC + 4], aw[i, Z_IC + 5]
+        u0, u1, u2, u3, u4, u5 = a02, a12, a22, b20, b21, b22
+        iD = 1.0 / D
+        k0, k1, k2, k3, k4, k5 = u0 * iD, u1 * iD, u2 * iD, u3 * iD, u4 * iD, u5 * iD
+        # I^a = I^A - U U^T / D
+        a00 -= u0 * k0
+        a01 -= u0 * k1
+        a02 -= u0 * k2
+        a11 -= u1 * k1
+        a12 -= u1 * k2
+        a22 -= u2 * k2
+        b00 -= u0 * k3
+        b01 -= u0 * k4
+        b02 -= u0 * k5
+        b10 -= u1 * k3
+        b11 -= u1 * k4
+        b12 -= u1 * k5
+        b20 -= u2 * k3
+        b21 -= u2 * k4
+        b22 -= u2 * k5
+        c00 -= u3 * k3
+        c01 -= u3 * k4
+        c02 -= u3 * k5
+        c11 -= u4 * k4
+        c12 -= u4 * k5
+        c22 -= u5 * k5
+        # p^a = p^A + I^a c + U u / D, c = (c0, c1, 0, c3, c4, 0)
+        e0, e1, e3, e4 = aw[i, Z_C], aw[i, Z_C + 1], aw[i, Z_C + 2], aw[i, Z_C + 3]
+        ud = u * iD
+        n0 = aw[i, Z_PA] + a00 * e0 + a01 * e1 + b00 * e3 + b01 * e4 + u0 * ud
+        n1 = aw[i, Z_PA + 1] + a01 * e0 + a11 * e1 + b10 * e3 + b11 * e4 + u1 * ud
+        n2 = aw[i, Z_PA + 2] + a02 * e0 + a12 * e1 + b20 * e3 + b21 * e4 + u2 * ud
+        f0 = aw[i, Z_PA + 3] + b00 * e0 + b10 * e1 + c00 * e3 + c01 * e4 + u3 * ud
+        f1 = aw[i, Z_PA + 4] + b01 * e0 + b11 * e1 + c01 * e3 + c11 * e4 + u4 * ud
+        f2 = aw[i, Z_PA + 5] + b02 * e0 + b12 * e1 + c02 * e3 + c12 * e4 + u5 * ud
         # to the parent: f' = R f, n' = R n + p x f'
-        px, py, pz = geo[i, CK.GEO_P], geo[i, CK.GEO_P + 1], geo[i, CK.GEO_P + 2]
-        gx, gy, gz = CK._r(aw, i, aw[i, A_T + 3], aw[i, A_T + 4], aw[i, A_T + 5])
-        mx, my, mz = CK._r(aw, i, aw[i, A_T], aw[i, A_T + 1], aw[i, A_T + 2])
+        R = CK.load9(aw, i, Z_RR)
+        px, py, pz = zm[i, CK.Z_P], zm[i, CK.Z_P + 1], zm[i, CK.Z_P + 2]
+        gx, gy, gz = CK.rv(R, f0, f1, f2)
+        mx, my, mz = CK.rv(R, n0, n1, n2)
         cx, cy, cz = CK._cross(px, py, pz, gx, gy, gz)
-        aw[p, A_P] += mx + cx
-        aw[p, A_P + 1] += my + cy
-        aw[p, A_P + 2] += mz + cz
-        aw[p, A_P + 3] += gx
-        aw[p, A_P + 4] += gy
-        aw[p, A_P + 5] += gz
-        # I_p += X^T I^a X with X = [[E, 0], [-E P, E]], E = R^T, P = [p]x, in 3 x 3 blocks of
-        # I^a = [[A, B], [B^T, C]] turned into the parent's axes (A' = R A R^T, ...):
-        # A_p += A' + P B'^T - B' P - P C' P,  B_p += B' + P C',  C_p += C'
-        R = _block(aw, i, A_R, 3, 0, 0)
-        Rt = _t3(R)
-        Ar = _m3(_m3(R, _block(aw, i, o, 6, 0, 0)), Rt)
-        Br = _m3(_m3(R, _block(aw, i, o, 6, 0, 3)), Rt)
-        Cr = _m3(_m3(R, _block(aw, i, o, 6, 3, 3)), Rt)
-        P = (0.0, -pz, py, pz, 0.0, -px, -py, px, 0.0)
-        PC = _m3(P, Cr)
-        Ap = _sub3(_sub3(_add3(Ar, _m3(P, _t3(Br))), _m3(Br, P)), _m3(PC, P))
-        Bp = _add3(Br, PC)
-        _block_add(aw, p, o, 0, 0, Ap)
-        _block_add(aw, p, o, 0, 3, Bp)
-        _block_add(aw, p, o, 3, 0, _t3(Bp))
-        _block_add(aw, p, o, 3, 3, Cr)
+        aw[p, Z_PA] += mx + cx
+        aw[p, Z_PA + 1] += my + cy
+        aw[p, Z_PA + 2] += mz + cz
+        aw[p, Z_PA + 3] += gx
+        aw[p, Z_PA + 4] += gy
+        aw[p, Z_PA + 5] += gz
+        # I_p += X^T I^a X: A_p += A' + S + S^T, B_p += B' + P C', C_p += C'
+        A = _rsym(R, a00, a01, a02, a11, a12, a22)
+        B = _rgen(R, (b00, b01, b02, b10, b11, b12, b20, b21, b22))
+        C = _rsym(R, c00, c01, c02, c11, c12, c22)
+        # P C': column j is p x (column j of C')
+        q00, q10, q20 = CK._cross(px, py, pz, C[0], C[1], C[2])
+        q01, q11, q21 = CK._cross(px, py, pz, C[1], C[3], C[4])
+        q02, q12, q22 = CK._cross(px, py, pz, C[2], C[4], C[5])
+        # S = P G^T, G = B' + P C' / 2: column r of S is p x (row r of G)
+        s00, s10, s20 = CK._cross(px, py, pz, B[0] + 0.5 * q00, B[1] + 0.5 * q01, B[2] + 0.5 * q02)
+        s01, s11, s21 = CK._cross(px, py, pz, B[3] + 0.5 * q10, B[4] + 0.5 * q11, B[5] + 0.5 * q12)
+        s02, s12, s22 = CK._cross(px, py, pz, B[6] + 0.5 * q20, B[7] + 0.5 * q21, B[8] + 0.5 * q22)
+        aw[p, Z_IA] += A[0] + 2.0 * s00
+        aw[p, Z_IA + 1] += A[1] + s01 + s10
+        aw[p, Z_IA + 2] += A[2] + s02 + s20
+        aw[p, Z_IA + 3] += A[3] + 2.0 * s11
+        aw[p, Z_IA + 4] += A[4] + s12 + s21
+        aw[p, Z_IA + 5] += A[5] + 2.0 * s22
+        aw[p, Z_IB] += B[0] + q00
+        aw[p, Z_IB + 1] += B[1] + q01
+        aw[p, Z_IB + 2] += B[2] + q02
+        aw[p, Z_IB + 3] += B[3] + q10
+        aw[p, Z_IB + 4] += B[4] + q11
+        aw[p, Z_IB + 5] += B[5] + q12
+        aw[p, Z_IB + 6] += B[6] + q20
+        aw[p, Z_IB + 7] += B[7] + q21
+        aw[p, Z_IB + 8] += B[8] + q22
+        for e in range(6):
+            aw[p, Z_IC + e] += C[e]
     # pass 3, root to leaves: accelerations
     for i in range(n):
         p = parent[i]
-        px, py, pz = geo[i, CK.GEO_P], geo[i, CK.GEO_P + 1], geo[i, CK.GEO_P + 2]
+        R = CK.load9(aw, i, Z_RR)
         if p < 0:
-            dwx = dwy = dwz = 0.0
-            dvx, dvy, dvz = -g[0], -g[1], -g[2]
+            e0 = e1 = e2 = 0.0
+            e3, e4, e5 = CK.rtv(R, -g[0], -g[1], -g[2])
         else:
-            dwx, dwy, dwz = aw[p, A_A], aw[p, A_A + 1], aw[p, A_A + 2]
-            tx, ty, tz = CK._cross(dwx, dwy, dwz, px, py, pz)
-            dvx, dvy, dvz = aw[p, A_A + 3] + tx, aw[p, A_A + 4] + ty, aw[p, A_A + 5] + tz
-        e0, e1, e2 = CK._rt(aw, i, dwx, dwy, dwz)
-        e3, e4, e5 = CK._rt(aw, i, dvx, dvy, dvz)
-        a0, a1, a2 = e0 + aw[i, A_C], e1 + aw[i, A_C + 1], e2 + aw[i, A_C + 2]
-        a3, a4, a5 = e3 + aw[i, A_C + 3], e4 + aw[i, A_C + 4], e5 + aw[i, A_C + 5]
-        ua = (aw[i, A_U] * a0 + aw[i, A_U + 1] * a1 + aw[i, A_U + 2] * a2 + aw[i, A_U + 3] * a3
-              + aw[i, A_U + 4] * a4 + aw[i, A_U + 5] * a5)
-        x = (aw[i, A_Q] - ua) / aw[i, A_D]
+            dwx, dwy, dwz = aw[p, Z_AC], aw[p, Z_AC + 1], aw[p, Z_AC + 2]
+            tx, ty, tz = CK._cross(dwx, dwy, dwz, zm[i, CK.Z_P], zm[i, CK.Z_P + 1], zm[i, CK.Z_P + 2])
+            e0, e1, e2 = CK.rtv(R, dwx, dwy, dwz)
+            e3, e4, e5 = CK.rtv(R, aw[p, Z_AC + 3] + tx, aw[p, Z_AC + 4] + ty, aw[p, Z_AC + 5] + tz)
+        e0 += aw[i, Z_C]
+        e1 += aw[i, Z_C + 1]
+        e3 += aw[i, Z_C + 2]
+        e4 += aw[i, Z_C + 3]
+        ua = (aw[i, Z_U] * e0 + aw[i, Z_U + 1] * e1 + aw[i, Z_U + 2] * e2 + aw[i, Z_U + 3] * e3
+              + aw[i, Z_U + 4] * e4 + aw[i, Z_U + 5] * e5)
+        x = (aw[i, Z_Q] - ua) / aw[i, Z_D]
         ddq[i] = x
-        aw[i, A_A] = a0 + geo[i, CK.GEO_AX] * x
-        aw[i, A_A + 1] = a1 + geo[i, CK.GEO_AX + 1] * x
-        aw[i, A_A + 2] = a2 + geo[i, CK.GEO_AX + 2] * x
-        aw[i, A_A + 3] = a3
-        aw[i, A_A + 4] = a4
-        aw[i, A_A + 5] = a5
+        aw[i, Z_AC], aw[i, Z_AC + 1], aw[i, Z_AC + 2] = e0, e1, e2 + x
+        aw[i, Z_AC + 3], aw[i, Z_AC + 4], aw[i, Z_AC + 5] = e3, e4, e5
     return True
 
 
 @loop_jit
-def aba_batch(dyn, aw, q, dq, tau, out):
-    """:func:`aba_into` row by row of (N, n) stacks; returns the number of rows it could not solve."""
+def aba_batch(zd, q, dq, tau, out, aw, sc):
+    """:func:`aba_into` row by row of (N, n) stacks (``aw`` (n, ABA_WS), ``sc`` (2, n) scratch); returns the
+    number of rows it could not solve."""
     bad = 0
+    n = q.shape[1]
     for k in range(q.shape[0]):
-        if not aba_into(dyn, aw, q[k], dq[k], tau[k], out[k]):
+        for j in range(n):
+            sc[0, j] = np.sin(q[k, j])
+            sc[1, j] = np.cos(q[k, j])
+        if not aba_into(zd, aw, sc[0], sc[1], dq[k], tau[k], out[k]):
             bad += 1
     return bad
 
@@ -316,12 +364,12 @@ def aba_batch(dyn, aw, q, dq, tau, out):
 # compiled steps
 # ----------------------------------------------------------------------------
 @njit(cache=True, nogil=True, inline="always")
-def _controller_into(dyn, q, dq, v, u):
-    """``u = M(q) v + C(q, dq) dq + G(q) + a v + F_v dq + F_c tanh(dq / v_c) + o`` of the model ``dyn``: one
-    RNEA (no mass matrix) plus the joint terms."""
-    parent, geo, theta, g, jp, ws = dyn
-    n = q.shape[0]
-    CK.rnea_into(parent, geo, theta, g, q, dq, v, ws, u)
+def _controller_into(zd, s, c, dq, v, u):
+    """``u = M(q) v + C(q, dq) dq + G(q) + a v + F_v dq + F_c tanh(dq / v_c) + o`` of the model whose
+    :func:`z_dyn` is ``zd``, from ``s = sin q``, ``c = cos q``: one RNEA (no mass matrix) plus the joint terms."""
+    parent, zm, g, jp, zw = zd
+    n = dq.shape[0]
+    CK.rnea_z_into(parent, zm, g, s, c, dq, v, zw, u)
     vs = jp[4 * n + JP_VS]
     for j in range(n):
         f = jp[JP_ARM * n + j] * v[j] + jp[JP_FV * n + j] * dq[j] + jp[JP_OFF * n + j]
@@ -332,25 +380,32 @@ def _controller_into(dyn, q, dq, v, u):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
+def _sense_control(k, zd_c, ctl, noise, q, dq, rec, work):
     """Sensors, computed-torque control and the actuator of sample k from the true state (q, dq): writes row k
     of the record's q_true, dq_true, q_meas, dq_meas, tau_a (saturated) and tau_applied (lagged) rows; the
-    desired rows are filled, and row k - 1's tau_applied (the lag's memory, also across calls)."""
+    desired rows are filled, and row k - 1's tau_applied (the lag's memory, also across calls).  Leaves sin q,
+    cos q of the true angles in ``work[W_SQ]``, ``work[W_CQ]`` (the plant's first stage reuses them); the
+    measured angles' come from them by the addition theorem (:func:`llrr.dynamics.sincos_step`)."""
     n = q.shape[0]
     v = work[W_V]
     u = work[W_U]
     qm = work[W_QM]
     dqm = work[W_DQM]
+    sq, cq, sm, cm = work[W_SQ], work[W_CQ], work[W_SS], work[W_CS]
     for j in range(n):
         rec[R_QT, k, j] = q[j]
         rec[R_DQT, k, j] = dq[j]
-        qm[j] = q[j] + ctl[C_SIGQ, j] * noise[N_Q, k, j]
+        dqn = ctl[C_SIGQ, j] * noise[N_Q, k, j]
+        qm[j] = q[j] + dqn
         dqm[j] = dq[j] + ctl[C_SIGDQ, j] * noise[N_DQ, k, j]
         rec[R_QM, k, j] = qm[j]
         rec[R_DQM, k, j] = dqm[j]
         v[j] = (rec[R_DDQD, k, j] + ctl[C_KP, j] * (rec[R_QD, k, j] - qm[j])
                 + ctl[C_KD, j] * (rec[R_DQD, k, j] - dqm[j]))
-    _controller_into(dyn_c, qm, dqm, v, u)
+        sq[j] = np.sin(q[j])
+        cq[j] = np.cos(q[j])
+        sm[j], cm[j] = sincos_step(q[j], sq[j], cq[j], dqn)
+    _controller_into(zd_c, sm, cm, dqm, v, u)
     for j in range(n):
         x = u[j]
         s = ctl[C_SAT, j]
@@ -365,38 +420,45 @@ def _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work):
 
 
 @njit(cache=True, nogil=True)
-def sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work):
+def sense_control_step(k, zd_c, ctl, noise, q, dq, rec, work):
     """:func:`_sense_control` as a call of its own (the MuJoCo engine's per-sample step)."""
-    _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
+    _sense_control(k, zd_c, ctl, noise, q, dq, rec, work)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
+def _plant_step(zd_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
     """Advance the plant one sample under the held torque ``tau`` (RK4, ``substeps`` steps); ``ddq_first``
-    gets the acceleration at the sample's start (:func:`aba_into`, scratch ``aw``).  False if an articulated
-    inertia stopped being positive."""
+    gets the acceleration at the sample's start (:func:`aba_into`, scratch ``aw``), whose sin q and cos q are
+    in ``work[W_SQ]``, ``work[W_CQ]`` (:func:`_sense_control`); the stages' come from them by the addition
+    theorem (each stage moves a joint by ``h dq / 2`` or ``h dq``).  False if an articulated inertia stopped
+    being positive."""
     n = q.shape[0]
     a1, a2, a3, a4 = work[W_A1], work[W_A2], work[W_A3], work[W_A4]
-    qs, v2, v3, v4 = work[W_QS], work[W_V2], work[W_V3], work[W_V4]
+    v2, v3, v4 = work[W_V2], work[W_V3], work[W_V4]
+    sq, cq, ss, cs = work[W_SQ], work[W_CQ], work[W_SS], work[W_CS]
     hs = dt / substeps
     ok = True
     for s in range(substeps):
-        ok &= aba_into(dyn_p, aw, q, dq, tau, a1)
+        if s > 0:
+            for j in range(n):
+                sq[j] = np.sin(q[j])
+                cq[j] = np.cos(q[j])
+        ok &= aba_into(zd_p, aw, sq, cq, dq, tau, a1)
         if s == 0:
             for j in range(n):
                 ddq_first[j] = a1[j]
         for j in range(n):
-            qs[j] = q[j] + 0.5 * hs * dq[j]
+            ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], 0.5 * hs * dq[j])
             v2[j] = dq[j] + 0.5 * hs * a1[j]
-        ok &= aba_into(dyn_p, aw, qs, v2, tau, a2)
+        ok &= aba_into(zd_p, aw, ss, cs, v2, tau, a2)
         for j in range(n):
-            qs[j] = q[j] + 0.5 * hs * v2[j]
+            ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], 0.5 * hs * v2[j])
             v3[j] = dq[j] + 0.5 * hs * a2[j]
-        ok &= aba_into(dyn_p, aw, qs, v3, tau, a3)
+        ok &= aba_into(zd_p, aw, ss, cs, v3, tau, a3)
         for j in range(n):
-            qs[j] = q[j] + hs * v3[j]
+            ss[j], cs[j] = sincos_step(q[j], sq[j], cq[j], hs * v3[j])
             v4[j] = dq[j] + hs * a3[j]
-        ok &= aba_into(dyn_p, aw, qs, v4, tau, a4)
+        ok &= aba_into(zd_p, aw, ss, cs, v4, tau, a4)
         for j in range(n):
             q[j] += hs / 6.0 * (dq[j] + 2.0 * v2[j] + 2.0 * v3[j] + v4[j])
             dq[j] += hs / 6.0 * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
@@ -404,10 +466,10 @@ def _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, ddq_first):
 
 
 @loop_jit
-def chain_loop_kernel(k0, k1, dt, substeps, dyn_p, dyn_c, ctl, noise, state, rec, aw, work):
+def chain_loop_kernel(k0, k1, dt, substeps, zd_p, zd_c, ctl, noise, state, rec, aw, work):
     """The closed loop over samples ``k0 <= k < k1`` (module docstring), all of it compiled.
 
-    ``dyn_p``, ``dyn_c``: the plant's and the controller's :meth:`ChainModel.dyn`; ``ctl`` (CTL_ROWS, n);
+    ``zd_p``, ``zd_c``: the plant's and the controller's :func:`z_dyn`; ``ctl`` (CTL_ROWS, n);
     ``noise`` (NOISE_ROWS, N, n) standard-normal draws; ``state`` (STATE_BLOCKS n,) q, dq, carried between
     calls; ``rec`` (len(FIELDS), N, n) the record, its qd, dqd, ddqd and tau_int rows filled beforehand;
     ``aw`` (n, ABA_WS) and ``work`` (WORK_ROWS, n) scratch.  Returns -1, or the sample at which an
@@ -422,10 +484,10 @@ def chain_loop_kernel(k0, k1, dt, substeps, dyn_p, dyn_c, ctl, noise, state, rec
         dq[j] = state[S_DQ * n + j]
     bad = -1
     for k in range(k0, k1):
-        _sense_control(k, dyn_c, ctl, noise, q, dq, rec, work)
+        _sense_control(k, zd_c, ctl, noise, q, dq, rec, work)
         for j in range(n):
             tau[j] = rec[R_APP, k, j] + rec[R_INT, k, j]
-        if not _plant_step(dyn_p, substeps, dt, q, dq, tau, aw, work, rec[R_DDQ, k]):
+        if not _plant_step(zd_p, substeps, dt, q, dq, tau, aw, work, rec[R_DDQ, k]):
             bad = k
             break
     for j in range(n):
@@ -848,11 +910,11 @@ class CompiledChainPlant(_ChainEngine):
         n, N = plan.n, plan.n_samples
         ctl = _ctl(plan, sig_q, sig_dq)
         state = _initial_state(plan)
-        dyn_p, dyn_c = plan.plant.dyn(), plan.controller.dyn()
+        zd_p, zd_c = z_dyn(plan.plant), z_dyn(plan.controller)
         aw, work = np.zeros((n, ABA_WS)), np.zeros((WORK_ROWS, n))
         for k0 in range(0, N, self.chunk):
             k1 = min(N, k0 + self.chunk)
-            bad = chain_loop_kernel(k0, k1, plan.dt, plan.scenario.substeps, dyn_p, dyn_c, ctl, noise, state, rec,
+            bad = chain_loop_kernel(k0, k1, plan.dt, plan.scenario.substeps, zd_p, zd_c, ctl, noise, state, rec,
                                     aw, work)
             if bad >= 0:
                 raise FloatingPointError(f"robot {plan.robot.name!r}: an articulated inertia of the plant is not "
@@ -912,7 +974,7 @@ class MujocoChainPlant(_ChainEngine):
         n, N = plan.n, plan.n_samples
         ctl = _ctl(plan, sig_q, sig_dq)
         state = _initial_state(plan)
-        dyn_c = plan.controller.dyn()
+        zd_c = z_dyn(plan.controller)
         work = np.zeros((WORK_ROWS, n))
         d.qpos[dof] = state[S_Q * n:(S_Q + 1) * n]
         d.qvel[dof] = state[S_DQ * n:(S_DQ + 1) * n]
@@ -933,7 +995,7 @@ class MujocoChainPlant(_ChainEngine):
             for k in range(N):
                 q[:] = d.qpos[dof]
                 dq[:] = d.qvel[dof]
-                sense_control_step(k, dyn_c, ctl, noise, q, dq, rec, work)
+                sense_control_step(k, zd_c, ctl, noise, q, dq, rec, work)
                 d.qfrc_applied[dof] = rec[R_APP, k] + rec[R_INT, k] - off
                 forward(m, d)
                 ddq[k] = d.qacc[dof]
@@ -1040,7 +1102,7 @@ def _main() -> None:  # python -m llrr.simulation.chain_plant: the numbers of do
         tau = rng.uniform(-50.0, 50.0, (1000, n))
         ref = np.array([pin.aba(pm, data, q[k], dq[k], tau[k] - plant.friction(dq[k])) for k in range(1000)])
         out = np.empty_like(q)
-        aba_batch(plant.dyn(), np.zeros((n, ABA_WS)), q, dq, tau, out)
+        aba_batch(z_dyn(plant), q, dq, tau, out, np.zeros((n, ABA_WS)), np.zeros((2, n)))
         print(f"{rb.name}: max|ddq_aba_into - pinocchio.aba| {np.abs(out - ref).max():.1e} rad/s^2 over 1000 random "
               f"states (max|ddq| {np.abs(ref).max():.0f})")
 
