@@ -776,7 +776,7 @@ def _probe_scheduler(address: str, timeout_s: float) -> None:
         raise PopulationError(f"{address}: answered, but is not a Dask scheduler (it says {kind!r})")
 
 
-def _connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s):
+def connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s):
     """(client, cluster or None) with at least one worker, or :class:`PopulationError` within the timeouts."""
     from dask.distributed import Client
 
@@ -862,7 +862,7 @@ def run_population(cfg: PopulationConfig, out, *, workers: int | None = None, sc
         need_reference = cfg.exercises.reference and not (resume and (out / "reference.json").exists())
         run = PopulationRun(out, cfg.subjects, skipped=sorted(i for i in done if i < cfg.subjects))
         t0 = time.perf_counter()
-        client, cluster = _connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s)
+        client, cluster = connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s)
         futures = []
         try:
             run.scheduler = client.scheduler.address

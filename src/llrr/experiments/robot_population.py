@@ -33,7 +33,7 @@ from .._outputs import folder_lock
 from .._version import __version__
 from ..robot import Robot, load_robot
 from ..simulation.scenario import validated
-from .population import PopulationError, _connect, check_run_options
+from .population import PopulationError, check_run_options, connect
 from .robot_accuracy import AccuracyProtocol, run_protocol
 
 __all__ = ["RobotPopulationConfig", "RobotSubjectDraw", "draw_robot_subject", "run_robot_subject",
@@ -249,7 +249,7 @@ def run_robot_population(cfg: RobotPopulationConfig, robot, out, *, workers: int
     run = RobotPopulationRun(out, rb.name, cfg.subjects)
     with folder_lock(out):
         t0 = time.perf_counter()
-        client, cluster = _connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s)
+        client, cluster = connect(scheduler, workers, processes, connect_timeout_s, worker_timeout_s)
         try:
             run.workers = len(client.scheduler_info().get("workers", {}))
             futures = [client.submit(run_robot_subject, cfg, rb, i, pure=False,
