@@ -27,16 +27,21 @@ def send_sample(sock, address, seq, t, q, tau_a, dq=None):
                             tau_a[0], tau_a[1], tau_a[2]), address)
 
 
-# version 2, any robot of n joints (1-60): magic, version 2, flags, n, 6 reserved zero bytes, sequence number,
-# time [s], then q[n] [rad], dq[n] [rad/s], tau_a[n] [N m]; 32 + 24 n bytes
+# version 2, any robot of n joints (1-60): magic, version 2, flags (bit 0: dq measured, bit 1: the last n fields are
+# motor currents [A]), n, 6 reserved zero bytes, sequence number, time [s], then q[n] [rad], dq[n] [rad/s], tau_a[n]
+# [N m] or currents[n] [A]; 32 + 24 n bytes
 HEADER_N = struct.Struct("<4sHHH6sQd")
+FLAG_CURRENT = 2
 
 
-def send_sample_n(sock, address, seq, t, q, tau_a, dq=None):
-    """One sample of a robot of ``n = len(q)`` joints (in the model's joint order), as a version-2 packet."""
+def send_sample_n(sock, address, seq, t, q, tau_a, dq=None, current=False):
+    """One sample of a robot of ``n = len(q)`` joints (in the model's joint order), as a version-2 packet.
+    ``current=True``: ``tau_a`` holds the motor currents [A] of a current-driven robot (its description's
+    ``actuation = "current"``; llrr live converts them by its drive gains and drops torque packets for it)."""
     n = len(q)
     d = list(dq) if dq is not None else [0.0] * n
-    sock.sendto(HEADER_N.pack(MAGIC, 2, FLAG_DQ if dq is not None else 0, n, bytes(6), seq, t)
+    flags = (FLAG_DQ if dq is not None else 0) | (FLAG_CURRENT if current else 0)
+    sock.sendto(HEADER_N.pack(MAGIC, 2, flags, n, bytes(6), seq, t)
                 + struct.pack(f"<{3 * n}d", *q, *d, *tau_a), address)
 
 

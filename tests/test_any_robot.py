@@ -351,3 +351,156 @@ def test_swapped_joint_columns_of_any_robot_are_refused(exo4_logs):
     r = _estimate(exo4_logs, _variant(exo4_logs, "v_swap13.csv", _swap13))
     assert r.exit_code == 2, r.output
     assert "hip_flexion and knee" in r.output and "only exchanged" in r.output, r.output
+
+
+# ---------------------------------------------------------------- the live stream of any robot (issue 18, review r3)
+def _exo4_session(d, method="KF"):
+    from llrr.live.feed import build_chain_feed
+    from llrr.live.session import Session
+
+    return Session(build_chain_feed(method, load_robot("exo4"), calibration=d / "cal.json"))
+
+
+def _stream(d, idx, time=None, sequenced=True, method="KF"):
+    """The 12 s exo4 session's samples ``idx`` through ``llrr live``'s session (sequence numbers: the row numbers,
+    as a UDP sender's; ``time``: the timestamps sent); the estimates, valid flags, truth and the session."""
+    from llrr.io import load_recording
+
+    rec = load_recording(d / "S.csv", load_robot("exo4"))
+    truth = pd.read_csv(d / "S.csv")[[f"tau_int{j}" for j in range(1, 5)]].to_numpy()
+    t = rec.time if time is None else time
+    s = _exo4_session(d, method)
+    est = np.full((len(idx), 4), np.nan)
+    ok = np.zeros(len(idx), bool)
+    for i, k in enumerate(idx):
+        s.sample(int(k), float(t[k]), rec.q[k].tolist(), rec.dq[k].tolist(), rec.tau_a[k].tolist(),
+                 sequenced=sequenced)
+        est[i], ok[i] = s.latest["estimate"], s.latest["valid"]
+    return est, ok, truth[idx], s
+
+
+def _mae4(est, ok, truth):
+    return np.abs(est[ok] - truth[ok]).mean(axis=0)
+
+
+@pytest.fixture(scope="module")
+def exo4_clean_mae(exo4_logs):
+    n = len(pd.read_csv(exo4_logs / "S.csv"))
+    est, ok, truth, _ = _stream(exo4_logs, np.arange(n))
+    assert ok.mean() > 0.97
+    return _mae4(est, ok, truth), n  # measured: 0.090 / 0.161 / 0.062 / 0.031 N m, 97.9 % valid
+
+
+def test_exo4_udp_every_other_packet_lost_is_not_shown(exo4_logs, exo4_clean_mae):
+    """The review (r3, #12): every other packet lost (sequence +2): KF 3.8x the clean error at 98 % valid; the KF's
+    0.7 N m SD gate is absolute and exo4's hip_flexion torque is ~0.8 N m RMS (its SD rose 0.19 -> 0.42 N m, under
+    the gate).  Half the steps on lost torques is not the designed filter: not shown, the reason says why."""
+    clean, n = exo4_clean_mae
+    est, ok, truth, s = _stream(exo4_logs, np.arange(0, n, 2))
+    assert s.counts()["lost"] >= n // 2 - 1
+    if ok.any():
+        assert np.all(_mae4(est, ok, truth) <= 2.0 * clean), (_mae4(est, ok, truth), clean)
+    assert ok.mean() < 0.05, ok.mean()
+    assert s.latest["reason"] == "uncertain: samples lost (over 20 % of the last 0.25 s)", s.latest["reason"]
+
+
+def test_exo4_udp_10_percent_loss_stays_shown(exo4_logs, exo4_clean_mae):
+    """10 % random loss stays an honest stream: shown (measured 97.9 % valid, hip_flexion 0.148 N m against 0.090
+    clean), with the page's loss notice."""
+    clean, n = exo4_clean_mae
+    idx = np.flatnonzero(np.random.default_rng(1).random(n) >= 0.1)
+    est, ok, truth, s = _stream(exo4_logs, idx)
+    assert ok.mean() > 0.95, ok.mean()
+    assert np.all(_mae4(est, ok, truth) <= 2.0 * clean), (_mae4(est, ok, truth), clean)
+    assert any("were lost" in x for x in s.notices.values()), s.notices
+
+
+def test_exo4_udp_timestamps_jittered_by_0_3_ms_show_no_wrong_number(exo4_logs, exo4_clean_mae):
+    """The review (r3, #13): timestamps jittered +-0.3 ms at 1 kHz (beyond the 10 % tolerance: out of spec): 29.5 %
+    valid at 3.4x the clean error.  The early samples are not stepped (lost for the estimator), a third of them:
+    what is shown is within 1.5x the clean error, or nothing is."""
+    clean, n = exo4_clean_mae
+    t = pd.read_csv(exo4_logs / "S.csv")["time"].to_numpy() + np.random.default_rng(2).uniform(-3e-4, 3e-4, n)
+    est, ok, truth, s = _stream(exo4_logs, np.arange(n), time=t)
+    if ok.any():
+        assert np.all(_mae4(est, ok, truth) <= 1.5 * clean), (_mae4(est, ok, truth), clean, ok.mean(),
+                                                              np.flatnonzero(ok))
+    assert ok.mean() < 0.05, ok.mean()
+
+
+def test_exo4_every_other_sample_without_sequence_numbers_is_not_shown(exo4_logs, exo4_clean_mae):
+    """Without sequence numbers (a replay's rows, a robot's own loop), every other sample lost looks like a
+    sender at half the rate: the torque taken as held, 5.7x the clean error at 98 % valid.  Not shown: the
+    reason asks for what would tell the two apart."""
+    clean, n = exo4_clean_mae
+    est, ok, truth, s = _stream(exo4_logs, np.arange(0, n, 2), sequenced=False)
+    if ok.any():
+        assert np.all(_mae4(est, ok, truth) <= 2.0 * clean), (_mae4(est, ok, truth), clean)
+    assert ok.mean() < 0.05, ok.mean()
+    assert "without sequence numbers" in s.latest["reason"], s.latest["reason"]
+
+
+def _exo4_packets(d, n, current):
+    from llrr.io import load_recording
+    from llrr.live import packet
+
+    rb = load_robot("exo4")
+    rec = load_recording(d / "S.csv", rb)
+    g = rb.actuation.drive_gain
+    flag = {"current": True} if current else {}  # a torque packet is what it was before the flag
+    return rec, [packet.encode_n(k, rec.time[k], rec.q[k], rec.tau_a[k] / g if current else rec.tau_a[k], rec.dq[k],
+                                 **flag) for k in range(n)]
+
+
+def test_exo4_udp_motor_currents_are_converted_once_by_the_drive_gains(exo4_logs):
+    """Packet v2's flags bit 1: the torque fields hold motor currents [A], what the current-driven exo4 sends; the
+    session converts them by the robot's drive gains, once: the same estimates as the torques themselves."""
+    rec, pk = _exo4_packets(exo4_logs, 1500, current=True)
+    s, ref = _exo4_session(exo4_logs), _exo4_session(exo4_logs)
+    for k, p in enumerate(pk):
+        s.datagram(p)
+        ref.sample(k, float(rec.time[k]), rec.q[k].tolist(), rec.dq[k].tolist(), rec.tau_a[k].tolist())
+        assert s.latest["valid"] == ref.latest["valid"]
+        np.testing.assert_allclose(s.latest["estimate"], ref.latest["estimate"], rtol=1e-12, atol=1e-12)
+    assert s.counts()["accepted"] == 1500 and s.latest["valid"]
+
+
+def test_exo4_udp_torque_packets_to_a_current_driven_robot_are_dropped_and_said(exo4_logs):
+    """The review (r3, #7): a sender putting exo4's motor currents in the torque fields (no current mode existed)
+    had them taken as N m: 35 N m shown.  exo4 is current-driven (its TOML): a packet without bit 1 is not what it
+    sends: dropped as 'actuation', the page and the terminal say so once; nothing is shown."""
+    from llrr.live import packet
+
+    rec, _ = _exo4_packets(exo4_logs, 0, current=False)
+    said = []
+    s = _exo4_session(exo4_logs)
+    s.warn = said.append
+    g = load_robot("exo4").actuation.drive_gain
+    for k in range(600):  # the review's sender: currents in the torque fields, no flag
+        s.datagram(packet.encode_n(k, rec.time[k], rec.q[k], rec.tau_a[k] / g, rec.dq[k]))
+    assert s.counts()["accepted"] == 0 and s.drops.get("actuation") == 600 and s.n_valid == 0
+    assert sum("current-driven" in w for w in said) == 1, said
+    assert any("flags bit 1" in x for x in s.snapshot()["notices"])
+
+
+def test_a_current_packet_to_a_torque_driven_robot_is_dropped():
+    """The paper's robot is torque-driven: a version-2 packet of currents is dropped as 'actuation' (it names the
+    mismatch); version 1 has no bit 1 ('flags'); a torque packet of either version is as before, byte for byte."""
+    from llrr.live import packet
+    from llrr.live.feed import build_feed
+    from llrr.live.session import Session
+    from llrr.parameters import Parameters
+
+    s = Session(build_feed("NDO", nominal=Parameters.table2()))
+    q, tau = [0.1, 0.2, 0.3], [1.0, 2.0, 3.0]
+    s.datagram(packet.encode_n(0, 0.0, q, tau, q, current=True))
+    assert s.drops["actuation"] == 1 and "torque-driven" in s.notices["actuation"]
+    raw = bytearray(packet.encode(1, 0.001, q, tau, q))
+    raw[6] |= packet.FLAG_CURRENT
+    s.datagram(bytes(raw))
+    assert s.drops["flags"] == 1
+    assert packet.encode_n(2, 0.002, q, tau, q) == packet.encode_n(2, 0.002, q, tau, q, current=False)
+    assert packet.encode_n(2, 0.002, q, tau, q)[6:8] == bytes([packet.FLAG_DQ, 0])
+    s.datagram(packet.encode_n(2, 0.002, q, tau, q))
+    s.datagram(packet.encode(3, 0.003, q, tau, q))
+    assert s.counts()["accepted"] == 2

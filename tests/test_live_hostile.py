@@ -24,12 +24,13 @@ def squat_1khz():
     return _squat(8.0)
 
 
-def _run(o, rec, idx):
-    """Stream the samples ``idx`` of ``rec``; the estimates (NaN where invalid) and the valid flags."""
+def _run(o, rec, idx, lost=None):
+    """Stream the samples ``idx`` of ``rec``; the estimates (NaN where invalid) and the valid flags (``lost``: what
+    the caller says was lost before each sample, None: not known)."""
     out = np.full((len(idx), 3), np.nan)
     ok = np.zeros(len(idx), bool)
     for i, k in enumerate(idx):
-        e, v = o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k])
+        e, v = o.step(rec.q[k], rec.dq[k], rec.tau_a[k], rec.time[k], lost)
         ok[i] = v
         if v:
             out[i] = e
@@ -43,12 +44,14 @@ def _mae(out, ok, truth):
 # -- case 1: the live feed never steps a sample at the calibration's period when it arrived at another -----------
 def test_case1_a_500hz_robot_on_a_1khz_estimator_is_near_the_clean_run(squat_1khz):
     """A robot sending every 2 ms to a 1 kHz calibration (the issue: KF hip MAE 18.1 N m, 98 % valid): each
-    sample is stepped as two periods, the first interpolated; the KF's error is that of the clean 1 kHz run."""
+    sample is stepped as two periods, the first interpolated; the KF's error is that of the clean 1 kHz run.  The
+    robot's own loop says that it lost nothing (``lost=0``; ``llrr live``: the sequence numbers), else every other
+    sample lost would look the same (the next tests)."""
     rec, model = squat_1khz
     slow, _ = _squat(8.0, period=2e-3)
     clean, ok_c = _run(OnlineEstimator.from_model(model, method="KF"), rec, np.arange(rec.n_samples))
     o = OnlineEstimator.from_model(model, method="KF")
-    out, ok = _run(o, slow, np.arange(slow.n_samples))
+    out, ok = _run(o, slow, np.arange(slow.n_samples), lost=0)
     mae_c, mae = _mae(clean, ok_c, rec.tau_int), _mae(out, ok, slow.tau_int)
     assert mae[0] <= 1.5 * mae_c[0] + 0.05 and mae[1] <= 1.5 * mae_c[1] + 0.05, (mae, mae_c)
     assert ok.mean() >= ok_c.mean() - 0.01  # the same valid share
@@ -181,8 +184,10 @@ def test_case1_half_the_samples_lost_is_not_shown(squat_1khz, method):
 def test_case1_a_lost_sample_is_told_from_a_slower_sender_by_the_sequence_numbers(squat_1khz):
     """`llrr live`: the same samples every 2 ms, from a 500 Hz robot (sequence +1: its torque held over 2 ms, known)
     or from a 1 kHz robot that lost every other one (sequence +2: the torque of the lost one unknown).  The
-    first is estimated (valid, near the 1 kHz run), the second is not shown as valid; a slower robot is also told
-    by its timing alone (OnlineEstimator without ``lost``: the intervals repeat one multiple)."""
+    first is estimated (valid, near the 1 kHz run), the second is not shown as valid.  Without ``lost`` (no sequence
+    numbers) the two look the same: the torque is taken as held (the intervals repeat one multiple; the estimates
+    near the 1 kHz run's), but none is shown as valid (issue 18, review r3: every other sample lost without
+    sequence numbers gave the KF 1.86 N m at the hip, 99 % valid)."""
     from llrr.live.feed import Feed, FeedSetup
     from llrr.live.session import Session
     from llrr.parameters import Parameters
@@ -200,8 +205,24 @@ def test_case1_a_lost_sample_is_told_from_a_slower_sender_by_the_sequence_number
         lossy.datagram(_pkt(slow, k, seq=2 * k))
     assert held.latest["valid"] and not lossy.latest["valid"]
     assert lossy.latest["reason"].startswith("uncertain") and lossy.counts()["lost"] == slow.n_samples - 1
-    out, ok, _ = _lossy(OnlineEstimator.from_model(model, method="KF"), slow, np.arange(slow.n_samples), False)
-    assert ok.mean() > 0.96 and _mae(out, ok, slow.tau_int)[0] < 0.3
+    o = OnlineEstimator.from_model(model, method="KF")
+    out, ok, _ = _lossy(o, slow, np.arange(slow.n_samples), False)
+    late = slow.time > 0.5
+    assert not ok.any() and _mae(out, late, slow.tau_int)[0] < 0.3
+    assert "without sequence numbers" in o.reason, o.reason
+
+
+def test_every_other_sample_lost_without_sequence_numbers_is_not_shown(squat_1khz):
+    """The review (r3): a 1 kHz stream that lost every other sample, with no sequence numbers (a robot's own loop,
+    OnlineEstimator without ``lost``): the KF's hip MAE 1.86 N m (9x the clean run's), 99 % valid.  Now none valid."""
+    rec, model = squat_1khz
+    clean, ok_c = _run(OnlineEstimator.from_model(model, method="KF"), rec, np.arange(rec.n_samples))
+    idx = np.arange(0, rec.n_samples, 2)
+    o = OnlineEstimator.from_model(model, method="KF")
+    out, ok, _ = _lossy(o, rec, idx, False)
+    if ok.any():
+        assert _mae(out, ok, rec.tau_int[idx])[0] <= 3 * _mae(clean, ok_c, rec.tau_int)[0]
+    assert ok.mean() < 0.05, ok.mean()
 
 
 def test_case1_the_session_says_a_rate_mismatch_once_on_the_page_and_the_terminal(squat_1khz):

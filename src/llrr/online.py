@@ -25,8 +25,12 @@ INDO -> NDO, on the calibrated model):
   an estimate that left the physical bound (a corrupted state is never kept);
 * an estimate that is not finite or beyond 1.5x the actuator limits is invalid;
 * an estimate too uncertain after lost samples is invalid: the KF's own torque SD above ``max_torque_sd``
-  (0.7 N m), or, for the observers without a variance (GMO, NDO, STO), more than ``max_loss_share`` (20 %) of
-  the last 0.25 s of steps on lost samples; shown again below 90 % of the bound;
+  (0.7 N m), or, for every method with dynamics (the KF too: a KF stepped over lost samples half the time is not
+  the designed filter, and its SD stays under 0.7 N m on a robot whose joint torques are below 1 N m), more than
+  ``max_loss_share`` (20 %) of the last 0.25 s of steps on lost samples; shown again below 90 % of the bound;
+* intervals of several periods that repeat one multiple with ``lost`` unknown (no sequence numbers): a slower
+  sender (its torque held, as estimated) or a faster one that lost every other sample (their torques unknown)
+  look the same: not valid (a robot's own loop that knows nothing was lost says ``lost=0``);
 * :attr:`reason` says why an estimate is not valid; :attr:`display` is the biofeedback output
   (the estimate through :class:`llrr.estimators.BiofeedbackFilter`, NaN when not valid);
 * no array is allocated per sample: three compiled calls (the checks of the sample, the estimator's
@@ -94,7 +98,12 @@ VAR_AT, VAR_MAX, LOSS_MAX = 23, 24, 25  # where the estimator's variances are in
 # [(N m)^2]; the bound of the recent share of steps on lost samples
 RATIO, N_RATIO = 26, 27  # running mean of D / (k T) over the regular intervals (RATIO_N), and how many counted
 NODQ = 28  # 1: the last accepted sample had no measured velocity (no estimate is valid: llrr.io.NO_VELOCITY)
-_ST = 29
+UNSURE_LOSS = 29  # 1: too many recent steps on lost samples (above LOSS_MAX; again certain below RECOVER times it)
+GUESSED = 30  # 1: the recent intervals repeat one multiple k > 1 and nothing says whether samples were lost (lost
+# unknown): their torque is taken as held (a slower sender), a guess (every other sample lost looks the same)
+LOSS_W = 31  # the weight LOSS has gathered since the restart, 1 - (1 - lam)^steps: LOSS / LOSS_W is its unbiased
+# value from the first steps on (LOSS starts at 0: the first 0.25 s would otherwise look loss-free)
+_ST = 32
 # the per-joint blocks (n values each, at _at(block, n))
 Q_LAST, DQ_LAST, TAU_LAST = 0, 1, 2  # the last accepted sample
 Q_PREV, DQ_PREV, TAU_PREV = 3, 4, 5  # the one before
@@ -151,7 +160,7 @@ ONE, RESTARTED, RESTARTED_NO_DQ, IRREGULAR, MULTI = 1, 2, 3, 4, 5  # accepted (O
 RATE_CHANGED = 16  # added to the code when the rate window's verdict changed with this sample
 # what _online_post says about an estimate, and the reason each gives (HOLD's names the interval, UNCERTAIN's
 # the estimator's bound)
-WARM, BEYOND, HOLD, VALID, UNCERTAIN, OFFRATE, NOVEL = 0, 1, 2, 3, 4, 5, 6
+WARM, BEYOND, HOLD, VALID, UNCERTAIN, OFFRATE, NOVEL, LOSSY, GUESS = 0, 1, 2, 3, 4, 5, 6, 7, 8
 _VERDICT = (REASONS[1], REASONS[2], "irregular interval", REASONS[3], "uncertain", "sender's period off",
             STREAM_NO_VELOCITY)
 
@@ -236,9 +245,12 @@ def _loss(par, st, k):
     samples (``k = 1``: none)."""
     lam = par[P_LOSS]
     x = st[LOSS]
+    w = st[LOSS_W]
     for _ in range(k - 1):
         x += lam * (1.0 - x)
+        w += lam * (1.0 - w)
     st[LOSS] = x - lam * x
+    st[LOSS_W] = w + lam * (1.0 - w)
 
 
 @njit(cache=True, nogil=True)
@@ -292,8 +304,10 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
     if restart:
         st[CHAIN] = 1.0
         st[LOSS] = 0.0
+        st[LOSS_W] = 0.0
         st[REPEAT] = 0.0
         st[HELD] = 0.0
+        st[GUESSED] = 0.0
     else:
         if st[CHAIN] >= 2.0:  # three accepted samples in a row (with this one): tau_a's noise level
             _tau_noise(st, t, tau_a)
@@ -304,6 +318,7 @@ def _online_check(par, st, t, q, tau_a, dq, has_dq, dqb, lost):
         else:
             held = st[REPEAT] > 0.5
         st[HELD] = 1.0 if held else 0.0
+        st[GUESSED] = 1.0 if lost < 0 and st[REPEAT] > 0.5 else 0.0
         _loss(par, st, 1 if held else k)
     st[PENDING] = 0.0
     st[NODQ] = 0.0 if has_dq else 1.0
@@ -381,23 +396,28 @@ def _online_post(st, t, e, sos, zi, fst, disp, est_st):
     """After the estimator's step: WARM, BEYOND (beyond the physical bound, block BOUND, or not finite:
     the estimator restarts at the next sample), HOLD (an irregular interval), UNCERTAIN (the estimator's
     variance of a joint, ``est_st[VAR_AT:VAR_AT + n]``, above VAR_MAX, or, without one, the recent share of steps
-    on lost samples above LOSS_MAX; again certain below RECOVER times the bound) or VALID; the display filter
+    on lost samples above LOSS_MAX; again certain below RECOVER times the bound), LOSSY (an estimator with a
+    variance: the recent share of steps on lost samples above LOSS_MAX), GUESS (intervals of several periods whose
+    torque is taken as held, nothing saying whether samples were lost: GUESSED), or VALID; the display filter
     steps with the verdict."""
     var_at = int(st[VAR_AT])
     var_max = st[VAR_MAX]
     loss_max = st[LOSS_MAX]
     nj = len(e)
-    if var_at < 0:  # the recent loss share against its bound
-        x, lim, back = st[LOSS], loss_max, RECOVER * loss_max
-    else:  # the largest variance against the bound's square
+    x = st[LOSS] / st[LOSS_W] if st[LOSS_W] > 0.0 else 0.0  # the recent loss share against its bound (every
+    # method with dynamics, the KF too)
+    if x > loss_max:
+        st[UNSURE_LOSS] = 1.0
+    elif x < RECOVER * loss_max:
+        st[UNSURE_LOSS] = 0.0
+    if var_at >= 0:  # the largest variance against the bound's square
         x = est_st[var_at]
         for j in range(1, nj):
             x = max(x, est_st[var_at + j])
-        lim, back = var_max, RECOVER ** 2 * var_max
-    if x > lim:
-        st[UNSURE] = 1.0
-    elif x < back:
-        st[UNSURE] = 0.0
+        if x > var_max:
+            st[UNSURE] = 1.0
+        elif x < RECOVER ** 2 * var_max:
+            st[UNSURE] = 0.0
     bo = _at(BOUND, nj)
     inside = True
     for j in range(nj):
@@ -411,6 +431,10 @@ def _online_post(st, t, e, sos, zi, fst, disp, est_st):
         code = HOLD
     elif st[UNSURE] != 0.0:
         code = UNCERTAIN
+    elif st[UNSURE_LOSS] != 0.0:
+        code = UNCERTAIN if var_at < 0 else LOSSY
+    elif st[GUESSED] != 0.0:
+        code = GUESS
     elif st[N_RATIO] >= RATIO_MIN_N and abs(st[RATIO] - 1.0) > RATIO_TOL:
         code = OFFRATE
     elif st[NODQ] != 0.0:  # a velocity differenced from the angle: its noise biases every estimate (llrr.io)
@@ -580,11 +604,14 @@ class OnlineEstimator:
         # loss share's bound (block BOUND; st[VAR_AT:LOSS_MAX + 1])
         self._bound = np.broadcast_to(PHYSICAL_BOUND * np.asarray(self.model.saturation, dtype=float), (n,)).copy()
         self._post = np.array([self._var_at, self.max_torque_sd ** 2,
-                               1.0 if (self._var_at >= 0 or spec.convergence == "static") else self.max_loss_share])
+                               1.0 if spec.convergence == "static" else self.max_loss_share])
+        lossy = f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"
         self._verdict = _VERDICT[:UNCERTAIN] + ((
-            f"uncertain: samples lost (torque SD above {self.max_torque_sd:g} N m)" if self._var_at >= 0 else
-            f"uncertain: samples lost (over {100 * self.max_loss_share:g} % of the last {LOSS_TAU_S:g} s)"),
-            _VERDICT[OFFRATE], _VERDICT[NOVEL])
+            f"uncertain: samples lost (torque SD above {self.max_torque_sd:g} N m)" if self._var_at >= 0 else lossy),
+            _VERDICT[OFFRATE], _VERDICT[NOVEL], lossy,
+            "uncertain: intervals of several periods without sequence numbers: a slower sender (its torque held) or "
+            "lost samples (their torques unknown)? say lost= (llrr live: the packets' sequence numbers), or calibrate "
+            "at the robot's rate")
         self._interp = getattr(self.estimator, "step_interpolated", None)
         self._vst = self.estimator.state if self._var_at >= 0 else np.zeros(n)  # zeroed in place by its reset
         self._tvar = np.zeros(n)

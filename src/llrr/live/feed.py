@@ -72,7 +72,9 @@ class FeedSetup:
 
     ``q_range`` (n, 2) [rad] and ``tau_limit`` (n,) [N m]: the robot's joint ranges and actuator limits, what a
     sample may hold (:meth:`limits`; None: the paper's robot's, ``llrr.io``'s, for its three joints; else the
-    model's actuator limits and no angle range)."""
+    model's actuator limits and no angle range).  ``drive_gain`` (n,) [N m/A]: a current-driven robot's (its
+    description's ``actuation = "current"``): its packets carry motor currents, converted once by these; None: a
+    torque-driven robot, whose packets carry torques [N m]."""
 
     feed: Feed
     method: str
@@ -83,6 +85,7 @@ class FeedSetup:
     warnings: list = field(default_factory=list)
     q_range: np.ndarray | None = None
     tau_limit: np.ndarray | None = None
+    drive_gain: np.ndarray | None = None
 
     @property
     def joint_names(self) -> tuple:
@@ -122,11 +125,11 @@ class FeedSetup:
 
 
 def feed_setup(estimator: OnlineEstimator, *, robot: str, subject=None, nominal: Parameters | None = None,
-               q_range=None, tau_limit=None, warnings=()) -> FeedSetup:
+               q_range=None, tau_limit=None, warnings=(), drive_gain=None) -> FeedSetup:
     """A session's setup around a built :class:`OnlineEstimator` of any model with ``n`` and ``joint_names``
     (an n-joint robot's; the estimator compiled by a first step here, before the first sample arrives)."""
     n = len(estimator.joint_names)
-    for name, v, shape in (("q_range", q_range, (n, 2)), ("tau_limit", tau_limit, (n,))):
+    for name, v, shape in (("q_range", q_range, (n, 2)), ("tau_limit", tau_limit, (n,)), ("drive_gain", drive_gain, (n,))):
         if v is not None and np.shape(v) != shape:
             raise ValueError(f"{name}: shape {np.shape(v)}, expected {shape} for the {n} joints "
                              f"({', '.join(estimator.joint_names)})")
@@ -134,8 +137,11 @@ def feed_setup(estimator: OnlineEstimator, *, robot: str, subject=None, nominal:
     z = np.zeros(n)
     feed.step(z, z, z, 0.0)
     estimator.reset()  # the warm-up step is forgotten: counts, state, filter
+    if drive_gain is not None and not np.all(np.isfinite(drive_gain) & (np.asarray(drive_gain, dtype=float) > 0)):
+        raise ValueError(f"drive_gain: {np.asarray(drive_gain).tolist()}: finite and > 0 [N m/A]")
     return FeedSetup(feed, estimator.method, nominal, dict(subject or {}), str(robot), float(estimator.sample_period),
-                     list(warnings), q_range, tau_limit)
+                     list(warnings), q_range, tau_limit,
+                     None if drive_gain is None else np.array(drive_gain, dtype=float))
 
 
 def build_feed(method: str, *, calibration=None, nominal: Parameters | None = None, subject=None, robot=None,
@@ -250,5 +256,6 @@ def build_chain_feed(method: str, robot, *, calibration=None, recording=None, he
     online = OnlineEstimator(model, m, sample_period=dt, **opts)
     q_range = np.column_stack([robot.lower, robot.upper])
     return feed_setup(online, robot=robot.name, subject=subject, q_range=q_range,
-                      tau_limit=robot.actuation.torque_limit, warnings=warnings)
+                      tau_limit=robot.actuation.torque_limit, warnings=warnings,
+                      drive_gain=robot.actuation.drive_gain if robot.actuation.kind == "current" else None)
 

@@ -25,7 +25,14 @@ order::
     24          8     float64    time [s]
     32          8n    float64xn  q [rad]
     32 + 8n     8n    float64xn  dq [rad/s]
-    32 + 16n    8n    float64xn  tau_a [N m]
+    32 + 16n    8n    float64xn  tau_a [N m], or motor currents [A] when flags bit 1 is set
+
+Version 2's flags: bit 0 = dq is measured (as version 1), bit 1 (:data:`FLAG_CURRENT`) = the last n fields are
+motor currents [A], not joint torques: what a current-driven robot (its description's ``actuation = "current"``)
+sends; the session converts them once through the robot's drive gains [N m/A].  A packet whose kind is not the
+robot's (currents to a torque-driven robot, torques to a current-driven one) is dropped (``actuation``).  Version 1
+has no bit 1 (the paper's robot is torque-driven): a version-1 packet with it is refused (``flags``).  Without bit 1
+a version-2 packet is byte for byte what it was before the flag existed.
 
 This module only encodes and decodes; :class:`llrr.live.session.Session` validates the joint count (the session's
 model's), order and ranges.
@@ -36,14 +43,16 @@ from __future__ import annotations
 import math
 import struct
 
-__all__ = ["MAGIC", "VERSION", "VERSION_N", "FLAG_DQ", "PACKET", "PACKET_SIZE", "HEADER_N", "MAX_JOINTS", "V1_JOINTS",
-           "encode", "encode_n", "packet_size", "decode", "PacketError"]
+__all__ = ["MAGIC", "VERSION", "VERSION_N", "FLAG_DQ", "FLAG_CURRENT", "PACKET", "PACKET_SIZE", "HEADER_N", "MAX_JOINTS", "V1_JOINTS",
+           "encode", "encode_n", "packet_size", "decode", "decode_packet", "PacketError"]
 
 MAGIC = b"LLRR"
 VERSION = 1
 #: the version that carries its joint count
 VERSION_N = 2
 FLAG_DQ = 1
+#: version 2 only: the torque fields hold motor currents [A] (a current-driven robot's packet)
+FLAG_CURRENT = 2
 #: the joints of a version-1 packet (the format defines them: hip, knee, ankle)
 V1_JOINTS = 3
 PACKET = struct.Struct("<4sHHQd9d")
@@ -86,23 +95,34 @@ def encode(seq: int, t: float, q, tau_a, dq=None) -> bytes:
                        float(d[0]), float(d[1]), float(d[2]), float(tau_a[0]), float(tau_a[1]), float(tau_a[2]))
 
 
-def encode_n(seq: int, t: float, q, tau_a, dq=None) -> bytes:
-    """One sample of ``n = len(q)`` joints as a version-2 packet (``dq`` None: not measured, sent as zeros)."""
+def encode_n(seq: int, t: float, q, tau_a, dq=None, current: bool = False) -> bytes:
+    """One sample of ``n = len(q)`` joints as a version-2 packet (``dq`` None: not measured, sent as zeros);
+    ``current``: ``tau_a`` holds motor currents [A] (flags bit 1, a current-driven robot's packet)."""
     n = len(q)
     if not 1 <= n <= MAX_JOINTS:
         raise ValueError(f"q has {n} joints: a version-2 packet carries 1 to {MAX_JOINTS}")
     if len(tau_a) != n or (dq is not None and len(dq) != n):
         raise ValueError(f"q has {n} joints, tau_a {len(tau_a)}" + ("" if dq is None else f", dq {len(dq)}")
                          + ": one value per joint")
-    flags = 0 if dq is None else FLAG_DQ
+    flags = (0 if dq is None else FLAG_DQ) | (FLAG_CURRENT if current else 0)
     d = [0.0] * n if dq is None else dq
     return (HEADER_N.pack(MAGIC, VERSION_N, flags, n, _RESERVED, int(seq), float(t))
             + _body(n).pack(*map(float, q), *map(float, d), *map(float, tau_a)))
 
 
 def decode(data: bytes):
-    """``(seq, has_dq, values)``: ``values`` = (t, q1..n, dq1..n, tau_a1..n) as floats, ``n = (len(values) - 1) // 3``
-    (3 for version 1, the packet's joint count for version 2).
+    """``(seq, has_dq, values)`` of a torque packet (:func:`decode_packet`; a packet of motor currents is refused
+    with reason ``flags``: its values are not torques)."""
+    seq, has_dq, current, values = decode_packet(data)
+    if current:
+        raise PacketError("flags", "bit 1: motor currents, not torques (decode_packet)")
+    return seq, has_dq, values
+
+
+def decode_packet(data: bytes):
+    """``(seq, has_dq, current, values)``: ``values`` = (t, q1..n, dq1..n, tau_a1..n) as floats, ``n = (len(values)
+    - 1) // 3`` (3 for version 1, the packet's joint count for version 2); ``current``: the last n values are motor
+    currents [A] (version 2's flags bit 1), else torques [N m].
 
     Raises :class:`PacketError` with reason ``size``, ``magic``, ``version``, ``flags``, ``reserved``, ``wrong joint
     count`` (a version-2 count outside 1..MAX_JOINTS) or ``non-finite``.
@@ -132,9 +152,10 @@ def decode(data: bytes):
         values = [t, *_body(n).unpack_from(data, HEADER_N.size)]
     else:
         raise PacketError("version", str(version))
-    if flags & ~FLAG_DQ:
+    if flags & ~(FLAG_DQ | (FLAG_CURRENT if version == VERSION_N else 0)):
         raise PacketError("flags", hex(flags))
     has_dq = bool(flags & FLAG_DQ)
+    current = bool(flags & FLAG_CURRENT)
     fin = math.isfinite
     if n == V1_JOINTS:  # the common case, unrolled
         if not (fin(values[0]) and fin(values[1]) and fin(values[2]) and fin(values[3]) and fin(values[7])
@@ -142,9 +163,9 @@ def decode(data: bytes):
             raise PacketError("non-finite", "NaN or inf in time, q or tau_a")
         if has_dq and not (fin(values[4]) and fin(values[5]) and fin(values[6])):
             raise PacketError("non-finite", "NaN or inf in dq")
-        return seq, has_dq, values
+        return seq, has_dq, current, values
     if not (fin(values[0]) and all(map(fin, values[1:1 + n])) and all(map(fin, values[1 + 2 * n:]))):
         raise PacketError("non-finite", "NaN or inf in time, q or tau_a")
     if has_dq and not all(map(fin, values[1 + n:1 + 2 * n])):
         raise PacketError("non-finite", "NaN or inf in dq")
-    return seq, has_dq, values
+    return seq, has_dq, current, values

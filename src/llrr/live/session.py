@@ -19,13 +19,13 @@ import numpy as np
 
 from ..online import MAX_VELOCITY
 from .feed import REJECTED, FeedSetup
-from .packet import PACKET_SIZE, PacketError, decode
+from .packet import PACKET_SIZE, PacketError, decode_packet
 
 __all__ = ["Session", "DROP_REASONS", "band_status", "RepCounter", "SEQ_WINDOW", "TIME_WINDOW_S", "RESTART_CONFIRM"]
 
 #: why a datagram or a sample is not used, in the order the page lists them
-DROP_REASONS = ("size", "magic", "version", "flags", "reserved", "wrong joint count", "non-finite", "time out of range",
-                "out of range",
+DROP_REASONS = ("size", "magic", "version", "flags", "reserved", "wrong joint count", "non-finite", "actuation",
+                "time out of range", "out of range",
                 "dq presence changed", "duplicate", "reordered", "sequence jump", "time not increasing", "time jump",
                 "foreign source", "session ended")
 #: the next sample's sequence number is at most this far ahead of the last accepted one (10 s of an outage at
@@ -170,6 +170,8 @@ class Session:
         self._qhi = [float(x) for x in q_range[:, 1]]
         self._taumax = [float(x) * (1.0 + TORQUE_TOLERANCE) for x in tau_limit]
         self._limits = list(zip(self._qlo, self._qhi, self._taumax))
+        # a current-driven robot's packets carry motor currents [A], converted once here [N m/A]; None: torques
+        self._gain = None if setup.drive_gain is None else [float(x) for x in setup.drive_gain]
         nan = float("nan")
         self.latest = {"seq": None, "t": nan, "value": [nan] * n, "estimate": [nan] * n, "valid": False,
                        "reason": "no sample yet"}
@@ -195,7 +197,7 @@ class Session:
         if self._sources is not None and (addr is None or addr[0] not in self._sources):
             return self.drop("foreign source", None, len(data), arrival)
         try:
-            seq, has_dq, v = decode(data)
+            seq, has_dq, current, v = decode_packet(data)
         except PacketError as exc:
             if exc.reason == "wrong joint count":
                 self._wrong_joints(str(exc))
@@ -205,7 +207,27 @@ class Session:
             self._wrong_joints(f"a packet of {(len(v) - 1) // 3} joints (version "
                                f"{1 if len(data) == PACKET_SIZE else 2})")
             return self.drop("wrong joint count", seq, len(data), arrival)
-        self.sample(seq, v[0], v[1:n + 1], v[n + 1:2 * n + 1] if has_dq else None, v[2 * n + 1:], arrival)
+        gain = self._gain
+        if current != (gain is not None):  # what the packet carries is not what this robot sends
+            self._wrong_actuation(current)
+            return self.drop("actuation", seq, len(data), arrival)
+        tau = v[2 * n + 1:] if gain is None else [g * i for g, i in zip(gain, v[2 * n + 1:])]  # [A] -> [N m], once
+        self.sample(seq, v[0], v[1:n + 1], v[n + 1:2 * n + 1] if has_dq else None, tau, arrival)
+
+    def _wrong_actuation(self, current: bool) -> None:
+        """A packet of motor currents for a torque-driven robot, or of torques for a current-driven one: dropped,
+        the page and the terminal say so (once)."""
+        if "actuation" in self.notices:
+            return
+        robot = self.setup.robot
+        if current:
+            msg = (f"packets of motor currents (flags bit 1) for robot {robot}, which is torque-driven (its "
+                   "description gives no drive gains): dropped as 'actuation'; send joint torques [N m] without bit 1")
+        else:
+            msg = (f"packets of joint torques for robot {robot}, which is current-driven (its description: actuation = "
+                   "\"current\"): dropped as 'actuation'; its controller sends motor currents [A] with flags bit 1 set "
+                   "(docs/live.md), converted here by its drive gains [N m/A]")
+        self.say("actuation", msg)
 
     def _wrong_joints(self, what: str) -> None:
         """A datagram of another robot (its joint count): dropped, the page and the terminal say so (once)."""
