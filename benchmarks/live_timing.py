@@ -20,6 +20,8 @@ has).
 
     python benchmarks/live_timing.py [--seconds 36] [--method KF] [--json]
     python benchmarks/live_timing.py --irregular      # irregular intervals instead (a 12 s squat at 10 kHz)
+    python benchmarks/live_timing.py --robot exo4     # any robot: its 12 s session (llrr simulate --robot, seed 2)
+                                                      # on its 30 s calibration (seed 1), through the same session
 """
 
 import argparse
@@ -39,11 +41,15 @@ def main():
     ap.add_argument("--seconds", type=float, default=36.0)
     ap.add_argument("--method", default="KF")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--robot", default=None, help="a robot other than the paper's (a shipped name): its clean stream, "
+                    "10 %% random loss, every other packet lost with and without sequence numbers, +-0.3 ms jitter")
     ap.add_argument("--irregular", action="store_true", help="a squat simulated at 10 kHz, sampled at 1 kHz: "
                     "regularly, with 5 %% of the intervals at 1.5 ms, and uniformly in 0.7-1.3 ms")
     a = ap.parse_args()
     if a.irregular:
         return irregular(a)
+    if a.robot:
+        return robot_cases(a)
 
     from llrr.evaluation.metrics import step_response
     from llrr.live.feed import build_feed
@@ -163,6 +169,58 @@ def irregular(a):
                   f"{100 * nv / len(idx):.1f} % valid; not valid after 5.5 s: {why}", flush=True)
     if a.json:
         print(json.dumps({"method": a.method, "irregular": out}, indent=1))
+
+
+def robot_cases(a):
+    """Issue 18's third review (#12, #13) on a robot of n joints: ``llrr live``'s session (build_chain_feed, the
+    sequence numbers of a UDP sender unless said otherwise) fed the robot's simulated session."""
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from llrr.cli import app
+    from llrr.io import load_recording
+    from llrr.live.feed import build_chain_feed
+    from llrr.live.session import Session
+    from llrr.robot import load_robot
+
+    d = Path(tempfile.mkdtemp(prefix="llrr-live-timing-robot-"))
+    run = CliRunner()
+    for args in (["simulate", "--robot", a.robot, "--exercise", "calibration", "--duration", "30", "--seed", "1",
+                  "--out", str(d / "cal_log.csv")],
+                 ["calibrate", str(d / "cal_log.csv"), "--robot", a.robot, "--out", str(d / "cal.json")],
+                 ["simulate", "--robot", a.robot, "--duration", "12", "--seed", "2", "--out", str(d / "S.csv")]):
+        r = run.invoke(app, args)
+        assert r.exit_code == 0, r.output
+    rb = load_robot(a.robot)
+    rec = load_recording(d / "S.csv", rb)
+    nj = rb.n
+    truth = pd.read_csv(d / "S.csv")[[f"tau_int{j}" for j in range(1, nj + 1)]].to_numpy()
+    n = rec.time.size
+    cases = {"clean": (np.arange(n), rec.time, True),
+             "10 % random loss": (np.flatnonzero(np.random.default_rng(1).random(n) >= 0.1), rec.time, True),
+             "every other (sequence)": (np.arange(0, n, 2), rec.time, True),
+             "every other (no sequence)": (np.arange(0, n, 2), rec.time, False),
+             "jitter +-0.3 ms": (np.arange(n), rec.time + np.random.default_rng(2).uniform(-3e-4, 3e-4, n), True)}
+    out = {}
+    for name, (idx, t, sequenced) in cases.items():
+        s = Session(build_chain_feed(a.method, rb, calibration=d / "cal.json"))
+        est = np.full((len(idx), nj), np.nan)
+        valid = np.zeros(len(idx), bool)
+        for i, k in enumerate(idx):
+            s.sample(int(k), float(t[k]), rec.q[k].tolist(), rec.dq[k].tolist(), rec.tau_a[k].tolist(),
+                     sequenced=sequenced)
+            est[i], valid[i] = s.latest["estimate"], s.latest["valid"]
+        late = rec.time[idx] > rec.time[0] + 1.0
+        mae = np.abs(est[valid] - truth[idx][valid]).mean(axis=0) if valid.any() else np.full(nj, np.nan)
+        mae_all = np.abs(est[late] - truth[idx][late]).mean(axis=0)
+        out[name] = {"mae_nm": [round(float(x), 3) for x in mae], "valid_share": round(float(valid.mean()), 4),
+                     "mae_all_nm": [round(float(x), 3) for x in mae_all], "reason": s.latest["reason"]}
+        if not a.json:
+            print(f"{name:26s} valid: MAE {' / '.join(f'{x:.3f}' for x in mae)} N m, {100 * valid.mean():5.1f} % "
+                  f"valid; all: {' / '.join(f'{x:.3f}' for x in mae_all)} N m; last reason: "
+                  f"{s.latest['reason'][:60] or 'ok'}", flush=True)
+    if a.json:
+        print(json.dumps({"robot": a.robot, "method": a.method, "cases": out}, indent=1))
 
 
 if __name__ == "__main__":

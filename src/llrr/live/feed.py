@@ -129,7 +129,8 @@ def feed_setup(estimator: OnlineEstimator, *, robot: str, subject=None, nominal:
     """A session's setup around a built :class:`OnlineEstimator` of any model with ``n`` and ``joint_names``
     (an n-joint robot's; the estimator compiled by a first step here, before the first sample arrives)."""
     n = len(estimator.joint_names)
-    for name, v, shape in (("q_range", q_range, (n, 2)), ("tau_limit", tau_limit, (n,)), ("drive_gain", drive_gain, (n,))):
+    for name, v, shape in (("q_range", q_range, (n, 2)), ("tau_limit", tau_limit, (n,)),
+                           ("drive_gain", drive_gain, (n,))):
         if v is not None and np.shape(v) != shape:
             raise ValueError(f"{name}: shape {np.shape(v)}, expected {shape} for the {n} joints "
                              f"({', '.join(estimator.joint_names)})")

@@ -43,8 +43,8 @@ from __future__ import annotations
 import math
 import struct
 
-__all__ = ["MAGIC", "VERSION", "VERSION_N", "FLAG_DQ", "FLAG_CURRENT", "PACKET", "PACKET_SIZE", "HEADER_N", "MAX_JOINTS", "V1_JOINTS",
-           "encode", "encode_n", "packet_size", "decode", "decode_packet", "PacketError"]
+__all__ = ["MAGIC", "VERSION", "VERSION_N", "FLAG_DQ", "FLAG_CURRENT", "PACKET", "PACKET_SIZE", "HEADER_N",
+           "MAX_JOINTS", "V1_JOINTS", "encode", "encode_n", "packet_size", "decode", "decode_packet", "PacketError"]
 
 MAGIC = b"LLRR"
 VERSION = 1
