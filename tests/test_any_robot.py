@@ -1,16 +1,19 @@
 """Any robot through the whole product (issue 19): a newcomer's four-joint log through calibrate, estimate and
 live with no code of their own, and a robot added from a URDF + TOML without touching ``src/``."""
 
+import json
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+import llrr
 from llrr.cli import app
 from llrr.robot import load_robot
 from llrr.simulation.chain_plant import simulate_chain
@@ -510,3 +513,59 @@ def test_a_current_packet_to_a_torque_driven_robot_is_dropped():
     s.datagram(packet.encode_n(2, 0.002, q, tau, q))
     s.datagram(packet.encode(3, 0.003, q, tau, q))
     assert s.counts()["accepted"] == 2
+
+
+def _exo4_with_convention(tmp_path):
+    """exo4's description with a log convention that is not the model's: the knee's encoder counts the other way
+    (sign -1), the ankle's zero is 0.1 rad off (the same robot and name: exo4's calibration applies)."""
+    import shutil
+
+    src = Path(llrr.__file__).parent / "robots" / "exo4"
+    dst = tmp_path / "exo4conv"
+    shutil.copytree(src, dst)
+    t = (dst / "exo4.toml").read_text()
+    t = t.replace("[joints.knee]\n", "[joints.knee]\nsign = -1\n").replace("[joints.ankle]\n",
+                                                                          "[joints.ankle]\nzero_offset = 0.1\n")
+    (dst / "exo4.toml").write_text(t)
+    rb = load_robot(dst / "exo4.toml")
+    assert rb.name == "exo4" and rb.sign.tolist() == [1, 1, -1, 1] and rb.zero_offset.tolist() == [0, 0, 0, 0.1]
+    return rb
+
+
+def test_udp_packets_in_the_robots_convention_are_converted_once_as_its_logs_are(exo4_logs, tmp_path):
+    """A packet is a row of the robot's log: its TOML's sign and zero offset apply on arrival, once, as
+    ``llrr.io`` applies them to its logs (before: packets were taken in the model's convention, so a robot whose
+    encoder counts the other way had its knee's angle, velocity and torque negated, the ankle 0.1 rad off); the
+    session log says its columns are the model's, and reading it back applies nothing again."""
+    from llrr.io import load_recording
+    from llrr.live import packet
+    from llrr.live.feed import build_chain_feed
+    from llrr.live.session import Session
+
+    rb = _exo4_with_convention(tmp_path)
+    rec = load_recording(exo4_logs / "S.csv", load_robot("exo4"))  # exo4's convention is the model's
+    g = rb.actuation.drive_gain
+    n_s = 1500
+    s = Session(build_chain_feed("KF", rb, calibration=exo4_logs / "cal.json"))
+    ref = _exo4_session(exo4_logs)
+    for k in range(n_s):
+        q_log, dq_log = rb.to_log_angles(rec.q[k]), rb.sign * rec.dq[k]
+        u_log = rb.sign * rec.tau_a[k] / g  # motor currents as the robot's log holds them
+        s.datagram(packet.encode_n(k, rec.time[k], q_log, u_log, dq_log, current=True))
+        ref.sample(k, float(rec.time[k]), rec.q[k].tolist(), rec.dq[k].tolist(), rec.tau_a[k].tolist())
+        assert s.latest["valid"] == ref.latest["valid"]
+        np.testing.assert_allclose(s.latest["estimate"], ref.latest["estimate"], rtol=1e-9, atol=1e-9)
+    assert s.counts()["accepted"] == n_s and s.latest["valid"]
+    # the session log holds the model's columns; its sidecar says so, and llrr.io does not convert them again
+    side = s.setup.sidecar()
+    assert side["convention"] == "model"
+    cols = {"time": rec.time[:50]}
+    for j in range(4):
+        cols[f"q{j + 1}"], cols[f"dq{j + 1}"], cols[f"tau_a{j + 1}"] = rec.q[:50, j], rec.dq[:50, j], rec.tau_a[:50, j]
+    p = tmp_path / "live.csv"
+    pd.DataFrame(cols).to_csv(p, index=False, float_format="%.17g")
+    (tmp_path / "live.csv.json").write_text(json.dumps(side))
+    back = load_recording(p, rb)
+    np.testing.assert_array_equal(back.q, rec.q[:50])
+    np.testing.assert_array_equal(back.dq, rec.dq[:50])
+    np.testing.assert_array_equal(back.tau_a, rec.tau_a[:50])

@@ -124,6 +124,10 @@ class _Sidecar(BaseModel):
     chi_nominal: Any = None
     nominal_parameters: dict | None = None
     true_parameters: dict | None = None
+    #: "model": the columns are already in the model's convention (a session log of ``llrr live``: its packets
+    #: were converted from the robot's convention on arrival); absent or "robot": the robot's sign, zero offset
+    #: and drive gains apply
+    convention: Literal["robot", "model"] | None = None
 
     @field_validator("sample_period_s")
     @classmethod
@@ -612,7 +616,12 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
 
     q = q_log = arr(lay.q, conv)
     tau = arr(lay.u)
-    if robot is not None:  # the log's convention -> the model's, once: angles, then torque or current -> N m
+    model_convention = meta.get("convention") == "model"  # llrr live's log: converted on arrival, not again
+    if robot is not None and model_convention:
+        if lay.kind == "current":
+            raise RecordingError(f"{path}: the sidecar says convention 'model' (joint torques in N m) but the log "
+                                 f"has current columns {list(lay.u)}")
+    elif robot is not None:  # the log's convention -> the model's, once: angles, then torque or current -> N m
         q = robot.to_model_angles(q_log)
         # a current column through the drive gains; a torque column (e.g. a current-driven robot's simulated log)
         # is joint torque already: its sign only
@@ -621,7 +630,7 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
     def angle(i, j):  # the file's value (and the model's angle when the robot's convention moves it)
         return f"{q_log[i, j]:.4g} rad" + ("" if q[i, j] == q_log[i, j] else f" (model angle {q[i, j]:.4g} rad)")
     u_unit = "A" if lay.kind == "current" else "N m"
-    if robot is None:
+    if robot is None or model_convention:
         gain = np.ones(nj)
     else:
         gain = robot.sign * (robot.actuation.drive_gain if lay.kind == "current" else 1.0)
@@ -665,13 +674,13 @@ def load_recording(path, robot=None, *, angles: str = "rad", time_unit: str | No
                 f"{100 * torque_tolerance:g} % (--torque-tolerance); {int(over.sum())} such value(s)"),
                 f"a {'current' if lay.kind == 'current' else 'torque'} beyond the actuator's limit")
     dq = arr(lay.dq, conv) if all(has_dq) else None
-    if dq is not None and robot is not None:
+    if dq is not None and robot is not None and not model_convention:
         dq = robot.sign * dq
     truth = {k: (arr(v, conv if k != "tau_int" else 1.0) if all(c in cols for c in v) else None)
              for k, v in lay.truth.items()}
-    if robot is not None and truth.get("q_d") is not None:  # targets are in the log's convention, as q and dq
+    if robot is not None and not model_convention and truth.get("q_d") is not None:  # the log's convention
         truth["q_d"] = robot.to_model_angles(truth["q_d"])
-    if robot is not None and truth.get("dq_d") is not None:
+    if robot is not None and not model_convention and truth.get("dq_d") is not None:
         truth["dq_d"] = robot.sign * truth["dq_d"]
     if drop_bad_rows:  # rows whose angles jump as no joint moves: runs of rows cut off from the rows either side
         idx = np.flatnonzero(~late)

@@ -86,6 +86,11 @@ class FeedSetup:
     q_range: np.ndarray | None = None
     tau_limit: np.ndarray | None = None
     drive_gain: np.ndarray | None = None
+    #: the robot's sign and zero offset [rad] per joint (its description): a packet is in the robot's convention,
+    #: as its logs are (``q = sign q_packet + zero_offset``, ``dq = sign dq_packet``, ``tau = sign tau_packet``),
+    #: converted once on arrival; None: the identity
+    sign: np.ndarray | None = None
+    zero_offset: np.ndarray | None = None
 
     @property
     def joint_names(self) -> tuple:
@@ -121,16 +126,20 @@ class FeedSetup:
                 "live": {"method": self.method}}
         if not isinstance(self.feed.est.model, RobotModel):  # a robot other than the paper's names its joints
             side["joint_names"] = list(self.feed.joint_names)
+            # the log's columns are the model's (packets converted on arrival; a replay read through llrr.io):
+            # llrr estimate --robot must not apply the robot's sign, zero offset or drive gains again
+            side["convention"] = "model"
         return side
 
 
 def feed_setup(estimator: OnlineEstimator, *, robot: str, subject=None, nominal: Parameters | None = None,
-               q_range=None, tau_limit=None, warnings=(), drive_gain=None) -> FeedSetup:
+               q_range=None, tau_limit=None, warnings=(), drive_gain=None, sign=None,
+               zero_offset=None) -> FeedSetup:
     """A session's setup around a built :class:`OnlineEstimator` of any model with ``n`` and ``joint_names``
     (an n-joint robot's; the estimator compiled by a first step here, before the first sample arrives)."""
     n = len(estimator.joint_names)
     for name, v, shape in (("q_range", q_range, (n, 2)), ("tau_limit", tau_limit, (n,)),
-                           ("drive_gain", drive_gain, (n,))):
+                           ("drive_gain", drive_gain, (n,)), ("sign", sign, (n,)), ("zero_offset", zero_offset, (n,))):
         if v is not None and np.shape(v) != shape:
             raise ValueError(f"{name}: shape {np.shape(v)}, expected {shape} for the {n} joints "
                              f"({', '.join(estimator.joint_names)})")
@@ -142,7 +151,9 @@ def feed_setup(estimator: OnlineEstimator, *, robot: str, subject=None, nominal:
         raise ValueError(f"drive_gain: {np.asarray(drive_gain).tolist()}: finite and > 0 [N m/A]")
     return FeedSetup(feed, estimator.method, nominal, dict(subject or {}), str(robot), float(estimator.sample_period),
                      list(warnings), q_range, tau_limit,
-                     None if drive_gain is None else np.array(drive_gain, dtype=float))
+                     None if drive_gain is None else np.array(drive_gain, dtype=float),
+                     None if sign is None else np.array(sign, dtype=float),
+                     None if zero_offset is None else np.array(zero_offset, dtype=float))
 
 
 def build_feed(method: str, *, calibration=None, nominal: Parameters | None = None, subject=None, robot=None,
@@ -258,5 +269,7 @@ def build_chain_feed(method: str, robot, *, calibration=None, recording=None, he
     q_range = np.column_stack([robot.lower, robot.upper])
     return feed_setup(online, robot=robot.name, subject=subject, q_range=q_range,
                       tau_limit=robot.actuation.torque_limit, warnings=warnings,
-                      drive_gain=robot.actuation.drive_gain if robot.actuation.kind == "current" else None)
+                      drive_gain=robot.actuation.drive_gain if robot.actuation.kind == "current" else None,
+                      sign=None if np.all(robot.sign == 1.0) else robot.sign,
+                      zero_offset=None if not np.any(robot.zero_offset) else robot.zero_offset)
 

@@ -172,6 +172,11 @@ class Session:
         self._limits = list(zip(self._qlo, self._qhi, self._taumax))
         # a current-driven robot's packets carry motor currents [A], converted once here [N m/A]; None: torques
         self._gain = None if setup.drive_gain is None else [float(x) for x in setup.drive_gain]
+        # the robot's sign and zero offset: a packet in the robot's convention (as its logs), converted once here
+        self._sign = None if setup.sign is None else [float(x) for x in setup.sign]
+        self._offset = [0.0] * n if setup.zero_offset is None else [float(x) for x in setup.zero_offset]
+        if self._sign is None and setup.zero_offset is not None:
+            self._sign = [1.0] * n
         nan = float("nan")
         self.latest = {"seq": None, "t": nan, "value": [nan] * n, "estimate": [nan] * n, "valid": False,
                        "reason": "no sample yet"}
@@ -212,7 +217,13 @@ class Session:
             self._wrong_actuation(current)
             return self.drop("actuation", seq, len(data), arrival)
         tau = v[2 * n + 1:] if gain is None else [g * i for g, i in zip(gain, v[2 * n + 1:])]  # [A] -> [N m], once
-        self.sample(seq, v[0], v[1:n + 1], v[n + 1:2 * n + 1] if has_dq else None, tau, arrival)
+        q, dq = v[1:n + 1], v[n + 1:2 * n + 1] if has_dq else None
+        sg = self._sign
+        if sg is not None:  # the robot's convention -> the model's (llrr.robot.Robot.to_model_angles), once
+            q = [s * x + o for s, x, o in zip(sg, q, self._offset)]
+            dq = None if dq is None else [s * x for s, x in zip(sg, dq)]
+            tau = [s * x for s, x in zip(sg, tau)]
+        self.sample(seq, v[0], q, dq, tau, arrival)
 
     def _wrong_actuation(self, current: bool) -> None:
         """A packet of motor currents for a torque-driven robot, or of torques for a current-driven one: dropped,
