@@ -153,9 +153,10 @@ class _Sidecar(BaseModel):
 STREAM_NO_VELOCITY = "no measured velocity (dq): a velocity differenced from the angle is too noisy to estimate on"
 
 
-def no_velocity_message(rec, where) -> str:
-    """``llrr estimate``'s refusal of a log without velocity columns (:data:`STREAM_NO_VELOCITY`): the file, the
-    missing columns and the noise the differenced velocity has on it."""
+def no_velocity_message(rec, where, use="estimate") -> str:
+    """``llrr estimate``'s (``use="estimate"``) or ``llrr calibrate``'s (``use="calibration"``) refusal of a log
+    without velocity columns (:data:`STREAM_NO_VELOCITY`): the file, the missing columns and the noise the
+    differenced velocity has on it."""
     n = rec.q.shape[1]
     names = rec.metadata.get("joint_names") or (("hip", "knee", "ankle") if n == 3 else [f"joint {j + 1}" for j in range(n)])
     cols = ", ".join(f"dq{j + 1}" for j in range(n))
@@ -166,6 +167,12 @@ def no_velocity_message(rec, where) -> str:
         d2 = rec.dq[2:] - 2.0 * rec.dq[1:-1] + rec.dq[:-2]
         sd = 1.4826 * np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0) / np.sqrt(6.0)
         noise = " (here its noise is " + ", ".join(f"{names[j]} {float(sd[j]):.3g}" for j in range(n)) + " rad/s)"
+    if use == "calibration":  # the momentum form's C^T dq and friction terms are nonlinear in dq, as the observers'
+        return (f"{where}: the log has no velocity columns ({cols}): llrr calibrates only on a measured joint "
+                f"velocity; differenced from the angle{noise} its noise enters the regressor's terms nonlinear in dq "
+                f"(C^T dq, friction), which the 2 Hz filter does not average out, and the calibration would not be "
+                f"this robot's (and could not store the velocity's sensor noise the observers weigh the data with). "
+                f"Log the robot's joint velocities ({cols}, rad/s) with the angles")
     return (f"{where}: the log has no velocity columns ({cols}): llrr estimates only on a measured joint velocity; "
             f"differenced from the angle{noise} its noise biases every estimate by up to tens of N m, so none "
             f"would be right. Log the robot's joint velocities ({cols}, rad/s) with the angles")
@@ -301,16 +308,28 @@ def _layout(cols, path, robot) -> _Layout:
                                  f"{robot.name!r} does not have; its {n} joints are {', '.join(joints)} (columns: "
                                  f"{', '.join(cols)})")
         q = [f"q_{j}" for j in joints]
-        dq = [f"dq_{j}" for j in joints]
-        tau, cur = [f"tau_a_{j}" for j in joints], [f"current_{j}" for j in joints]
     else:
         if num_n != n:
             raise RecordingError(f"{path}: the log has {num_n} joint angle column(s) "
                                  f"({', '.join(f'q{i}' for i in range(1, num_n + 1)) or 'none'}) but robot "
                                  f"{robot.name!r} has {n} joints ({', '.join(joints)}); columns: {', '.join(cols)}")
         q = [f"q{i}" for i in range(1, n + 1)]
-        dq = [f"dq{i}" for i in range(1, n + 1)]
-        tau, cur = [f"tau_a{i}" for i in range(1, n + 1)], [f"i{i}" for i in range(1, n + 1)]
+    # the velocity, torque and current columns each numbered or named, independently of the angles' (a log with
+    # q1..qn and current_<joint>: the third review's F15); the angles' style where a group is absent
+    style = 0 if q[0] == "q1" else 1
+
+    def group(numbered, named, what):
+        forms = (numbered, named)
+        present = [any(c in cols for c in f) for f in forms]
+        if all(present):
+            raise RecordingError(f"{path}: the {what} columns are both numbered ({', '.join(c for c in numbered if c in cols)}"
+                                 f") and named ({', '.join(c for c in named if c in cols)}): keep one form, "
+                                 f"{', '.join(numbered)} or {', '.join(named)}")
+        return forms[present.index(True)] if any(present) else forms[style]
+
+    dq = group([f"dq{i}" for i in range(1, n + 1)], [f"dq_{j}" for j in joints], "velocity")
+    tau = group([f"tau_a{i}" for i in range(1, n + 1)], [f"tau_a_{j}" for j in joints], "torque")
+    cur = group([f"i{i}" for i in range(1, n + 1)], [f"current_{j}" for j in joints], "current")
     has_cur = any(c in cols for c in cur)
     if robot.actuation.kind == "current" and (has_cur or not any(c in cols for c in tau)):
         u, kind = cur, "current"
