@@ -344,3 +344,62 @@ def test_an_exo4_log_without_dq_is_refused_by_estimate(tmp_path):
     assert r.exit_code == 2 and "S_nodq.csv: the log has no velocity columns (dq1, dq2, dq3, dq4)" in text, r.output
     assert not out.exists()
     assert runner.invoke(app, ["estimate", str(s), "--robot", "exo4", "--method", "KF", "--out", str(out)]).exit_code == 0
+
+
+def test_calibrate_refuses_a_log_without_dq_as_estimate_does(sim_files, clean_df, tmp_path):
+    """``llrr calibrate`` accepted a log without dq (the estimate rule, llrr.io.STREAM_NO_VELOCITY, was not its):
+    its momentum form has terms nonlinear in dq that the differenced velocity's 3-12 rad/s of noise bias; the 30 s
+    calibration log at 40 dB without dq failed only by chance ("chi3 is poorly determined ... does not excite it").
+    Refused, exit 2, naming the file and the columns, before anything is fitted; with dq it calibrates."""
+    _, _, _, paths = sim_files
+    df = pd.read_csv(paths["cal.csv"])
+    meta = json.loads((paths["cal.csv"].parent / "cal.csv.json").read_text())
+    p = _write(tmp_path, df.drop(columns=["dq1", "dq2", "dq3"]), name="cal_nodq.csv", meta=meta)
+    out = tmp_path / "never.json"
+    r = runner.invoke(app, ["calibrate", str(p), "--out", str(out)])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 2 and "cal_nodq.csv: the log has no velocity columns (dq1, dq2, dq3): llrr calibrates only " \
+        "on a measured joint velocity" in text, r.output
+    assert not out.exists()
+    with pytest.raises(RecordingError, match=r"cal_nodq\.csv: the log has no velocity columns"):
+        calibrate_recording(p)
+
+
+def _exo4_log(path, q_cols, dq_cols, cur_cols):
+    """A 1 s exo4 log (current-driven) at rest mid-range, with the given column names."""
+    from llrr.robot import load_robot
+
+    rb = load_robot("exo4")
+    n = 1000
+    mid = 0.5 * (rb.lower + rb.upper)
+    d = {"time": np.arange(n) * 1e-3}
+    for j in range(rb.n):
+        d[q_cols[j]] = np.full(n, mid[j]) + 0.01 * np.sin(np.arange(n) * 1e-2 + j)
+        d[dq_cols[j]] = 0.01 * 1e-2 / 1e-3 * np.cos(np.arange(n) * 1e-2 + j)
+        d[cur_cols[j]] = np.full(n, 0.1 * (j + 1))
+    pd.DataFrame(d).to_csv(path, index=False, float_format="%.17g")
+    return rb, path
+
+
+def test_f15_numbered_angles_with_named_currents_are_read(tmp_path):
+    """The third review's F15: a log with numbered angles ``q1..qn`` and named ``current_<joint>`` columns was
+    refused asking for ``i1``.  Each group of columns is numbered or named on its own: the mixed log reads exactly
+    as the all-named one; a group written both ways is refused naming both forms."""
+    from llrr.robot import load_robot
+
+    names = load_robot("exo4").joint_names
+    num = lambda p: [f"{p}{j + 1}" for j in range(len(names))]  # noqa: E731
+    named = lambda p: [f"{p}_{j}" for j in names]  # noqa: E731
+    rb, p_named = _exo4_log(tmp_path / "named.csv", named("q"), named("dq"), named("current"))
+    _, p_mixed = _exo4_log(tmp_path / "mixed.csv", num("q"), num("dq"), named("current"))
+    _, p_mixed2 = _exo4_log(tmp_path / "mixed2.csv", named("q"), num("dq"), num("i"))
+    a = load_recording(p_named, rb)
+    for p in (p_mixed, p_mixed2):
+        b = load_recording(p, rb)
+        for x in ("time", "q", "dq", "tau_a"):
+            np.testing.assert_array_equal(getattr(a, x), getattr(b, x))
+    both = pd.read_csv(p_mixed).assign(i2=0.2)
+    both.to_csv(tmp_path / "both.csv", index=False)
+    with pytest.raises(RecordingError, match=r"both\.csv: the current columns are both numbered \(i2\) and named "
+                                             r"\(current_.*\): keep one form"):
+        load_recording(tmp_path / "both.csv", rb)

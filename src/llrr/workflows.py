@@ -118,6 +118,8 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
                                     load_options=load_options, allow_out_of_range=allow_out_of_range,
                                     **calibrator_options)
     rec = _load(path_or_recording, load_options)
+    if rec.dq is None or rec.metadata.get("dq_derived_from_q"):  # the rule of llrr estimate (llrr.io.STREAM_NO_VELOCITY)
+        raise RecordingError(no_velocity_message(rec, _where(path_or_recording, rec), "calibration"))
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:
         raise RecordingError(f"calibration log too short: {duration:.2f} s < {min_duration} s needed to excite "
@@ -175,6 +177,8 @@ def _calibrate_chain(path_or_recording, robot, *, height, mass, method, identify
     else:
         rec = load_recording(path_or_recording, robot, **(load_options or {}))
     where = _where(path_or_recording, rec)
+    if rec.dq is None or rec.metadata.get("dq_derived_from_q"):  # the rule of llrr estimate (llrr.io.STREAM_NO_VELOCITY)
+        raise RecordingError(no_velocity_message(rec, where, "calibration"))
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:
         raise RecordingError(f"{where}: calibration log too short: {duration:.2f} s < {min_duration} s needed to "
@@ -349,14 +353,18 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
                     from None
     # the model this method runs on, and the log checked against it (units, signs, time column)
     used = calibrated_model(cal, model) if (cal is not None and spec.needs_calibration) else model
-    check_recording(rec, used, where=_where(path_or_recording, rec))
+    verdict = check_recording(rec, used, where=_where(path_or_recording, rec))
+    if verdict.warning:  # a velocity scale too short a log cannot check: said, not silent (docs/recordings.md)
+        warnings.append(verdict.warning)
     if rec.metadata.get("dq_derived_from_q"):  # the live stream's rule too (llrr.io.STREAM_NO_VELOCITY)
         raise RecordingError(no_velocity_message(rec, _where(path_or_recording, rec)))
     if spec.model == "two-phase" and cal is None:
         warnings.append(f"no --calibration: {m} uses the nominal model (it then equals {spec.stream_name})")
         res = make_estimator(spec.stream_name, model, rec.sample_period).run(rec)
+        stream = (spec.stream_name, model, {})
     elif spec.model == "two-phase":
         res = make_estimator(m, model, rec.sample_period).run(rec, calibration=cal)
+        stream = (spec.stream_name, used, {})
     elif spec.model == "calibrated":
         # the sensor noise of the calibration log, or the session's own where the two disagree (case 3 of issue 18)
         noise, warn = session_noise_options(cal, rec)
@@ -365,12 +373,41 @@ def estimate_recording(path_or_recording, *, method="INDO", calibration=None, he
         if cal is None:
             warnings.append(f"no --calibration: {m} uses the nominal model")
         res = make_estimator(m, used, rec.sample_period, **noise).run(rec)
+        stream = (m, used, noise)
     else:
         if cal is not None:
             warnings.append(f"{m} uses the nominal model; the calibration is ignored (use I{m} to apply it)")
         res = make_estimator(m, model, rec.sample_period).run(rec)
+        stream = (m, model, {})
+    res = _on_measured_samples(res, rec, *stream)
     _write_estimates(res, rec, m, out, plot)
     return EstimationRun(res, rec, warnings)
+
+
+def _on_measured_samples(res, rec, method, model, options):
+    """The estimates of a log resampled over lost samples (``--resample``; ``rec.interpolated``), as the live
+    stream makes them: the estimator (``method`` on ``model`` with ``options``) steps the measured samples at
+    their own times, and the lost ones between as :class:`llrr.online.OnlineEstimator` does (interpolated
+    inputs through ``step_interpolated``, no measurement update; valid only while the KF's torque SD, or the
+    recent share of steps on lost samples, is within its bound).  A batch run over the grid took the
+    interpolated samples for measurements: 10 % of a squat's samples lost gave the KF 7.6x its error on the
+    samples still shown valid (the third review's F11; docs/recordings.md).  The interpolated rows are NaN,
+    never valid.  A log without interpolated samples: ``res`` as it is."""
+    interp = getattr(rec, "interpolated", None)
+    if interp is None or not np.any(interp):
+        return res
+    from .online import OnlineEstimator
+
+    est = make_estimator(method, model, rec.sample_period, **options)
+    online = OnlineEstimator(est.model, method, sample_period=rec.sample_period, estimator=est)
+    tau = np.full(res.tau_int_hat.shape, np.nan)
+    valid = np.zeros(rec.n_samples, dtype=bool)
+    measured = np.flatnonzero(~np.asarray(interp, dtype=bool))
+    lost = np.diff(measured, prepend=measured[0]) - 1  # lost samples since the previous measured one
+    lost[0] = 0
+    for k, n_lost in zip(measured, lost):
+        tau[k], valid[k] = online.step(rec.q[k], rec.dq[k], rec.tau_a[k], float(rec.time[k]), int(n_lost))
+    return dataclasses.replace(res, tau_int_hat=tau, valid=valid, internals={})
 
 
 def _write_estimates(res, rec, m, out, plot) -> None:
@@ -492,12 +529,15 @@ def _estimate_chain(path_or_recording, robot, *, method, calibration, height, ma
         raise RecordingError(no_velocity_message(rec, _where(path_or_recording, rec)))
     # the log checked against the model the method runs on (units, signs, time column, angle unit), as the
     # three-joint path does (llrr.estimators.plausibility: the same rules, the robot's joint names)
-    check_recording(rec, model, where=_where(path_or_recording, rec))
+    verdict = check_recording(rec, model, where=_where(path_or_recording, rec))
+    if verdict.warning:
+        warnings.append(verdict.warning)
     opts = {}
     if spec.model == "calibrated":
         opts, warn = session_noise_options(cal, rec, robot.joint_names)
         if warn:
             warnings.append(warn)
     res = make_estimator(m, model, rec.sample_period, **opts).run(rec)
+    res = _on_measured_samples(res, rec, m, model, opts)
     _write_estimates(res, rec, m, out, plot)
     return EstimationRun(res, rec, warnings)
