@@ -679,3 +679,84 @@ def test_the_fast_csv_writer_is_exact(logs, tmp_path):
     back = pd.read_csv(tmp_path / "x.csv")
     assert list(back.columns) == list(df.columns)
     np.testing.assert_array_equal(back.to_numpy(dtype=float), df.to_numpy(dtype=float))
+
+
+# ============================================================================ the third review's offline-log findings
+@pytest.fixture(scope="module")
+def squat_16s(tmp_path_factory):
+    """The review's F6b session: the paper's squat, 16 s at 40 dB (`llrr simulate --exercise squat --duration 16`)."""
+    d = tmp_path_factory.mktemp("sq16")
+    rec = simulate(load_scenario("squat").with_overrides(duration=16.0))
+    return d, rec.save(d / "squat16.csv"), rec
+
+
+@pytest.mark.parametrize("factor", [1.05, 0.95])
+def test_f6b_a_5_percent_velocity_scale_on_a_16s_squat_is_refused(logs, squat_16s, factor):
+    """F6b: dq x1.05 on a 16 s paper squat gave the KF 2.29 / 1.76 N m at hip / knee against 0.14 / 0.10 (16x; the
+    review: 20x), 98 % valid: the 2 s windows' Student interval needed ~20 s.  The slope of the angle on the
+    velocity's integral, fitted within 1 s windows over every sample (cluster-robust interval), is within +-0.3 %
+    on 16 s: refused, exit 2, naming the file, the column and its scale; the honest log is estimated."""
+    d, sq, _ = squat_16s
+    cal_json = logs[3]
+    bad = _copy(d, sq, f"sq16_dq{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
+    text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+                    rf"sq16_dq{factor}\.csv", r"'dq1' is [\d.]+ times the rate of change of 'q1' \(between",
+                    r"windows of 1 s", r"scale error of the velocity")
+    assert abs(float(re.search(r"'dq1' is ([\d.]+) times", text)[1]) - factor) < 0.01, text
+    assert not (d / "never.csv").exists()
+    ok = _ok(["estimate", sq, "--calibration", cal_json, "--method", "KF", "--out", d / "ok.csv"])
+    assert "not checked" not in ok, ok
+
+
+def test_f6b_a_log_too_short_to_check_the_velocity_scale_says_so(logs, squat_16s):
+    """The first 3 s of the squat with dq x1.05: one or two 1 s windows cannot tell the scale within 3 %; the
+    estimate is made but not silently: a warning names the joints whose scale is not checked (the ankle, which
+    hardly moves, is not named)."""
+    d, sq, _ = squat_16s
+    short = _copy(d, sq, "sq3_dq1.05.csv", lambda df: _scale(["dq1", "dq2", "dq3"], 1.05)(df.iloc[:3000].copy()))
+    text = _ok(["estimate", short, "--calibration", logs[3], "--method", "KF", "--out", d / "short.csv"])
+    assert re.search(r"warning: .*sq3_dq1\.05\.csv: the velocity's scale is not checked on hip .*; knee ", text), text
+    assert "too short" in text and "ankle" not in text.split("not checked on")[1], text
+
+
+def test_f8_time_in_ms_at_1khz_declared_seconds_by_the_sidecar_is_refused(logs):
+    """F8: a 1 kHz log whose time column is in ms, with a sidecar saying ``time_unit: s`` and ``sample_period_s:
+    1.0``, was read as 1 Hz: every interval exceeded the check's 0.1 s gap, so no window was checked, and the
+    methods on the nominal model gave 4.5x their error, shown valid.  The check's windows now hold two intervals
+    of a log read slower than 20 Hz: refused (estimate and calibrate), naming the file, the column 'time', the
+    unit it was read in and the sidecar that said so."""
+    d, squat, cal_log, *_ = logs
+    ms = lambda df: df.assign(time=np.round(df.time * 1000.0, 6))  # noqa: E731
+    says_s = lambda m: m.update(time_unit="s", sample_period_s=1.0)  # noqa: E731
+    bad = _copy(d, squat, "ms_as_s.csv", ms, says_s)
+    for method in ("NDO", "ID", "GMO"):
+        _refused(["estimate", bad, "--method", method, "--out", d / "never.csv"], r"ms_as_s\.csv",
+                 r"'dq1' is \d+ times the rate of change", r"column 'time' read in s",
+                 r"sidecar \S*ms_as_s\.csv\.json says: 'time_unit': 's'", r"milliseconds read as seconds",
+                 r"--time-unit ms")
+    bad_cal = _copy(d, cal_log, "cal_ms_as_s.csv", ms, says_s)
+    _refused(["calibrate", bad_cal, "--out", d / "never.json"], r"cal_ms_as_s\.csv", r"column 'time' read in s",
+             r"milliseconds read as seconds")
+    assert not (d / "never.csv").exists() and not (d / "never.json").exists()
+
+
+def test_f11_resampled_lost_samples_are_stepped_at_their_own_times(logs):
+    """F11: 10 % of a squat's samples lost at random, ``--resample``: the batch KF took the interpolated samples for
+    measurements (on the 12 s squat MAE 0.94 / 0.50 / 0.15 N m on the samples shown valid, 5.8x the 0.16 / 0.11 /
+    0.033 of the whole log; the review: 8.4x on 36 s).  The estimator now steps the measured samples at their own
+    times and the lost ones as the live stream does (llrr.online: no measurement update, the lost torque's
+    variance), so a valid KF estimate is one whose own torque SD is within the live bound (0.7 N m): its error on
+    the valid samples is within that bound (measured 0.61 / 0.34 / 0.08 N m); no interpolated row is valid."""
+    from llrr.online import MAX_TORQUE_SD
+
+    d, squat, _, cal_json, sq, _ = logs
+    keep = np.random.default_rng(11).random(sq.n_samples) >= 0.1
+    keep[[0, -1]] = True
+    lossy = _copy(d, squat, "loss10.csv", lambda df: df[keep])
+    out = d / "loss10_KF.csv"
+    _ok(["estimate", lossy, "--resample", "--calibration", cal_json, "--method", "KF", "--out", out])
+    est = pd.read_csv(out)
+    v = est.valid.to_numpy(bool)
+    assert len(est) == sq.n_samples and not v[~keep].any() and np.isnan(est[TAU].to_numpy()[~keep]).all()
+    mae = np.mean(np.abs(est[TAU].to_numpy()[v] - sq.tau_int[v]), axis=0)
+    assert v.mean() > 0.8 and np.all(mae < MAX_TORQUE_SD), (mae, v.mean())

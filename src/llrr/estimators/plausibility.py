@@ -120,9 +120,17 @@ NOISE_FACTOR = 3.0
 #: range of the slope (rate of change of q per unit of dq) that a velocity may surely not leave: +-3 % (dq x1.05
 #: gave the KF 2.5 N m at the hip, x1.10 4.9 N m; an honest log, noise-free or at 40 dB, with dq measured, lagging
 #: by 5-10 ms or filtered, measures 1 within 2 % on 2 s windows: docs/recordings.md)
-SCALE_WINDOW_S = 2.0
-SCALE_MIN_WINDOWS = 5
+SCALE_WINDOW_S = 1.0
+SCALE_MIN_WINDOWS = 2
 SCALE_RATIO = (0.97, 1.0 / 0.97)
+#: a joint whose velocity RMS over the log is at least this [rad/s] moves enough for a velocity scale error to
+#: matter: a plausible log on which its scale is not surely within SCALE_RATIO (too short) is said so
+#: (:attr:`Verdict.warning`; the paper's squat moves hip and knee at 0.33 rad/s RMS, the ankle at 0.04)
+SCALE_CHECK_VELOCITY = 0.1
+#: a 1 s window counts for the velocity scale when the angle follows the velocity's integral with r^2 at least
+#: this (its motion at least the angle's noise): the sweep's still ankle at 30 dB (motion 0.004 rad SD in a window,
+#: noise 0.05 rad, r^2 ~ 0.01) gave window slopes of 0.6-1.8 and a false refusal without it
+SCALE_MIN_R2 = 0.5
 #: Student's t quantile of the confidence of Z standard errors (two-sided 99.73 %) for 1..60 degrees of freedom
 #: (beyond: Z): the scale's verdict rests on a few windows, whose residual variance is itself uncertain
 _T_CRIT = np.array([235.8, 19.21, 9.219, 6.62, 5.507, 4.904, 4.53, 4.277, 4.094, 3.957, 3.85, 3.764, 3.694, 3.636,
@@ -167,14 +175,25 @@ NPAIR = NJ * (NJ - 1) // 2
 E_SW = E_NMOV + NJ
 E_SIZE = E_SW + 4 * NPAIR
 S_E, N_BANKS = S_BANK + 1, 2
-# the velocity scale's open long window: D (NJ), I (NJ), its start, the end of the last short window added,
-# measured; then its evidence over the whole log: windows per joint (NJ), the sums I^2, D I, D^2 per joint (3 NJ)
-S_L = S_E + N_BANKS * E_SIZE
+# the velocity scale (:func:`_scale_window`): the open short window's regression sums over its samples after the
+# first, of x = the integral of dq since the window's start and y = q - q(start): count, sum x (NJ), y, x^2, x y,
+# y^2; the open long window: D (NJ), I (NJ), its start, the end of the last short window added, measured, its own
+# count and sums of x, y, x^2, x y, y^2 from the long window's start (5 NJ); then its evidence over the whole log:
+# windows per joint (NJ) and per joint (L_SIZE) the sums over the long windows of Sxx, Sxy (the window's centred
+# sums), Sxy^2, Sxy Sxx, Sxx^2 (the cluster-robust variance)
+S_R = S_E + N_BANKS * E_SIZE
+S_RN, S_RX = S_R, S_R + 1
+S_RY, S_RXX, S_RXY, S_RYY = S_RX + NJ, S_RX + 2 * NJ, S_RX + 3 * NJ, S_RX + 4 * NJ
+S_L = S_RX + 5 * NJ
 S_LD, S_LI, S_LT0 = S_L, S_L + NJ, S_L + 2 * NJ
-S_LLAST, S_LMEAS = S_LT0 + 1, S_LT0 + 2
-S_LNV = S_LT0 + 3
+S_LLAST, S_LMEAS, S_LN = S_LT0 + 1, S_LT0 + 2, S_LT0 + 3
+S_LX = S_LN + 1
+S_LY, S_LXX, S_LXY, S_LYY = S_LX + NJ, S_LX + 2 * NJ, S_LX + 3 * NJ, S_LX + 4 * NJ
+S_LNV = S_LX + 5 * NJ
 S_LV = S_LNV + NJ
-ST_SIZE = S_LV + 3 * NJ
+L_SXX, L_SXY, L_SXY2, L_SXYXX, L_SXX2 = 0, 1, 2, 3, 4
+L_SIZE = 5
+ST_SIZE = S_LV + L_SIZE * NJ
 P_WIN, P_GAP, P_MINW, P_VLO, P_VHI, P_Z, P_RATIO, P_ANGLE, P_FLOOR = 0, 1, 2, 3, 4, 5, 6, 7, 8
 P_MOVE = P_FLOOR + NJ
 P_SIGMA = P_MOVE + 1  # the estimator's sigma_q (NJ), sigma_dq (NJ) (0: not checked); the factor
@@ -185,7 +204,8 @@ P_QMAX, P_VMAX, P_TMAX = P_BMIN + 2, P_BMIN + 3, P_BMIN + 4  # a sample beyond t
 # [rad/s], |tau_a| (NJ) [N m]
 P_LWIN = P_TMAX + NJ  # the velocity scale: window [s], windows needed, range
 P_LMIN, P_LLO, P_LHI = P_LWIN + 1, P_LWIN + 2, P_LWIN + 3
-P_NJ = P_LWIN + 4  # the joint count
+P_LR2 = P_LWIN + 4  # the r^2 a long window needs
+P_NJ = P_LWIN + 5  # the joint count
 P_SWAP = P_NJ + 1  # 1: the reading "the columns of two joints exchanged" is checked (a ChainModel's)
 PAR_SIZE = P_SWAP + 1
 
@@ -207,7 +227,13 @@ def _open(st, t, q, dq, tau, measured):
         st[S_INT + j] = 0.0
         st[S_D2 + j] = 0.0
         st[S_D2 + NJ + j] = 0.0
+        st[S_RX + j] = 0.0
+        st[S_RY + j] = 0.0
+        st[S_RXX + j] = 0.0
+        st[S_RXY + j] = 0.0
+        st[S_RYY + j] = 0.0
     st[S_ND2] = 0.0
+    st[S_RN] = 0.0
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -354,17 +380,25 @@ def _close(mk, par, st, M, h, x):
 @njit(cache=True, nogil=True)
 def _scale_window(par, st):
     """Add the closing short window to the velocity scale's long window (consecutive windows only: after a gap or
-    a skipped sample a new one starts); close the long window after SCALE_WINDOW_S."""
+    a skipped sample a new one starts); close the long window after SCALE_WINDOW_S: its regression of
+    ``y = q - q(start)`` on ``x = integral of dq`` over every sample, with its own intercept (the centred sums
+    Sxx, Sxy), goes into the evidence of each joint that moves in it."""
     nj = int(par[P_NJ])
-    if st[S_LLAST] != st[S_T0]:
-        for j in range(nj):
-            st[S_LD + j] = 0.0
-            st[S_LI + j] = 0.0
+    if st[S_LLAST] != st[S_T0] or st[S_LN] == 0.0:
+        _scale_reset(st, nj)
         st[S_LT0] = st[S_T0]
-        st[S_LMEAS] = 0.0
-    for j in range(nj):
+    ns = st[S_RN]
+    for j in range(nj):  # the short window's sums, shifted to the long window's start (its x0 = I, y0 = D so far)
+        x0, y0 = st[S_LI + j], st[S_LD + j]
+        sx, sy = st[S_RX + j], st[S_RY + j]
+        st[S_LX + j] += ns * x0 + sx
+        st[S_LY + j] += ns * y0 + sy
+        st[S_LXX + j] += ns * x0 * x0 + 2.0 * x0 * sx + st[S_RXX + j]
+        st[S_LXY + j] += ns * x0 * y0 + x0 * sy + y0 * sx + st[S_RXY + j]
+        st[S_LYY + j] += ns * y0 * y0 + 2.0 * y0 * sy + st[S_RYY + j]
         st[S_LD + j] += st[S_QL + j] - st[S_Q0 + j]
         st[S_LI + j] += st[S_INT + j]
+    st[S_LN] += ns
     if st[S_MEAS] == 0.0:
         st[S_LMEAS] = 1.0  # (S_LMEAS: 1 when a window of it had no measured velocity)
     st[S_LLAST] = st[S_TL]
@@ -372,33 +406,68 @@ def _scale_window(par, st):
     if T < par[P_LWIN]:
         return
     if st[S_LMEAS] == 0.0:
+        n = st[S_LN]
         for j in range(nj):
-            I = st[S_LI + j]
-            D = st[S_LD + j]
-            if abs(I) < par[P_MOVE] * T and abs(D) < par[P_MOVE] * T:
+            sxx = st[S_LXX + j] - st[S_LX + j] * st[S_LX + j] / n
+            sxy = st[S_LXY + j] - st[S_LX + j] * st[S_LY + j] / n
+            syy = st[S_LYY + j] - st[S_LY + j] * st[S_LY + j] / n
+            # moving: the velocity's integral spreads as a joint moving at P_MOVE would (sd of a ramp: v T / sqrt 12),
+            # and the angle follows it beyond its noise (r^2 >= SCALE_MIN_R2: a joint whose motion in the window is
+            # buried in the angle's noise, e.g. a still ankle at 30 dB, gives no evidence of a scale, only of noise)
+            if not (sxx > n * (par[P_MOVE] * T) ** 2 / 12.0 and sxy * sxy >= par[P_LR2] * sxx * syy):
                 continue
+            o = S_LV + L_SIZE * j
             st[S_LNV + j] += 1.0
-            st[S_LV + 3 * j] += I * I
-            st[S_LV + 3 * j + 1] += D * I
-            st[S_LV + 3 * j + 2] += D * D
+            st[o + L_SXX] += sxx
+            st[o + L_SXY] += sxy
+            st[o + L_SXY2] += sxy * sxy
+            st[o + L_SXYXX] += sxy * sxx
+            st[o + L_SXX2] += sxx * sxx
+    _scale_reset(st, nj)
+    st[S_LT0] = st[S_TL]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _scale_reset(st, nj):
     for j in range(nj):
         st[S_LD + j] = 0.0
         st[S_LI + j] = 0.0
-    st[S_LT0] = st[S_TL]
+        st[S_LX + j] = 0.0
+        st[S_LY + j] = 0.0
+        st[S_LXX + j] = 0.0
+        st[S_LXY + j] = 0.0
+        st[S_LYY + j] = 0.0
+    st[S_LN] = 1.0  # the long window's first sample (x = y = 0)
     st[S_LMEAS] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _scale_fit(st, j):
+    """The pooled slope of joint j's velocity scale (rate of change of q per unit of dq) over its long windows,
+    its cluster-robust standard error (each window one cluster: the samples of a window share its lag and its
+    dq noise's random walk) and the effective number of windows ``G_eff = (sum Sxx)^2 / sum Sxx^2`` (at most G:
+    a window with most of the motion weighs as one; the small-sample factor G_eff / (G_eff - 1) and the t quantile
+    of G_eff - 1 degrees of freedom: Carter, Schnepel & Steigerwald 2017)."""
+    o = S_LV + L_SIZE * j
+    g = st[S_LNV + j]
+    sxx = st[o + L_SXX]
+    if not (g >= 2.0 and sxx > 0.0):
+        return np.nan, np.inf, g
+    ge = min(g, sxx * sxx / st[o + L_SXX2])
+    if not ge > 1.0:
+        return np.nan, np.inf, ge
+    s = st[o + L_SXY] / sxx
+    v = (st[o + L_SXY2] - 2.0 * s * st[o + L_SXYXX] + s * s * st[o + L_SXX2]) / (sxx * sxx) * ge / (ge - 1.0)
+    return s, np.sqrt(max(v, 0.0)), ge
 
 
 @njit(cache=True, nogil=True)
 def _scale_rule(par, st):
     """The first joint whose velocity scale is surely outside [P_LLO, P_LHI], else -1."""
     for j in range(int(par[P_NJ])):
-        nv = st[S_LNV + j]
-        sxx = st[S_LV + 3 * j]
-        if nv >= par[P_LMIN] and nv >= 2.0 and sxx > 0.0:
-            s = st[S_LV + 3 * j + 1] / sxx
-            res = st[S_LV + 3 * j + 2] - s * st[S_LV + 3 * j + 1]
-            se = np.sqrt(max(res, 0.0) / (nv - 1.0) / sxx)
-            k = int(nv) - 2
+        s, se, g = _scale_fit(st, j)
+        if st[S_LNV + j] >= par[P_LMIN] and np.isfinite(s):
+            k = max(int(g) - 2, 0)
             z = _T_CRIT[k] if k < _T_CRIT.shape[0] else par[P_Z]
             if s + z * se < par[P_LLO] or s - z * se > par[P_LHI]:
                 return j
@@ -493,8 +562,16 @@ def plausibility_step(mk, par, st, t, q, dq, tau, measured, M, h, x):
             st[S_D2 + NJ + j] += b * b
     _shift(st, q, dq)
     dt = t - st[S_TL]
+    st[S_RN] += 1.0
     for j in range(nj):
         st[S_INT + j] += 0.5 * (dq[j] + st[S_DQL + j]) * dt
+        xs = st[S_INT + j]  # the velocity scale's regression: x = integral of dq, y = q - q(start) in the window
+        ys = q[j] - st[S_Q0 + j]
+        st[S_RX + j] += xs
+        st[S_RY + j] += ys
+        st[S_RXX + j] += xs * xs
+        st[S_RXY + j] += xs * ys
+        st[S_RYY + j] += ys * ys
         st[S_QS + j] += q[j]
         st[S_DQS + j] += dq[j]
         st[S_TS + j] += tau[j]
@@ -519,12 +596,16 @@ def _check_batch(mk, par, st, t, q, dq, tau, measured, M, h, x):
             return
 
 
-def _parameters(model, angle_factor, noise=None) -> np.ndarray:
+def _parameters(model, angle_factor, noise=None, period=None) -> np.ndarray:
     n = _n_joints(model)
+    # a log read slower than 20 Hz (``period`` > WINDOW_S / 2, e.g. a 1 kHz log in ms read as s: 1 Hz) keeps windows
+    # of two intervals and no interval is a gap (else every interval was one and nothing was checked: the third
+    # review's F8, 4.5x the error shown valid); faster logs keep WINDOW_S, GAP_S and SCALE_WINDOW_S
+    slow = 1.0 if period is None or not np.isfinite(period) else max(1.0, 2.0 * float(period) / WINDOW_S)
     par = np.zeros(PAR_SIZE)
     par[P_NJ] = n
     par[P_SWAP] = 0.0 if isinstance(model, RobotModel) else 1.0
-    par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S, GAP_S, MIN_WINDOWS
+    par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S * slow, GAP_S * (1.0 if slow == 1.0 else 0.75 * slow), MIN_WINDOWS
     par[P_VLO], par[P_VHI], par[P_Z] = VELOCITY_RATIO[0], VELOCITY_RATIO[1], Z
     par[P_RATIO] = BETTER_FACTOR ** 2
     par[P_ANGLE] = 0.0 if not angle_factor else float(angle_factor)
@@ -540,8 +621,9 @@ def _parameters(model, angle_factor, noise=None) -> np.ndarray:
     lam = np.exp(-WINDOW_S / RECENT_S)
     par[P_DECAY], par[P_DECAY + 1] = 1.0, lam
     par[P_BMIN], par[P_BMIN + 1] = MIN_WINDOWS, min(MIN_WINDOWS, 0.9 / (1.0 - lam))  # (it saturates at 1/(1-lam))
-    par[P_LWIN], par[P_LMIN] = SCALE_WINDOW_S, SCALE_MIN_WINDOWS
+    par[P_LWIN], par[P_LMIN] = SCALE_WINDOW_S * slow, SCALE_MIN_WINDOWS
     par[P_LLO], par[P_LHI] = SCALE_RATIO
+    par[P_LR2] = SCALE_MIN_R2
     return par
 
 
@@ -589,13 +671,9 @@ def _velocity_hint(s: float, se: float, dt_read: float) -> str:
 
 def _scale_slope(st, j):
     """The velocity scale's slope of joint j, its standard error and the t quantile of its interval."""
-    sxx, sxy, syy = st[S_LV + 3 * j], st[S_LV + 3 * j + 1], st[S_LV + 3 * j + 2]
-    nv = st[S_LNV + j]
-    if not sxx > 0 or nv < 2:
-        return float("nan"), float("inf"), Z
-    s = sxy / sxx
-    k = int(nv) - 2
-    return s, float(np.sqrt(max(syy - s * sxy, 0.0) / (nv - 1.0) / sxx)), float(_T_CRIT[k] if k < _T_CRIT.size else Z)
+    s, se, g = _scale_fit(st, j)
+    k = max(int(g) - 2, 0) if np.isfinite(g) else 0
+    return float(s), float(se), float(_T_CRIT[k] if k < _T_CRIT.size else Z)
 
 
 def _slope(st, j, e):
@@ -618,6 +696,8 @@ class Verdict:
     time: float
     message: str
     stats: dict = field(default_factory=dict)
+    #: a plausible log whose velocity scale could not be checked on a joint that moves (too short): what to say
+    warning: str = ""
 
 
 class ImplausibleRecordingError(RecordingError):
@@ -640,7 +720,8 @@ def _stats(st, e=S_E, n=3) -> dict:
         nm = np.maximum(st[e + E_NMOV:e + E_NMOV + n], 1.0)
         out["noisy_window_fraction_q"] = (st[e + E_NOISY:e + E_NOISY + 2 * n:2] / nm).tolist()
         out["noisy_window_fraction_dq"] = (st[e + E_NOISY + 1:e + E_NOISY + 2 * n:2] / nm).tolist()
-        out["velocity_scale"] = (st[S_LV:S_LV + 3 * n:3] / st[S_LV + 1:S_LV + 3 * n:3]).tolist()  # dq / rate of q,
+        out["velocity_scale"] = (st[S_LV + L_SXX:S_LV + L_SIZE * n:L_SIZE]
+                                 / st[S_LV + L_SXY:S_LV + L_SIZE * n:L_SIZE]).tolist()  # dq / rate of q,
         # 2 s windows
         out["velocity_scale_windows"] = st[S_LNV:S_LNV + n].tolist()
     return out
@@ -656,18 +737,19 @@ def _velocity_part(st, j, e) -> str:
             f"{VELOCITY_RATIO[0]:.2g} to {VELOCITY_RATIO[1]:.2g})")
 
 
-def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS, par=None) -> str:
+def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS, par=None, time_column="the time column as read") -> str:
     e = S_E + bank * E_SIZE
     s = _stats(st, e, len(joints))
     JOINTS = joints  # noqa: N806 (the model's joint names)
-    over = (f"in windows of {WINDOW_S:g} s of the log up to t = {st[S_TL]:.4g} s" if bank == 0 else
-            f"in windows of {WINDOW_S:g} s of the last {RECENT_S:g} s, weighted, up to t = {st[S_TL]:.4g} s")
+    win = WINDOW_S if par is None else par[P_WIN]
+    over = (f"in windows of {win:g} s of the log up to t = {st[S_TL]:.4g} s" if bank == 0 else
+            f"in windows of {win:g} s of the last {RECENT_S:g} s, weighted, up to t = {st[S_TL]:.4g} s")
     names = ", ".join(JOINTS[j] for j in flagged)
     joint = ("joint " if len(flagged) == 1 else "joints ") + names
     if code == VELOCITY:
         parts = [_velocity_part(st, j, e) for j in flagged]
-        return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected ({over}, on the time column "
-                "as read): " + _velocity_hint(*_slope(st, flagged[0], e), dt_read))
+        return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected ({over}, on "
+                f"{time_column}): " + _velocity_hint(*_slope(st, flagged[0], e), dt_read))
     if code == SCALE:
         parts = []
         for j in flagged:
@@ -713,6 +795,48 @@ def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS, par=Non
     return (f"{where}: {joint}: the actuator torque {cols} fits the model's torque for the measured motion only with "
             f"its sign flipped (residual RMS {'; '.join(parts)}, {over}): is the torque sign inverted? "
             "(docs/conventions.md: a positive torque drives the joint in the positive direction)")
+
+
+def _unchecked_scale(mon, where, t, dq, measured) -> str:
+    """The warning for a plausible log on which a joint that moves (velocity RMS at least
+    :data:`SCALE_CHECK_VELOCITY`) has a velocity scale whose interval is not inside :data:`SCALE_RATIO` (too few
+    windows of :data:`SCALE_WINDOW_S`: a log shorter than about 6-8 s), else ''."""
+    if not measured or t.size < 2:
+        return ""
+    rms = np.sqrt(np.mean(dq * dq, axis=0))
+    parts = []
+    for j, name in enumerate(mon.joint_names):
+        if not rms[j] >= SCALE_CHECK_VELOCITY:
+            continue
+        s, se, z = _scale_slope(mon.state, j)
+        lo, hi = s - z * se, s + z * se
+        if np.isfinite(s) and SCALE_RATIO[0] <= lo and hi <= SCALE_RATIO[1]:
+            continue
+        g = int(mon.state[S_LNV + j])
+        what = (f"'dq{j + 1}' between {1 / hi:.3g} and {1 / lo:.3g} times the rate of change of 'q{j + 1}'"
+                if np.isfinite(s) and lo > 0 else f"'dq{j + 1}' against the rate of change of 'q{j + 1}' not measured")
+        parts.append(f"{name} ({what}, over {g} window(s) of {mon.par[P_LWIN]:g} s in which the angle follows the "
+                     "velocity beyond its noise)")
+    if not parts:
+        return ""
+    lo, hi = SCALE_RATIO
+    return (f"{where}: the velocity's scale is not checked on {'; '.join(parts)}: the log ({t[-1] - t[0]:.3g} s) is "
+            f"too short, or its angle too noisy, to tell it within {1 / hi:.3g} to {1 / lo:.3g}; a dq 5 % off its "
+            "scale would give errors of several N m that nothing marks (a 40 dB squat is checked from about 8 s)")
+
+
+def _time_column(meta: dict, dt_read: float) -> str:
+    """The time column as it was read, for messages: its unit and who said so (the sidecar, an option, the
+    default), and the sample interval that gives."""
+    unit = meta.get("time_unit_in_file") or "s"
+    side = meta.get("sidecar_file")
+    if meta.get("time_unit") == unit and side:
+        said = f"as the sidecar {side} says: 'time_unit': {unit!r}"
+    elif meta.get("time_unit_in_file"):
+        said = "as given (--time-unit, or llrr's default: seconds)"
+    else:
+        said = "as given"
+    return f"the column 'time' read in {unit} ({said}; median interval {dt_read:.6g} s as read)"
 
 
 def _swapped_pairs(st, par, e) -> list:
@@ -779,12 +903,12 @@ class PlausibilityMonitor:
     calibration log's): a stream whose own noise exceeds it by :data:`NOISE_FACTOR` in most windows in which the
     joint moves is implausible (:data:`NOISE`).  :meth:`for_estimator` takes both from an estimator."""
 
-    def __init__(self, model, angle_factor=None, noise=None):
+    def __init__(self, model, angle_factor=None, noise=None, period=None):
         n = _n_joints(model)
         self.model = model
         self.joint_names = _joint_names(model)
         self._mk = _kernel_arrays(model)
-        self.par = _parameters(model, angle_factor, noise)
+        self.par = _parameters(model, angle_factor, noise, period)
         self._M = np.zeros((n, n))
         self._h = np.zeros(n)
         self._x = np.zeros(12 * n + n * (n - 1))
@@ -844,16 +968,17 @@ def check_recording(recording, model, *, where: str | None = None, angle_factor=
     if dq is None:
         dq = np.gradient(q, t, axis=0) if t.size > 1 else np.zeros_like(q)
     dq = np.ascontiguousarray(dq, dtype=float)
-    mon = PlausibilityMonitor(model, angle_factor, noise)
+    dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    mon = PlausibilityMonitor(model, angle_factor, noise, dt_read)
     _check_batch(mon._mk, mon.par, mon.state, t, q, dq, tau, measured, mon._M, mon._h, mon._x)
     code = mon.code
     where = where or meta.get("source_file") or "recording"
     if code == OK:
-        return Verdict(OK, -1, float("nan"), "", mon.stats())
+        return Verdict(OK, -1, float("nan"), "", mon.stats(), _unchecked_scale(mon, where, t, dq, measured))
     # the verdict is the stream's (reached with 2 s of evidence or more); the numbers of the message come from the
     # same sums run to the end without a verdict when the defect lasts to it (as precise as the log allows)
     def evidence(k):
-        full = PlausibilityMonitor(model, angle_factor, noise)
+        full = PlausibilityMonitor(model, angle_factor, noise, dt_read)
         full.par[P_BMIN:P_BMIN + N_BANKS] = np.inf
         full.par[P_LMIN] = np.inf
         _check_batch(full._mk, full.par, full.state, t[:k], q[:k], dq[:k], tau[:k], measured, full._M,
@@ -865,8 +990,7 @@ def check_recording(recording, model, *, where: str | None = None, angle_factor=
     if mon.joint not in _flagged(code, st, mon.par, bank):
         st = mon.state
     flagged = sorted(set(_flagged(code, st, mon.par, bank)) | {mon.joint})
-    dt_read = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    msg = _message(code, st, where, flagged, bank, dt_read, mon.joint_names, mon.par)
+    msg = _message(code, st, where, flagged, bank, dt_read, mon.joint_names, mon.par, _time_column(meta, dt_read))
     v = Verdict(code, mon.joint, float(mon.state[S_TIME]), msg, _stats(st, S_E + bank * E_SIZE, len(mon.joint_names)))
     if raise_error:
         raise ImplausibleRecordingError(msg)
