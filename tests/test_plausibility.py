@@ -124,13 +124,13 @@ def test_case2_a_velocity_scaled_within_the_old_factor_2_is_refused(logs, factor
 @pytest.mark.parametrize("factor", [1.1, 0.9])
 def test_f3_a_velocity_scaled_by_10_percent_is_refused_by_its_scale(logs, factor):
     """The second review: dq x1.1 gave the KF 4.9 N m at the hip, 99 % valid (inside the 0.9-1.11 band of the
-    0.1 s windows).  The slope over 2 s windows is sharp enough at 40 dB: refused, exit 2, naming the column, its
+    0.1 s windows).  The slope pooled over 1 s windows is sharp enough at 40 dB: refused, exit 2, naming the column, its
     scale with its interval, the file and what to check; the live stream of the same log turns invalid."""
     d, squat, _, cal_json, sq, _ = logs
     bad = _copy(d, squat, f"dq_s{factor}.csv", _scale(["dq1", "dq2", "dq3"], factor))
     text = _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
                     rf"dq_s{factor}\.csv", r"'dq\d' is [\d.]+ times the rate of change of 'q\d' \(between",
-                    r"windows of 2 s", r"scale error of the velocity")
+                    r"windows of 1 s", r"scale error of the velocity")
     assert re.search(rf"'dq2' is {factor:.2f}\d* times", text) or re.search(rf"'dq1' is {factor:.2f}\d* times", text), text
     o = OnlineEstimator.from_calibration(cal_json, method="KF")
     for k in range(sq.n_samples):

@@ -322,8 +322,9 @@ def _layout(cols, path, robot) -> _Layout:
         forms = (numbered, named)
         present = [any(c in cols for c in f) for f in forms]
         if all(present):
-            raise RecordingError(f"{path}: the {what} columns are both numbered ({', '.join(c for c in numbered if c in cols)}"
-                                 f") and named ({', '.join(c for c in named if c in cols)}): keep one form, "
+            raise RecordingError(f"{path}: the {what} columns are both numbered ("
+                                 f"{', '.join(c for c in numbered if c in cols)}) and named ("
+                                 f"{', '.join(c for c in named if c in cols)}): keep one form, "
                                  f"{', '.join(numbered)} or {', '.join(named)}")
         return forms[present.index(True)] if any(present) else forms[style]
 

@@ -118,7 +118,7 @@ def calibrate_recording(path_or_recording, *, height=None, mass=None, method="ba
                                     load_options=load_options, allow_out_of_range=allow_out_of_range,
                                     **calibrator_options)
     rec = _load(path_or_recording, load_options)
-    if rec.dq is None or rec.metadata.get("dq_derived_from_q"):  # the rule of llrr estimate (llrr.io.STREAM_NO_VELOCITY)
+    if rec.dq is None or rec.metadata.get("dq_derived_from_q"):  # estimate's rule (llrr.io.STREAM_NO_VELOCITY)
         raise RecordingError(no_velocity_message(rec, _where(path_or_recording, rec), "calibration"))
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:
@@ -177,7 +177,7 @@ def _calibrate_chain(path_or_recording, robot, *, height, mass, method, identify
     else:
         rec = load_recording(path_or_recording, robot, **(load_options or {}))
     where = _where(path_or_recording, rec)
-    if rec.dq is None or rec.metadata.get("dq_derived_from_q"):  # the rule of llrr estimate (llrr.io.STREAM_NO_VELOCITY)
+    if rec.dq is None or rec.metadata.get("dq_derived_from_q"):  # estimate's rule (llrr.io.STREAM_NO_VELOCITY)
         raise RecordingError(no_velocity_message(rec, where, "calibration"))
     duration = rec.time[-1] - rec.time[0]
     if duration < min_duration:

@@ -17,14 +17,21 @@ time column is in ms and read as s.  Refused when its confidence interval ``s +-
 (``se = sqrt(residual variance / sum(I^2))``) lies outside [0.9, 1/0.9] (:data:`VELOCITY_RATIO`): the noise of the angle only widens the
 interval, so a joint that hardly moves gives no verdict rather than a false one.
 
-**Velocity scale.**  The same slope over windows of :data:`SCALE_WINDOW_S` (2 s: consecutive 0.1 s windows summed,
-over the whole log) is 20x as precise where the joints move: the angle's noise enters ``D`` once per window while
-the motion grows with its length (on the 36 s squat at 40 dB the 3-sigma interval is +-1-2 % instead of +-5-8 %).
-Refused when its interval, ``s +- t se`` with ``t`` the Student quantile of the same confidence as 3 sigma for the
-windows counted (at least :data:`SCALE_MIN_WINDOWS`), lies outside [0.97, 1/0.97] (:data:`SCALE_RATIO`): a
-velocity scaled by 5-10 % (a gear ratio or an encoder resolution applied to dq and not to q; the second review: dq x1.1
-gave the KF 4.9 N m at the hip, shown valid).  A velocity that is a filtered derivative, lagging by 5-10 ms, leaves
-the slope within 2 % (the lag's error changes sign with the acceleration and averages out over the windows).
+**Velocity scale.**  Within windows of :data:`SCALE_WINDOW_S` (1 s: consecutive 0.1 s windows), over every sample,
+the angle ``y = q - q(start)`` is regressed on the velocity's integral ``x`` (trapezoid on the real timestamps),
+each window with its own intercept (so a dq offset or the angle's noise at the window's ends does not enter); the
+pooled slope ``s = sum Sxy / sum Sxx`` (the windows' centred sums) gets a cluster-robust standard error (each window
+one cluster: its samples share the lag and the dq noise's random walk), ``t`` the Student quantile of the same
+confidence as 3 sigma for the effective number of windows ``(sum Sxx)^2 / sum Sxx^2`` minus 1.  A window counts
+where the joint moves (the integral spreads as 0.01 rad/s would) and the angle follows the velocity beyond its
+noise (r^2 >= :data:`SCALE_MIN_R2`).  Refused when the interval lies outside [0.97, 1/0.97] (:data:`SCALE_RATIO`):
+a velocity scaled by 5-10 % (a gear ratio or an encoder resolution applied to dq and not to q; the second review:
+dq x1.1 gave the KF 4.9 N m at the hip, shown valid; the third review's F6b: dq x1.05 on a 16 s squat, 16-20x, was
+not refused by the earlier fit of D on I over 2 s windows, which needed ~20 s).  On a 40 dB squat the interval is
++-0.3 % at 16 s, +-0.7 % at 8 s (+-1.5 % with dq lagging 10 ms); a velocity that is a filtered derivative, lagging
+5-10 ms, leaves the slope within 0.5 %.  A plausible log on which a joint that moves (velocity RMS >=
+:data:`SCALE_CHECK_VELOCITY`) has an interval not inside the range (a log of a few seconds, or an angle too noisy)
+carries a warning (:attr:`Verdict.warning`; ``llrr estimate`` prints it): its scale is not checked.
 
 **Torque against the model.**  The window mean of the actuator torque ``a`` against the model's torque for the
 window's motion ``m = M(q_bar) ddq_bar + C + G + F`` at the window means of q and dq and
@@ -116,10 +123,11 @@ MOVING_VELOCITY_CHECK = 0.01
 #: calibration and squat: a simulated SNR scales the noise with each log's signal power; docs/calibration.md); a
 #: noise-free calibration on a 40 dB session by 10^4
 NOISE_FACTOR = 3.0
-#: the velocity scale's windows [s] (consecutive windows of WINDOW_S summed), the windows a verdict needs, and the
-#: range of the slope (rate of change of q per unit of dq) that a velocity may surely not leave: +-3 % (dq x1.05
-#: gave the KF 2.5 N m at the hip, x1.10 4.9 N m; an honest log, noise-free or at 40 dB, with dq measured, lagging
-#: by 5-10 ms or filtered, measures 1 within 2 % on 2 s windows: docs/recordings.md)
+#: the velocity scale's windows [s] (consecutive windows of WINDOW_S; each a cluster of the pooled fit), the
+#: windows a verdict needs (the t quantile of the effective window count covers how few), and the range of the slope
+#: (rate of change of q per unit of dq) that a velocity may surely not leave: +-3 % (dq x1.05 gave the KF 2.5 N m at
+#: the hip, x1.10 4.9 N m; an honest log, noise-free or at 40 dB, with dq measured, lagging by 5-10 ms or filtered,
+#: measures 1 within 0.5 %: docs/recordings.md)
 SCALE_WINDOW_S = 1.0
 SCALE_MIN_WINDOWS = 2
 SCALE_RATIO = (0.97, 1.0 / 0.97)
@@ -752,11 +760,12 @@ def _message(code, st, where, flagged, bank, dt_read=0.0, joints=JOINTS, par=Non
                 f"{time_column}): " + _velocity_hint(*_slope(st, flagged[0], e), dt_read))
     if code == SCALE:
         parts = []
+        lwin = SCALE_WINDOW_S if par is None else par[P_LWIN]
         for j in flagged:
             sl, se, z = _scale_slope(st, j)
             a, b = sorted((1.0 / (sl + z * se), 1.0 / (sl - z * se))) if sl - z * se > 0 else (0.0, float("inf"))
             parts.append(f"'dq{j + 1}' is {1.0 / sl:.4g} times the rate of change of 'q{j + 1}' (between {a:.4g} and "
-                         f"{b:.4g}, over {int(st[S_LNV + j])} windows of {SCALE_WINDOW_S:g} s in which it moves)")
+                         f"{b:.4g}, over {int(st[S_LNV + j])} windows of {lwin:g} s in which it moves)")
         lo, hi = SCALE_RATIO
         return (f"{where}: {joint}: the velocity {'; '.join(parts)}, where 1 is expected (surely within "
                 f"{1 / hi:.3g} to {1 / lo:.3g}; up to t = {st[S_TL]:.4g} s of the log): a scale error of the velocity "
