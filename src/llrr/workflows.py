@@ -389,7 +389,8 @@ def _on_measured_samples(res, rec, method, model, options):
     stream makes them: the estimator (``method`` on ``model`` with ``options``) steps the measured samples at
     their own times, and the lost ones between as :class:`llrr.online.OnlineEstimator` does (interpolated
     inputs through ``step_interpolated``, no measurement update; valid only while the KF's torque SD, or the
-    recent share of steps on lost samples, is within its bound).  A batch run over the grid took the
+    recent share of steps on lost samples, is within its bound; a gap ``--resample`` accepted is stepped over, not
+    restarted as a longer one in the stream is).  A batch run over the grid took the
     interpolated samples for measurements: 10 % of a squat's samples lost gave the KF 7.6x its error on the
     samples still shown valid (the third review's F11; docs/recordings.md).  The interpolated rows are NaN,
     never valid.  A log without interpolated samples: ``res`` as it is."""
@@ -398,11 +399,14 @@ def _on_measured_samples(res, rec, method, model, options):
         return res
     from .online import OnlineEstimator
 
+    measured = np.flatnonzero(~np.asarray(interp, dtype=bool))
+    # a gap --resample accepted (at most --max-gap) is stepped over as the grid was, not restarted
+    widest = float(np.diff(rec.time[measured]).max(initial=0.0)) / rec.sample_period
     est = make_estimator(method, model, rec.sample_period, **options)
-    online = OnlineEstimator(est.model, method, sample_period=rec.sample_period, estimator=est)
+    online = OnlineEstimator(est.model, method, sample_period=rec.sample_period, estimator=est,
+                             gap_factor=max(10.0, widest + 1.5))
     tau = np.full(res.tau_int_hat.shape, np.nan)
     valid = np.zeros(rec.n_samples, dtype=bool)
-    measured = np.flatnonzero(~np.asarray(interp, dtype=bool))
     lost = np.diff(measured, prepend=measured[0]) - 1  # lost samples since the previous measured one
     lost[0] = 0
     for k, n_lost in zip(measured, lost):
