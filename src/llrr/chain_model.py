@@ -13,6 +13,11 @@ viscous ``F_v``, Coulomb ``F_c`` and offset ``o``.  Linear in
 
 with ``Y = [Y_beta | diag(ddq) | diag(dq) | diag(s(dq)) | I]``.
 
+Optional: the Coulomb friction that grows with the transmitted torque, ``mu |tau_rb| s(dq)``
+(:mod:`llrr.load_friction`; ``load_coulomb``, default None: off, and the layout above unchanged); on, theta ends
+with ``load_coulomb (n)``.  The compiled kernels (plants, observers) do not have it: a model with a nonzero
+``load_coulomb`` is refused by them (:meth:`ChainModel.kernel_arrays`), :meth:`ChainModel.torque` has it.
+
 **Kernel arrays.**  Compiled code takes the model as one tuple, ``dyn = (parent, geo, theta_std, g, jp,
 ws)`` (:meth:`ChainModel.dyn`): the backend's four arrays (``llrr.backends.chain_kernels``), the joint
 array ``jp`` and a scratch workspace ``ws`` owned by the caller.  ``jp``'s layout, for n joints, is the
@@ -33,6 +38,7 @@ from typing import Optional
 import numpy as np
 from numba import njit
 
+from .load_friction import GROUP as LOAD_GROUP, column as load_column, torque as load_torque
 from ._jit import loop_jit
 from .backends.chain import ChainBackend
 from .backends import chain_kernels as CK
@@ -269,6 +275,7 @@ class ChainModel:
     stiction_velocity: float = STICTION_VELOCITY
     coulomb_sign_filter_s: float = COULOMB_SIGN_FILTER_S
     robot: str = ""
+    load_coulomb: np.ndarray = None
 
     def __post_init__(self):
         s = object.__setattr__
@@ -279,6 +286,8 @@ class ChainModel:
         for name in ("coulomb", "armature"):
             s(self, name, _vec(name, 0.0 if getattr(self, name) is None else getattr(self, name), n, joints))
         s(self, "offset", _vec("offset", 0.0 if self.offset is None else self.offset, n, joints, nonneg=False))
+        if self.load_coulomb is not None:
+            s(self, "load_coulomb", _vec(LOAD_GROUP, self.load_coulomb, n, joints))
         sat = np.inf if self.saturation is None else self.saturation
         sat = np.full(n, float(sat)) if np.ndim(sat) == 0 else np.array(sat, dtype=float).reshape(-1)
         if sat.shape != (n,) or not np.all(sat > 0) or np.any(np.isnan(sat)):
@@ -335,36 +344,56 @@ class ChainModel:
         return self.backend.base
 
     @property
+    def groups(self) -> tuple:
+        """The joint-term groups of theta: :data:`GROUPS`, and ``"load_coulomb"`` when the model has it."""
+        return GROUPS + ((LOAD_GROUP,) if self.load_coulomb is not None else ())
+
+    @property
     def n_theta(self) -> int:
-        return self.backend.n_base + 4 * self.n
+        return self.backend.n_base + len(self.groups) * self.n
 
     @property
     def theta_names(self) -> tuple:
-        return tuple(self.backend.base_names) + tuple(f"{g}[{j}]" for g in GROUPS for j in self.joint_names)
+        return tuple(self.backend.base_names) + tuple(f"{g}[{j}]" for g in self.groups for j in self.joint_names)
 
     def theta_groups(self) -> dict:
         """Slices of theta: ``"beta"`` and one per joint term."""
         nb, n = self.backend.n_base, self.n
         out = {"beta": slice(0, nb)}
-        for i, g in enumerate(GROUPS):
+        for i, g in enumerate(self.groups):
             out[g] = slice(nb + i * n, nb + (i + 1) * n)
         return out
 
     @property
     def theta(self) -> np.ndarray:
-        return np.concatenate([self.beta, self.armature, self.viscous, self.coulomb, self.offset])
+        extra = () if self.load_coulomb is None else (self.load_coulomb,)
+        return np.concatenate([self.beta, self.armature, self.viscous, self.coulomb, self.offset, *extra])
 
     def with_theta(self, theta) -> "ChainModel":
         th = np.asarray(theta, dtype=float)
         if th.shape != (self.n_theta,):
             raise ModelError(f"theta: expected shape ({self.n_theta},), got {th.shape}")
         g = self.theta_groups()
+        extra = {} if self.load_coulomb is None else {"load_coulomb": th[g[LOAD_GROUP]]}
         return self.with_base_parameters(th[g["beta"]]).replace(
-            armature=th[g["armature"]], viscous=th[g["viscous"]], coulomb=th[g["coulomb"]], offset=th[g["offset"]])
+            armature=th[g["armature"]], viscous=th[g["viscous"]], coulomb=th[g["coulomb"]], offset=th[g["offset"]],
+            **extra)
+
+    @property
+    def has_load_friction(self) -> bool:
+        """Whether the load-dependent Coulomb term is on and nonzero (:mod:`llrr.load_friction`)."""
+        return self.load_coulomb is not None and bool(np.any(self.load_coulomb != 0))
+
+    def _refuse_load_friction(self, what: str):
+        if self.has_load_friction:
+            raise ModelError(f"{what}: the compiled n-joint kernels do not model the load-dependent Coulomb friction "
+                             f"(load_coulomb = {self.load_coulomb.tolist()}); use a model without it")
 
     # ------------------------------------------------------------------ kernels
     def kernel_arrays(self) -> tuple:
-        """``(parent, geo, theta_std, g, jp)`` (read-only); :meth:`dyn` adds a workspace."""
+        """``(parent, geo, theta_std, g, jp)`` (read-only); :meth:`dyn` adds a workspace.  Refused for a model
+        with the load-dependent Coulomb term (the kernels do not have it)."""
+        self._refuse_load_friction("kernel arrays")
         return (*self.backend.kernel_arrays(), self._joint)
 
     def dyn(self) -> tuple:
@@ -385,7 +414,11 @@ class ChainModel:
         """Total joint torque ``tau_a + tau_int`` the model needs for the motion; (n,) or (N, n)."""
         (q, dq, ddq), single = self._stack(q, dq, ddq)
         out = np.empty_like(q)
-        _torque_batch(self.dyn(), q, dq, ddq, np.empty((self.n, self.n)), np.empty(self.n), out)
+        base = self.replace(load_coulomb=None) if self.load_coulomb is not None else self
+        _torque_batch(base.dyn(), q, dq, ddq, np.empty((self.n, self.n)), np.empty(self.n), out)
+        if self.has_load_friction:
+            tau_rb = np.einsum("knb,b->kn", self.backend.regressor(q, dq, ddq), self.beta)
+            out += load_torque(self.load_coulomb, tau_rb, dq, self.coulomb_velocity)
         return out[0] if single else out
 
     def forward(self, q, dq, tau) -> np.ndarray:
@@ -416,6 +449,9 @@ class ChainModel:
         out[:, r, nb + n + r] = dq
         out[:, r, nb + 2 * n + r] = np.tanh(dq / self.coulomb_velocity)
         out[:, r, nb + 3 * n + r] = 1.0
+        if self.load_coulomb is not None:  # its column from this model's beta (module docstring)
+            tau_rb = np.einsum("knb,b->kn", out[:, :, :nb], self.beta)
+            out[:, r, nb + 4 * n + r] = load_column(tau_rb, dq, self.coulomb_velocity)
         return out[0] if single else out
 
     # ------------------------------------------------------------------ io
@@ -433,6 +469,7 @@ class ChainModel:
             "coulomb_velocity": self.coulomb_velocity,
             "stiction_velocity": self.stiction_velocity,
             "coulomb_sign_filter_s": self.coulomb_sign_filter_s,
+            **({} if self.load_coulomb is None else {LOAD_GROUP: self.load_coulomb.tolist()}),
         }
 
     @classmethod
@@ -443,7 +480,7 @@ class ChainModel:
         if not isinstance(d, dict):
             raise ModelError(f"model: expected an object, got {type(d).__name__}")
         known = {"robot", "joint_names", "base_names", "beta", "viscous", "coulomb", "offset", "armature",
-                 "saturation", "coulomb_velocity", "stiction_velocity", "coulomb_sign_filter_s"}
+                 "saturation", "coulomb_velocity", "stiction_velocity", "coulomb_sign_filter_s", LOAD_GROUP}
         extra = set(d) - known
         if extra:
             raise ModelError(f"model: unknown field(s) {sorted(extra)}; known: {sorted(known)}")
@@ -466,7 +503,7 @@ class ChainModel:
         if sat is not None:
             sat = [np.inf if x is None else x for x in sat]
         kw = {k: d[k] for k in ("viscous", "coulomb", "offset", "armature", "coulomb_velocity",
-                                 "stiction_velocity", "coulomb_sign_filter_s") if k in d}
+                                 "stiction_velocity", "coulomb_sign_filter_s", LOAD_GROUP) if k in d}
         return m.replace(**kw, **({} if sat is None else {"saturation": sat})).with_base_parameters(beta)
 
     def __repr__(self):

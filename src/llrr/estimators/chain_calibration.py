@@ -93,6 +93,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from ..load_friction import GROUP as LOAD_GROUP, PASSES as LOAD_PASSES
 from ..chain_model import GROUPS, ChainModel
 from ..robot import pseudo_inertia
 from .batch_calibration import CalibrationError, _dilate
@@ -308,6 +309,11 @@ class ChainCalibrator:
     saturation_samples : samples at the actuator limit tolerated per joint.
     seed : int
         Seed of the structural test's random states.
+    load_coulomb_joints : joint names (or indices) whose load-dependent Coulomb friction ``mu |tau_rb| s(dq)``
+        is fitted (:mod:`llrr.load_friction`); default None: the term is off and the model's layout is the one
+        without it.  On, the nominal model gets the term (zero where not fitted) and :meth:`run_many` fits first
+        without it, then :data:`llrr.load_friction.PASSES` times with its column made from the previous pass's
+        rigid-body parameters (its standard errors treat that column as known).
     """
 
     def __init__(self, nominal: ChainModel, sample_period: float = 1e-3, *, filter_hz: float = 2.0,
@@ -315,9 +321,24 @@ class ChainCalibrator:
                  max_condition: float = DEFAULT_MAX_CONDITION, decimate_hz: float | None = None,
                  hac_lags: int | None = None, confidence: float = 0.999, saturation_samples: int = 3,
                  consistency_tol: float = 1e-6, stiction_velocity: float | None = 0.02,
-                 stiction_window: float | None = None, seed: int = 0):
+                 stiction_window: float | None = None, seed: int = 0, load_coulomb_joints=None):
         if not isinstance(nominal, ChainModel):
             raise TypeError("nominal must be a ChainModel (llrr.chain_model.ChainModel.from_robot(robot))")
+        self.load_joints = ()
+        if load_coulomb_joints is not None:
+            names = nominal.joint_names
+            sel = []
+            for j in ((load_coulomb_joints,) if isinstance(load_coulomb_joints, (str, int)) else load_coulomb_joints):
+                if isinstance(j, str) and j in names:
+                    sel.append(names.index(j))
+                elif isinstance(j, (int, np.integer)) and not isinstance(j, bool) and 0 <= j < nominal.n:
+                    sel.append(int(j))
+                else:
+                    raise ValueError(f"load_coulomb_joints: {j!r} is not a joint of robot {nominal.robot!r} "
+                                     f"({', '.join(names)}, or 0..{nominal.n - 1})")
+            self.load_joints = tuple(sorted(set(sel)))
+            if nominal.load_coulomb is None:
+                nominal = nominal.replace(load_coulomb=np.zeros(nominal.n))
         self.nominal = nominal
         if not (isinstance(sample_period, (int, float)) and np.isfinite(sample_period) and sample_period > 0):
             raise ValueError(f"sample_period = {sample_period!r}: must be > 0 s")
@@ -361,6 +382,9 @@ class ChainCalibrator:
         self.dependent, self.fold = dep, F
         groups = nominal.theta_groups()
         idx = [i for g in self.identify for i in range(nominal.n_theta)[groups[g]] if i not in set(dep)]
+        if self.load_joints:
+            lg = groups[LOAD_GROUP]
+            idx += [lg.start + j for j in self.load_joints if lg.start + j not in set(dep)]
         self.fitted = np.array(idx, dtype=int)
 
     # ------------------------------------------------------------------ description
@@ -371,7 +395,9 @@ class ChainCalibrator:
                 "decimate_hz": self.decimate_hz, "hac_lags": self.hac_lags, "confidence": self.confidence,
                 "saturation_samples": self.saturation_samples, "consistency_tol": self.consistency_tol,
                 "stiction_velocity": self.stiction_velocity, "stiction_window_s": self.stiction_window,
-                "seed": self.seed}
+                "seed": self.seed,
+                **({"load_coulomb_joints": [self.nominal.joint_names[j] for j in self.load_joints]}
+                   if self.load_joints else {})}
 
     def folded(self) -> dict:
         """``{fixed parameter: what it folds into}``, e.g. ``{"armature[shoulder_pan_joint]":
@@ -431,16 +457,19 @@ class ChainCalibrator:
         pad = int(min(n - 2, round(2.0 / self.filter_hz / self.sample_period)))
         return sosfiltfilt(self._sos, x, axis=0, padtype="even", padlen=pad)
 
-    def _rows(self, q, dq, tau):
-        """Filtered, decimated rows: X (nd, n, n_theta) and y (nd, n)."""
+    def _rows(self, q, dq, tau, beta=None):
+        """Filtered, decimated rows: X (nd, n, n_theta) and y (nd, n); the load-dependent Coulomb column (if the
+        model has the term) from the rigid-body parameters ``beta`` (default the nominal model's)."""
         m = self.nominal
         n, nb, ts = m.n, m.backend.n_base, self.sample_period
+        load = m.load_coulomb is not None
         Yp, Yb = m.backend.momentum_regressor(q, dq)
         s = np.tanh(dq / m.coulomb_velocity)
-        # local layout per joint row: [beta (nb) | armature | viscous | coulomb | tau]
+        # local layout per joint row: [beta (nb) | armature | viscous | coulomb | tau (| load)]
+        w = nb + 4 + int(load)
         if self.torque_timing == "hold":
             N = q.shape[0] - 1
-            loc = np.empty((N, n, nb + 4))
+            loc = np.empty((N, n, w))
             np.subtract(Yp[1:], Yp[:-1], out=loc[:, :, :nb])
             loc[:, :, :nb] /= ts
             loc[:, :, :nb] += 0.5 * (Yb[1:] + Yb[:-1])
@@ -450,7 +479,7 @@ class ChainCalibrator:
             loc[:, :, nb + 3] = tau[:-1]
         else:
             N = q.shape[0] - 2
-            loc = np.empty((N, n, nb + 4))
+            loc = np.empty((N, n, w))
             np.subtract(Yp[2:], Yp[:-2], out=loc[:, :, :nb])
             loc[:, :, :nb] /= 2 * ts
             loc[:, :, :nb] += Yb[1:-1]
@@ -459,18 +488,23 @@ class ChainCalibrator:
             loc[:, :, nb + 2] = s[1:-1]
             loc[:, :, nb + 3] = tau[1:-1]
         del Yp, Yb
+        if load:  # |tau_rb| s(dq), tau_rb the links' torque of these rows, smoothed by the same filter first
+            tau_rb = self._filter(np.einsum("knb,b->kn", loc[:, :, :nb], m.beta if beta is None else beta))
+            loc[:, :, nb + 4] = np.abs(tau_rb) * loc[:, :, nb + 2]
         flat = loc.reshape(N, -1)
         live = np.flatnonzero(np.any(flat != 0, axis=0))  # structurally zero columns need no filter
         filt = np.zeros_like(flat)
         filt[:, live] = self._filter(flat[:, live])
         dec = np.arange(self.step // 2, N, self.step)
-        f = filt[dec].reshape(dec.size, n, nb + 4)
+        f = filt[dec].reshape(dec.size, n, w)
         X = np.zeros((dec.size, n, m.n_theta))
         X[:, :, :nb] = f[:, :, :nb]
         r = np.arange(n)
         for g, col in (("armature", nb), ("viscous", nb + 1), ("coulomb", nb + 2)):
             X[:, r, m.theta_groups()[g].start + r] = f[:, :, col]
         X[:, r, m.theta_groups()["offset"].start + r] = 1.0
+        if load:
+            X[:, r, m.theta_groups()[LOAD_GROUP].start + r] = f[:, :, nb + 4]
         # the samples each row is made of: k, k+1 (hold) or k-1, k, k+1 (sample)
         return X, f[:, :, nb + 3], dec, dec + (1 if self.torque_timing == "hold" else 2)
 
@@ -578,7 +612,7 @@ class ChainCalibrator:
         cov = c * kappa * (Hi @ S @ Hi)
         return H, 0.5 * (cov + cov.T), c, kappa
 
-    def _noise_rows(self, q, dq, tau, X, x, keep):
+    def _noise_rows(self, q, dq, tau, X, x, keep, rng=None, beta=None):
         """The filtered, decimated rows' response ``(X(q + n_q, dq + n_dq) - X(q, dq)) theta`` to synthetic
         white sensor noise of the levels measured on q and dq (:func:`~llrr.estimators.momentum.white_noise_sigma`;
         a fixed seed: the same log, the same numbers); None for noise-free signals."""
@@ -587,10 +621,10 @@ class ChainCalibrator:
         sq, sdq = white_noise_sigma(q), white_noise_sigma(dq)
         if not (np.any(sq > 0) or np.any(sdq > 0)):
             return None
-        rng = np.random.default_rng(0)
+        rng = np.random.default_rng(0) if rng is None else rng
         nq = rng.standard_normal(q.shape) * sq
         ndq = rng.standard_normal(dq.shape) * sdq
-        X2 = self._rows(q + nq, dq + ndq, tau)[0]
+        X2 = self._rows(q + nq, dq + ndq, tau, beta)[0]
         th = self.nominal.theta.copy()
         th[self.fitted] = x
         return np.einsum("kjp,p->kj", X2 - X, th) * keep
@@ -601,7 +635,8 @@ class ChainCalibrator:
         m = self.nominal
         fit, nb = self.fitted, m.backend.n_base
         groups = m.theta_groups()
-        nonneg = [k for k, i in enumerate(fit) if groups["armature"].start <= i < groups["coulomb"].stop]
+        nonneg = [k for k, i in enumerate(fit) if groups["armature"].start <= i < groups["coulomb"].stop
+                  or (LOAD_GROUP in groups and groups[LOAD_GROUP].start <= i < groups[LOAD_GROUP].stop)]
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         cons = {"mode": self.consistency, "checked": self.consistency != "off"}
         if self.consistency == "off":
@@ -649,24 +684,63 @@ class ChainCalibrator:
 
         Stages: signals and saturation, filtered rows, stiction rows, weighted fit, excitation, sandwich
         covariance, physical consistency, M(q) > 0."""
+        return self.run_many([recording], model_true)
+
+    def run_many(self, recordings, model_true: ChainModel | None = None) -> ChainCalibrationResult:
+        """Calibrate on several logs of the same robot at once (e.g. a set of excitation runs): each log's
+        filtered, decimated regression rows are made on its own (its filter never runs across the end of one log
+        into the next) and the rows of all are stacked into one weighted fit; every stage of :meth:`run` then
+        applies to the stack.  ``run_many([rec])`` is ``run(rec)``, number for number.
+
+        The covariance's meat treats the stack as one residual process: the few lags that straddle two logs
+        (``hac_lags`` of each boundary) pair rows of different logs (a small, conservative error)."""
         t0 = _time.perf_counter()
         m = self.nominal
-        q, dq, tau = self._signals(recording)
-        self._check_saturation(tau, np.asarray(recording.time, dtype=float))
-        X, y, first, last = self._rows(q, dq, tau)
-        keep = self._keep(dq, first, last)
-        X *= keep[:, :, None]  # a dropped row weighs nothing
-        y = y * keep
-        fit = self.fitted
-        fixed = np.setdiff1d(np.arange(m.n_theta), fit)
-        names = [m.theta_names[i] for i in fit]
+        recordings = list(recordings)
+        if not recordings:
+            raise CalibrationError("no recording to calibrate on")
+        signals = []
+        for i, recording in enumerate(recordings):
+            try:
+                q, dq, tau = self._signals(recording)
+                self._check_saturation(tau, np.asarray(recording.time, dtype=float))
+            except CalibrationError as exc:
+                if len(recordings) == 1:
+                    raise
+                src = (getattr(recording, "metadata", {}) or {}).get("source_file", f"recording {i}")
+                raise CalibrationError(f"{src}: {exc}") from None
+            signals.append((q, dq, tau))
         th_nom = m.theta
-        y_adj = y - X[:, :, fixed] @ th_nom[fixed]
-        Xf = np.ascontiguousarray(X[:, :, fit])
-        x_ls, A, wj, rms, sig_floor = self._fit(Xf, y_adj, keep)
+        fit = self.fitted
+        names = [m.theta_names[i] for i in fit]
+        beta = m.beta
+        # the load-dependent Coulomb term (if fitted): first a pass without it, then its column from the last beta
+        lg = m.theta_groups().get(LOAD_GROUP)
+        passes = [fit[~((fit >= lg.start) & (fit < lg.stop))]] + [fit] * LOAD_PASSES if self.load_joints else [fit]
+        for fit_pass in passes:
+            parts = []
+            for q, dq, tau in signals:
+                X, y, first, last = self._rows(q, dq, tau, beta)
+                keep = self._keep(dq, first, last)
+                X *= keep[:, :, None]  # a dropped row weighs nothing
+                parts.append((q, dq, tau, X, y * keep, keep))
+            X = np.concatenate([p[3] for p in parts]) if len(parts) > 1 else parts[0][3]
+            y = np.concatenate([p[4] for p in parts]) if len(parts) > 1 else parts[0][4]
+            keep = np.concatenate([p[5] for p in parts]) if len(parts) > 1 else parts[0][5]
+            fixed = np.setdiff1d(np.arange(m.n_theta), fit_pass)
+            y_adj = y - X[:, :, fixed] @ th_nom[fixed]
+            Xf = np.ascontiguousarray(X[:, :, fit_pass])
+            x_ls, A, wj, rms, sig_floor = self._fit(Xf, y_adj, keep)
+            th_pass = th_nom.copy()
+            th_pass[fit_pass] = x_ls
+            beta_used, beta = beta, th_pass[:m.backend.n_base]
+        beta = beta_used  # the columns of the last pass were made from it
         cond = self._excitation(A, names)
         res_rms = rms(y_adj - np.einsum("kjp,p->kj", Xf, x_ls))
-        e_noise = self._noise_rows(q, dq, tau, X, x_ls, keep)
+        rng = np.random.default_rng(0)
+        noise = [self._noise_rows(q, dq, tau, Xi, x_ls, ki, rng, beta) for q, dq, tau, Xi, _, ki in parts]
+        e_noise = None if all(e is None for e in noise) else np.concatenate(
+            [np.zeros(p[4].shape) if e is None else e for e, p in zip(noise, parts)])
         H, cov, c_fit, kappa = self._covariance(Xf, y_adj - np.einsum("kjp,p->kj", Xf, x_ls), keep, A, wj, res_rms,
                                          sig_floor, e_noise)
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -675,21 +749,37 @@ class ChainCalibrator:
         theta = th_nom.copy()
         theta[fit] = x
         model = m.with_theta(theta)
-        lam = float(np.min(np.linalg.eigvalsh(model.mass_matrix(q[::max(1, q.shape[0] // 500)]))))
+        q_all = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
+        lam = float(np.min(np.linalg.eigvalsh(model.mass_matrix(q_all[::max(1, q_all.shape[0] // 500)]))))
         if not lam > 0:
             raise CalibrationError(f"mass matrix of the calibrated model not positive definite on the log's "
                                    f"configurations (min eigenvalue {lam:.3g} kg m^2)")
         tau_rms = rms(y)
-        meta = dict(getattr(recording, "metadata", {}) or {})
+        meta = dict(getattr(recordings[0], "metadata", {}) or {})
         keep_meta = {k: meta[k] for k in ("subject", "seed", "source_file", "robot") if k in meta}
+        if len(recordings) > 1:
+            keep_meta["source_files"] = [(getattr(r, "metadata", {}) or {}).get("source_file", "in-process")
+                                         for r in recordings]
         n_rows = keep.sum(axis=0)
         diag = {"weights_sigma": (1.0 / np.sqrt(wj)).tolist(), "rows_per_joint": n_rows.tolist(),
                 "rows_dropped_stiction": (keep.shape[0] - n_rows).tolist(), "decimation": self.step,
                 "theta_unconstrained": x_ls.tolist(), "residual_absorption": c_fit, "newey_west_level": kappa, "tau_filtered_rms": tau_rms.tolist(),
-                "run_time_s": _time.perf_counter() - t0}
+                "recordings": len(recordings), "run_time_s": _time.perf_counter() - t0}
         return ChainCalibrationResult(
             robot=m.robot, model=model, model_initial=m, model_true=model_true,
             fitted=tuple(names), standard_error=se, relative_standard_error=se / np.maximum(np.abs(x), 1e-300),
             folded=self.folded(), condition_number=cond, residual_rms=res_rms,
             residual_relative=res_rms / np.maximum(tau_rms, 1e-300), min_mass_eigenvalue=lam,
             consistency=cons, settings=self.settings(), metadata={**keep_meta, "diagnostics": diag})
+
+    def predict(self, recording, model: ChainModel):
+        """Held-out prediction on one log: the filtered, decimated torque the calibrated ``model`` predicts
+        (``X theta``, the regression rows of :meth:`run` with ``model``'s parameters) and the filtered, decimated
+        measured torque, both (nd, n) [N m], and the rows' times [s] (every row, none dropped for stiction)."""
+        if not isinstance(model, ChainModel) or model.n_theta != self.nominal.n_theta:
+            raise TypeError(f"model must be a ChainModel of robot {self.nominal.robot!r} with the calibrator's "
+                            f"parameters ({self.nominal.n_theta})")
+        q, dq, tau = self._signals(recording)
+        X, y, first, _ = self._rows(q, dq, tau, model.beta)
+        t = np.asarray(recording.time, dtype=float)
+        return np.einsum("kjp,p->kj", X, model.theta), y, t[first]
