@@ -16,8 +16,8 @@ What it does
 * The load-dependent Coulomb friction (:mod:`llrr.load_friction`), joint by joint, decided by held-out error on
   the fit set alone (the last fit run held out of a fit on the others): a joint gets the term when it lowers that
   run's relative RMS at the joint by at least ``--min-gain`` (default 5 %) of itself.
-* Held out (never fitted on): the 50 s excitation run, the 14-harmonic unloaded run, the earlier free run, the
-  point-to-point validation run (all joints), and each joint-wise run scored on its moving joint.  Score:
+* Held out (never fitted on): the 50 s excitation run, the 20 s 7-harmonic run (not in the README's patterns),
+  the 14-harmonic unloaded run, the earlier free run, the point-to-point validation run (all joints), and each joint-wise run scored on its moving joint.  Score:
   ``RMS(pred - meas) / RMS(meas)`` and ``RMS(pred - meas)`` [N m] on the calibrator's filtered (2 Hz), decimated
   torque rows (``ChainCalibrator.predict``), all rows; the rows where the joint moves (the calibrator's stiction
   rule, |dq| >= 0.02 rad/s within a filter time constant) are scored apart.
@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -75,7 +76,9 @@ def data_sets(data: Path) -> dict:
     test = [p for p in excitation if p.name.endswith("-50sec_12harm.csv")]
     fit = [p for p in excitation if p not in test]
     held = {p.stem: (p, None) for p in test}
-    held.update({p.stem: (p, None) for p in (idn / "ur-20_02_19_14harm50sec.csv", idn / "ur-19_12_23_free.csv",
+    # the other excitation runs of the folder (the README's patterns leave out the 20 s 7-harmonic one)
+    held.update({p.stem: (p, None) for p in (idn / "ur-20_02_10-20sec_7harm.csv", idn / "ur-20_02_19_14harm50sec.csv",
+                                              idn / "ur-19_12_23_free.csv",
                                               data / "validation" / "ur-20_01_17-ptp_10_points.csv")})
     held.update({f"ur-20_01_22-joint_{j + 1}": (data / "jointwise" / f"ur-20_01_22-joint_{j + 1}.csv", j)
                  for j in range(len(JOINTS))})
@@ -300,6 +303,7 @@ def write_doc(path: Path, out: dict, figs, argv):
       "filter, stiction rows dropped, weighted least squares, physical consistency); the 50 s run of the same "
       "family is held out. Fitted on:\n")
     a(", ".join(f"`{k}`" for k in s["fit_runs"]) + "\n")
+    a("Held out (never fitted on): " + ", ".join(f"`{k}`" for k in s["held_out_runs"]) + ".\n")
     a("Held-out prediction: the calibrated model's torque for each held-out log's motion against the measured one "
       "(drive gain x motor current), both through the calibrator's filter and decimation "
       "(`ChainCalibrator.predict`): relative RMS = RMS(pred - meas) / RMS(meas) per joint, and RMS(pred - meas) "
@@ -362,7 +366,7 @@ def write_doc(path: Path, out: dict, figs, argv):
     a("\n(on the shared 2-core machine, other work running beside it.)\n")
     a("## Figures\n")
     for f in figs:
-        a(f"![{f.stem}]({Path('img') / f.name})\n")
+        a(f"![{f.stem}]({os.path.relpath(f, path.parent)})\n")
     a("## Not done here (issue 20)\n")
     a("Static poses, drive gains from the payload pair, the payload's mass and torque, the unloaded level: not yet "
       "measured by this benchmark.\n")
