@@ -12,6 +12,7 @@ import pytest
 from chain_data import synthetic_log, true_model
 from llrr.chain_model import GROUPS, ChainModel
 from llrr.estimators.chain_calibration import ChainCalibrator
+from llrr.estimators.results import ChainCalibrationResult
 from llrr.model import ModelError
 from llrr.robot import load_robot
 
@@ -78,7 +79,7 @@ def test_the_load_dependent_coulomb_term_in_the_model(exo4):
         ChainCalibrator(m, 1e-3, load_coulomb_joints=["kne"])
 
 
-def test_the_load_dependent_coulomb_friction_is_identified_where_it_is(exo4):
+def test_the_load_dependent_coulomb_friction_is_identified_where_it_is(exo4, tmp_path):
     """A true model whose Coulomb friction grows with the transmitted torque (5 / 7 % at two joints): fitted with
     the term at every joint, its levels come back and the residual falls to a fraction of the fit without it."""
     mu = np.array([0.05, 0.07, 0.0, 0.0])
@@ -91,6 +92,9 @@ def test_the_load_dependent_coulomb_friction_is_identified_where_it_is(exo4):
     np.testing.assert_allclose(res.model.load_coulomb, mu, atol=5e-3)
     assert np.all(res.residual_rms[:2] < 0.3 * res0.residual_rms[:2]), (res.residual_rms, res0.residual_rms)
     assert res.settings["load_coulomb_joints"] == list(exo4.joint_names)
+    res.save(tmp_path / "cal.json")  # the calibration file keeps the term
+    np.testing.assert_array_equal(ChainCalibrationResult.load(tmp_path / "cal.json", exo4).model.load_coulomb,
+                                  res.model.load_coulomb)
     # held-out prediction on another log of the same robot: better with the term at the joints that have it
     other = synthetic_log(exo4, true, seed=7, snr_db=None, duration=30.0)
     cal0 = ChainCalibrator(nominal, 1e-3, torque_timing="sample")
