@@ -1,5 +1,5 @@
 """Imports go one way: parameters -> dynamics -> simulation -> estimators -> design -> evaluation
--> experiments -> CLI (README, brief)."""
+-> experiments -> store -> CLI and live (README, brief)."""
 
 import ast
 import re
@@ -17,7 +17,7 @@ ROOT = SRC.parents[1]
 RANK = {
     "_files": 0, "_outputs": 0, "chain_model": 1, "_numba_cache": 0, "_jit": 0, "_version": 0, "parameters": 0, "robot": 0, "dynamics": 1,
     "backends": 1, "model": 1, "simulation": 2, "io": 2, "log_format": 2, "estimators": 3, "online": 3,
-    "design": 4, "evaluation": 5, "experiments": 6, "workflows": 6, "benchmark": 6, "cli": 7, "live": 7, "__init__": 3,
+    "design": 4, "evaluation": 5, "experiments": 6, "workflows": 6, "benchmark": 6, "store": 7, "cli": 8, "live": 8, "__init__": 3,
 }
 
 

@@ -70,8 +70,9 @@ def _user_errors():
     from .io import RecordingError
     from .parameters import ParameterError
     from .simulation import ScenarioError, TrajectoryError
+    from .store import StoreError
 
-    return (ScenarioError, TrajectoryError, ParameterError, CalibrationFileError, RecordingError, InfeasibleLMIError,
+    return (StoreError, ScenarioError, TrajectoryError, ParameterError, CalibrationFileError, RecordingError, InfeasibleLMIError,
             FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, ValueError, OSError)
 
 
@@ -414,6 +415,10 @@ _TORQUE_TOL = typer.Option(0.05, help="Refuse actuator torques beyond the robot'
 _FORMAT = typer.Option(None, "--format", help="How the log's file is laid out: a built-in format (llrr: llrr's own "
                                               "columns; ur-csv: Universal Robots logs) or a format TOML "
                                               "(docs/log-formats.md). It says the units: no --angles/--time-unit.")
+_DB = typer.Option(None, "--db", help="The clinic's database: a URL (sqlite:///PATH, postgresql://USER@HOST:PORT/DB) "
+                   "or a SQLite file's path; default $LLRR_DB, else llrr.db in the user's data folder "
+                   "(docs/clinic.md).")
+_PATIENT = typer.Option(None, "--patient", help="A patient's code in the clinic's database (`llrr patients add`).")
 _DROP_BAD = typer.Option(False, "--drop-bad-rows", help="Drop the log's bad rows (unreadable, non-finite or "
                                                          "impossible values, time going backwards) and count them, "
                                                          "instead of refusing the log at the first one.")
@@ -489,13 +494,26 @@ def calibrate(
                                                    "e.g. computed from a model)."),
     log_format: Optional[str] = _FORMAT,
     drop_bad_rows: bool = _DROP_BAD,
+    patient: Optional[str] = typer.Option(None, "--patient", help="Store the calibration for this patient of the "
+                                          "clinic's database (`llrr patients add`); the patient's height and mass "
+                                          "are the nominal subject unless --height/--mass are given."),
+    db: Optional[str] = _DB,
 ):
     """Identify the robot + subject model from a calibration log and print each parameter with its error."""
     from rich.markup import escape  # "Izz[shoulder_link]" is a parameter, not markup
 
     from .workflows import NO_FRICTION, calibrate_recording, calibrate_simulated
 
+    store = stored = None
     try:
+        if db is not None and patient is None:
+            raise ValueError("--db names the database of --patient: give --patient CODE")
+        if patient is not None:
+            store, who = _patient_subject(patient, db)
+            if height is None and mass is None:
+                height, mass = who.height_m, who.mass_kg
+            elif height is None or mass is None:
+                raise ValueError("give both --height and --mass, or neither (--patient's are used)")
         if (log_format is not None or drop_bad_rows) and recording is None:
             raise ValueError("--format and --drop-bad-rows read a log: give it (LOG)")
         fmt_options = _format_options(log_format, drop_bad_rows)
@@ -554,8 +572,17 @@ def calibrate(
                                                                     torque_tolerance), **fmt_options}, **extra)
         if out:
             res.save(out)
+        if store is not None:
+            from .robot import paper_robot
+
+            stored_robot = rb if (robot is not None and robot != "paper") else paper_robot()
+            content = res.to_dict() if robot is not None and robot != "paper" else res.to_dict(history=False)
+            stored = store.add_calibration(patient, stored_robot, content, log_path=recording)
     except _user_errors() as exc:
         _fail(exc)
+    finally:
+        if store is not None:
+            store.close()
     title = f"calibration ({res.settings.get('method', 'online')}; condition number {res.condition_number:.3g}"
     rr = getattr(res, "residual_rms", None)
     if rr is not None:
@@ -584,6 +611,41 @@ def calibrate(
         console.print(f"[yellow]warning:[/yellow] {escape(line)}")
     if out:
         console.print(f"wrote {out}")
+    if stored is not None:
+        console.print(f"stored calibration #{stored.id} ({stored.method}, robot {stored.robot}) for patient "
+                      f"{stored.patient} in {stored_url(db)}", highlight=False, markup=False, soft_wrap=True)
+
+
+def stored_url(db) -> str:
+    from .store import redact, resolve_url
+
+    return redact(resolve_url(db))
+
+
+def _patient_subject(code, db):
+    """The open store and the patient ``code`` (a StoreError names an unknown one)."""
+    from .store import open_store
+
+    store = open_store(db)
+    try:
+        return store, store.patient(code)
+    except BaseException:
+        store.close()
+        raise
+
+
+def _stored_calibration(store, code, robot):
+    """The patient's latest calibration for ``robot`` (None or "paper": the paper's robot), loaded and checked."""
+    from .estimators.results import CalibrationFileError, CalibrationResult, ChainCalibrationResult
+
+    name = "paper" if robot is None else robot.name
+    view = store.latest_calibration(code, name)
+    try:
+        cal = CalibrationResult.from_dict(view.content) if robot is None else \
+            ChainCalibrationResult.from_dict(view.content, robot)
+    except CalibrationFileError as exc:
+        raise CalibrationFileError(f"{store.url}: calibration #{view.id} of patient {code}: {exc}") from None
+    return view, cal
 
 
 @app.command()
@@ -608,17 +670,44 @@ def estimate(
                                                    "`llrr calibrate --robot` calibration."),
     log_format: Optional[str] = _FORMAT,
     drop_bad_rows: bool = _DROP_BAD,
+    patient: Optional[str] = typer.Option(None, "--patient", help="A patient of the clinic's database: their "
+                                          "height and mass are the nominal subject (unless --height/--mass), and "
+                                          "without --calibration their latest calibration for this robot is used."),
+    db: Optional[str] = _DB,
 ):
     """Estimate the interaction torque tau_int of a recording."""
     from .workflows import estimate_recording
 
+    store = None
     try:
+        if db is not None and patient is None:
+            raise ValueError("--db names the database of --patient: give --patient CODE")
+        if patient is not None:
+            store, who = _patient_subject(patient, db)
+            if height is None and mass is None:
+                height, mass = who.height_m, who.mass_kg
+            elif height is None or mass is None:
+                raise ValueError("give both --height and --mass, or neither (--patient's are used)")
+            if calibration is None:
+                rb = None
+                if robot is not None and robot != "paper":
+                    from .robot import load_robot
+
+                    rb = load_robot(robot)
+                    robot = rb
+                view, calibration = _stored_calibration(store, patient, rb)
+                console.print(f"calibration #{view.id} of patient {patient} ({view.method}, robot {view.robot}, "
+                              f"{view.created:%Y-%m-%d %H:%M} UTC) from {store.url}", highlight=False, markup=False,
+                              soft_wrap=True)
         run = estimate_recording(recording, method=method.value, calibration=calibration, height=height, mass=mass,
                                  out=out, plot=plot, allow_out_of_range=allow_out_of_range, robot=robot,
                                  load_options=_load_options(angles, time_unit, resample, max_gap, torque_tolerance,
                                                             log_format, drop_bad_rows))
     except _user_errors() as exc:
         _fail(exc)
+    finally:
+        if store is not None:
+            store.close()
     for w in run.warnings:
         console.print(f"warning: {w}")
     console.print(f"wrote {out} ({run.recording.n_samples} samples, method {method.value})"
@@ -767,6 +856,86 @@ def robots(
     out_console.print(table)
     if r.description:
         out_console.print(r.description, highlight=False, markup=False)
+
+
+patients_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
+                           help="The clinic's patients (a pseudonymous code, height, mass): add, list, show "
+                                "(docs/clinic.md).")
+app.add_typer(patients_app, name="patients")
+
+
+def _when(t) -> str:
+    return "" if t is None else f"{t:%Y-%m-%d %H:%M}"
+
+
+@patients_app.command("add")
+def patients_add(
+    code: str = typer.Argument(..., help="Pseudonymous code (no spaces; the only identifier stored, no name)."),
+    height: float = typer.Option(..., "--height", help="Height [m]."),
+    mass: float = typer.Option(..., "--mass", help="Body mass [kg]."),
+    notes: str = typer.Option("", "--notes", help="Free text (keep names out of it)."),
+    allow_out_of_range: bool = typer.Option(False, help="Accept a patient outside the robot's range."),
+    db: Optional[str] = _DB,
+):
+    """Add a patient to the clinic's database."""
+    from .store import open_store
+
+    try:
+        with open_store(db) as store:
+            p = store.add_patient(code, height, mass, notes, allow_out_of_range=allow_out_of_range)
+            url = store.url
+    except _user_errors() as exc:
+        _fail(exc)
+    console.print(f"added patient {p.code} ({p.height_m:g} m, {p.mass_kg:g} kg) to {url}", highlight=False,
+                  markup=False, soft_wrap=True)
+
+
+@patients_app.command("list")
+def patients_list(db: Optional[str] = _DB):
+    """The patients, with their numbers of calibrations and sessions."""
+    from .store import open_store
+
+    try:
+        with open_store(db) as store:
+            rows, url = store.patients(), store.url
+    except _user_errors() as exc:
+        _fail(exc)
+    from rich.markup import escape  # codes and notes are the user's text, not markup
+
+    t = Table("code", "height \\[m]", "mass \\[kg]", "calibrations", "sessions", "added (UTC)", "notes",
+              title=f"patients in {escape(url)}")
+    for p in rows:
+        t.add_row(escape(p.code), f"{p.height_m:g}", f"{p.mass_kg:g}", str(p.n_calibrations), str(p.n_sessions),
+                  _when(p.created), escape(p.notes))
+    out_console.print(t)
+
+
+@patients_app.command("show")
+def patients_show(code: str = typer.Argument(..., help="The patient's code."), db: Optional[str] = _DB):
+    """A patient: height, mass, calibrations and sessions."""
+    from rich.markup import escape
+
+    from .store import open_store
+
+    try:
+        with open_store(db) as store:
+            p, cals, sessions = store.patient(code), store.calibrations(code), store.sessions(code)
+    except _user_errors() as exc:
+        _fail(exc)
+    out_console.print(f"patient {p.code}: {p.height_m:g} m, {p.mass_kg:g} kg, added {_when(p.created)} UTC"
+                      + (f"; notes: {p.notes}" if p.notes else ""), highlight=False, markup=False, soft_wrap=True)
+    t = Table("#", "date (UTC)", "robot", "method", "llrr", "log SHA-256", "log", title="calibrations")
+    for c in cals:
+        t.add_row(str(c.id), _when(c.created), escape(c.robot), c.method, c.llrr_version,
+                  (c.log_sha256 or "simulated")[:12], escape(c.log_path or ""))
+    out_console.print(t)
+    t = Table("#", "start (UTC)", "end (UTC)", "status", "robot", "method", "exercise", "calibration",
+              "repetitions", title="sessions")
+    for r in sessions:
+        t.add_row(str(r.id), _when(r.started), _when(r.ended), r.status, escape(r.robot), r.method, escape(r.exercise),
+                  "" if r.calibration_id is None else f"#{r.calibration_id}",
+                  str(len({x.index for x in r.repetitions})))
+    out_console.print(t)
 
 
 def _terminate(signum, frame):
