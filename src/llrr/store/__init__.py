@@ -17,6 +17,7 @@ import hashlib
 import json
 import os
 import socket
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -262,16 +263,36 @@ def _migrations_dir() -> Path:
     return Path(__file__).resolve().parent / "migrations"
 
 
-def migrate(engine, revision: str = "head") -> None:
-    """Alembic ``upgrade`` to ``revision`` on ``engine`` (the package's own scripts; no alembic.ini)."""
-    from alembic import command
+#: alembic's ``context`` is one global per process: one migration at a time (two stores opened by two threads)
+_MIGRATING = threading.Lock()
+
+
+def _alembic_config():
     from alembic.config import Config
 
     cfg = Config()
     cfg.set_main_option("script_location", str(_migrations_dir()))
-    with engine.begin() as conn:
-        cfg.attributes["connection"] = conn
-        command.upgrade(cfg, revision)
+    return cfg
+
+
+def head_revision() -> str:
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory.from_config(_alembic_config()).get_current_head()
+
+
+def migrate(engine, revision: str = "head") -> None:
+    """Alembic ``upgrade`` to ``revision`` on ``engine`` (the package's own scripts; no alembic.ini); a database
+    already at the head is only read."""
+    from alembic import command
+
+    with _MIGRATING:
+        if revision == "head" and current_revision(engine) == head_revision():
+            return
+        cfg = _alembic_config()
+        with engine.begin() as conn:
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, revision)
 
 
 def current_revision(engine) -> Optional[str]:
