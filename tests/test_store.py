@@ -393,3 +393,92 @@ def test_cli_flows_against_postgresql(pg_url, sim_logs, tmp_path):
     assert r.exit_code == 0 and "calibration #1 of patient P1" in " ".join(r.output.split()), r.output
     r = runner.invoke(app, ["patients", "list", "--db", db])
     assert r.exit_code == 0 and "P1" in r.output
+
+
+# ----------------------------------------------------------------------------
+# llrr live --patient: the session row, its repetitions, a clean end, kill -9
+# ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def calibrated(sim_logs):
+    """The calibration of P1 (1.7 m, 72 kg) as `llrr calibrate --patient` stores it."""
+    from llrr.workflows import calibrate_recording
+
+    cal_log, _ = sim_logs
+    return calibrate_recording(cal_log, height=1.7, mass=72.0).to_dict(history=False)
+
+
+def _clinic_with_p1(tmp_path, calibrated, cal_log):
+    db = _sqlite(tmp_path)
+    with open_store(db) as st:
+        st.add_patient("P1", 1.7, 72.0)
+        cal = st.add_calibration("P1", paper_robot(), calibrated, log_path=cal_log)
+    return db, cal.id
+
+
+def _wait(cond, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.mark.slow
+def test_live_with_a_patient_stores_the_session_and_each_repetition(tmp_path, sim_logs, calibrated):
+    pytest.importorskip("uvicorn")
+    import json
+
+    from live_helpers import LiveServer
+
+    cal_log, squat = sim_logs
+    db, cal_id = _clinic_with_p1(tmp_path, calibrated, cal_log)
+    log = tmp_path / "session.csv"
+    summary = tmp_path / "session.summary.json"
+    with LiveServer(["--replay", squat, "--speed", "10", "--method", "KF", "--patient", "P1", "--db", db,
+                     "--log", log], cwd=tmp_path) as srv:
+        _wait(summary.exists, 120, "the replay's end")
+        assert srv.stop() == 0
+    out = "".join(srv.lines)
+    assert f"calibration #{cal_id} of patient P1" in out and "session #1 of patient P1" in out, out
+    assert "session #1 complete" in out, out
+    s = json.loads(summary.read_text())
+    with open_store(db) as st:
+        (row,) = st.sessions("P1")
+    assert row.status == "complete" and row.calibration_id == cal_id and row.method == "KF"
+    assert s["repetitions"] >= 1
+    assert len(row.repetitions) == s["repetitions"] * 3  # every repetition, at each joint
+    assert sorted({r.index for r in row.repetitions}) == list(range(s["repetitions"]))
+    # each repetition's peak is no larger than the session's (the summary of the same samples)
+    for j in s["joints"]:
+        peaks = [abs(r.peak_nm) for r in row.repetitions if r.joint == j["joint"]]
+        assert max(peaks) <= abs(j["peak_nm"]) + 1e-12
+    assert (str(log.resolve()), file_sha256(log)) in row.files
+
+
+@pytest.mark.slow
+def test_live_killed_leaves_an_interrupted_session_with_what_was_flushed(tmp_path, sim_logs, calibrated):
+    pytest.importorskip("uvicorn")
+    import signal
+
+    from live_helpers import LiveServer
+
+    cal_log, squat = sim_logs
+    db, _ = _clinic_with_p1(tmp_path, calibrated, cal_log)
+
+    def stored_reps():
+        with open_store(db) as st:
+            ss = st.sessions("P1")
+            return ss and len(ss[0].repetitions)
+
+    with LiveServer(["--replay", squat, "--method", "KF", "--patient", "P1", "--db", db,
+                     "--log", tmp_path / "s.csv"], cwd=tmp_path) as srv:
+        n = _wait(stored_reps, 60, "a stored repetition")
+        srv.stop(sig=signal.SIGKILL)
+    with open_store(db) as st:
+        (row,) = st.sessions("P1")
+        assert row.status == "running"  # nobody said otherwise ...
+        assert st.mark_stale_sessions() == [row.id]  # ... until the next open finds its process gone
+        (row,) = st.sessions("P1")
+    assert row.status == "interrupted" and row.ended is None and len(row.repetitions) >= n

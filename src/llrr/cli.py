@@ -767,6 +767,10 @@ def live(
                                                                      "format (llrr, ur-csv) or a format TOML "
                                                                      "(docs/log-formats.md)."),
     drop_bad_rows: bool = _DROP_BAD,
+    patient: Optional[str] = typer.Option(None, "--patient", help="A patient of the clinic's database: their height "
+                                          "and mass and (without --calibration) their latest calibration for this "
+                                          "robot; the session and each repetition are stored (docs/clinic.md)."),
+    db: Optional[str] = _DB,
 ):
     """Live biofeedback page: the patient's interaction torque in a browser, from the robot (UDP) or a replay."""
     from .live.server import LiveConfig, run_live
@@ -774,9 +778,14 @@ def live(
     try:
         if (log_format is not None or drop_bad_rows) and replay is None:
             raise ValueError("--format and --drop-bad-rows read the --replay file: give it")
+        if db is not None and patient is None:
+            raise ValueError("--db names the database of --patient: give --patient CODE")
+        if patient is not None and (height is None) != (mass is None):
+            raise ValueError("give both --height and --mass, or neither (--patient's are used)")
         cfg = LiveConfig(replay=replay, speed=speed, udp=udp, calibration=calibration, method=method.value,
                          height=height, mass=mass, host=host, port=port, token=token, log=log, udp_source=udp_source,
-                         rep_joint=rep_joint, rep_threshold_deg=rep_threshold_deg, robot=robot,
+                         rep_joint=rep_joint, rep_threshold_deg=rep_threshold_deg, robot=robot, patient=patient,
+                         db=db,
                          load_options={"angles": angles.value,
                                        "time_unit": None if time_unit is None else time_unit.value,
                                        **_format_options(log_format, drop_bad_rows)})

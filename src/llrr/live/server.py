@@ -99,6 +99,8 @@ class LiveConfig:
     sample_period: float | None = None
     load_options: dict | None = None
     robot: str | None = None  # a shipped robot's name or a URDF/TOML path; None: the paper's
+    patient: str | None = None  # a patient's code in the clinic's database (llrr.store): the session is stored
+    db: str | None = None  # that database's URL (None: llrr.store.default_url())
 
     def check(self) -> None:
         if (self.replay is None) == (self.udp is None):
@@ -192,17 +194,88 @@ def _finish(cfg: LiveConfig, setup, rec, log_path, check: bool):
     side = setup.sidecar()
     side["live"].update({"input": "replay" if rec is not None else "udp",
                          "source": str(cfg.replay) if rec is not None else cfg.udp,
-                         "calibration": None if cfg.calibration is None else str(cfg.calibration)})
+                         "calibration": None if cfg.calibration is None else
+                         str(cfg.calibration) if isinstance(cfg.calibration, (str, Path)) else
+                         "the patient's latest, from the clinic's database"})
+    if cfg.patient is not None:
+        side["live"]["patient"] = cfg.patient
     return setup, rec, log_path, side
 
 
-def open_session(cfg: LiveConfig, setup, log_path, sidecar, warn=None) -> Session:
+def open_session(cfg: LiveConfig, setup, log_path, sidecar, warn=None, on_repetition=None) -> Session:
     from .log import SessionLog
 
     log = SessionLog(log_path, sidecar)
     return Session(setup, log, rep_joint=setup.joint_names.index(cfg.rep_joint),
                    rep_threshold=math.radians(cfg.rep_threshold_deg),
-                   source=cfg.udp_source, warn=warn)
+                   source=cfg.udp_source, warn=warn, on_repetition=on_repetition)
+
+
+class _Clinic:
+    """``llrr live --patient CODE``: the patient's subject and latest calibration from the store, and the session's
+    row there (running; each repetition as it ends; complete at a clean end)."""
+
+    def __init__(self, cfg: LiveConfig, warn):
+        from dataclasses import replace
+
+        from ..store import open_store
+        from ..workflows import _other_robot
+
+        self.store = open_store(cfg.db)
+        self.session_id = None
+        try:
+            p = self.store.patient(cfg.patient)
+            changes = {}
+            if cfg.height is None and cfg.mass is None:
+                changes.update(height=p.height_m, mass=p.mass_kg)
+            other = _other_robot(cfg.robot)
+            if other is None:
+                from ..robot import paper_robot
+
+                self.robot = paper_robot()
+            else:
+                self.robot = other
+            self.calibration_id = None
+            if cfg.calibration is None:
+                from ..estimators.results import CalibrationFileError, CalibrationResult, ChainCalibrationResult
+
+                view = self.store.latest_calibration(cfg.patient, self.robot.name)
+                try:
+                    cal = CalibrationResult.from_dict(view.content) if other is None else \
+                        ChainCalibrationResult.from_dict(view.content, other)
+                except CalibrationFileError as exc:
+                    raise CalibrationFileError(f"{self.store.url}: calibration #{view.id} of patient "
+                                               f"{cfg.patient}: {exc}") from None
+                warn(f"llrr live: calibration #{view.id} of patient {cfg.patient} ({view.method}, robot "
+                     f"{view.robot}, {view.created:%Y-%m-%d %H:%M} UTC) from {self.store.url}")
+                changes["calibration"] = cal
+                self.calibration_id = view.id
+            self.cfg = replace(cfg, **changes)
+        except BaseException:
+            self.store.close()
+            raise
+
+    def open(self, setup) -> None:
+        self.session_id = self.store.open_session(self.cfg.patient, self.robot, method=setup.method,
+                                                  exercise="live", calibration_id=self.calibration_id)
+        _say(f"llrr live: session #{self.session_id} of patient {self.cfg.patient} in {self.store.url}")
+
+    def repetition(self, index: int, stats: dict) -> None:
+        self.store.add_repetition(self.session_id, index, stats)
+
+    def close(self, session: Session | None, status: str) -> None:
+        try:
+            if self.session_id is not None:
+                files, targets = [], {}
+                if session is not None:
+                    targets = {name: {"target_nm": b[0], "tolerance": b[1]}
+                               for name, b in zip(session.joint_names, session.bands) if b is not None}
+                    if session.log is not None:
+                        files = [f for f in (session.log.path, session.log.sidecar_path) if Path(f).is_file()]
+                self.store.end_session(self.session_id, status, files=files, targets=targets)
+                _say(f"llrr live: session #{self.session_id} {status}")
+        finally:
+            self.store.close()
 
 
 class HostCheck:
@@ -671,21 +744,38 @@ def run_live(cfg: LiveConfig, warn=_say) -> dict:
     except ImportError as exc:
         raise LiveError(f"llrr live needs the 'live' extra: pip install \"llrr[live]\" ({exc.name} is missing)") \
             from None
-    setup, rec, log_path, sidecar = prepare(cfg)
-    for w in setup.warnings:
-        warn(f"warning: {w}")
-    tcp, us = open_sockets(cfg)
+    clinic = _Clinic(cfg, warn) if cfg.patient is not None else None
+    session = None
+    status = "interrupted"  # unless the session ends cleanly
     try:
-        session = open_session(cfg, setup, log_path, sidecar, warn=warn)
-    except BaseException:
-        tcp.close()
-        if us is not None:
-            us.close()
-        raise
-    try:
-        asyncio.run(serve(cfg, session, tcp, us, rec))
-    except KeyboardInterrupt:
-        session.end("interrupted")
+        if clinic is not None:
+            cfg = clinic.cfg
+        setup, rec, log_path, sidecar = prepare(cfg)
+        for w in setup.warnings:
+            warn(f"warning: {w}")
+        tcp, us = open_sockets(cfg)
+        try:
+            session = open_session(cfg, setup, log_path, sidecar, warn=warn,
+                                   on_repetition=None if clinic is None else clinic.repetition)
+            if clinic is not None:
+                clinic.open(setup)
+        except BaseException:
+            tcp.close()
+            if us is not None:
+                us.close()
+            raise
+        try:
+            asyncio.run(serve(cfg, session, tcp, us, rec))
+            status = "complete"
+        except KeyboardInterrupt:  # Ctrl-C: the server ends the session cleanly
+            session.end("interrupted")
+            status = "complete"
+        except SystemExit:  # SIGTERM (llrr.cli): as cleanly, and the exit code goes on
+            status = "complete"
+            raise
+        finally:
+            session.end(session.end_reason or "server stopped")
     finally:
-        session.end(session.end_reason or "server stopped")
+        if clinic is not None:
+            clinic.close(session, status)
     return session.summary

@@ -117,8 +117,11 @@ class Session:
     """
 
     def __init__(self, setup: FeedSetup, log=None, *, rep_joint: int = 1, rep_threshold: float = np.radians(20.0),
-                 stale_s: float = 0.2, source: str | None = None, wall=time.time, warn=None):
+                 stale_s: float = 0.2, source: str | None = None, wall=time.time, warn=None, on_repetition=None):
         self.setup = setup
+        # called with (index from 0, {joint: {peak_nm, mean_nm, impulse_nms, time_in_band_s}}) as each repetition
+        # ends (llrr.store keeps them); an error in it is a notice, never the end of the session
+        self.on_repetition = on_repetition
         self.feed = setup.feed
         self.log = log
         self.rep_joint = int(rep_joint)
@@ -181,6 +184,30 @@ class Session:
         self._trace = []  # (t, v1, .., vn) with None where invalid
         self._trace_base = 0  # absolute index of self._trace[0]
         self._next_trace_t = -math.inf
+        self._rep_reset()
+
+    def _rep_reset(self) -> None:
+        """The statistics of the repetition under way (since the previous one ended, or the session started)."""
+        n = self.n
+        self._rep_peak = [0.0] * n
+        self._rep_sum = [0.0] * n
+        self._rep_count = [0] * n
+        self._rep_impulse = [0.0] * n  # sum of v dt [N m s]
+        self._rep_in_band = [0.0] * n  # [s]
+
+    def _rep_ended(self, index: int) -> None:
+        bands = self.bands
+        stats = {name: {"peak_nm": self._rep_peak[j] if self._rep_count[j] else None,
+                        "mean_nm": self._rep_sum[j] / self._rep_count[j] if self._rep_count[j] else None,
+                        "impulse_nms": self._rep_impulse[j] if self._rep_count[j] else None,
+                        "time_in_band_s": None if bands[j] is None else self._rep_in_band[j]}
+                 for j, name in enumerate(self.joint_names)}
+        self._rep_reset()
+        if self.on_repetition is not None:
+            try:
+                self.on_repetition(index, stats)
+            except Exception as exc:  # the database is away: the page says so, the session goes on
+                self.say("store", f"repetition {index + 1} not stored: {exc}")
 
     # -- input -------------------------------------------------------------------------------------------------
     def drop(self, reason: str, seq=None, nbytes: int = 0, arrival: float | None = None) -> None:
@@ -318,12 +345,14 @@ class Session:
             if self.log is not None:
                 self.log.start(has_dq, n)
         lost = None
+        step = 0.0  # the interval this sample ends [s] (0 for the first and after a restart)
         if self.last_seq is not None and not restart:
             if seq > self.last_seq + 1:
                 self.lost += seq - self.last_seq - 1
             if sequenced:
                 lost = seq - self.last_seq - 1
-            self._duration += t - self.last_t
+            step = t - self.last_t
+            self._duration += step
         self._loss(seq, restart)
         self.last_seq = seq
         self.last_t = t
@@ -354,20 +383,29 @@ class Session:
         lt["seq"], lt["t"], lt["valid"], lt["reason"] = seq, t, valid, reason
         lt["value"] = vals
         lt["estimate"] = e
-        self.reps.update(q[self.rep_joint])
+        before = self.reps.count
         if valid:
             self.n_valid += 1
+            rp, rs, rc, ri, rb = self._rep_peak, self._rep_sum, self._rep_count, self._rep_impulse, self._rep_in_band
             for j in range(n):
                 v = vals[j]
                 if v == v:  # a NaN display (a filter still settling) is not counted
                     self._sum[j] += v
                     if abs(v) > abs(self._peak[j]):
                         self._peak[j] = v
+                    rs[j] += v
+                    rc[j] += 1
+                    ri[j] += v * step
+                    if abs(v) > abs(rp[j]):
+                        rp[j] = v
                     b = self.bands[j]
                     if b is not None:
                         self._band_valid[j] += 1
                         if abs(v - b[0]) <= b[1] * abs(b[0]):
                             self._band_in[j] += 1
+                            rb[j] += step
+        if self.reps.update(q[self.rep_joint]) != before:
+            self._rep_ended(before)
         if t >= self._next_trace_t:
             self._next_trace_t = t + 1.0 / TRACE_HZ
             if valid:

@@ -505,8 +505,9 @@ class Store:
                                  **{k: (None if v.get(k) is None else float(v[k]))
                                     for k in ("peak_nm", "mean_nm", "impulse_nms", "time_in_band_s")}))
 
-    def end_session(self, session_id: int, status: str = "complete", files=()) -> None:
-        """End a session (``complete`` or ``interrupted``) and record its files (path; hashed here)."""
+    def end_session(self, session_id: int, status: str = "complete", files=(), targets: Optional[dict] = None) -> None:
+        """End a session (``complete`` or ``interrupted``), record its files (path; hashed here) and, if given, the
+        targets it ended with."""
         if status not in ("complete", "interrupted"):
             raise ValueError(f"status = {status!r}: allowed 'complete', 'interrupted'")
         with self._tx() as s:
@@ -515,6 +516,8 @@ class Store:
                 raise StoreError(f"session {session_id}: not in the database {self.url}")
             r.status = status
             r.ended = datetime.now(timezone.utc)
+            if targets is not None:
+                r.targets = dict(targets)
             for f in files:
                 f = Path(f)
                 s.add(SessionFile(session_id=session_id, path=str(f.resolve()),
