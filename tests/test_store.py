@@ -373,6 +373,7 @@ def test_two_sessions_on_two_robots_at_once_lose_no_write(db_url):
             assert len(s.repetitions) == n_reps * robot.n
 
 
+@pytest.mark.slow
 def test_cli_flows_against_postgresql(pg_url, sim_logs, tmp_path):
     """The CLI on PostgreSQL: patients, a stored calibration, an estimate from it."""
     cal_log, squat = sim_logs
@@ -455,6 +456,48 @@ def test_live_with_a_patient_stores_the_session_and_each_repetition(tmp_path, si
         peaks = [abs(r.peak_nm) for r in row.repetitions if r.joint == j["joint"]]
         assert max(peaks) <= abs(j["peak_nm"]) + 1e-12
     assert (str(log.resolve()), file_sha256(log)) in row.files
+    # the numbers an offline computation from the session's log gives
+    offline = _offline_repetitions(pd.read_csv(log), ("hip", "knee", "ankle"), rep_joint=1)
+    assert len(offline) == s["repetitions"]
+    for r in row.repetitions:
+        ref = offline[r.index][r.joint]
+        for k in ("peak_nm", "mean_nm", "impulse_nms"):
+            assert getattr(r, k) == pytest.approx(ref[k], rel=1e-12, abs=1e-12), (r, k)
+        assert r.time_in_band_s is None  # no band was set
+
+
+def _offline_repetitions(df, joints, rep_joint, threshold_deg=20.0):
+    """Per repetition and joint: peak, mean and impulse of the displayed torque over its valid samples, from a
+    session log (the repetitions counted again from the log's angles)."""
+    from llrr.live.session import RepCounter
+
+    counter = RepCounter(np.radians(threshold_deg))
+    t = df["time"].to_numpy()
+    q = df[f"q{rep_joint + 1}"].to_numpy()
+    disp = df[[f"display{j + 1}" for j in range(len(joints))]].to_numpy()
+    valid = df["valid"].astype(str).eq("True").to_numpy()
+    out, cur = [], [[] for _ in joints]
+    for i in range(len(t)):
+        step = t[i] - t[i - 1] if i else 0.0
+        if valid[i]:
+            for j in range(len(joints)):
+                if np.isfinite(disp[i, j]):
+                    cur[j].append((disp[i, j], step))
+        before = counter.count
+        if counter.update(q[i]) != before:
+            out.append({name: {"peak_nm": max((v for v, _ in c), key=abs), "mean_nm": float(np.mean([v for v, _ in c])),
+                               "impulse_nms": float(np.sum([v * dt for v, dt in c]))}
+                        for name, c in zip(joints, cur)})
+            cur = [[] for _ in joints]
+    return out
+
+
+def test_live_with_an_unknown_patient_exits_2(tmp_path, sim_logs):
+    pytest.importorskip("uvicorn")
+    _, squat = sim_logs
+    r = runner.invoke(app, ["live", "--replay", str(squat), "--patient", "P404", "--db", _sqlite(tmp_path),
+                            "--port", "0"])
+    assert r.exit_code == 2 and "patient code 'P404': not in the database" in " ".join(r.output.split()), r.output
 
 
 @pytest.mark.slow
