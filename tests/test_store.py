@@ -374,6 +374,51 @@ def test_two_sessions_on_two_robots_at_once_lose_no_write(db_url):
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["sqlite", "postgresql"])
+def test_two_processes_write_one_database_and_lose_nothing(kind, tmp_path, request):
+    """As two `llrr live` on two robots: two processes, each a session of 60 repetitions, at the same time."""
+    import sys
+
+    db = _sqlite(tmp_path) if kind == "sqlite" else request.getfixturevalue("db_url_pg")
+    n_reps = 60
+    with open_store(db) as st:
+        st.add_patient("P1", 1.75, 75.0)
+        st.add_patient("P2", 1.60, 60.0)
+    code = """
+import sys
+from llrr.robot import load_robot, paper_robot
+from llrr.store import open_store
+patient, robot, n, db = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+robot = paper_robot() if robot == "paper" else load_robot(robot)
+with open_store(db) as st:
+    sid = st.open_session(patient, robot, method="KF")
+    for i in range(n):
+        st.add_repetition(sid, i, {j: {"peak_nm": float(i)} for j in robot.joint_names})
+    st.end_session(sid)
+"""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    procs = [subprocess.Popen([sys.executable, "-c", code, p, r, str(n_reps), db], env=env, stderr=subprocess.PIPE,
+                              text=True) for p, r in (("P1", "paper"), ("P2", "exo4"))]
+    errs = [p.communicate(timeout=180)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errs
+    with open_store(db) as st:
+        for code_, n_joints in (("P1", 3), ("P2", 4)):
+            (s,) = st.sessions(code_)
+            assert s.status == "complete" and len(s.repetitions) == n_reps * n_joints
+
+
+@pytest.fixture
+def db_url_pg(pg_url):
+    name = f"p{os.getpid()}_{time.monotonic_ns()}"
+    admin = sa.create_engine(pg_url.replace("postgresql://", "postgresql+psycopg://"), isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    admin.dispose()
+    return pg_url.rsplit("/", 1)[0] + "/" + name
+
+
+@pytest.mark.slow
 def test_cli_flows_against_postgresql(pg_url, sim_logs, tmp_path):
     """The CLI on PostgreSQL: patients, a stored calibration, an estimate from it."""
     cal_log, squat = sim_logs

@@ -323,11 +323,18 @@ def open_store(url: Optional[str] = None, *, create_dir: Optional[bool] = None) 
 
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_conn, _record):
+            dbapi_conn.isolation_level = None  # the transactions are begun below, not by the driver
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA foreign_keys=ON")
             cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_MS}")
             cur.close()
+
+        @event.listens_for(engine, "begin")
+        def _begin(conn):
+            # the write lock at the start: a transaction that reads then writes (open_session) waits for another
+            # writer (busy_timeout) instead of failing on a snapshot that writer made stale
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
     else:
         try:
             import psycopg  # noqa: F401
