@@ -72,8 +72,9 @@ def _user_errors():
     from .simulation import ScenarioError, TrajectoryError
     from .store import StoreError
 
-    return (StoreError, ScenarioError, TrajectoryError, ParameterError, CalibrationFileError, RecordingError, InfeasibleLMIError,
-            FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, ValueError, OSError)
+    return (StoreError, ScenarioError, TrajectoryError, ParameterError, CalibrationFileError, RecordingError,
+            InfeasibleLMIError, FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, ValueError,
+            OSError)
 
 
 def check_output(*a, **kw):
@@ -418,7 +419,6 @@ _FORMAT = typer.Option(None, "--format", help="How the log's file is laid out: a
 _DB = typer.Option(None, "--db", help="The clinic's database: a URL (sqlite:///PATH, postgresql://USER@HOST:PORT/DB) "
                    "or a SQLite file's path; default $LLRR_DB, else llrr.db in the user's data folder "
                    "(docs/clinic.md).")
-_PATIENT = typer.Option(None, "--patient", help="A patient's code in the clinic's database (`llrr patients add`).")
 _DROP_BAD = typer.Option(False, "--drop-bad-rows", help="Drop the log's bad rows (unreadable, non-finite or "
                                                          "impossible values, time going backwards) and count them, "
                                                          "instead of refusing the log at the first one.")
@@ -578,6 +578,7 @@ def calibrate(
             stored_robot = rb if (robot is not None and robot != "paper") else paper_robot()
             content = res.to_dict() if robot is not None and robot != "paper" else res.to_dict(history=False)
             stored = store.add_calibration(patient, stored_robot, content, log_path=recording)
+            stored_in = store.url
     except _user_errors() as exc:
         _fail(exc)
     finally:
@@ -613,13 +614,7 @@ def calibrate(
         console.print(f"wrote {out}")
     if stored is not None:
         console.print(f"stored calibration #{stored.id} ({stored.method}, robot {stored.robot}) for patient "
-                      f"{stored.patient} in {stored_url(db)}", highlight=False, markup=False, soft_wrap=True)
-
-
-def stored_url(db) -> str:
-    from .store import redact, resolve_url
-
-    return redact(resolve_url(db))
+                      f"{stored.patient} in {stored_in}", highlight=False, markup=False, soft_wrap=True)
 
 
 def _patient_subject(code, db):
@@ -632,20 +627,6 @@ def _patient_subject(code, db):
     except BaseException:
         store.close()
         raise
-
-
-def _stored_calibration(store, code, robot):
-    """The patient's latest calibration for ``robot`` (None or "paper": the paper's robot), loaded and checked."""
-    from .estimators.results import CalibrationFileError, CalibrationResult, ChainCalibrationResult
-
-    name = "paper" if robot is None else robot.name
-    view = store.latest_calibration(code, name)
-    try:
-        cal = CalibrationResult.from_dict(view.content) if robot is None else \
-            ChainCalibrationResult.from_dict(view.content, robot)
-    except CalibrationFileError as exc:
-        raise CalibrationFileError(f"{store.url}: calibration #{view.id} of patient {code}: {exc}") from None
-    return view, cal
 
 
 @app.command()
@@ -695,7 +676,7 @@ def estimate(
 
                     rb = load_robot(robot)
                     robot = rb
-                view, calibration = _stored_calibration(store, patient, rb)
+                view, calibration = store.load_latest_calibration(patient, rb)
                 console.print(f"calibration #{view.id} of patient {patient} ({view.method}, robot {view.robot}, "
                               f"{view.created:%Y-%m-%d %H:%M} UTC) from {store.url}", highlight=False, markup=False,
                               soft_wrap=True)

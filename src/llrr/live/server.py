@@ -237,15 +237,7 @@ class _Clinic:
                 self.robot = other
             self.calibration_id = None
             if cfg.calibration is None:
-                from ..estimators.results import CalibrationFileError, CalibrationResult, ChainCalibrationResult
-
-                view = self.store.latest_calibration(cfg.patient, self.robot.name)
-                try:
-                    cal = CalibrationResult.from_dict(view.content) if other is None else \
-                        ChainCalibrationResult.from_dict(view.content, other)
-                except CalibrationFileError as exc:
-                    raise CalibrationFileError(f"{self.store.url}: calibration #{view.id} of patient "
-                                               f"{cfg.patient}: {exc}") from None
+                view, cal = self.store.load_latest_calibration(cfg.patient, other)
                 warn(f"llrr live: calibration #{view.id} of patient {cfg.patient} ({view.method}, robot "
                      f"{view.robot}, {view.created:%Y-%m-%d %H:%M} UTC) from {self.store.url}")
                 changes["calibration"] = cal

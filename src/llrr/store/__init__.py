@@ -472,6 +472,20 @@ class Store:
                                  f"(llrr calibrate LOG --patient {code})")
             return _calibration_view(c)
 
+    def load_latest_calibration(self, code: str, robot=None):
+        """The patient's latest calibration for ``robot`` (a :class:`llrr.robot.Robot`; None: the paper's), read back
+        through a calibration file's checks (hash, physics): ``(CalibrationView, CalibrationResult or
+        ChainCalibrationResult)``."""
+        from ..estimators.results import CalibrationFileError, CalibrationResult, ChainCalibrationResult
+
+        view = self.latest_calibration(code, "paper" if robot is None else robot.name)
+        try:
+            cal = CalibrationResult.from_dict(view.content) if robot is None else \
+                ChainCalibrationResult.from_dict(view.content, robot)
+        except CalibrationFileError as exc:
+            raise CalibrationFileError(f"{self.url}: calibration #{view.id} of patient {code}: {exc}") from None
+        return view, cal
+
     def calibrations(self, code: str) -> list[CalibrationView]:
         with self._tx() as s:
             return [_calibration_view(c, with_content=False) for c in self._patient(s, code).calibrations]
