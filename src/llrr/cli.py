@@ -302,23 +302,49 @@ def _print_summary(result):
 def design(
     out: Optional[Path] = typer.Option(None, help="Save the design as JSON."),
     seed: int = typer.Option(0, min=0, max=2**32 - 1, help="GA seed."),
-    n_gen: int = typer.Option(30, min=1, help="GA generations."),
-    pop_size: int = typer.Option(60, min=4, help="GA population."),
+    n_gen: Optional[int] = typer.Option(None, min=1, help="GA generations (default 30; for a subject 20)."),
+    pop_size: Optional[int] = typer.Option(None, min=4, help="GA population (default 60; for a subject 24)."),
     scenario_out: Optional[Path] = typer.Option(None, help="Also write a calibration scenario TOML that follows "
                                                            "the GA trajectory (normal ROM) for `llrr simulate`."),
+    height: Optional[float] = typer.Option(None, help="Design the calibration trajectory for this subject [m] "
+                                           "(with --mass): every base parameter's predicted standard error "
+                                           "within --target (docs/calibration.md, 'A trajectory for the subject')."),
+    mass: Optional[float] = typer.Option(None, help="The subject's mass [kg] (with --height)."),
+    from_calibration: Optional[Path] = typer.Option(None, help="Design for the subject (and nominal model) of this "
+                                                   "`llrr calibrate --out` JSON instead of --height/--mass."),
+    target: float = typer.Option(0.015, help="For a subject: 2 predicted standard errors of every base parameter "
+                                 "within this fraction of its value (issue 22's 1.5 %)."),
+    duration: float = typer.Option(30.0, help="For a subject: the calibration's length [s] (the paper's 30 s)."),
+    snr_db: float = typer.Option(40.0, help="For a subject: the encoders' SNR the standard errors are predicted at "
+                                 "[dB] (the calibration scenario's 40 dB)."),
+    allow_out_of_range: bool = typer.Option(False, help="Accept a subject outside the robot's range."),
 ):
-    """LMI gains with certificates and the GA-optimised excitation trajectory."""
+    """LMI gains with certificates and the GA-optimised excitation trajectory; with --height/--mass (or
+    --from-calibration) the calibration trajectory designed for that subject."""
     from ._outputs import transaction
     from .design import ExcitationError
     from .experiments import design_report
 
+    subject_mode = height is not None or mass is not None or from_calibration is not None
     try:
         outputs = {}  # path -> text, written together after the GA
         if out:
-            check_output(out, suffixes=(".json",), kind="design file")
+            check_output(out, inputs=[from_calibration] if from_calibration else [], suffixes=(".json",),
+                         kind="design file")
         if scenario_out:
             check_output(scenario_out, others=[(out, "design file")] if out else [], suffixes=(".toml",),
                          kind="scenario")
+        if subject_mode:
+            _design_for_subject(outputs, out, scenario_out, height, mass, from_calibration, target, duration, snr_db,
+                                seed, n_gen or 20, pop_size or 24, allow_out_of_range)
+            with transaction(*outputs) as tmps:  # both files or neither
+                for tmp, text in zip(tmps, outputs.values()):
+                    tmp.write_text(text)
+            for path in outputs:
+                console.print(f"wrote {path}" + (f" (use: llrr simulate --exercise calibration --config {path})"
+                                                 if path == scenario_out else ""))
+            return
+        n_gen, pop_size = n_gen or 30, pop_size or 60
         try:
             d = design_report.run_design(seed=seed, n_gen=n_gen, pop_size=pop_size)
         except ExcitationError as exc:
@@ -342,6 +368,56 @@ def design(
         console.print(f"wrote {out}")
     if scenario_out:
         console.print(f"wrote {scenario_out} (use: llrr simulate --exercise calibration --config {scenario_out})")
+
+
+def _design_for_subject(outputs, out, scenario_out, height, mass, from_calibration, target, duration, snr_db, seed,
+                        n_gen, pop_size, allow_out_of_range):
+    """``llrr design --height H --mass M``: the GA on the predicted standard errors; prints them; fills outputs."""
+    from .design import ExcitationError
+    from .design.subject import design_for_subject
+    from .experiments import design_report
+
+    if not (np.isfinite(target) and 0 < target < 1):
+        raise ValueError(f"--target {target!r}: a fraction in (0, 1), e.g. 0.015 for 1.5 %")
+    if not (np.isfinite(duration) and 5.0 <= duration <= 600.0):
+        raise ValueError(f"--duration {duration!r}: between 5 and 600 s")
+    if not (np.isfinite(snr_db) and 0 < snr_db <= 200):
+        raise ValueError(f"--snr-db {snr_db!r}: a number in (0, 200] dB")
+    nominal, subject = design_report.subject_nominal(height, mass, from_calibration, allow_out_of_range)
+    try:
+        d = design_for_subject(nominal, target=target, seed=seed, n_gen=n_gen, pop_size=pop_size, duration=duration,
+                               snr_db=snr_db)
+    except ExcitationError as exc:
+        raise ValueError(f"{exc}; raise --n-gen (now {n_gen}) or --pop-size (now {pop_size})") from None
+    except ImportError as exc:
+        raise ValueError(f"llrr design needs its optional dependencies ({exc})") from None
+    t = Table(title=f"predicted standard error / |chi| for {subject['height_m']:g} m, {subject['mass_kg']:g} kg "
+                    f"({snr_db:g} dB, {duration:g} s; target: 2 SE <= {100 * target:g} %)")
+    for c in ("parameter", "eq. 28 (default)", "designed"):
+        t.add_column(c, justify="left" if c == "parameter" else "right")
+    for i in range(9):
+        mark = lambda v: f"{100 * v:.2g} %" + (" *" if 2 * v > target else "")  # noqa: E731
+        t.add_row(f"chi{i + 1}", mark(d.eq28_rse[i]), mark(d.predicted_rse[i]))
+    out_console.print(t)
+    x = d.to_dict()
+    out_console.print(f"offset {np.round(x['offset_deg'], 2).tolist()} deg, amplitude "
+                      f"{np.round(x['amplitude_deg'], 2).tolist()} deg, frequency "
+                      f"{np.round(x['frequency_hz'], 4).tolist()} Hz; condition number {d.condition_number:.3g}; "
+                      f"seed {seed}", highlight=False)
+    weak = [f"chi{i + 1}" for i in range(9) if 2 * d.predicted_rse[i] > target]
+    if weak:
+        console.print(f"[yellow]warning:[/yellow] the designed trajectory does not meet the target on "
+                      f"{', '.join(weak)} (*): raise --duration (now {duration:g} s), --n-gen or --pop-size")
+    else:
+        console.print("every base parameter meets the target (2 predicted SE within "
+                      f"{100 * target:g} %)" + ("" if d.eq28_meets_target else "; eq. 28 does not (*)"))
+    if out:
+        outputs[Path(out)] = json.dumps({"subject": subject, "design": x}, indent=1)
+    if scenario_out:
+        sc = design_report.subject_scenario(d, subject, allow_out_of_range=allow_out_of_range)
+        outputs[Path(scenario_out)] = design_report.scenario_toml(sc).replace(
+            "(GA trajectory, normal ROM)", f"(designed for {subject['height_m']:g} m, {subject['mass_kg']:g} kg; "
+            "normal ROM)")
 
 
 class TimeUnit(str, Enum):

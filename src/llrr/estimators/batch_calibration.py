@@ -644,6 +644,80 @@ class BatchCalibrator:
             min_mass_eigenvalue=float(lam),
         )
 
+    # ------------------------------------------------------------------ prediction (design)
+    def predict(self, q, dq, sigma_q, sigma_dq, *, seed: int = 0) -> dict:
+        """The standard errors :meth:`run` would report on a log of the motion ``(q, dq)`` (N, 3), sampled at
+        ``sample_period``, measured with white encoder noise of std ``sigma_q``, ``sigma_dq`` (3,) and the torque
+        the nominal model needs for it (the subject relaxed, the nominal model true).
+
+        The same regression rows (filtered, decimated, stiction rows dropped), joint weights, sandwich
+        information (the residual spectra of one noise draw from ``seed``), prior and realizability
+        equalities as :meth:`run`; no fit, projection or checks.  Used by :mod:`llrr.design` to design a
+        calibration trajectory whose every parameter is determined to a target.  Returns ``{"names",
+        "standard_error", "relative_standard_error" (against |nominal|, chi; the prior spread otherwise),
+        "condition_number", "sigma_residual"}``.
+        """
+        q = np.ascontiguousarray(q, dtype=float)
+        dq = np.ascontiguousarray(dq, dtype=float)
+        n = q.shape[0]
+        if q.shape != (n, 3) or dq.shape != (n, 3) or n < int(np.ceil(4.0 / self.filter_hz / self.sample_period)):
+            raise ValueError(f"q, dq: expected (N, 3) with N >= 4 filter periods, got {q.shape}, {dq.shape}")
+        rng = np.random.default_rng(seed)
+        qm = q + rng.standard_normal((n, 3)) * np.asarray(sigma_q, dtype=float)
+        dqm = dq + rng.standard_normal((n, 3)) * np.asarray(sigma_dq, dtype=float)
+        nom = self.nominal
+        vs = nom.coulomb_velocity
+        theta_nom = nom.theta
+        rows = self._columns(qm, dqm, vs)
+        tau = self._torque_rows(q, dq, theta_nom, vs)  # the torque that acted (nominal model true)
+        resid = tau - rows @ theta_nom  # ... minus the model's at the measured signals
+        used = np.flatnonzero(np.any(rows != 0, axis=0).ravel())
+        flat = np.empty((n - 1, used.size + 6))
+        flat[:, :used.size] = rows.reshape(n - 1, -1)[:, used]
+        flat[:, used.size:used.size + 3] = resid
+        flat[:, used.size + 3:] = tau
+        flat = self._filter(flat)
+        rf = np.zeros((n - 1, 3 * N_THETA))
+        rf[:, used] = flat[:, :used.size]
+        rf = rf.reshape(n - 1, 3, N_THETA)
+        step = max(1, int(round(1.0 / (self.decimate_hz * self.sample_period))))
+        dec = np.arange(step // 2, n - 1, step)
+        keep = np.ones((dec.size, 3), bool)
+        if self.stiction_velocity > 0:
+            w = int(round(self.stiction_window / self.sample_period))
+            for j in range(3):
+                stuck = _dilate(np.abs(dqm[:, j]) < self.stiction_velocity, w)
+                keep[:, j] = ~(stuck[dec] | stuck[dec + 1])
+        fit = self.fitted
+        X_all = rf[dec]
+        Xf = X_all[:, :, fit]
+        r = flat[dec, used.size:used.size + 3]
+        tau_rms = np.sqrt(np.mean(flat[:, used.size + 3:] ** 2, axis=0))
+        sig_floor = np.maximum(1e-4 * tau_rms, 1e-9)
+        sig = np.array([np.sqrt(np.mean(r[keep[:, j], j] ** 2)) if keep[:, j].any() else np.inf for j in range(3)])
+        wj = 1.0 / np.maximum(sig, sig_floor) ** 2
+        H_data = sum(wj[j] * Xf[keep[:, j], j].T @ Xf[keep[:, j], j] for j in range(3))
+        meat = self._spectral_meat(r, keep, Xf, wj, step, sig_floor)
+        prior_prec = np.zeros(fit.size) if self._spread is None else 1.0 / self._spread[fit] ** 2
+        H = _sandwich_information(H_data, meat) + np.diag(prior_prec)
+        try:
+            cov = _inv_spd(H)
+        except np.linalg.LinAlgError:
+            cov = np.full((fit.size, fit.size), np.inf)
+        chi_pos = [k for k, i in enumerate(fit) if TH_CHI <= i < TH_CHI + N_BASE]
+        if self.consistency and len(chi_pos) == N_BASE and np.all(np.isfinite(cov)):
+            null = realizability_equalities(self.lengths[:2], self.gravity) if self.lengths is not None else None
+            if null is not None:
+                C = np.zeros((null.shape[0], fit.size))
+                C[:, chi_pos] = null
+                G = cov @ C.T
+                cov = cov - G @ np.linalg.solve(C @ G, G.T)
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        ref = np.where(fit < N_BASE, 0.0, (self._spread if self._spread is not None else self._default_spread())[fit])
+        rel = se / np.maximum(np.abs(theta_nom[fit]), np.maximum(ref, 1e-300))
+        return {"names": tuple(THETA_NAMES[i] for i in fit), "standard_error": se, "relative_standard_error": rel,
+                "condition_number": self._condition(X_all, keep), "sigma_residual": sig}
+
     # ------------------------------------------------------------------ statistics helpers
     def _spectral_meat(self, r, keep, Xf, wj, step, sig_floor) -> np.ndarray:
         """Covariance of the weighted score sum_j w_j X_j^T r_j for residuals with the measured cross-spectra.

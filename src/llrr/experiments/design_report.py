@@ -86,3 +86,47 @@ def run_design(seed: int = 0, n_gen: int = 30, pop_size: int = 60, uncertainty: 
             "note": "kappa_eq28 'hz' violates the 0.2 Hz cap and the normal ROM; 'rad_s' meets the cap",
         },
     }
+
+
+def subject_nominal(height: float | None = None, mass: float | None = None, calibration=None,
+                    allow_out_of_range: bool = False):
+    """(nominal Parameters, {"height_m", "mass_kg"}) for ``llrr design --height H --mass M`` (the BSIP tables) or
+    ``--from-calibration CAL`` (the nominal model that calibration started from, and its subject)."""
+    if calibration is not None:
+        if height is not None or mass is not None:
+            raise ValueError("give --from-calibration or --height/--mass, not both")
+        from ..estimators.results import CalibrationResult
+
+        cal = CalibrationResult.load(calibration)
+        subj = cal.metadata.get("subject") or {}
+        h, m = subj.get("height_m"), subj.get("mass_kg")
+        if cal.metadata.get("nominal_parameters"):
+            p = Parameters.from_dict(cal.metadata["nominal_parameters"])
+        elif h is not None and m is not None:
+            p = Parameters.from_subject(h, m, allow_out_of_range=allow_out_of_range)
+        else:
+            raise ValueError(f"{calibration}: the calibration records neither its nominal parameters nor its subject "
+                             "(metadata.subject.height_m, mass_kg); give --height and --mass")
+        if h is None or m is None:
+            raise ValueError(f"{calibration}: metadata.subject has no height_m/mass_kg (the scenario needs the "
+                             "subject); give --height and --mass")
+        return p, {"height_m": float(h), "mass_kg": float(m)}
+    if height is None or mass is None:
+        raise ValueError("give both --height and --mass (or --from-calibration CAL) to design for a subject")
+    return Parameters.from_subject(height, mass, allow_out_of_range=allow_out_of_range), \
+        {"height_m": float(height), "mass_kg": float(mass)}
+
+
+def subject_scenario(design, subject: dict, name: str = "calibration-designed",
+                     allow_out_of_range: bool = False) -> dict:
+    """A calibration scenario (dict for :class:`~llrr.simulation.Scenario`) for ``subject`` following a
+    :class:`~llrr.design.SubjectDesign` trajectory, normal ROM enforced, at the design's SNR and duration."""
+    base = load_scenario("calibration").model_dump(mode="json")
+    x = design.to_dict()
+    base.update({"name": name, "rom": {"enforce": True}, "duration_s": design.duration})
+    base["subject"] = {"model": "anthropometric", "height_m": subject["height_m"], "mass_kg": subject["mass_kg"],
+                       **({"allow_out_of_range": True} if allow_out_of_range else {})}
+    base["sensors"] = {**base["sensors"], "snr_db": design.snr_db}
+    base["trajectory"] = {"kind": "sum_of_sines", "offset_deg": x["offset_deg"], "amplitude_deg": x["amplitude_deg"],
+                          "frequency": x["frequency_hz"], "frequency_unit": "hz", "max_frequency_hz": 0.2}
+    return base
