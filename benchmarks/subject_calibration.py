@@ -8,7 +8,8 @@ at both signs of a 20 % BSIP error (nominal = true x (1 +- 0.2)): the default ca
 trajectory is designed for the subject's nominal model (`llrr design --height H --mass M`'s
 ``design_for_subject``, GA seed 0), simulated with the same truth and noise seed and calibrated.  The table
 (largest |error| over chi1-9, and which chi; largest 2 SE) goes between the markers of docs/calibration.md.
-Also: the fraction of all fitted chi whose |error| <= 2 SE (the standard errors' honesty).
+Every calibration is repeated at SEEDS noise seeds (the design once, from seed 0's warning): the largest error
+over them, and the fraction of the fitted chi whose |error| <= 2 SE (the standard errors' honesty).
 
 Run:  python benchmarks/subject_calibration.py [--quick] [--workers N] [--write-docs]
       (--quick: 3 heights x 2 BMI; default 5 heights x 2 BMI)
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 TARGET = 0.015
+SEEDS = 4  # noise seeds of each calibration (the table: seed 0; the honesty check and "all seeds": all)
 GA = {"n_gen": 15, "pop_size": 24, "seed": 0}
 DOC = Path(__file__).resolve().parents[1] / "docs" / "calibration.md"
 BEGIN, END = "<!-- subject-calibration:begin -->", "<!-- subject-calibration:end -->"
@@ -54,13 +56,14 @@ def run_case(case):
     m = round(bmi * h * h, 1)
     t0 = time.perf_counter()
     sc = load_scenario("calibration").with_overrides(height=h, mass=m, uncertainty=u)
-    row = {"height_m": h, "mass_kg": m, "bmi": bmi, "uncertainty": u, "eq28": _calibrate(sc)}
-    if row["eq28"]["warned"]:
+    runs = [_calibrate(sc.with_overrides(seed=s)) for s in range(SEEDS)]
+    row = {"height_m": h, "mass_kg": m, "bmi": bmi, "uncertainty": u, "eq28": runs[0], "eq28_seeds": runs}
+    if row["eq28"]["warned"]:  # what the user sees on the first calibration (noise seed 0)
         d = design_for_subject(sc.nominal_parameters(), target=TARGET, **GA)
         row["design"] = d.to_dict()
         dsc = Scenario.from_dict(subject_scenario(d, {"height_m": h, "mass_kg": m}), source="designed")
-        dsc = dsc.with_overrides(uncertainty=u)
-        row["designed"] = _calibrate(dsc)
+        runs = [_calibrate(dsc.with_overrides(uncertainty=u, seed=s)) for s in range(SEEDS)]
+        row["designed"], row["designed_seeds"] = runs[0], runs
     row["run_time_s"] = time.perf_counter() - t0
     return row
 
@@ -71,8 +74,9 @@ def _pct(x):
 
 def table(rows) -> str:
     out = ["| height [m] | mass [kg] | BSIP error | eq. 28: max abs err % (chi) | eq. 28: max 2 SE % | warned | "
-           "designed: max abs err % (chi) | designed: max 2 SE % | designed predicted max 2 SE % | within 1.5 % |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "designed: max abs err % (chi) | designed: max 2 SE % | designed predicted max 2 SE % | within 1.5 % | "
+           f"max abs err %, {SEEDS} noise seeds |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e = np.abs(r["eq28"]["err"])
         cells = [f"{r['height_m']:.2f}", f"{r['mass_kg']:.1f}", f"{100 * r['uncertainty']:+.0f} %",
@@ -89,11 +93,20 @@ def table(rows) -> str:
             ok = e.max() <= TARGET
             used = "eq. 28"
         cells.append(("yes" if ok else "**no**") + f" ({used})")
+        key = "designed_seeds" if "designed" in r else "eq28_seeds"
+        worst = max(float(np.max(np.abs(x["err"]))) for x in r[key])
+        cells.append(_pct(worst) + ("" if worst <= TARGET else " **over**"))
         out.append("| " + " | ".join(cells) + " |")
-    z = np.concatenate([np.abs(r[k]["z"]) for r in rows for k in ("eq28", "designed") if k in r])
     out.append("")
-    out.append(f"Standard errors: {np.mean(z <= 2) * 100:.1f} % of the {z.size} fitted chi within 2 SE of the truth "
-               f"(largest {z.max():.2f} SE).")
+    for k, what in (("eq28_seeds", "eq. 28"), ("designed_seeds", "designed")):
+        Z = np.array([x["z"] for r in rows if k in r for x in r[k]])
+        if Z.size == 0:
+            continue
+        per = ", ".join(f"chi{i + 1} {np.mean(np.abs(Z[:, i]) <= 2) * 100:.0f} %" for i in range(9))
+        out.append(f"Standard errors, {what}: {np.mean(np.abs(Z) <= 2) * 100:.1f} % of the {Z.size} fitted chi "
+                   f"({Z.shape[0]} calibrations) within 2 SE of the truth, largest {np.abs(Z).max():.2f} SE; per "
+                   f"parameter: {per}.")
+        out.append("")
     return "\n".join(out)
 
 

@@ -36,8 +36,8 @@ from .excitation import ExcitationError, ExcitationProblem
 __all__ = ["SubjectExcitationProblem", "SubjectDesign", "design_for_subject", "predicted_relative_se",
            "encoder_noise"]
 
-#: the design `llrr design --height 1.44 --mass 45 --n-gen 15 --pop-size 24` found (seed 0, before the warm start
-#: existed; rounded): amplitudes [deg], frequencies [Hz], offsets from q0 [deg].  The hip and knee swing near the
+#: the design `llrr design --height 1.44 --mass 45 --n-gen 15 --pop-size 24` found (seed 0, from a hand-made first
+#: candidate before this one; rounded): amplitudes [deg], frequencies [Hz], offsets from q0 [deg].  The hip and knee swing near the
 #: 0.2 Hz cap, the ankle slowly about the middle of its range: chi6 (the foot's inertia) is read through the hip
 #: and knee equations, where the ankle's viscous friction does not hide it
 WARM_START = np.array([25.0, 30.0, 29.0, 29.5, 15.0, 5.0,
