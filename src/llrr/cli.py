@@ -520,8 +520,9 @@ def _calibration_target_warnings(df, target: float) -> list[str]:
         return []
     names = ", ".join(f"{r.parameter} (SE {100 * r.se_over_estimate:.2g} % of its value)" for r in weak.itertuples())
     return [f"{names}: the error could exceed the {100 * target:g} % target (2 standard errors); the calibration "
-            "trajectory does not excite them enough. Record a longer or richer calibration (`llrr design "
-            "--scenario-out` writes a GA excitation for `llrr simulate`), or accept the larger error (--target)."]
+            "trajectory does not excite them enough. Record a calibration designed for the subject (`llrr design "
+            "--height H --mass M --scenario-out cal.toml`, or --from-calibration with this calibration's --out; "
+            "docs/calibration.md), or accept the larger error (--target)."]
 
 
 @app.command()
