@@ -209,6 +209,23 @@ def test_case2_one_joint_torque_sign_flipped_is_refused_naming_the_joint(logs):
     assert "'tau_a1'" not in text and "'tau_a3'" not in text
 
 
+def _swap12(df):
+    for c in ("q", "dq", "tau_a"):
+        df[[f"{c}1", f"{c}2"]] = df[[f"{c}2", f"{c}1"]].to_numpy()
+    return df
+
+
+def test_the_hip_and_knee_columns_swapped_are_refused_on_the_paper_robot(logs):
+    """The fourth hostile review: the paper robot's hip and knee columns (q, dq, tau_a) exchanged gave the KF
+    103.6 / 68.8 N m shown valid (the pair reading ran on the n-joint robots only); estimate and calibrate refuse."""
+    d, squat, cal_log, cal_json, *_ = logs
+    bad = _copy(d, squat, "swap12.csv", _swap12)
+    _refused(["estimate", bad, "--calibration", cal_json, "--method", "KF", "--out", d / "never.csv"],
+             r"swap12\.csv", r"hip and knee", r"swapped")
+    bad_cal = _copy(d, cal_log, "cal_swap12.csv", _swap12)  # the calibration's wider motion: its range check
+    _refused(["calibrate", bad_cal], r"cal_swap12\.csv", r"hip and knee|mechanical range")
+
+
 def test_case2_parquet_torque_stored_as_bool_is_refused_at_read(logs):
     """A Parquet tau_a1 stored as bool: 75.8 N m in the issue."""
     d, squat, _, cal_json, *_ = logs

@@ -50,10 +50,11 @@ flipped sign: such a log is refused as one (docs/recordings.md).
 
 **Any robot.**  The check takes the paper's :class:`~llrr.model.RobotModel` or any robot's
 :class:`~llrr.chain_model.ChainModel` (its model torque from ``terms_vc_into`` on the model's ``dyn()``; the joint
-count is the model's ``n``, the messages name its joints).  For a ChainModel one more reading is compared, the
+count is the model's ``n``, the messages name its joints).  One more reading is compared, the
 columns of two joints exchanged (q, dq and tau_a of joints i and k; every pair, one model evaluation each per
 window), taken as the truth by the same rule summed over the two joints (the review r3: hip_flexion and knee swapped
-gave the KF 48.7 / 44.1 N m, shown valid).  The paper's three joints keep their readings (their tests).
+gave the KF 48.7 / 44.1 N m, shown valid), on every robot (the fourth review: the paper robot's hip and knee
+swapped gave 103.6 / 68.8 N m, shown valid, while the reading ran on the n-joint robots only).
 
 **Sensor noise** (streaming, for the estimators that weigh the data with a noise level: the momentum
 observers' calibration-log noise).  Per window the noise of q and dq from the mean square of their second
@@ -214,7 +215,7 @@ P_LWIN = P_TMAX + NJ  # the velocity scale: window [s], windows needed, range
 P_LMIN, P_LLO, P_LHI = P_LWIN + 1, P_LWIN + 2, P_LWIN + 3
 P_LR2 = P_LWIN + 4  # the r^2 a long window needs
 P_NJ = P_LWIN + 5  # the joint count
-P_SWAP = P_NJ + 1  # 1: the reading "the columns of two joints exchanged" is checked (a ChainModel's)
+P_SWAP = P_NJ + 1  # 1: the reading "the columns of two joints exchanged" is checked (every robot)
 PAR_SIZE = P_SWAP + 1
 
 
@@ -612,7 +613,7 @@ def _parameters(model, angle_factor, noise=None, period=None) -> np.ndarray:
     slow = 1.0 if period is None or not np.isfinite(period) else max(1.0, 2.0 * float(period) / WINDOW_S)
     par = np.zeros(PAR_SIZE)
     par[P_NJ] = n
-    par[P_SWAP] = 0.0 if isinstance(model, RobotModel) else 1.0
+    par[P_SWAP] = 1.0  # every robot, the paper's three joints too (the fourth review: hip and knee swapped, 104 N m valid)
     par[P_WIN], par[P_GAP], par[P_MINW] = WINDOW_S * slow, GAP_S * (1.0 if slow == 1.0 else 0.75 * slow), MIN_WINDOWS
     par[P_VLO], par[P_VHI], par[P_Z] = VELOCITY_RATIO[0], VELOCITY_RATIO[1], Z
     par[P_RATIO] = BETTER_FACTOR ** 2
