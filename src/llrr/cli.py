@@ -586,11 +586,7 @@ def calibrate(
         if db is not None and patient is None:
             raise ValueError("--db names the database of --patient: give --patient CODE")
         if patient is not None:
-            store, who = _patient_subject(patient, db)
-            if height is None and mass is None:
-                height, mass = who.height_m, who.mass_kg
-            elif height is None or mass is None:
-                raise ValueError("give both --height and --mass, or neither (--patient's are used)")
+            store, height, mass = _patient_nominal(patient, db, height, mass)
         if (log_format is not None or drop_bad_rows) and recording is None:
             raise ValueError("--format and --drop-bad-rows read a log: give it (LOG)")
         fmt_options = _format_options(log_format, drop_bad_rows)
@@ -694,6 +690,18 @@ def calibrate(
                       f"{stored.patient} in {stored_in}", highlight=False, markup=False, soft_wrap=True)
 
 
+def _patient_nominal(code, db, height, mass):
+    """``(store, height, mass)``: the open store and the subject of ``--patient`` unless --height and --mass
+    both say another (one of them alone is refused)."""
+    store, who = _patient_subject(code, db)
+    if height is None and mass is None:
+        return store, who.height_m, who.mass_kg
+    if height is None or mass is None:
+        store.close()
+        raise ValueError("give both --height and --mass, or neither (--patient's are used)")
+    return store, height, mass
+
+
 def _patient_subject(code, db):
     """The open store and the patient ``code`` (a StoreError names an unknown one)."""
     from .store import open_store
@@ -741,11 +749,7 @@ def estimate(
         if db is not None and patient is None:
             raise ValueError("--db names the database of --patient: give --patient CODE")
         if patient is not None:
-            store, who = _patient_subject(patient, db)
-            if height is None and mass is None:
-                height, mass = who.height_m, who.mass_kg
-            elif height is None or mass is None:
-                raise ValueError("give both --height and --mass, or neither (--patient's are used)")
+            store, height, mass = _patient_nominal(patient, db, height, mass)
             if calibration is None:
                 rb = None
                 if robot is not None and robot != "paper":

@@ -682,10 +682,10 @@ class BatchCalibrator:
         rf = rf.reshape(n - 1, 3, N_THETA)
         step = max(1, int(round(1.0 / (self.decimate_hz * self.sample_period))))
         dec = np.arange(step // 2, n - 1, step)
-        keep = np.ones((dec.size, 3), bool)
+        keep = np.ones((dec.size, N3), bool)
         if self.stiction_velocity > 0:
             w = int(round(self.stiction_window / self.sample_period))
-            for j in range(3):
+            for j in range(N3):
                 stuck = _dilate(np.abs(dqm[:, j]) < self.stiction_velocity, w)
                 keep[:, j] = ~(stuck[dec] | stuck[dec + 1])
         fit = self.fitted
@@ -694,9 +694,9 @@ class BatchCalibrator:
         r = flat[dec, used.size:used.size + 3]
         tau_rms = np.sqrt(np.mean(flat[:, used.size + 3:] ** 2, axis=0))
         sig_floor = np.maximum(1e-4 * tau_rms, 1e-9)
-        sig = np.array([np.sqrt(np.mean(r[keep[:, j], j] ** 2)) if keep[:, j].any() else np.inf for j in range(3)])
+        sig = np.array([np.sqrt(np.mean(r[keep[:, j], j] ** 2)) if keep[:, j].any() else np.inf for j in range(N3)])
         wj = 1.0 / np.maximum(sig, sig_floor) ** 2
-        H_data = sum(wj[j] * Xf[keep[:, j], j].T @ Xf[keep[:, j], j] for j in range(3))
+        H_data = sum(wj[j] * Xf[keep[:, j], j].T @ Xf[keep[:, j], j] for j in range(N3))
         meat = self._spectral_meat(r, keep, Xf, wj, step, sig_floor)
         prior_prec = np.zeros(fit.size) if self._spread is None else 1.0 / self._spread[fit] ** 2
         H = _sandwich_information(H_data, meat) + np.diag(prior_prec)
